@@ -1,0 +1,41 @@
+# ssmr-codegen: see README.md for what each target does.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup generate build test lint typecheck pytest simulate bench clean
+
+# (Re)install only when .venv is missing or pyproject.toml changed.
+setup: $(STAMP)
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+# Derive, write derivations/, generate generated/, compile build/. A no-op when nothing changed.
+generate: setup
+	$(PY) -m ssmr_codegen.generate
+
+lint: setup
+	$(PY) -m ruff check src tests
+	$(PY) -m ruff format --check src tests
+
+typecheck: setup
+	$(PY) -m mypy
+
+pytest: setup
+	$(PY) -m pytest
+
+# Everything CI checks.
+test: setup lint typecheck pytest
+
+simulate: setup
+	$(PY) -m ssmr_codegen.simulate
+
+bench: setup
+	$(PY) -m ssmr_codegen.bench
+
+clean:
+	rm -rf build results bench.json .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -1,0 +1,85 @@
+"""``make generate``: derive, write the derivation reports, generate C, build.
+
+Usage: ``python -m ssmr_codegen.generate [--out DIR] [--force] [--no-build]``
+
+With nothing changed this is a no-op: every output carries the hash of the derivation
+inputs, and the derivation only runs when a hash is stale or an output is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+from ssmr_codegen.fsutil import hash_files, write_if_changed
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+REPO_ROOT = PACKAGE_DIR.parents[1]
+
+#: Source files whose content determines derivations/ and generated/.
+INPUT_GLOBS = ("model.py", "control.py", "paper/*.py", "codegen/*.py", "generate.py")
+
+
+def tool_versions() -> dict[str, str]:
+    return {name: metadata.version(name) for name in ("sympy", "casadi")}
+
+
+def input_hash() -> str:
+    files = [p for pattern in INPUT_GLOBS for p in PACKAGE_DIR.glob(pattern)]
+    versions = tool_versions()
+    return hash_files(files, PACKAGE_DIR, [f"{k}={v}" for k, v in sorted(versions.items())])
+
+
+def derivation_outputs(root: Path) -> list[Path]:
+    d = root / "derivations"
+    return [d / "model.md", d / "control.md", d / "verdicts.json"]
+
+
+def _stamped(path: Path, digest: str) -> bool:
+    try:
+        with path.open("r", encoding="utf-8") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    return digest in head
+
+
+def write_derivations(root: Path, digest: str) -> list[Path]:
+    """Run the derivations and comparisons; write the reports. Returns files written."""
+    from ssmr_codegen.paper import reports
+
+    written = []
+    for rel, text in reports.render_all(digest, tool_versions()).items():
+        path = root / rel
+        if write_if_changed(path, text):
+            written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ssmr_codegen.generate", description=__doc__)
+    parser.add_argument("--out", type=Path, default=REPO_ROOT, help="root to write into")
+    parser.add_argument("--force", action="store_true", help="regenerate even if up to date")
+    parser.add_argument("--no-build", action="store_true", help="skip compiling build/")
+    args = parser.parse_args(argv)
+    root: Path = args.out
+    t0 = time.perf_counter()
+    digest = input_hash()
+    outputs = derivation_outputs(root)
+    # verdicts.json is JSON (no header); it is regenerated together with the reports.
+    stale = args.force or not all(p.exists() for p in outputs) or not all(
+        _stamped(p, digest) for p in outputs if p.suffix == ".md"
+    )
+    if stale:
+        written = write_derivations(root, digest)
+        for p in written:
+            print(f"wrote {p.relative_to(root)}")
+    print(f"generate: {'done' if stale else 'up to date'} in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
