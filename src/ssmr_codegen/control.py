@@ -86,9 +86,7 @@ def abs_pow_sign(x: sp.Expr, p: sp.Expr) -> sp.Expr:
 # --- kinematic loop -------------------------------------------------------------------------
 def reference_rates() -> sp.Matrix:
     """(13) derived: the reference is a unicycle at heading theta_ref, 3x1."""
-    return sp.Matrix(
-        [v_ref * sp.cos(theta_ref), v_ref * sp.sin(theta_ref), omega_ref]
-    )
+    return sp.Matrix([v_ref * sp.cos(theta_ref), v_ref * sp.sin(theta_ref), omega_ref])
 
 
 def rotation_T(angle: sp.Expr) -> sp.Matrix:
@@ -291,9 +289,7 @@ def torque_law(nominal: NominalModel, comp: sp.Matrix | None = None) -> TorqueLa
     u_eq = sp.Matrix([solve_linear(accel[i] - w_dot_ns[i], u[i]) for i in range(2)])
     if comp is None:
         comp = select_matrix(opt_compensation, *compensation(S).values())
-    u_r = sp.Matrix(
-        [k1[i] * S[i] + k2[i] * abs_pow_sign(S[i], sigma[i]) for i in range(2)]
-    ) + comp
+    u_r = sp.Matrix([k1[i] * S[i] + k2[i] * abs_pow_sign(S[i], sigma[i]) for i in range(2)]) + comp
     tau = nominal.B.LUsolve(nominal.M0 * (u_eq + u_r))
     return TorqueLaw(u_eq, u_eq_raw, u_r, tau)
 
@@ -309,7 +305,8 @@ def reaching_dynamics(comp: sp.Matrix) -> sp.Matrix:
     S = sliding_surface()
     return sp.Matrix(
         [
-            gamma[i] * sp.Abs(e_z_dot_sym[i]) ** (gamma[i] - 1)
+            gamma[i]
+            * sp.Abs(e_z_dot_sym[i]) ** (gamma[i] - 1)
             * (-k1[i] * S[i] - k2[i] * abs_pow_sign(S[i], sigma[i]) - comp[i])
             for i in range(2)
         ]
@@ -384,9 +381,7 @@ b1_hat_dot_sym = sp.Matrix(sp.symbols("b1_hat1_dot b1_hat2_dot", real=True))
 def lyapunov() -> sp.Expr:
     """(32): V = S^T S / 2 + alpha0 |b0_hat - b0|^2 / 2 + alpha1 |b1_hat - b1|^2 / 2."""
     bb0, bb1 = b0_hat - b0, b1_hat - b1
-    return (
-        (S_sym.T * S_sym)[0] / 2 + alpha0 * (bb0.T * bb0)[0] / 2 + alpha1 * (bb1.T * bb1)[0] / 2
-    )
+    return (S_sym.T * S_sym)[0] / 2 + alpha0 * (bb0.T * bb0)[0] / 2 + alpha1 * (bb1.T * bb1)[0] / 2
 
 
 def lyapunov_rate() -> sp.Expr:
@@ -396,7 +391,9 @@ def lyapunov_rate() -> sp.Expr:
     rates = (*S_dot_sym, *b0_hat_dot_sym, *b1_hat_dot_sym)
     funcs = {s: sp.Function(s.name, real=True)(t) for s in syms}
     V_dot = lyapunov().xreplace(funcs).diff(t)
-    V_dot = V_dot.xreplace({sp.Derivative(funcs[s], t): r for s, r in zip(syms, rates, strict=True)})
+    V_dot = V_dot.xreplace(
+        {sp.Derivative(funcs[s], t): r for s, r in zip(syms, rates, strict=True)}
+    )
     return sp.expand(V_dot.xreplace({f: s for s, f in funcs.items()}))
 
 
@@ -419,8 +416,11 @@ class Controller:
     e: sp.Matrix
 
 
-def assemble(nominal: NominalModel, comp: sp.Matrix | None = None,
-             adaptation: tuple[sp.Matrix, sp.Matrix] | None = None) -> Controller:
+def assemble(
+    nominal: NominalModel,
+    comp: sp.Matrix | None = None,
+    adaptation: tuple[sp.Matrix, sp.Matrix] | None = None,
+) -> Controller:
     """Substitute the chain e -> z_c_dot -> e_z_dot -> z_c_ddot into the torque law.
 
     ``comp`` and ``adaptation`` default to the selectable (Piecewise) forms.

@@ -70,8 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     digest = input_hash()
     outputs = derivation_outputs(root)
     # verdicts.json is JSON (no header); it is regenerated together with the reports.
-    stale = args.force or not all(p.exists() for p in outputs) or not all(
-        _stamped(p, digest) for p in outputs if p.suffix == ".md"
+    stale = (
+        args.force
+        or not all(p.exists() for p in outputs)
+        or not all(_stamped(p, digest) for p in outputs if p.suffix == ".md")
     )
     if stale:
         written = write_derivations(root, digest)

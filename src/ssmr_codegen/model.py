@@ -112,12 +112,16 @@ def kinematics() -> Kinematics:
     S = q_dot.jacobian(eta)
 
     S_t = S.subs({theta: theta_t, x_icr: x_icr_t})
-    S_dot = S_t.diff(t).subs(
-        {
-            sp.Derivative(theta_t, t): omega,
-            sp.Derivative(x_icr_t, t): x_icr_dot,
-        }
-    ).subs({theta_t: theta, x_icr_t: x_icr})
+    S_dot = (
+        S_t.diff(t)
+        .subs(
+            {
+                sp.Derivative(theta_t, t): omega,
+                sp.Derivative(x_icr_t, t): x_icr_dot,
+            }
+        )
+        .subs({theta_t: theta, x_icr_t: x_icr})
+    )
     return Kinematics(lateral, wheel_velocities, A, S, S_dot)
 
 
@@ -143,13 +147,17 @@ def _point_velocity_jacobian(x_i: sp.Expr, y_i: sp.Expr) -> sp.Matrix:
     p_in = sp.Matrix([X, Y]) + _rot(theta) * sp.Matrix([x_i, y_i])
     Xd, Yd, thd = sp.symbols("Xd Yd thd", real=True)
     p_t = p_in.subs({X: X_t, Y: Y_t, theta: theta_t})
-    vel = p_t.diff(t).subs(
-        {
-            sp.Derivative(X_t, t): Xd,
-            sp.Derivative(Y_t, t): Yd,
-            sp.Derivative(theta_t, t): thd,
-        }
-    ).subs({X_t: X, Y_t: Y, theta_t: theta})
+    vel = (
+        p_t.diff(t)
+        .subs(
+            {
+                sp.Derivative(X_t, t): Xd,
+                sp.Derivative(Y_t, t): Yd,
+                sp.Derivative(theta_t, t): thd,
+            }
+        )
+        .subs({X_t: X, Y_t: Y, theta_t: theta})
+    )
     return vel.jacobian([Xd, Yd, thd])
 
 
@@ -197,8 +205,10 @@ def dynamics(friction: FrictionKind = "sign") -> Dynamics:
         WHEEL_POSITIONS, wheel_loads(), kin.wheel_velocities.tolist(), strict=True
     ):
         f_body = sp.Matrix(
-            [-mu_x * n_i * friction_sign(vel[0], friction),
-             -mu_y * n_i * friction_sign(vel[1], friction)]
+            [
+                -mu_x * n_i * friction_sign(vel[0], friction),
+                -mu_y * n_i * friction_sign(vel[1], friction),
+            ]
         )
         fx_body += f_body[0]
         fy_body += f_body[1]

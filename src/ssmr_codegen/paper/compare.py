@@ -43,8 +43,10 @@ def _as_matrix(e: sp.Basic) -> sp.Matrix:
 
 
 def _freeze_nonsmooth(e: sp.Expr) -> tuple[sp.Expr, dict[sp.Symbol, sp.Expr]]:
-    """Replace sign/Abs/tanh/pow-of-Abs atoms by symbols so simplify cannot expand them
-    into Piecewise case splits; atoms are canonicalised by expanding their arguments."""
+    """Replace sign/Abs/tanh atoms by symbols so simplify cannot expand them into Piecewise
+    case splits. Atoms are canonicalised by expanding their arguments and using parity; a
+    symbol x that appears as both sgn(x) and |x| is written sgn(x) |x|, which is exact for
+    x != 0 (the generic points that decide a verdict)."""
     frozen: dict[sp.Expr, sp.Symbol] = {}
     back: dict[sp.Symbol, sp.Expr] = {}
 
@@ -55,13 +57,27 @@ def _freeze_nonsmooth(e: sp.Expr) -> tuple[sp.Expr, dict[sp.Symbol, sp.Expr]]:
             return (1 if f.func is sp.Abs else -1) * atom(f.func(-arg, evaluate=False))
         canon = f.func(arg, evaluate=False)
         if canon not in frozen:
-            sym = sp.Dummy(f"k{len(frozen)}", real=True)
+            positive = True if f.func is sp.Abs else None
+            sym = sp.Dummy(f"k{len(frozen)}", real=True, positive=positive)
             frozen[canon] = sym
             back[sym] = canon
         return frozen[canon]
 
     atoms = sorted(e.atoms(sp.sign, sp.Abs, sp.tanh), key=sp.default_sort_key)
-    return e.xreplace({f: atom(f) for f in atoms}), back
+    out = e.xreplace({f: atom(f) for f in atoms})
+    polar = {}
+    for canon, sym in frozen.items():
+        x = canon.args[0]
+        if canon.func is sp.sign and x.is_Symbol and sp.Abs(x, evaluate=False) in frozen:
+            polar[x] = sym * frozen[sp.Abs(x, evaluate=False)]
+    if polar:
+        out = out.xreplace(polar)
+        signs = [frozen[c] for c in frozen if c.func is sp.sign and c.args[0] in polar]
+        out = sp.expand(out).replace(
+            lambda z: z.is_Pow and z.base in signs and z.exp.is_Integer,
+            lambda z: z.base ** (z.exp % 2),
+        )
+    return out, back
 
 
 def _simplify(e: sp.Expr) -> sp.Expr:
@@ -69,15 +85,17 @@ def _simplify(e: sp.Expr) -> sp.Expr:
     if e == 0:
         return sp.S.Zero
     frozen, back = _freeze_nonsmooth(e)
-    frozen = sp.expand(frozen)
+    frozen = sp.powsimp(sp.expand(frozen), force=True)
     if frozen != 0:
-        frozen = sp.factor_terms(sp.trigsimp(frozen))
+        frozen = sp.factor_terms(sp.cancel(sp.together(frozen)))
     if frozen != 0 and sp.count_ops(frozen) < 400:
-        frozen = sp.factor_terms(sp.simplify(frozen))
+        frozen = sp.factor_terms(sp.trigsimp(frozen))
     return frozen.xreplace(back)
 
 
-def _sample(symbols: list[sp.Symbol], rng: np.random.Generator, n: int) -> dict[sp.Symbol, np.ndarray]:
+def _sample(
+    symbols: list[sp.Symbol], rng: np.random.Generator, n: int
+) -> dict[sp.Symbol, np.ndarray]:
     values: dict[sp.Symbol, np.ndarray] = {}
     for s in symbols:
         if s.is_positive:
@@ -114,7 +132,9 @@ def compare(
 ) -> Comparison:
     """Compare one equation; ``prepare`` maps both sides (e.g. substitutes an assumption)."""
     if derived is None or printed is None:
-        return Comparison(key, title, derived, printed, "not comparable", None, "-", note_if_differs)
+        return Comparison(
+            key, title, derived, printed, "not comparable", None, "-", note_if_differs
+        )
     D, P = _as_matrix(derived), _as_matrix(printed)
     if prepare is not None:
         D, P = prepare(D), prepare(P)
@@ -124,7 +144,9 @@ def compare(
         )
     diff = (D - P).applyfunc(_simplify)
     if all(e == 0 for e in diff):
-        return Comparison(key, title, derived, printed, "matches", diff, "symbolic", note_if_matches)
+        return Comparison(
+            key, title, derived, printed, "matches", diff, "symbolic", note_if_matches
+        )
     err, scale = numeric_max_difference(D, P)
     method = f"numeric ({N_RANDOM_POINTS} points)"
     if err <= RELATIVE_TOLERANCE * max(scale, 1.0):

@@ -1,0 +1,191 @@
+"""Independently typed NumPy hand formulas: the corrected physics and the control law.
+
+Typed from first principles, not generated from the SymPy derivation, so that agreement is
+evidence. Conventions as in ssmr_codegen.model: wheels 1, 2 left (y=+c), 3, 4 right
+(y=-c); 2, 3 front (x=+b), 1, 4 rear (x=-a); eta = [v, omega]; tau = [tau_L, tau_R].
+
+Parameter vectors (the generated functions use the same packing):
+robot   = [a, b, c, r, m, I, g]
+nominal = [mu_x0, mu_y0, x_icr0]
+gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
+           sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
+options = [nominal_model, compensation, adaptation, friction, epsilon]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PAPER_ROBOT = np.array([0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81])
+PAPER_NOMINAL = np.array([0.15, 0.35, -0.18])
+PAPER_GAINS = np.array(
+    [1.5, 20.5, 2.5, 2.4, 2.4, 1.5, 1.5, 4.5, 4.5, 20.0, 20.0, 0.5, 0.5, 22.0, 22.0,
+     0.05, 0.01, 0.01]
+)  # fmt: skip
+
+
+def fsign(x: np.ndarray | float, mode: float, eps: float) -> np.ndarray:
+    return np.sign(x) if mode < 0.5 else np.tanh(np.asarray(x) / eps)
+
+
+def wheel_velocities(v: float, w: float, x_icr: float, a: float, b: float, c: float) -> np.ndarray:
+    """4x2: (v_ix, v_iy). Lateral body velocity is -x_icr * omega."""
+    vy = -x_icr * w
+    pos = [(-a, c), (b, c), (b, -c), (-a, -c)]
+    return np.array([[v - w * y, vy + w * x] for x, y in pos])
+
+
+def S_matrix(theta: float, x_icr: float) -> np.ndarray:
+    ct, st = np.cos(theta), np.sin(theta)
+    return np.array([[ct, x_icr * st], [st, -x_icr * ct], [0.0, 1.0]])
+
+
+def S_dot_matrix(theta: float, omega: float, x_icr: float, x_icr_dot: float) -> np.ndarray:
+    ct, st = np.cos(theta), np.sin(theta)
+    return np.array(
+        [
+            [-st * omega, x_icr_dot * st + x_icr * ct * omega],
+            [ct * omega, -x_icr_dot * ct + x_icr * st * omega],
+            [0.0, 0.0],
+        ]
+    )
+
+
+def friction_body(v, w, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01):
+    """Resistive force and moment in the body frame: (F_x, F_y, M_r), N and N m."""
+    a, b, c, _r, m, _I, g = robot
+    n_front = m * g * a / (a + b) / 2  # per wheel
+    n_rear = m * g * b / (a + b) / 2
+    loads = [n_rear, n_front, n_front, n_rear]
+    pos = [(-a, c), (b, c), (b, -c), (-a, -c)]
+    vel = wheel_velocities(v, w, x_icr, a, b, c)
+    fx = fy = mz = 0.0
+    for (x, y), n, (vx, vy) in zip(pos, loads, vel, strict=True):
+        rx = mu_x * n * fsign(vx, mode, eps)  # resisting force on this wheel, body x
+        ry = mu_y * n * fsign(vy, mode, eps)
+        fx += rx
+        fy += ry
+        mz += x * ry - y * rx
+    return fx, fy, mz
+
+
+def R_tilde(v, w, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01) -> np.ndarray:
+    fx, fy, mz = friction_body(v, w, x_icr, robot, mu_x, mu_y, mode, eps)
+    return np.array([fx, -x_icr * fy + mz])
+
+
+def R_inertial(v, w, theta, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01) -> np.ndarray:
+    fx, fy, mz = friction_body(v, w, x_icr, robot, mu_x, mu_y, mode, eps)
+    ct, st = np.cos(theta), np.sin(theta)
+    return np.array([ct * fx - st * fy, st * fx + ct * fy, mz])
+
+
+def printed_R_tilde(v, w, theta, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01) -> np.ndarray:
+    """(9) with (10)-(12) exactly as printed."""
+    a, b, c, _r, m, _I, g = robot
+    s = lambda x: fsign(x, mode, eps)  # noqa: E731
+    v2x, v4x = v - c * w, v + c * w
+    v3y, v4y = (b - x_icr) * w, (-x_icr - a) * w
+    ct, st = np.cos(theta), np.sin(theta)
+    lat = (a * s(v3y) + b * s(v4y)) / (a + b)
+    F_rx = m * g * mu_x * ct * (s(v2x) + s(v4x)) / 2 - m * g * mu_y * st * lat
+    F_ry = m * g * mu_x * st * (s(v2x) + s(v4x)) / 2 + m * g * mu_y * ct * lat
+    M_r = (
+        m * g * a * b * mu_y * (s(v3y) - s(v4y)) / (a + b)
+        - m * g * c * mu_x * (s(v2x) + s(v4x)) / 2
+    )
+    return np.array([F_rx, x_icr * F_ry + M_r])
+
+
+def M_tilde(x_icr: float, robot) -> np.ndarray:
+    m, I = robot[4], robot[5]
+    return np.diag([m, m * x_icr**2 + I])
+
+
+def C_tilde(omega: float, x_icr: float, x_icr_dot: float, robot) -> np.ndarray:
+    m = robot[4]
+    return m * x_icr * np.array([[0.0, omega], [-omega, x_icr_dot]])
+
+
+def B_tilde(robot) -> np.ndarray:
+    c, r = robot[2], robot[3]
+    return np.array([[1.0, 1.0], [-c, c]]) / r
+
+
+def eta_dot(eta, tau, tau_d_t, x_icr, x_icr_dot, mu_x, mu_y, robot, mode=0.0, eps=0.01):
+    v, w = eta
+    rhs = (
+        B_tilde(robot) @ tau
+        - C_tilde(w, x_icr, x_icr_dot, robot) @ eta
+        - R_tilde(v, w, x_icr, robot, mu_x, mu_y, mode, eps)
+        - tau_d_t
+    )
+    return np.linalg.solve(M_tilde(x_icr, robot), rhs)
+
+
+def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options):
+    """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors."""
+    X, Y, th = q
+    v, w = eta
+    v_ref, w_ref, v_ref_dot, w_ref_dot = ref
+    kx, ky, kth, be1, be2, ga1, ga2, k11, k12, k21, k22, si1, si2, al0, al1, phi, kap, dlt = gains
+    beta = np.array([be1, be2])
+    gam = np.array([ga1, ga2])
+    k1 = np.array([k11, k12])
+    k2 = np.array([k21, k22])
+    sig = np.array([si1, si2])
+    opt_nom, opt_comp, opt_adapt, opt_fric, eps = options
+    mu_x0, mu_y0, x0 = nominal
+
+    ct, st = np.cos(th), np.sin(th)
+    dX, dY = q_ref[0] - X, q_ref[1] - Y
+    ex, ey, eth = ct * dX + st * dY, -st * dX + ct * dY, q_ref[2] - th
+    lateral = x0 * w if opt_nom < 0.5 else 0.0  # the printed (16) omits the ICR slip
+    exd = ey * w - v + v_ref * np.cos(eth)
+    eyd = -ex * w + lateral + v_ref * np.sin(eth)
+    ethd = w_ref - w
+    zc = np.array(
+        [kx * ex + v_ref * np.cos(eth), w_ref + ky * v_ref * ey + kth * v_ref * np.sin(eth)]
+    )
+    zcdd = np.array(
+        [
+            kx * exd - v_ref * np.sin(eth) * ethd + v_ref_dot * np.cos(eth),
+            w_ref_dot + ky * (v_ref_dot * ey + v_ref * eyd)
+            + kth * (v_ref_dot * np.sin(eth) + v_ref * np.cos(eth) * ethd),
+        ]
+    )  # fmt: skip
+    wz = zc - np.asarray(eta)
+    S = beta * np.asarray(e_z) + np.abs(wz) ** gam * np.sign(wz)
+
+    M0 = M_tilde(x0, robot)
+    C0 = C_tilde(w, x0, 0.0, robot)
+    if opt_nom < 0.5:
+        R0 = R_tilde(v, w, x0, robot, mu_x0, mu_y0, opt_fric, eps)
+    else:
+        R0 = printed_R_tilde(v, w, th, x0, robot, mu_x0, mu_y0, opt_fric, eps)
+    u_eq = (
+        beta / gam * np.abs(wz) ** (2 - gam) * np.sign(wz)
+        + zcdd
+        + np.linalg.solve(M0, C0 @ np.asarray(eta) + R0)
+    )
+    base = np.asarray(b0_hat) + np.abs(eta) * np.asarray(b1_hat)
+    if opt_comp < 0.5:
+        comp = base
+    elif opt_comp < 1.5:
+        comp = base * np.sign(S)
+    else:
+        comp = base * np.clip(S / phi, -1.0, 1.0)
+    u_r = k1 * S + k2 * np.abs(S) ** sig * np.sign(S) + comp
+    tau = np.linalg.solve(B_tilde(robot), M0 @ (u_eq + u_r))
+
+    gS = gam * np.abs(wz) ** (gam - 1) * np.abs(S)
+    d0, d1 = gS / al0, gS * np.abs(eta) / al1
+    if 0.5 <= opt_adapt < 1.5:
+        d0, d1 = d0 - kap * np.asarray(b0_hat), d1 - kap * np.asarray(b1_hat)
+    elif opt_adapt >= 1.5:
+        on = (np.abs(S) >= dlt).astype(float)
+        d0, d1 = d0 * on, d1 * on
+    return {
+        "tau": tau, "e_z_dot": wz, "b0_hat_dot": d0, "b1_hat_dot": d1, "S": S,
+        "z_c_dot": zc, "z_c_ddot": zcdd, "e": np.array([ex, ey, eth]),
+    }  # fmt: skip

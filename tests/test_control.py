@@ -1,0 +1,214 @@
+"""The symbolic control law: agreement with a NumPy transcription, the closed-loop identity,
+nonsingularity, and where V_dot is (and is not) provably non-positive."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import sympy as sp
+from hypothesis import given
+from hypothesis import strategies as st
+
+import hand
+from conftest import numeric
+from ssmr_codegen import control as ctl
+from ssmr_codegen import model as mdl
+from ssmr_codegen.paper import control_checks
+from ssmr_codegen.paper.compare import _simplify
+from ssmr_codegen.paper.printed_control import printed_nominal_model
+
+finite = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
+vec2 = st.tuples(finite, finite)
+OPTION_GRID = list(itertools.product((0, 1), (0, 1, 2), (0, 1, 2), (0, 1)))
+
+
+def selectable_controller() -> ctl.Controller:
+    """Nominal model selected by opt_nominal, friction by opt_friction (as codegen does)."""
+    models = {
+        (kind, fr): (ctl.nominal_model(fr) if kind == "derived" else printed_nominal_model(fr))
+        for kind in ctl.NOMINAL_MODELS for fr in mdl.FRICTION_KINDS
+    }  # fmt: skip
+
+    def pick(attr: str) -> sp.Matrix:
+        by_fric = [
+            ctl.select_matrix(
+                ctl.opt_friction, *(getattr(models[(k, f)], attr) for f in mdl.FRICTION_KINDS)
+            )
+            for k in ctl.NOMINAL_MODELS
+        ]
+        return ctl.select_matrix(ctl.opt_nominal, *by_fric)
+
+    nominal = ctl.NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
+    return ctl.assemble(nominal)
+
+
+CONTROLLER = selectable_controller()
+FIELDS = ("tau", "e_z_dot", "b0_hat_dot", "b1_hat_dot", "S", "z_c_dot", "z_c_ddot", "e")
+COMPILED = {f: numeric(getattr(CONTROLLER, f)) for f in FIELDS}
+
+
+def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -> dict:
+    robot = hand.PAPER_ROBOT
+    out = {mdl.a: robot[0], mdl.b: robot[1], mdl.c: robot[2], mdl.r: robot[3], mdl.m: robot[4],
+           mdl.I: robot[5], mdl.g: robot[6]}  # fmt: skip
+    out |= dict(zip(mdl.q, q, strict=True)) | dict(zip(mdl.eta, eta, strict=True))
+    out |= dict(zip(ctl.q_ref, q_ref, strict=True))
+    out |= dict(zip((ctl.v_ref, ctl.omega_ref, ctl.v_ref_dot, ctl.omega_ref_dot), ref, strict=True))
+    out |= dict(zip(ctl.e_z, e_z, strict=True)) | dict(zip(ctl.b0_hat, b0h, strict=True))
+    out |= dict(zip(ctl.b1_hat, b1h, strict=True))
+    out |= dict(zip((ctl.mu_x0, ctl.mu_y0, ctl.x_icr0), hand.PAPER_NOMINAL, strict=True))
+    g = gains
+    out |= {ctl.k_x: g[0], ctl.k_y: g[1], ctl.k_theta: g[2], ctl.beta[0]: g[3], ctl.beta[1]: g[4],
+            ctl.gamma[0]: g[5], ctl.gamma[1]: g[6], ctl.k1[0]: g[7], ctl.k1[1]: g[8],
+            ctl.k2[0]: g[9], ctl.k2[1]: g[10], ctl.sigma[0]: g[11], ctl.sigma[1]: g[12],
+            ctl.alpha0: g[13], ctl.alpha1: g[14], ctl.phi: g[15], ctl.leakage: g[16],
+            ctl.dead_zone: g[17]}  # fmt: skip
+    opt = options
+    out |= {ctl.opt_nominal: opt[0], ctl.opt_compensation: opt[1], ctl.opt_adaptation: opt[2],
+            ctl.opt_friction: opt[3], mdl.eps: opt[4]}  # fmt: skip
+    return out
+
+
+@given(
+    st.tuples(finite, finite, st.floats(-np.pi, np.pi)), vec2,
+    st.tuples(finite, finite, st.floats(-np.pi, np.pi)),
+    st.tuples(st.floats(0.0, 1.0), st.floats(-0.5, 0.5), finite, finite),
+    vec2, st.tuples(st.floats(0, 2), st.floats(0, 2)), st.tuples(st.floats(0, 2), st.floats(0, 2)),
+    st.sampled_from(OPTION_GRID),
+)  # fmt: skip
+def test_law_matches_numpy_transcription(q, eta, q_ref, ref, e_z, b0h, b1h, opts) -> None:
+    options = (*opts, 0.05)
+    vals = values(q, eta, q_ref, ref, e_z, b0h, b1h, options)
+    expected = hand.controller(q, eta, q_ref, ref, e_z, b0h, b1h, hand.PAPER_ROBOT,
+                               hand.PAPER_NOMINAL, hand.PAPER_GAINS, options)  # fmt: skip
+    for f in FIELDS:
+        got = COMPILED[f](vals).ravel()
+        np.testing.assert_allclose(got, expected[f], rtol=1e-9, atol=1e-9, err_msg=f)
+
+
+def test_closed_loop_surface_rate_is_the_reaching_law() -> None:
+    # With the law applied and rho = 0:
+    # S_dot = gamma |e_z_dot|^(gamma-1) [-k1 S - k2 |S|^sigma sgn(S) - compensation]
+    nominal = ctl.nominal_model("sign")
+    for name, comp in ctl.compensation(ctl.sliding_surface()).items():
+        law = ctl.torque_law(nominal, comp)
+        S_dot = ctl.closed_loop_surface_rate(nominal, law).xreplace({ctl.rho[0]: 0, ctl.rho[1]: 0})
+        diff = (S_dot - ctl.reaching_dynamics(comp)).applyfunc(_simplify)
+        assert diff == sp.zeros(2, 1), name
+
+
+def _fractional_powers_are_safe(expr: sp.Basic) -> bool:
+    """Every non-integer power has a base that cannot be negative and, if that base can
+    vanish, a positive exponent: nothing divides by a quantity that vanishes on S = 0."""
+    for p in expr.atoms(sp.Pow):
+        if p.exp.is_Integer:
+            if p.exp < 0 and p.base.free_symbols & set(ctl.e_z_dot_sym):
+                return False
+            continue
+        if not (isinstance(p.base, sp.Abs) or p.base.is_positive):
+            return False
+    return True
+
+
+def test_law_has_no_singular_powers() -> None:
+    law = ctl.torque_law(ctl.nominal_model("sign"))
+    for expr in (*law.u_eq, *law.u_r):
+        assert _fractional_powers_are_safe(expr)
+    # the raw solution of S_dot = 0 does divide by |e_z_dot|^(gamma-1)
+    assert any(
+        p.base == sp.Abs(ctl.e_z_dot_sym[0]) and (p.exp - (1 - ctl.gamma[0])) == 0
+        for p in law.u_eq_raw[0].atoms(sp.Pow)
+    )
+
+
+@given(st.sampled_from(OPTION_GRID))
+def test_torque_finite_where_the_surface_is_singular(opts) -> None:
+    options = (*opts, 0.05)
+    # choose q_ref so that e = 0, eta = z_c_dot: e_z_dot = 0, e_z = 0 so S = 0, and eta = 0
+    for eta, ref in (((0.0, 0.0), (0.0, 0.0, 0.0, 0.0)), ((0.5, 0.2), (0.5, 0.2, 0.0, 0.0))):
+        vals = values((1.0, 2.0, 0.3), eta, (1.0, 2.0, 0.3), ref, (0.0, 0.0), (0.3, 0.1),
+                      (0.2, 0.1), options)  # fmt: skip
+        assert np.allclose(COMPILED["e_z_dot"](vals).ravel(), 0.0)
+        assert np.allclose(COMPILED["S"](vals).ravel(), 0.0)
+        tau = COMPILED["tau"](vals).ravel()
+        assert np.all(np.isfinite(tau))
+        for f in ("b0_hat_dot", "b1_hat_dot"):
+            assert np.all(np.isfinite(COMPILED[f](vals)))
+
+
+def _vdot_closed_loop(comp_name: str) -> tuple[sp.Expr, sp.Matrix]:
+    """True V_dot along the closed loop with (38)-(41); M0^-1 rho written as theta*bound."""
+    nominal = ctl.nominal_model("sign")
+    S = ctl.sliding_surface()
+    comp = ctl.compensation(S)[comp_name]
+    law = ctl.torque_law(nominal, comp)
+    S_dot = ctl.closed_loop_surface_rate(nominal, law)
+    d0, d1 = ctl.derived_adaptive_laws()
+    theta = sp.Matrix(sp.symbols("theta_1 theta_2", real=True))
+    bound = sp.Matrix([ctl.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * ctl.b1[i] for i in range(2)])
+    m0_rho = sp.Matrix([theta[i] * bound[i] for i in range(2)])
+    rho_of = nominal.M0 * m0_rho
+    V_dot = (
+        ctl.lyapunov_rate()
+        .xreplace(
+            dict(zip(ctl.S_sym, S, strict=True))
+            | dict(zip(ctl.S_dot_sym, S_dot, strict=True))
+            | dict(zip(ctl.b0_hat_dot_sym, d0, strict=True))
+            | dict(zip(ctl.b1_hat_dot_sym, d1, strict=True))
+        )
+        .xreplace(dict(zip(ctl.rho, rho_of, strict=True)))
+    )
+    return V_dot, theta
+
+
+def test_vdot_nonpositive_with_sign_compensation_identity() -> None:
+    # V_dot = sum g_i [-k1 S^2 - k2 |S|^(1+sigma)] + sum g_i bound_i (S_i theta_i - |S_i|)
+    V_dot, theta = _vdot_closed_loop("sign")
+    S = ctl.sliding_surface()
+    expected = sp.S.Zero
+    for i in range(2):
+        g_i = ctl.gamma[i] * sp.Abs(ctl.e_z_dot_sym[i]) ** (ctl.gamma[i] - 1)
+        bound_i = ctl.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * ctl.b1[i]
+        expected += g_i * (
+            -ctl.k1[i] * S[i] ** 2
+            - ctl.k2[i] * S[i] * sp.Abs(S[i]) ** ctl.sigma[i] * sp.sign(S[i])
+            + bound_i * (S[i] * theta[i] - sp.Abs(S[i]))
+        )
+    f = numeric(V_dot - expected)
+    g = numeric(expected)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        vals = {s: rng.uniform(-2, 2) for s in (V_dot - expected).free_symbols}
+        vals |= {s: rng.uniform(0.1, 2) for s in (V_dot - expected).free_symbols if s.is_positive}
+        vals |= {ctl.gamma[0]: rng.uniform(1.05, 1.95), ctl.gamma[1]: rng.uniform(1.05, 1.95)}
+        vals |= {ctl.sigma[0]: rng.uniform(0.05, 0.95), ctl.sigma[1]: rng.uniform(0.05, 0.95)}
+        vals |= {theta[0]: rng.uniform(-1, 1), theta[1]: rng.uniform(-1, 1)}
+        assert abs(float(f(vals))) < 1e-8 * (1 + abs(float(g(vals))))
+        assert float(g(vals)) <= 1e-12  # the bound holds, so V_dot <= 0
+
+
+def test_vdot_can_be_positive_with_printed_compensation() -> None:
+    V_dot, theta = _vdot_closed_loop("as_printed")
+    f = numeric(V_dot)
+    # S_1 slightly negative (e_z1 = -0.1), a large estimate b0_hat1 = 10 > b_01, and the
+    # uncertainty inside its bound (theta = 0): the fixed-sign compensation pushes S_1 away
+    base = values((0, 0, 0), (0.4, 0.1), (0, 0, 0), (0.5, 0.2, 0, 0), (-0.1, 0.0), (10.0, 0.0),
+                  (1.0, 0.0), (0, 0, 0, 0, 0.05))  # fmt: skip
+    vals = {s: base.get(s, 0.0) for s in V_dot.free_symbols}
+    vals |= {ctl.e_z_dot_sym[0]: 0.3, ctl.e_z_dot_sym[1]: 0.1, theta[0]: 0.0, theta[1]: 0.0}
+    vals |= {ctl.b0[0]: 0.5, ctl.b0[1]: 0.5, ctl.b1[0]: 0.1, ctl.b1[1]: 0.1}
+    assert float(f(vals)) > 0
+
+
+def test_control_verdicts() -> None:
+    verdicts = {c.key: c.verdict for c in control_checks.control_comparisons()}
+    for key in ("16", "31", "33", "48", "13"):
+        assert verdicts[key] == "differs", key
+    for key in ("17", "18", "24", "25", "28", "29", "30", "38", "39", "40", "41"):
+        assert verdicts[key] == "matches", key
+
+
+def test_step_37_is_not_an_upper_bound() -> None:
+    cx = control_checks.step_37_counterexample()
+    assert cx["rhs37"] < cx["rhs36"]

@@ -1,0 +1,53 @@
+"""Golden and determinism checks: regenerating gives the checked-in files, byte for byte."""
+
+from __future__ import annotations
+
+import filecmp
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HINT = "generated files are stale: run `make generate` and commit derivations/ and generated/"
+
+
+def _generate(out: Path, hash_seed: str) -> None:
+    env = dict(os.environ, PYTHONHASHSEED=hash_seed)
+    subprocess.run(
+        [sys.executable, "-m", "ssmr_codegen.generate", "--out", str(out), "--force", "--no-build"],
+        check=True, env=env, capture_output=True, text=True,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def regenerated(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    first = tmp_path_factory.mktemp("gen1")
+    second = tmp_path_factory.mktemp("gen2")
+    _generate(first, "1")
+    _generate(second, "12345")
+    return first, second
+
+
+def _tree(root: Path, folder: str) -> list[str]:
+    return sorted(p.relative_to(root).as_posix() for p in (root / folder).rglob("*") if p.is_file())
+
+
+@pytest.mark.parametrize("folder", ["derivations", "generated"])
+def test_checked_in_files_are_up_to_date(regenerated: tuple[Path, Path], folder: str) -> None:
+    fresh, _ = regenerated
+    names = _tree(fresh, folder)
+    assert names == _tree(ROOT, folder), HINT
+    for name in names:
+        assert filecmp.cmp(fresh / name, ROOT / name, shallow=False), f"{name}: {HINT}"
+
+
+@pytest.mark.parametrize("folder", ["derivations", "generated"])
+def test_generation_is_deterministic(regenerated: tuple[Path, Path], folder: str) -> None:
+    first, second = regenerated
+    names = _tree(first, folder)
+    assert names == _tree(second, folder)
+    for name in names:
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
