@@ -59,6 +59,27 @@ def write_derivations(root: Path, digest: str) -> list[Path]:
     return written
 
 
+GENERATED_FILES = ("ssmr_model", "ssmr_control", "ssmr_sim")
+
+
+def generated_outputs(root: Path) -> list[Path]:
+    d = root / "generated"
+    return [d / f"{n}{ext}" for n in GENERATED_FILES for ext in (".c", ".h")]
+
+
+def write_generated(root: Path, digest: str) -> list[Path]:
+    """Build the CasADi Functions and write generated/*.c, *.h. Returns files written."""
+    from ssmr_codegen.codegen import emit, functions
+
+    written = []
+    for gset in functions.all_sets():
+        for name, text in emit.emit_set(gset, digest, tool_versions()).items():
+            path = root / "generated" / name
+            if write_if_changed(path, text):
+                written.append(path)
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ssmr_codegen.generate", description=__doc__)
     parser.add_argument("--out", type=Path, default=REPO_ROOT, help="root to write into")
@@ -75,11 +96,25 @@ def main(argv: list[str] | None = None) -> int:
         or not all(p.exists() for p in outputs)
         or not all(_stamped(p, digest) for p in outputs if p.suffix == ".md")
     )
-    if stale:
-        written = write_derivations(root, digest)
-        for p in written:
-            print(f"wrote {p.relative_to(root)}")
-    print(f"generate: {'done' if stale else 'up to date'} in {time.perf_counter() - t0:.2f} s")
+    written = write_derivations(root, digest) if stale else []
+    gen_stale = args.force or not all(_stamped(p, digest) for p in generated_outputs(root))
+    if gen_stale:
+        written += write_generated(root, digest)
+    for p in written:
+        print(f"wrote {p.relative_to(root)}")
+    built = ""
+    if not args.no_build:
+        from ssmr_codegen import build
+
+        try:
+            was_current = build.is_current(root / "generated", root / "build")
+            build.build_library(root / "generated", root / "build")
+        except build.BuildError as exc:
+            print(f"generate: {exc}", file=sys.stderr)
+            return 1
+        built = "" if was_current else f", built {build.LIB_NAME}"
+    state = "done" if (stale or gen_stale) else "up to date"
+    print(f"generate: {state}{built} in {time.perf_counter() - t0:.2f} s")
     return 0
 
 

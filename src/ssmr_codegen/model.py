@@ -161,8 +161,23 @@ def _point_velocity_jacobian(x_i: sp.Expr, y_i: sp.Expr) -> sp.Matrix:
     return vel.jacobian([Xd, Yd, thd])
 
 
+def pythagoras(e: sp.Expr) -> sp.Expr:
+    """Reduce even powers of sines with sin^2 = 1 - cos^2 (fast and exact, unlike trigsimp)."""
+
+    def reduce(z: sp.Expr) -> sp.Expr:
+        n = int(z.exp)
+        return sp.sin(z.base.args[0]) ** (n % 2) * (1 - sp.cos(z.base.args[0]) ** 2) ** (n // 2)
+
+    return sp.expand(
+        sp.expand(e).replace(
+            lambda z: z.is_Pow and isinstance(z.base, sp.sin) and z.exp.is_Integer and z.exp >= 2,
+            reduce,
+        )
+    )
+
+
 def _tidy(expr: sp.Matrix) -> sp.Matrix:
-    return expr.applyfunc(lambda e: sp.factor_terms(sp.trigsimp(sp.expand(e))))
+    return expr.applyfunc(lambda e: sp.factor_terms(pythagoras(e)))
 
 
 @dataclass(frozen=True)

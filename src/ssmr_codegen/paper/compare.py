@@ -13,6 +13,8 @@ from typing import Literal
 import numpy as np
 import sympy as sp
 
+from ssmr_codegen.model import pythagoras
+
 Verdict = Literal["matches", "differs", "not comparable"]
 
 N_RANDOM_POINTS = 400
@@ -88,8 +90,8 @@ def _simplify(e: sp.Expr) -> sp.Expr:
     frozen = sp.powsimp(sp.expand(frozen), force=True)
     if frozen != 0:
         frozen = sp.factor_terms(sp.cancel(sp.together(frozen)))
-    if frozen != 0 and sp.count_ops(frozen) < 400:
-        frozen = sp.factor_terms(sp.trigsimp(frozen))
+    if frozen != 0 and frozen.has(sp.sin):
+        frozen = sp.factor_terms(sp.cancel(sp.together(pythagoras(frozen))))
     return frozen.xreplace(back)
 
 

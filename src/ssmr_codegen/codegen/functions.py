@@ -1,0 +1,301 @@
+"""The generated functions, as CasADi Functions built from the SymPy derivation.
+
+Every parameter, gain and controller option is an input (see :mod:`ssmr_codegen.layout`),
+so changing any of them never needs regeneration. Option-dependent parts are selected at
+run time by selector inputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import sympy as sp
+
+from ssmr_codegen import control as ctl
+from ssmr_codegen import layout
+from ssmr_codegen import model as mdl
+from ssmr_codegen.codegen.translate import Translator
+from ssmr_codegen.paper.printed_control import printed_nominal_model
+
+ROBOT_SYMS = (mdl.a, mdl.b, mdl.c, mdl.r, mdl.m, mdl.I, mdl.g)
+NOMINAL_SYMS = (ctl.mu_x0, ctl.mu_y0, ctl.x_icr0)
+GAIN_SYMS = (
+    ctl.k_x,
+    ctl.k_y,
+    ctl.k_theta,
+    *ctl.beta,
+    *ctl.gamma,
+    *ctl.k1,
+    *ctl.k2,
+    *ctl.sigma,
+    ctl.alpha0,
+    ctl.alpha1,
+    ctl.phi,
+    ctl.leakage,
+    ctl.dead_zone,
+)
+OPTION_SYMS = (ctl.opt_nominal, ctl.opt_compensation, ctl.opt_adaptation, ctl.opt_friction, mdl.eps)
+REF_SYMS = (ctl.v_ref, ctl.omega_ref, ctl.v_ref_dot, ctl.omega_ref_dot)
+XC_SYMS = (*ctl.e_z, *ctl.b0_hat, *ctl.b1_hat)
+PLANT_WORLD_SYMS = (mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot)
+plant_friction_sel = sp.Symbol("plant_friction", real=True)
+TAU_D_T = sp.Matrix(sp.symbols("tau_d_t1 tau_d_t2", real=True))
+
+assert len(ROBOT_SYMS) == len(layout.ROBOT) and len(GAIN_SYMS) == len(layout.GAINS)
+assert len(OPTION_SYMS) == len(layout.OPTIONS) and len(NOMINAL_SYMS) == len(layout.NOMINAL)
+
+Signature = Sequence[tuple[str, Sequence[sp.Symbol]]]
+
+
+def sx_function(
+    name: str, inputs: Signature, outputs: Sequence[tuple[str, sp.MatrixBase]]
+) -> ca.Function:
+    """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order."""
+    sx_in = [ca.SX.sym(n, len(syms)) for n, syms in inputs]
+    mapping = {
+        s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)
+    }
+    tr = Translator(mapping)
+    sx_out = ca.cse([tr.matrix(expr) for _, expr in outputs])
+    return ca.Function(
+        name,
+        sx_in,
+        sx_out,
+        [n for n, _ in inputs],
+        [n for n, _ in outputs],
+        {"cse": True},
+    )
+
+
+def _stack(*ms: sp.MatrixBase) -> sp.Matrix:
+    return sp.Matrix.vstack(*[sp.Matrix(m) for m in ms])
+
+
+@cache
+def selectable_nominal() -> ctl.NominalModel:
+    """The controller's nominal model, chosen by opt_nominal and opt_friction."""
+    models = {
+        (kind, fr): (ctl.nominal_model(fr) if kind == "derived" else printed_nominal_model(fr))
+        for kind in ctl.NOMINAL_MODELS
+        for fr in mdl.FRICTION_KINDS
+    }
+
+    def pick(attr: str) -> sp.Matrix:
+        by_kind = [
+            ctl.select_matrix(
+                ctl.opt_friction, *(getattr(models[(k, f)], attr) for f in mdl.FRICTION_KINDS)
+            )
+            for k in ctl.NOMINAL_MODELS
+        ]
+        return ctl.select_matrix(ctl.opt_nominal, *by_kind)
+
+    return ctl.NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
+
+
+@cache
+def selectable_controller() -> ctl.Controller:
+    """The controller with every option selectable at run time."""
+    return ctl.assemble(selectable_nominal())
+
+
+@dataclass(frozen=True)
+class GeneratedSet:
+    """The Functions of one generated C file."""
+
+    file: str
+    functions: tuple[ca.Function, ...]
+
+
+def plant_functions() -> list[ca.Function]:
+    reds = [mdl.reduced_model(k) for k in mdl.FRICTION_KINDS]
+    red = reds[0]
+    R_t = ctl.select_matrix(plant_friction_sel, *(r.R_t for r in reds))
+    plant_in: Signature = [
+        ("eta", list(mdl.eta)),
+        ("tau", list(mdl.tau)),
+        ("tau_d", list(TAU_D_T)),
+        ("world", PLANT_WORLD_SYMS),
+        ("robot", ROBOT_SYMS),
+        ("friction", (plant_friction_sel, mdl.eps)),
+    ]
+    forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
+    mass_forcing = sx_function("plant_mass_forcing", plant_in, [("M", red.M_t), ("f", forcing)])
+    # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
+    args = [ca.SX.sym(n, len(s)) for n, s in plant_in]
+    M, f = mass_forcing(*args)
+    eta_dot = ca.solve(M, f)
+    plant = ca.Function("plant_dynamics", args, [eta_dot], [n for n, _ in plant_in], ["eta_dot"])
+    kin = sx_function(
+        "kinematics",
+        [("q", list(mdl.q)), ("eta", list(mdl.eta)), ("x_icr", (mdl.x_icr,))],
+        [("q_dot", mdl.kinematics().S * mdl.eta)],
+    )
+    ref = sx_function(
+        "reference",
+        [("q_ref", list(ctl.q_ref)), ("ref", (ctl.v_ref, ctl.omega_ref))],
+        [("q_ref_dot", ctl.reference_rates())],
+    )
+    return [mass_forcing, plant, kin, ref]
+
+
+CONTROLLER_IN: Signature = [
+    ("q", list(mdl.q)),
+    ("eta", list(mdl.eta)),
+    ("q_ref", list(ctl.q_ref)),
+    ("ref", REF_SYMS),
+    ("xc", XC_SYMS),
+    ("robot", ROBOT_SYMS),
+    ("nominal", NOMINAL_SYMS),
+    ("gains", GAIN_SYMS),
+    ("options", OPTION_SYMS),
+]
+
+
+def control_functions() -> list[ca.Function]:
+    c = selectable_controller()
+    controller = sx_function(
+        "controller",
+        CONTROLLER_IN,
+        [
+            ("tau", c.tau),
+            ("xc_dot", _stack(c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot)),
+            ("S", c.S),
+            ("z_c_dot", c.z_c_dot),
+            ("e", c.e),
+            ("z_c_ddot", c.z_c_ddot),
+        ],
+    )
+    surface = sx_function(
+        "surface",
+        [
+            ("q", list(mdl.q)),
+            ("eta", list(mdl.eta)),
+            ("q_ref", list(ctl.q_ref)),
+            ("ref", REF_SYMS),
+            ("xc", XC_SYMS),
+            ("gains", GAIN_SYMS),
+        ],
+        [("S", c.S)],
+    )
+    nominal = selectable_nominal()
+    rho = nominal.B * mdl.tau - nominal.M0 * ctl.eta_dot_sym - nominal.C0 * mdl.eta - nominal.R0
+    lumped = sx_function(
+        "lumped_uncertainty",
+        [
+            ("q", list(mdl.q)),
+            ("eta", list(mdl.eta)),
+            ("tau", list(mdl.tau)),
+            ("eta_dot", list(ctl.eta_dot_sym)),
+            ("robot", ROBOT_SYMS),
+            ("nominal", NOMINAL_SYMS),
+            ("options", OPTION_SYMS),
+        ],
+        [("rho", rho)],
+    )
+    # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25).
+    e = ctl.tracking_error()
+    z_c_ddot_true = ctl.backstepping_rate(ctl.tracking_error_rate())
+    S_dot_true = ctl.sliding_surface_rate(z_c_ddot_true - ctl.eta_dot_sym)
+    S_dot_true = S_dot_true.xreplace(
+        dict(zip(ctl.e_z_dot_sym, ctl.velocity_error_rate(), strict=True))
+    )
+    S_dot_true = S_dot_true.xreplace(dict(zip(ctl.e_sym, e, strict=True)))
+    surface_rate = sx_function(
+        "surface_rate",
+        [
+            ("q", list(mdl.q)),
+            ("eta", list(mdl.eta)),
+            ("q_ref", list(ctl.q_ref)),
+            ("ref", REF_SYMS),
+            ("eta_dot", list(ctl.eta_dot_sym)),
+            ("x_icr", (mdl.x_icr,)),
+            ("gains", GAIN_SYMS),
+        ],
+        [("S_dot", S_dot_true)],
+    )
+    bounds = (*ctl.b0, *ctl.b1)
+    lyap = sx_function(
+        "lyapunov",
+        [
+            ("S", list(ctl.S_sym)),
+            ("S_dot", list(ctl.S_dot_sym)),
+            ("xc", XC_SYMS),
+            ("xc_dot", (*ctl.e_z_dot_sym, *ctl.b0_hat_dot_sym, *ctl.b1_hat_dot_sym)),
+            ("bounds", bounds),
+            ("alpha", (ctl.alpha0, ctl.alpha1)),
+        ],
+        [("V", sp.Matrix([ctl.lyapunov()])), ("V_dot", sp.Matrix([ctl.lyapunov_rate()]))],
+    )
+    return [controller, surface, lumped, surface_rate, lyap]
+
+
+def _split(v: ca.SX, sizes: Sequence[int]) -> list[ca.SX]:
+    out, k = [], 0
+    for n in sizes:
+        out.append(v[k : k + n])
+        k += n
+    return out
+
+
+def simulation_functions(
+    plant: Sequence[ca.Function], control: Sequence[ca.Function]
+) -> list[ca.Function]:
+    """Closed-loop right-hand side, one RK4 step, and the multi-step chunk."""
+    funcs = {f.name(): f for f in (*plant, *control)}
+    nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS)
+    x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
+    q, q_ref, eta, xc = _split(x, (3, 3, 2, 6))
+    robot, nominal, gains, options, fric = _split(
+        p, (len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS), len(layout.OPTIONS), 2)
+    )
+    world, tau_d, ref = w[0:4], w[4:6], w[6:10]
+    x_icr = w[2]
+    tau, xc_dot, S, z_c_dot, e, _ = funcs["controller"](
+        q, eta, q_ref, ref, xc, robot, nominal, gains, options
+    )
+    eta_dot = funcs["plant_dynamics"](eta, tau, tau_d, world, robot, fric)
+    q_dot = funcs["kinematics"](q, eta, x_icr)
+    q_ref_dot = funcs["reference"](q_ref, ref[0:2])
+    rho = funcs["lumped_uncertainty"](q, eta, tau, eta_dot, robot, nominal, options)
+    S_dot = funcs["surface_rate"](q, eta, q_ref, ref, eta_dot, x_icr, gains)
+    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, xc_dot)
+    y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot)
+    assert y.shape[0] == len(layout.SIGNALS)
+    closed_loop = ca.Function(
+        "closed_loop", [x, w, p], [x_dot, y], ["x", "w", "p"], ["x_dot", "y"], {"cse": True}
+    )
+
+    W = ca.SX.sym("W", nw, layout.RK4_SAMPLES)
+    h = ca.SX.sym("h")
+    k1, y0 = closed_loop(x, W[:, 0], p)
+    k2, _ = closed_loop(x + h / 2 * k1, W[:, 1], p)
+    k3, _ = closed_loop(x + h / 2 * k2, W[:, 1], p)
+    k4, _ = closed_loop(x + h * k3, W[:, 2], p)
+    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    rk4 = ca.Function(
+        "rk4_step", [x, W, h, p], [x_next, y0], ["x", "W", "h", "p"], ["x_next", "y"], {"cse": True}
+    )
+
+    n = layout.CHUNK_STEPS
+    acc = rk4.mapaccum("rk4_acc", n)
+    x0m = ca.MX.sym("x0", nx)
+    Wm = ca.MX.sym("W", nw, layout.RK4_SAMPLES * n)
+    hm = ca.MX.sym("h")
+    pm = ca.MX.sym("p", np_)
+    Xs, Ys = acc(x0m, Wm, ca.repmat(hm, 1, n), ca.repmat(pm, 1, n))
+    chunk = ca.Function("sim_chunk", [x0m, Wm, hm, pm], [Xs, Ys], ["x0", "W", "h", "p"], ["X", "Y"])
+    return [closed_loop, rk4, chunk]
+
+
+def all_sets() -> list[GeneratedSet]:
+    plant = plant_functions()
+    control = control_functions()
+    sim = simulation_functions(plant, control)
+    return [
+        GeneratedSet("ssmr_model", tuple(plant)),
+        GeneratedSet("ssmr_control", tuple(control)),
+        GeneratedSet("ssmr_sim", tuple(sim)),
+    ]

@@ -1,0 +1,164 @@
+"""SymPy -> CasADi SX translator.
+
+A direct tree walk over SymPy expressions; no string round trip. Structurally equal
+subexpressions map to one SX node (memoised), so the sharing in the derivation survives
+into the generated code. A construct the translator does not know raises
+:class:`UnsupportedConstructError` naming it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from functools import reduce
+from typing import Any
+
+import casadi as ca
+import sympy as sp
+
+
+class UnsupportedConstructError(TypeError):
+    """A SymPy construct with no CasADi translation."""
+
+
+SX = Any  # casadi.SX; casadi ships no type information
+_Handler = Callable[["Translator", sp.Basic], SX]
+
+
+def _add(t: Translator, e: sp.Basic) -> SX:
+    return reduce(lambda acc, x: acc + x, (t(a) for a in e.args))
+
+
+def _mul(t: Translator, e: sp.Basic) -> SX:
+    return reduce(lambda acc, x: acc * x, (t(a) for a in e.args))
+
+
+def _pow(t: Translator, e: sp.Basic) -> SX:
+    base, exp = e.args
+    b = t(base)
+    if exp.is_Integer:
+        n = int(exp)
+        if n == -1:
+            return 1 / b
+        if n == 2:
+            return b * b
+        if n == -2:
+            return 1 / (b * b)
+        return ca.constpow(b, n)
+    if exp == sp.Rational(1, 2):
+        return ca.sqrt(b)
+    if exp == sp.Rational(-1, 2):
+        return 1 / ca.sqrt(b)
+    return ca.power(b, t(exp))
+
+
+def _piecewise(t: Translator, e: sp.Basic) -> SX:
+    # fold from the last (default) branch backwards into nested if_else
+    pieces = list(e.args)
+    expr, cond = pieces[-1]
+    if cond is not sp.true:
+        raise UnsupportedConstructError(
+            f"Piecewise without a default (True) branch cannot be translated: {e}"
+        )
+    out = t(expr)
+    for expr, cond in reversed(pieces[:-1]):
+        out = ca.if_else(t(cond), t(expr), out)
+    return out
+
+
+def _heaviside(t: Translator, e: sp.Basic) -> SX:
+    x = t(e.args[0])
+    h0 = t(e.args[1]) if len(e.args) > 1 else ca.SX(0.5)
+    return ca.if_else(x > 0, 1, ca.if_else(x < 0, 0, h0))
+
+
+def _sign(t: Translator, e: sp.Basic) -> SX:
+    return ca.sign(t(e.args[0]))
+
+
+def _func(fn: Callable[..., SX]) -> _Handler:
+    return lambda t, e: fn(*(t(a) for a in e.args))
+
+
+def _nary(fn: Callable[[SX, SX], SX]) -> _Handler:
+    return lambda t, e: reduce(fn, (t(a) for a in e.args))
+
+
+HANDLERS: dict[type, _Handler] = {
+    sp.Add: _add,
+    sp.Mul: _mul,
+    sp.Pow: _pow,
+    sp.sin: _func(ca.sin),
+    sp.cos: _func(ca.cos),
+    sp.tan: _func(ca.tan),
+    sp.asin: _func(ca.asin),
+    sp.acos: _func(ca.acos),
+    sp.atan: _func(ca.atan),
+    sp.atan2: _func(ca.atan2),
+    sp.sinh: _func(ca.sinh),
+    sp.cosh: _func(ca.cosh),
+    sp.tanh: _func(ca.tanh),
+    sp.exp: _func(ca.exp),
+    sp.log: _func(ca.log),
+    sp.Abs: _func(ca.fabs),
+    sp.sign: _sign,
+    sp.floor: _func(ca.floor),
+    sp.ceiling: _func(ca.ceil),
+    sp.Min: _nary(ca.fmin),
+    sp.Max: _nary(ca.fmax),
+    sp.Piecewise: _piecewise,
+    sp.Heaviside: _heaviside,
+    sp.StrictLessThan: _func(lambda a, b: a < b),
+    sp.LessThan: _func(lambda a, b: a <= b),
+    sp.StrictGreaterThan: _func(lambda a, b: a > b),
+    sp.GreaterThan: _func(lambda a, b: a >= b),
+    sp.Equality: _func(ca.eq),
+    sp.Unequality: _func(ca.ne),
+    sp.And: _nary(ca.logic_and),
+    sp.Or: _nary(ca.logic_or),
+    sp.Not: _func(ca.logic_not),
+}
+
+
+class Translator:
+    """Translate SymPy expressions whose free symbols are keys of ``symbols``."""
+
+    def __init__(self, symbols: Mapping[sp.Symbol, SX]) -> None:
+        self._memo: dict[sp.Basic, SX] = dict(symbols)
+
+    def __call__(self, e: sp.Basic) -> SX:
+        hit = self._memo.get(e)
+        if hit is not None:
+            return hit
+        out = self._translate(e)
+        self._memo[e] = out
+        return out
+
+    def _translate(self, e: sp.Basic) -> SX:
+        if isinstance(e, sp.Symbol):
+            raise UnsupportedConstructError(f"free symbol {e} is not an input of this function")
+        if e is sp.true:
+            return ca.SX(1)
+        if e is sp.false:
+            return ca.SX(0)
+        if e.is_Number or e.is_NumberSymbol:
+            if e.is_real is False or not e.is_finite:
+                raise UnsupportedConstructError(f"non-real or infinite constant {e}")
+            return ca.SX(float(e))
+        handler = HANDLERS.get(type(e))
+        if handler is None:
+            for base, h in HANDLERS.items():
+                if isinstance(e, base):
+                    handler = h
+                    break
+        if handler is None:
+            raise UnsupportedConstructError(
+                f"cannot translate SymPy construct {type(e).__name__} (in {sp.sstr(e)[:120]})"
+            )
+        return handler(self, e)
+
+    def matrix(self, m: sp.MatrixBase) -> SX:
+        """Translate a matrix (or column) to a dense SX of the same shape."""
+        rows, cols = m.shape
+        return ca.densify(
+            ca.vertcat(*[ca.horzcat(*[self(m[i, j]) for j in range(cols)]) for i in range(rows)])
+        )

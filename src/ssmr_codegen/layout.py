@@ -1,0 +1,48 @@
+"""Argument layout of the generated functions (standard library only).
+
+Shared by the code generator, which packs symbols in this order, and by the runtime, which
+packs numbers in the same order. Units: m, kg, s, rad, N, N m.
+"""
+
+from __future__ import annotations
+
+ROBOT = ("a", "b", "c", "r", "m", "I", "g")
+NOMINAL = ("mu_x0", "mu_y0", "x_icr0")
+GAINS = (
+    "k_x", "k_y", "k_theta", "beta_1", "beta_2", "gamma_1", "gamma_2", "k_11", "k_12",
+    "k_21", "k_22", "sigma_1", "sigma_2", "alpha_0", "alpha_1", "phi", "kappa", "delta",
+)  # fmt: skip
+#: selector values are small integers stored as doubles; epsilon is the controller's tanh width
+OPTIONS = ("nominal_model", "compensation", "adaptation", "friction", "epsilon")
+PLANT_FRICTION = ("friction", "epsilon")
+PARAMS = ROBOT + NOMINAL + GAINS + OPTIONS + tuple(f"plant_{n}" for n in PLANT_FRICTION)
+
+#: closed-loop state x
+STATE = (
+    "X", "Y", "theta", "X_ref", "Y_ref", "theta_ref", "v", "omega",
+    "e_z1", "e_z2", "b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2",
+)  # fmt: skip
+#: exogenous signals w(t): true plant parameters, disturbance, reference velocities
+EXOGENOUS = (
+    "mu_x", "mu_y", "x_icr", "x_icr_dot", "tau_d1", "tau_d2",
+    "v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot",
+)  # fmt: skip
+#: signals recorded at the start of each step
+SIGNALS = (
+    "tau_left", "tau_right", "S_1", "S_2", "rho_1", "rho_2", "v_c", "omega_c",
+    "e_x", "e_y", "e_theta", "S_1_dot", "S_2_dot", "v_dot", "omega_dot",
+)  # fmt: skip
+
+#: RK4 samples of w per step: at t, t + h/2 and t + h
+RK4_SAMPLES = 3
+#: steps per call of the generated multi-step function
+CHUNK_STEPS = 1000
+
+NOMINAL_MODELS = ("derived", "as_printed")
+COMPENSATIONS = ("as_printed", "sign", "saturation")
+ADAPTATIONS = ("as_printed", "leakage", "dead_zone")
+FRICTIONS = ("sign", "tanh")
+
+
+def index(names: tuple[str, ...], name: str) -> int:
+    return names.index(name)
