@@ -123,6 +123,19 @@ def eta_dot(eta, tau, tau_d_t, x_icr, x_icr_dot, mu_x, mu_y, robot, mode=0.0, ep
     return np.linalg.solve(M_tilde(x_icr, robot), rhs)
 
 
+def nominal_terms(q, eta, robot, nominal, options):
+    """M0, C0, R0 of the controller's nominal model (21) for the chosen option."""
+    mu_x0, mu_y0, x0 = nominal
+    v, w = eta
+    M0 = M_tilde(x0, robot)
+    C0 = C_tilde(w, x0, 0.0, robot)
+    if options[0] < 0.5:
+        R0 = R_tilde(v, w, x0, robot, mu_x0, mu_y0, options[3], options[4])
+    else:
+        R0 = printed_R_tilde(v, w, q[2], x0, robot, mu_x0, mu_y0, options[3], options[4])
+    return M0, C0, R0
+
+
 def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options):
     """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors."""
     X, Y, th = q
@@ -157,12 +170,7 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
     wz = zc - np.asarray(eta)
     S = beta * np.asarray(e_z) + np.abs(wz) ** gam * np.sign(wz)
 
-    M0 = M_tilde(x0, robot)
-    C0 = C_tilde(w, x0, 0.0, robot)
-    if opt_nom < 0.5:
-        R0 = R_tilde(v, w, x0, robot, mu_x0, mu_y0, opt_fric, eps)
-    else:
-        R0 = printed_R_tilde(v, w, th, x0, robot, mu_x0, mu_y0, opt_fric, eps)
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     u_eq = (
         beta / gam * np.abs(wz) ** (2 - gam) * np.sign(wz)
         + zcdd
@@ -189,3 +197,50 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
         "tau": tau, "e_z_dot": wz, "b0_hat_dot": d0, "b1_hat_dot": d1, "S": S,
         "z_c_dot": zc, "z_c_ddot": zcdd, "e": np.array([ex, ey, eth]),
     }  # fmt: skip
+
+
+def split_params(p):
+    """robot, nominal, gains, options, plant friction (mode, eps) from the packed vector."""
+    return p[0:7], p[7:10], p[10:28], p[28:33], p[33:35]
+
+
+def closed_loop(x, w, p):
+    """Closed-loop right-hand side x_dot (14) and the recorded signals y (15)."""
+    robot, nominal, gains, options, fric = split_params(p)
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
+    mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
+    ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
+    c = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options)
+    tau = c["tau"]
+    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y, robot, *fric)
+    qd = S_matrix(q[2], x_icr) @ eta
+    qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
+    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr)
+    true_opts = np.array([0.0, *options[1:]])
+    true_nom = np.array([nominal[0], nominal[1], x_icr])
+    zcdd = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, true_nom, gains,
+                      true_opts)["z_c_ddot"]  # fmt: skip
+    beta, gam = gains[3:5], gains[5:7]
+    wz = c["e_z_dot"]
+    S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)
+    x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"]])
+    y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad])
+    return x_dot, y
+
+
+def rk4_step(x, W, h, p):
+    """One RK4 step; W holds w at t, t + h/2, t + h as columns."""
+    k1, y = closed_loop(x, W[:, 0], p)
+    k2, _ = closed_loop(x + h / 2 * k1, W[:, 1], p)
+    k3, _ = closed_loop(x + h / 2 * k2, W[:, 1], p)
+    k4, _ = closed_loop(x + h * k3, W[:, 2], p)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), y
+
+
+def lyapunov(S, S_dot, xc, xc_dot, bounds, alpha):
+    bb0, bb1 = xc[2:4] - bounds[0:2], xc[4:6] - bounds[2:4]
+    V = 0.5 * S @ S + 0.5 * alpha[0] * bb0 @ bb0 + 0.5 * alpha[1] * bb1 @ bb1
+    V_dot = S @ S_dot + alpha[0] * bb0 @ xc_dot[2:4] + alpha[1] * bb1 @ xc_dot[4:6]
+    return V, V_dot

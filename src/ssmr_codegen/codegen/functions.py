@@ -50,10 +50,15 @@ assert len(OPTION_SYMS) == len(layout.OPTIONS) and len(NOMINAL_SYMS) == len(layo
 Signature = Sequence[tuple[str, Sequence[sp.Symbol]]]
 
 
-def sx_function(
-    name: str, inputs: Signature, outputs: Sequence[tuple[str, sp.MatrixBase]]
-) -> ca.Function:
+Outputs = Sequence[tuple[str, sp.MatrixBase]]
+
+#: name -> (inputs, outputs) of every Function built from SymPy, for direct evaluation in tests
+SYMPY_SPECS: dict[str, tuple[Signature, Outputs]] = {}
+
+
+def sx_function(name: str, inputs: Signature, outputs: Outputs) -> ca.Function:
     """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order."""
+    SYMPY_SPECS[name] = (inputs, outputs)
     sx_in = [ca.SX.sym(n, len(syms)) for n, syms in inputs]
     mapping = {
         s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)

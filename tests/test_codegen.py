@@ -1,0 +1,264 @@
+"""Generated C: translator coverage, headers, and every compiled function checked at random
+points against the NumPy hand formulas, CasADi's interpreted Function and SymPy."""
+
+from __future__ import annotations
+
+import re
+from functools import cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hand
+from ssmr_codegen import build, layout
+from ssmr_codegen.codegen import emit, functions
+from ssmr_codegen.codegen.translate import Translator, UnsupportedConstructError
+
+ROOT = Path(__file__).resolve().parents[1]
+RTOL = 1e-10
+N_POINTS = 1000
+
+
+@cache
+def casadi_functions() -> dict[str, ca.Function]:
+    return {f.name(): f for s in functions.all_sets() for f in s.functions}
+
+
+@cache
+def lib() -> build.Library:
+    return build.load()
+
+
+@cache
+def sympy_function(name: str):
+    casadi_functions()
+    inputs, outputs = functions.SYMPY_SPECS[name]
+    syms = [s for _, group in inputs for s in group]
+    return sp.lambdify(syms, [expr for _, expr in outputs], modules="numpy")
+
+
+def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
+    got, want = np.ravel(got), np.ravel(want)
+    scale = max(1.0, float(np.max(np.abs(want))))
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * scale, err_msg=what)
+
+
+# --- translator -------------------------------------------------------------------------------
+def test_translator_covers_the_constructs_of_the_derivation() -> None:
+    x, y, p = sp.symbols("x y p", real=True)
+    exprs = [
+        sp.sign(x) * sp.Abs(y) ** p,
+        sp.sin(x) * sp.cos(y) + sp.tan(x / 3),
+        sp.tanh(x / 0.1) + sp.exp(-(x**2)) + sp.log(1 + y**2),
+        sp.sqrt(1 + x**2) + x**-1 + x**-2 + x**3 + sp.Rational(1, 3) * y,
+        sp.Piecewise((x, y < 0.5), (2 * x, y < 1.5), (-x, True)),
+        sp.Heaviside(x) + sp.Heaviside(y, 0.25),
+        sp.Min(x, y, 1) + sp.Max(-1, sp.Min(1, x / p)),
+        sp.atan2(y, x) + sp.pi,
+    ]
+    X, Y, P = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("p")
+    tr = Translator({x: X, y: Y, p: P})
+    f = ca.Function("f", [X, Y, P], [ca.vertcat(*[tr(e) for e in exprs])])
+    g = sp.lambdify((x, y, p), exprs, modules="numpy")
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        xv, yv, pv = (
+            rng.uniform(0.2, 2.0) * rng.choice([-1, 1]),
+            rng.uniform(-2, 2),
+            rng.uniform(0.5, 2),
+        )
+        _close(np.array(f(xv, yv, pv)), np.array(g(xv, yv, pv), dtype=float), "translator")
+
+
+def test_translator_names_an_unknown_construct() -> None:
+    x = sp.Symbol("x")
+    tr = Translator({x: ca.SX.sym("x")})
+    with pytest.raises(UnsupportedConstructError, match="besselj"):
+        tr(sp.besselj(0, x))
+    with pytest.raises(UnsupportedConstructError, match="free symbol z"):
+        tr(sp.Symbol("z") + x)
+
+
+# --- generated files ---------------------------------------------------------------------------
+GENERATED = sorted((ROOT / "generated").glob("*.[ch]"))
+
+
+@pytest.mark.parametrize("path", GENERATED, ids=lambda p: p.name)
+def test_generated_file_header(path: Path) -> None:
+    text = path.read_text()
+    head = text[:4000]
+    assert head.startswith(f"/* {emit.HEADER_MARK}")
+    assert re.search(r"inputs sha256: [0-9a-f]{64}", head)
+    assert "sympy 1.14.0" in head and "casadi 3.7.2" in head
+    assert "SX instructions" in head or "MX nodes" in head
+    assert not re.search(r"\b(19|20)\d\d-\d\d-\d\d\b|\d\d:\d\d:\d\d", text), "timestamp"
+    assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h"}
+    assert not re.search(r'#include\s*"', text)
+
+
+def test_library_is_current_after_generate() -> None:
+    assert build.is_current()
+
+
+# --- compiled functions at random points ------------------------------------------------------
+unit = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
+angle = st.floats(-np.pi, np.pi)
+pos = st.floats(0.0, 2.0)
+frac = st.floats(0.05, 0.95)
+options_st = st.tuples(st.sampled_from((0.0, 1.0)), st.sampled_from((0.0, 1.0, 2.0)),
+                       st.sampled_from((0.0, 1.0, 2.0)), st.sampled_from((0.0, 1.0)))  # fmt: skip
+
+
+def _vec(n: int, elem: st.SearchStrategy[float] = unit) -> st.SearchStrategy[np.ndarray]:
+    return st.lists(elem, min_size=n, max_size=n).map(np.array)
+
+
+ROBOT, NOMINAL, GAINS = hand.PAPER_ROBOT, hand.PAPER_NOMINAL, hand.PAPER_GAINS
+
+
+def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray]) -> None:
+    """Compiled C == hand formula, == CasADi interpreted, == SymPy (where it is built from it)."""
+    got = [o.copy() for o in lib().function(name)(*args)]
+    for g, w, out in zip(got, want, range(len(want)), strict=False):
+        _close(g, w, f"{name} output {out}: C vs hand formula")
+    interp = casadi_functions()[name](*args)
+    interp = interp if isinstance(interp, tuple | list) else [interp]
+    for g, i in zip(got, interp, strict=True):
+        _close(g, np.array(i).ravel(order="F"), f"{name}: C vs CasADi interpreted")
+    if name in functions.SYMPY_SPECS:
+        flat = [float(v) for a in args for v in np.ravel(a, order="F")]
+        for g, s in zip(got, sympy_function(name)(*flat), strict=True):
+            _close(g, np.asarray(s, dtype=float), f"{name}: C vs SymPy")
+
+
+@settings(max_examples=N_POINTS)
+@given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(6), options_st, frac)
+def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
+    q[2] *= np.pi
+    options = np.array([*opts, 0.05])
+    nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
+    xc[2:] = np.abs(xc[2:])
+    h = hand.controller(
+        q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], ROBOT, nominal, GAINS, options
+    )
+    want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"]]), h["S"],
+            h["z_c_dot"], h["e"], h["z_c_ddot"]]  # fmt: skip
+    _three_ways("controller", [q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS, options], want)
+    _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS], [h["S"]])
+
+
+@settings(max_examples=N_POINTS)
+@given(_vec(2), _vec(2), _vec(2), frac, unit, pos, pos, st.sampled_from((0.0, 1.0)), angle)
+def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta) -> None:
+    tau = 200 * tau
+    x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
+    world = np.array([mu_x, mu_y, x_icr, x_icr_dot])
+    friction = np.array([fric, 0.05])
+    want = hand.eta_dot(eta, tau, tau_d, x_icr, x_icr_dot, mu_x, mu_y, ROBOT, fric, 0.05)
+    _three_ways("plant_dynamics", [eta, tau, tau_d, world, ROBOT, friction], [want])
+    M = hand.M_tilde(x_icr, ROBOT)
+    f = M @ want
+    _three_ways("plant_mass_forcing", [eta, tau, tau_d, world, ROBOT, friction], [M, f])
+    q = np.array([0.3, -0.2, theta])
+    _three_ways("kinematics", [q, eta, np.array([x_icr])], [hand.S_matrix(theta, x_icr) @ eta])
+    v_ref, w_ref = eta
+    _three_ways(
+        "reference",
+        [q, np.array([v_ref, w_ref])],
+        [np.array([v_ref * np.cos(theta), v_ref * np.sin(theta), w_ref])],
+    )
+
+
+@settings(max_examples=N_POINTS)
+@given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac)
+def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, ref, s) -> None:
+    options = np.array([*opts, 0.05])
+    tau = 200 * tau
+    M0, C0, R0 = hand.nominal_terms(q, eta, ROBOT, NOMINAL, options)
+    rho = hand.B_tilde(ROBOT) @ tau - M0 @ eta_dot - C0 @ eta - R0
+    _three_ways("lumped_uncertainty", [q, eta, tau, eta_dot, ROBOT, NOMINAL, options], [rho])
+    x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
+    xc = np.zeros(6)
+    h = hand.controller(q, eta, q_ref, ref, xc[:2], xc[2:4], xc[4:], ROBOT,
+                        np.array([0.15, 0.35, x_icr]), GAINS, np.array([0, 0, 0, 0, 0.05]))  # fmt: skip
+    beta, gam = GAINS[3:5], GAINS[5:7]
+    S_dot = beta * h["e_z_dot"] + gam * np.abs(h["e_z_dot"]) ** (gam - 1) * (
+        h["z_c_ddot"] - eta_dot
+    )
+    _three_ways("surface_rate", [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS], [S_dot])
+
+
+@settings(max_examples=N_POINTS)
+@given(_vec(2), _vec(2), _vec(6), _vec(6), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
+def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
+    V, V_dot = hand.lyapunov(S, S_dot, xc, xc_dot, bounds, alpha)
+    _three_ways(
+        "lyapunov", [S, S_dot, xc, xc_dot, bounds, alpha], [np.array([V]), np.array([V_dot])]
+    )
+
+
+def _params(options: np.ndarray, plant_friction: float) -> np.ndarray:
+    return np.concatenate([ROBOT, NOMINAL, GAINS, options, [plant_friction, 0.05]])
+
+
+#: generic values, bounded away from zero: an RK4 step near e_z_dot = 0 (where the law has
+#: the non-Lipschitz |e_z_dot|^(2-gamma)) or near a friction switch amplifies rounding.
+generic = st.floats(0.05, 1.0) | st.floats(-1.0, -0.05)
+
+
+@settings(max_examples=N_POINTS)
+@given(_vec(14), _vec(10), options_st, st.sampled_from((0.0, 1.0)), frac, _vec(14, generic))
+def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
+    x[10:] = np.abs(x[10:])
+    w[0:2] = np.abs(w[0:2])
+    w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
+    p = _params(np.array([*opts, 0.05]), fric)
+    x_dot, y = hand.closed_loop(x, w, p)
+    _three_ways("closed_loop", [x, w, p], [x_dot, y])
+    # For the step: generic states and smooth friction (see ``generic``).
+    x = x_generic
+    x[10:] = np.abs(x[10:])
+    p = _params(np.array([*opts[:3], 1.0, 0.05]), 1.0)
+    W = np.column_stack([w, w, w])
+    x_next, y0 = hand.rk4_step(x, W, 1e-3, p)
+    _three_ways("rk4_step", [x, W, np.array([1e-3]), p], [x_next, y0])
+
+
+def _paper_w(t: float) -> np.ndarray:
+    return np.array([0.15, 0.35, -0.18, 0.0, 0.0, 0.0, 0.5, 0.2, 0.0, 0.0])
+
+
+def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
+    # smooth (tanh) friction in plant and controller: sgn switching makes this ill-posed
+    p = _params(np.array([0, 0, 0, 1, 0.05]), 1.0)
+    x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    x_h = x_c.copy()
+    h = 1e-3
+    rk4 = lib().rk4_step
+    for k in range(1000):
+        t = k * h
+        W = np.column_stack([_paper_w(t), _paper_w(t + h / 2), _paper_w(t + h)])
+        x_c = rk4(x_c, W, h, p)[0].copy()
+        x_h, _ = hand.rk4_step(x_h, W, h, p)
+    np.testing.assert_allclose(x_c, x_h, rtol=1e-9, atol=1e-9)
+
+
+def test_chunk_equals_repeated_steps() -> None:
+    p = _params(np.array([0, 0, 0, 0, 0.05]), 0.0)
+    x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    n, h = layout.CHUNK_STEPS, 1e-3
+    W = np.tile(_paper_w(0)[:, None], (1, layout.RK4_SAMPLES * n))
+    X, Y = (o.copy() for o in lib().sim_chunk(x0, W, h, p))
+    X = X.reshape(len(layout.STATE), n, order="F")
+    Y = Y.reshape(len(layout.SIGNALS), n, order="F")
+    x = x0.copy()
+    for k in range(n):
+        x_next, y = (o.copy() for o in lib().rk4_step(x, W[:, 3 * k : 3 * k + 3], h, p))
+        np.testing.assert_array_equal(Y[:, k], y)
+        np.testing.assert_array_equal(X[:, k], x_next)
+        x = x_next
