@@ -147,8 +147,8 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
     k1 = np.array([k11, k12])
     k2 = np.array([k21, k22])
     sig = np.array([si1, si2])
-    opt_nom, opt_comp, opt_adapt, opt_fric, eps = options
-    mu_x0, mu_y0, x0 = nominal
+    opt_nom, opt_comp, opt_adapt = options[:3]
+    x0 = nominal[2]
 
     ct, st = np.cos(th), np.sin(th)
     dX, dY = q_ref[0] - X, q_ref[1] - Y

@@ -184,8 +184,11 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
     _three_ways("lumped_uncertainty", [q, eta, tau, eta_dot, ROBOT, NOMINAL, options], [rho])
     x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     xc = np.zeros(6)
-    h = hand.controller(q, eta, q_ref, ref, xc[:2], xc[2:4], xc[4:], ROBOT,
-                        np.array([0.15, 0.35, x_icr]), GAINS, np.array([0, 0, 0, 0, 0.05]))  # fmt: skip
+    true_nominal = np.array([0.15, 0.35, x_icr])
+    opts0 = np.array([0, 0, 0, 0, 0.05])
+    h = hand.controller(
+        q, eta, q_ref, ref, xc[:2], xc[2:4], xc[4:], ROBOT, true_nominal, GAINS, opts0
+    )
     beta, gam = GAINS[3:5], GAINS[5:7]
     S_dot = beta * h["e_z_dot"] + gam * np.abs(h["e_z_dot"]) ** (gam - 1) * (
         h["z_c_ddot"] - eta_dot
