@@ -226,7 +226,9 @@ def closed_loop(x, w, p):
     wz = c["e_z_dot"]
     S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)
     x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"]])
-    y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad])
+    y = np.concatenate(
+        [tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, c["b0_hat_dot"], c["b1_hat_dot"]]
+    )
     return x_dot, y
 
 

@@ -20,7 +20,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parents[1]
 
 #: Source files whose content determines derivations/ and generated/.
-INPUT_GLOBS = ("model.py", "control.py", "paper/*.py", "codegen/*.py", "generate.py")
+INPUT_GLOBS = ("model.py", "control.py", "layout.py", "paper/*.py", "codegen/*.py", "generate.py")
 
 
 def tool_versions() -> dict[str, str]:

@@ -31,6 +31,7 @@ EXOGENOUS = (
 SIGNALS = (
     "tau_left", "tau_right", "S_1", "S_2", "rho_1", "rho_2", "v_c", "omega_c",
     "e_x", "e_y", "e_theta", "S_1_dot", "S_2_dot", "v_dot", "omega_dot",
+    "b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot",
 )  # fmt: skip
 
 #: RK4 samples of w per step: at t, t + h/2 and t + h

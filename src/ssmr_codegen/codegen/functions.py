@@ -267,7 +267,7 @@ def simulation_functions(
     rho = funcs["lumped_uncertainty"](q, eta, tau, eta_dot, robot, nominal, options)
     S_dot = funcs["surface_rate"](q, eta, q_ref, ref, eta_dot, x_icr, gains)
     x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, xc_dot)
-    y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot)
+    y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot, xc_dot[2:6])
     assert y.shape[0] == len(layout.SIGNALS)
     closed_loop = ca.Function(
         "closed_loop", [x, w, p], [x_dot, y], ["x", "w", "p"], ["x_dot", "y"], {"cse": True}
@@ -292,7 +292,9 @@ def simulation_functions(
     pm = ca.MX.sym("p", np_)
     Xs, Ys = acc(x0m, Wm, ca.repmat(hm, 1, n), ca.repmat(pm, 1, n))
     chunk = ca.Function("sim_chunk", [x0m, Wm, hm, pm], [Xs, Ys], ["x0", "W", "h", "p"], ["X", "Y"])
-    return [closed_loop, rk4, chunk]
+    # V and V_dot over a chunk of recorded samples; bounds and alpha shared by all samples.
+    lyap_map = funcs["lyapunov"].map("lyapunov_map", "serial", n, [4, 5], [])
+    return [closed_loop, rk4, chunk, lyap_map]
 
 
 def all_sets() -> list[GeneratedSet]:
