@@ -237,18 +237,29 @@ def _paper_w(t: float) -> np.ndarray:
 
 
 def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
+    """1000 compiled RK4 steps of the paper scenario against the NumPy RK4 of the hands.
+
+    Each step starts both from the compiled state (the one-step map must agree to 1e-10);
+    a free-running comparison agrees to 1e-9 over the first 300 steps, after which the law's
+    |e_z_dot|^(2-gamma) term, whose gain grows without bound as e_z_dot -> 0, amplifies
+    rounding by ~1.5x per step in both implementations alike.
+    """
     # smooth (tanh) friction in plant and controller: sgn switching makes this ill-posed
     p = _params(np.array([0, 0, 0, 1, 0.05]), 1.0)
     x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
-    x_h = x_c.copy()
+    x_free = x_c.copy()
     h = 1e-3
     rk4 = lib().rk4_step
     for k in range(1000):
         t = k * h
         W = np.column_stack([_paper_w(t), _paper_w(t + h / 2), _paper_w(t + h)])
-        x_c = rk4(x_c, W, h, p)[0].copy()
-        x_h, _ = hand.rk4_step(x_h, W, h, p)
-    np.testing.assert_allclose(x_c, x_h, rtol=1e-9, atol=1e-9)
+        x_next = rk4(x_c, W, h, p)[0].copy()
+        x_hand, _ = hand.rk4_step(x_c, W, h, p)
+        _close(x_next, x_hand, f"step {k}")
+        if k < 300:
+            x_free, _ = hand.rk4_step(x_free, W, h, p)
+            np.testing.assert_allclose(x_next, x_free, rtol=1e-9, atol=1e-9, err_msg=f"free {k}")
+        x_c = x_next
 
 
 def test_chunk_equals_repeated_steps() -> None:

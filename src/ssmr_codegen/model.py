@@ -23,8 +23,11 @@ from typing import Literal
 
 import sympy as sp
 
-FrictionKind = Literal["sign", "tanh"]
+FrictionKind = Literal["sign", "tanh", "generic"]
 FRICTION_KINDS: tuple[FrictionKind, ...] = ("sign", "tanh")
+#: The friction direction left undecided ("generic"): fsgn(x) is sgn(x) or tanh(x/eps),
+#: chosen later (the code generator makes it a run-time option).
+fsgn = sp.Function("fsgn", real=True)
 
 # --- primitives -----------------------------------------------------------------------------
 t = sp.Symbol("t", real=True)
@@ -59,6 +62,8 @@ def friction_sign(x: sp.Expr, kind: FrictionKind) -> sp.Expr:
         return sp.sign(x)
     if kind == "tanh":
         return sp.tanh(x / eps)
+    if kind == "generic":
+        return fsgn(x)
     raise ValueError(f"friction kind must be one of {FRICTION_KINDS}, got {kind!r}")
 
 

@@ -7,7 +7,7 @@ run time by selector inputs.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -52,6 +52,18 @@ Signature = Sequence[tuple[str, Sequence[sp.Symbol]]]
 
 Outputs = Sequence[tuple[str, sp.MatrixBase]]
 
+# sin/cos of the heading error e_theta = theta_ref - theta from those of theta and theta_ref,
+# which every evaluation needs anyway: two libm calls fewer per closed-loop evaluation.
+_e_theta = ctl.theta_ref - mdl.theta
+_HEADING_ERROR_TRIG = {
+    sp.sin(_e_theta): sp.sin(ctl.theta_ref) * sp.cos(mdl.theta)
+    - sp.cos(ctl.theta_ref) * sp.sin(mdl.theta),
+    sp.cos(_e_theta): sp.cos(ctl.theta_ref) * sp.cos(mdl.theta)
+    + sp.sin(ctl.theta_ref) * sp.sin(mdl.theta),
+}
+_HEADING_ERROR_TRIG[sp.sin(-_e_theta)] = -_HEADING_ERROR_TRIG[sp.sin(_e_theta)]
+_HEADING_ERROR_TRIG[sp.cos(-_e_theta)] = _HEADING_ERROR_TRIG[sp.cos(_e_theta)]
+
 #: name -> (inputs, outputs) of every Function built from SymPy, for direct evaluation in tests
 SYMPY_SPECS: dict[str, tuple[Signature, Outputs]] = {}
 
@@ -59,11 +71,13 @@ SYMPY_SPECS: dict[str, tuple[Signature, Outputs]] = {}
 def sx_function(name: str, inputs: Signature, outputs: Outputs) -> ca.Function:
     """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order."""
     SYMPY_SPECS[name] = (inputs, outputs)
+    outputs = [(n, expr.xreplace(_HEADING_ERROR_TRIG)) for n, expr in outputs]
     sx_in = [ca.SX.sym(n, len(syms)) for n, syms in inputs]
     mapping = {
         s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)
     }
     tr = Translator(mapping)
+    tr.share_powers(expr for _, out in outputs for expr in out)
     sx_out = ca.cse([tr.matrix(expr) for _, expr in outputs])
     return ca.Function(
         name,
@@ -79,23 +93,29 @@ def _stack(*ms: sp.MatrixBase) -> sp.Matrix:
     return sp.Matrix.vstack(*[sp.Matrix(m) for m in ms])
 
 
+def friction_direction(selector: sp.Symbol) -> Callable[[sp.Expr], sp.Expr]:
+    """fsgn(x) -> sgn(x) or tanh(x/eps) by ``selector``.
+
+    The tanh branch divides by an epsilon that is 1e-300 while the sgn branch is selected:
+    the (unused) tanh then runs on a huge argument, which libm returns at once, instead of
+    costing a full evaluation. The selected value is exact either way.
+    """
+    eps_eff = ctl.select(selector, sp.Float(1e-300), mdl.eps)
+    return lambda x: ctl.select(selector, sp.sign(x), sp.tanh(x / eps_eff))
+
+
+def _decide_friction(m: sp.Matrix, selector: sp.Symbol) -> sp.Matrix:
+    return m.replace(mdl.fsgn, friction_direction(selector))
+
+
 @cache
 def selectable_nominal() -> ctl.NominalModel:
     """The controller's nominal model, chosen by opt_nominal and opt_friction."""
-    models = {
-        (kind, fr): (ctl.nominal_model(fr) if kind == "derived" else printed_nominal_model(fr))
-        for kind in ctl.NOMINAL_MODELS
-        for fr in mdl.FRICTION_KINDS
-    }
+    models = (ctl.nominal_model("generic"), printed_nominal_model("generic"))
 
     def pick(attr: str) -> sp.Matrix:
-        by_kind = [
-            ctl.select_matrix(
-                ctl.opt_friction, *(getattr(models[(k, f)], attr) for f in mdl.FRICTION_KINDS)
-            )
-            for k in ctl.NOMINAL_MODELS
-        ]
-        return ctl.select_matrix(ctl.opt_nominal, *by_kind)
+        chosen = ctl.select_matrix(ctl.opt_nominal, *(getattr(m, attr) for m in models))
+        return _decide_friction(chosen, ctl.opt_friction)
 
     return ctl.NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
 
@@ -115,9 +135,8 @@ class GeneratedSet:
 
 
 def plant_functions() -> list[ca.Function]:
-    reds = [mdl.reduced_model(k) for k in mdl.FRICTION_KINDS]
-    red = reds[0]
-    R_t = ctl.select_matrix(plant_friction_sel, *(r.R_t for r in reds))
+    red = mdl.reduced_model("generic")
+    R_t = _decide_friction(red.R_t, plant_friction_sel)
     plant_in: Signature = [
         ("eta", list(mdl.eta)),
         ("tau", list(mdl.tau)),

@@ -8,7 +8,7 @@ into the generated code. A construct the translator does not know raises
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from functools import reduce
 from typing import Any
 
@@ -35,6 +35,9 @@ def _mul(t: Translator, e: sp.Basic) -> SX:
 def _pow(t: Translator, e: sp.Basic) -> SX:
     base, exp = e.args
     b = t(base)
+    lower = t.lower_power.get(e)
+    if lower is not None:  # b^p = b * b^(p-1), sharing the one pow() call
+        return b * t(lower)
     if exp.is_Integer:
         n = int(exp)
         if n == -1:
@@ -124,6 +127,17 @@ class Translator:
 
     def __init__(self, symbols: Mapping[sp.Symbol, SX]) -> None:
         self._memo: dict[sp.Basic, SX] = dict(symbols)
+        self.lower_power: dict[sp.Basic, sp.Basic] = {}
+
+    def share_powers(self, exprs: Iterable[sp.Basic]) -> None:
+        """Where both b^p and b^(p-1) occur (symbolic p), compute b^p as b * b^(p-1)."""
+        powers: set[sp.Basic] = set()
+        for e in exprs:
+            powers |= {p for p in e.atoms(sp.Pow) if not p.exp.is_Number}
+        for p in powers:
+            lower = sp.Pow(p.base, sp.expand(p.exp - 1))
+            if lower in powers:
+                self.lower_power[p] = lower
 
     def __call__(self, e: sp.Basic) -> SX:
         hit = self._memo.get(e)

@@ -1,0 +1,205 @@
+/* ssmr_harness: the paper scenario's closed loop from the generated C alone.
+ *
+ * Usage:
+ *   ssmr_harness run [T] > trajectory.csv   simulate the paper scenario (Section 5, schedule
+ *                                           as printed) for T seconds (default 50) with the
+ *                                           generated sim_chunk and rk4_step; prints
+ *                                           t,X,Y,theta,v,omega,tau_left,tau_right every 10 ms
+ *   ssmr_harness bench [N]                  time N controller evaluations and the 50 s run
+ *
+ * Links against generated/ssmr_sim.c and generated/ssmr_control.c only. C99, no allocation
+ * beyond static buffers, so it runs unchanged on a microcontroller-class toolchain with
+ * the printing and timing removed.
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "ssmr_control.h"
+#include "ssmr_sim.h"
+
+#define NX 14
+#define NW 10
+#define NP 35
+#define NY 19
+#define CHUNK 1000
+#define H 1e-3
+
+/* The paper scenario (src/ssmr_codegen/scenarios/paper.toml), packed as in layout.py. */
+static const double PARAMS[NP] = {
+    0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81,        /* robot a b c r m I g */
+    0.15, 0.35, -0.18,                                /* nominal mu_x0 mu_y0 x_icr0 */
+    1.5, 20.5, 2.5, 2.4, 2.4, 1.5, 1.5, 4.5, 4.5,     /* k_x k_y k_theta beta gamma k1 */
+    20.0, 20.0, 0.5, 0.5, 22.0, 22.0, 0.05, 0.01, 0.01, /* k2 sigma alpha0 alpha1 phi kappa delta */
+    0.0, 0.0, 0.0, 0.0, 0.01,                         /* options: derived, as_printed x2, sgn, eps */
+    0.0, 0.01                                         /* plant friction: sgn, eps */
+};
+
+/* w(t): the printed schedule, constant steps with amplitude |sin(pi/4)|. */
+static void exogenous(double t, double *w) {
+    const double s = fabs(sin(3.14159265358979323846 / 4.0));
+    const double d_mu_x = t >= 10.0 ? 0.15 * s : 0.0;
+    const double d_mu_y = (t >= 15.0 && t <= 20.0) ? 0.2 * s : 0.0;
+    const double d_x_icr = (t >= 25.0 && t <= 30.0) ? -0.09 * s : 0.0;
+    const double d_tau = (t >= 35.0 && t <= 45.0) ? 35.0 * s : 0.0;
+    w[0] = 0.15 + d_mu_x;
+    w[1] = 0.35 + d_mu_y;
+    w[2] = -0.18 + d_x_icr;
+    w[3] = 0.0;
+    w[4] = d_tau;
+    w[5] = d_tau;
+    w[6] = 0.5;
+    w[7] = 0.2;
+    w[8] = 0.0;
+    w[9] = 0.0;
+}
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Work buffers sized from the generated *_work() functions at start-up. */
+static casadi_real *g_w;
+static casadi_int *g_iw;
+static const casadi_real **g_arg;
+static casadi_real **g_res;
+
+static int alloc_work(void) {
+    casadi_int a, r, i, w, ma = 0, mr = 0, mi = 0, mw = 0;
+    sim_chunk_work(&a, &r, &i, &w);
+    ma = a; mr = r; mi = i; mw = w;
+    rk4_step_work(&a, &r, &i, &w);
+    if (a > ma) ma = a;
+    if (r > mr) mr = r;
+    if (i > mi) mi = i;
+    if (w > mw) mw = w;
+    controller_work(&a, &r, &i, &w);
+    if (a > ma) ma = a;
+    if (r > mr) mr = r;
+    if (i > mi) mi = i;
+    if (w > mw) mw = w;
+    g_w = calloc((size_t)(mw > 0 ? mw : 1), sizeof(casadi_real));
+    g_iw = calloc((size_t)(mi > 0 ? mi : 1), sizeof(casadi_int));
+    g_arg = calloc((size_t)(ma > 0 ? ma : 1), sizeof(casadi_real *));
+    g_res = calloc((size_t)(mr > 0 ? mr : 1), sizeof(casadi_real *));
+    return g_w && g_iw && g_arg && g_res;
+}
+
+static void free_work(void) {
+    free(g_w);
+    free(g_iw);
+    free((void *)g_arg);
+    free(g_res);
+}
+
+static double g_X[NX * CHUNK], g_Y[NY * CHUNK], g_W[NW * 3 * CHUNK];
+
+/* Advance x (in place) by n steps from step index k0, writing each step's state into out. */
+static int simulate(double *x, long k0, long n_steps, FILE *out) {
+    long k = k0, end = k0 + n_steps;
+    double h = H;
+    while (k < end) {
+        long m = (end - k >= CHUNK) ? CHUNK : 1;
+        long j;
+        for (j = 0; j < m; ++j) {
+            double t = (double)(k + j) * h;
+            exogenous(t, g_W + NW * (3 * j));
+            exogenous(t + h / 2, g_W + NW * (3 * j + 1));
+            exogenous(t + h, g_W + NW * (3 * j + 2));
+        }
+        g_arg[0] = x;
+        g_arg[1] = g_W;
+        g_arg[2] = &h;
+        g_arg[3] = PARAMS;
+        g_res[0] = g_X;
+        g_res[1] = g_Y;
+        if (m == CHUNK) {
+            if (sim_chunk(g_arg, g_res, g_iw, g_w, 0)) return 1;
+        } else {
+            if (rk4_step(g_arg, g_res, g_iw, g_w, 0)) return 1;
+        }
+        for (j = 0; j < m; ++j) {
+            const double *xs = g_X + NX * j, *ys = g_Y + NY * j;
+            long step = k + j; /* ys: signals at t_step; xs: state at t_step+1 */
+            if (out && step % 10 == 0) {
+                const double *xp = (j == 0) ? x : g_X + NX * (j - 1);
+                fprintf(out, "%.3f,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n", (double)step * h,
+                        xp[0], xp[1], xp[2], xp[6], xp[7], ys[0], ys[1]);
+            }
+            if (!isfinite(xs[0]) || !isfinite(xs[6])) {
+                fprintf(stderr, "non-finite state at t = %g s\n", (double)(step + 1) * h);
+                return 1;
+            }
+        }
+        memcpy(x, g_X + NX * (m - 1), NX * sizeof(double));
+        k += m;
+    }
+    return 0;
+}
+
+static void initial_state(double *x) {
+    memset(x, 0, NX * sizeof(double));
+    x[0] = 2.0;
+    x[1] = 1.0;
+    x[2] = 3.14159265358979323846 / 4.0;
+}
+
+static int run(double T) {
+    double x[NX];
+    long n = lround(T / H);
+    initial_state(x);
+    printf("t,X,Y,theta,v,omega,tau_left,tau_right\n");
+    return simulate(x, 0, n, stdout);
+}
+
+static int bench(long n_calls) {
+    double q[3] = {2.0, 1.0, 0.78}, eta[2] = {0.4, 0.1}, q_ref[3] = {0.1, 0.2, 0.3};
+    double ref[4] = {0.5, 0.2, 0.0, 0.0}, xc[6] = {0.01, -0.02, 0.1, 0.1, 0.05, 0.05};
+    double tau[2], xc_dot[6], S[2], z_c_dot[2], e[3], z_c_ddot[2];
+    double acc = 0.0, t0, dt_ctrl, dt_sim, x[NX];
+    long i;
+    g_arg[0] = q; g_arg[1] = eta; g_arg[2] = q_ref; g_arg[3] = ref; g_arg[4] = xc;
+    g_arg[5] = PARAMS; g_arg[6] = PARAMS + 7; g_arg[7] = PARAMS + 10; g_arg[8] = PARAMS + 28;
+    g_res[0] = tau; g_res[1] = xc_dot; g_res[2] = S; g_res[3] = z_c_dot; g_res[4] = e;
+    g_res[5] = z_c_ddot;
+    t0 = now();
+    for (i = 0; i < n_calls; ++i) {
+        eta[0] = 0.4 + 1e-9 * (double)(i & 1023); /* defeat hoisting */
+        if (controller(g_arg, g_res, g_iw, g_w, 0)) return 1;
+        acc += tau[0];
+    }
+    dt_ctrl = (now() - t0) / (double)n_calls;
+    initial_state(x);
+    t0 = now();
+    if (simulate(x, 0, 50000, NULL)) return 1;
+    dt_sim = now() - t0;
+    printf("{\"controller_ns\": %.2f, \"sim_50s_ms\": %.3f, \"steps_per_s\": %.0f, \"check\": %.6g}\n",
+           dt_ctrl * 1e9, dt_sim * 1e3, 50000.0 / dt_sim, acc / (double)n_calls);
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    int rc;
+    if (argc < 2 || (strcmp(argv[1], "run") != 0 && strcmp(argv[1], "bench") != 0)) {
+        fprintf(stderr, "usage: %s run [T] | bench [N]\n", argv[0]);
+        return 2;
+    }
+    if (!alloc_work()) {
+        fprintf(stderr, "out of memory\n");
+        return 1;
+    }
+    if (strcmp(argv[1], "run") == 0) {
+        double T = argc > 2 ? atof(argv[2]) : 50.0;
+        rc = run(T > 0 ? T : 50.0);
+    } else {
+        long n = argc > 2 ? atol(argv[2]) : 2000000;
+        rc = bench(n > 0 ? n : 2000000);
+    }
+    free_work();
+    return rc;
+}
