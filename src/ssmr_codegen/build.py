@@ -25,6 +25,11 @@ LIB_NAME = "libssmr.so"
 CFLAGS = ("-std=c99", "-O3", "-fPIC", "-Wall", "-Wextra", "-Werror")
 
 
+HARNESS_SOURCE = REPO_ROOT / "harness" / "ssmr_harness.c"
+HARNESS_NAME = "ssmr_harness"
+HARNESS_CFLAGS = ("-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+
 class BuildError(RuntimeError):
     """The generated code is missing or does not compile."""
 
@@ -229,3 +234,25 @@ def load(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR, rebuild: bool
             raise BuildError(f"{build / LIB_NAME} is missing or stale: run `make generate`")
         build_library(generated, build)
     return Library(build / LIB_NAME)
+
+
+def build_harness(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR) -> Path:
+    """Compile harness/ssmr_harness.c with the generated closed loop (strict flags)."""
+    exe = build / HARNESS_NAME
+    srcs = [HARNESS_SOURCE, generated / "ssmr_sim.c", generated / "ssmr_control.c"]
+    digest = hash_files(srcs, None, [compiler(), *HARNESS_CFLAGS])
+    stamp = build / (HARNESS_NAME + ".sha256")
+    if exe.exists() and stamp.exists() and stamp.read_text().strip() == digest:
+        return exe
+    build.mkdir(parents=True, exist_ok=True)
+    tmp = build / (HARNESS_NAME + ".tmp")
+    proc = subprocess.run(
+        [compiler(), *HARNESS_CFLAGS, f"-I{generated}", *map(str, srcs), "-o", str(tmp), "-lm"],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise BuildError(f"compiling the C harness failed:\n{proc.stdout}{proc.stderr}")
+    os.replace(tmp, exe)
+    atomic_write_text(stamp, digest + "\n")
+    return exe

@@ -40,11 +40,16 @@ def write_if_changed(path: Path, text: str) -> bool:
     return True
 
 
-def hash_files(paths: Iterable[Path], root: Path, extra: Iterable[str] = ()) -> str:
-    """SHA-256 over the relative names and contents of ``paths`` plus ``extra`` strings."""
+def hash_files(paths: Iterable[Path], root: Path | None, extra: Iterable[str] = ()) -> str:
+    """SHA-256 over the names (relative to ``root``, or base names) and contents of
+    ``paths`` plus ``extra`` strings."""
+
+    def name(p: Path) -> str:
+        return p.name if root is None else p.relative_to(root).as_posix()
+
     h = hashlib.sha256()
-    for p in sorted(paths, key=lambda p: p.relative_to(root).as_posix()):
-        h.update(p.relative_to(root).as_posix().encode())
+    for p in sorted(paths, key=name):
+        h.update(name(p).encode())
         h.update(b"\0")
         h.update(p.read_bytes())
         h.update(b"\0")

@@ -97,7 +97,10 @@ def print_summary(
 
 def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
-    args = parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:  # --help, or a bad flag already reported in one line
+        return int(exc.code or 0)
     try:
         scenario = config.load(args.config, args.overrides)
     except config.ConfigError as exc:

@@ -58,27 +58,39 @@ class Result:
         return self.y[:, layout.SIGNALS.index(name)]
 
 
+_BOUNDED = {
+    names: (
+        np.array([names.index(k) for k in SANE_BOUNDS if k in names], dtype=int),
+        np.array([SANE_BOUNDS[k] for k in SANE_BOUNDS if k in names]),
+    )
+    for names in (layout.STATE, layout.SIGNALS)
+}
+
+
 def _check(block_x: np.ndarray, block_y: np.ndarray, t0: float, h: float) -> None:
     """Raise SimulationFaultError at the first non-finite or out-of-bounds sample of a chunk.
 
     block_x[:, k] is the state at t0 + (k + 1) h; block_y[:, k] the signals at t0 + k h.
     """
     for block, names, offset in ((block_y, layout.SIGNALS, 0), (block_x, layout.STATE, 1)):
+        rows, bounds = _BOUNDED[names]
+        peak = np.abs(block[rows]).max(axis=1)
+        # NaN fails every comparison, so one sum-and-compare catches it along with inf
+        if np.all(peak <= bounds) and np.isfinite(block.sum()):
+            continue
         finite = np.isfinite(block)
         if not finite.all():
-            i, k = np.argwhere(~finite.T)[0][::-1]
+            k, i = np.argwhere(~finite.T)[0]
             raise SimulationFaultError(
                 t0 + (k + offset) * h, names[i], float(block[i, k]), "not finite"
             )
-        for name, bound in SANE_BOUNDS.items():
-            if name in names:
-                row = block[names.index(name)]
-                over = np.abs(row) > bound
-                if over.any():
-                    k = int(np.argmax(over))
-                    raise SimulationFaultError(
-                        t0 + (k + offset) * h, name, float(row[k]), f"|{name}| > {bound:g}"
-                    )
+        for i, bound in zip(rows, bounds, strict=True):
+            over = np.abs(block[i]) > bound
+            if over.any():
+                k = int(np.argmax(over))
+                raise SimulationFaultError(
+                    t0 + (k + offset) * h, names[i], float(block[i, k]), f"|{names[i]}| > {bound:g}"
+                )
 
 
 def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:

@@ -1,0 +1,287 @@
+"""``make bench``: timings side by side, medians of repeated runs, written to bench.json.
+
+Controller evaluation: compiled C timed by the C harness, compiled C called from Python
+(with copies, and on preallocated buffers), CasADi's interpreted Function, the NumPy hand
+formulas of tests/hand.py, and sympy.lambdify. The 50 s paper scenario: the compiled
+runtime, a NumPy RK4 loop over the hand formulas, and scipy's solve_ivp. ``make generate``
+from clean and with nothing changed. Tests never assert any of this.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssmr_codegen import build
+from ssmr_codegen.runtime import config, engine
+
+REPO = build.REPO_ROOT
+TARGETS = {
+    "controller_c_ns": 100.0,
+    "controller_python_us": 5.0,
+    "sim_loop_ms": 50.0,
+    "simulate_command_s": 5.0,
+    "speedup_vs_numpy": 300.0,
+    "generate_noop_s": 1.0,
+    "generate_clean_s": 15.0,
+}
+
+
+def median_time(fn: Callable[[], object], repeat: int, number: int = 1) -> float:
+    """Median over ``repeat`` runs of the mean time of ``number`` calls, seconds."""
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        samples.append((time.perf_counter() - t0) / number)
+    return statistics.median(samples)
+
+
+def _hand() -> Any:
+    sys.path.insert(0, str(REPO / "tests"))
+    import hand  # type: ignore[import-not-found]
+
+    return hand
+
+
+def controller_inputs(s: config.Scenario) -> list[np.ndarray]:
+    p = s.params()
+    return [
+        np.array([2.0, 1.0, 0.78]),
+        np.array([0.4, 0.1]),
+        np.array([0.1, 0.2, 0.3]),
+        np.array([0.5, 0.2, 0.0, 0.0]),
+        np.array([0.01, -0.02, 0.1, 0.1, 0.05, 0.05]),
+        p[0:7],
+        p[7:10],
+        p[10:28],
+        p[28:33],
+    ]
+
+
+def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str, float]:
+    args = controller_inputs(s)
+    out: dict[str, float] = {}
+    harness = build.build_harness()
+    runs = [
+        json.loads(
+            subprocess.run(
+                [str(harness), "bench", "2000000"], capture_output=True, text=True, check=True
+            ).stdout
+        )
+        for _ in range(repeat)
+    ]
+    out["controller_c_ns"] = statistics.median(r["controller_ns"] for r in runs)
+    out["harness_sim_50s_ms"] = statistics.median(r["sim_50s_ms"] for r in runs)
+    f = lib.controller
+    out["controller_python_us"] = 1e6 * median_time(lambda: f(*args), repeat, 20000)
+    for buf, a in zip(f.inputs, args, strict=True):
+        buf[:] = a
+    out["controller_python_prealloc_us"] = 1e6 * median_time(f.call, repeat, 20000)
+
+    from ssmr_codegen.codegen import functions  # heavy: SymPy derivation + CasADi
+
+    funcs = {fn.name(): fn for st in functions.all_sets() for fn in st.functions}
+    interp = funcs["controller"]
+    out["controller_casadi_us"] = 1e6 * median_time(lambda: interp(*args), repeat, 2000)
+    hand = _hand()
+    ref = (
+        args[0],
+        args[1],
+        args[2],
+        args[3],
+        args[4][0:2],
+        args[4][2:4],
+        args[4][4:6],
+        args[5],
+        args[6],
+        args[7],
+        args[8],
+    )
+    out["controller_numpy_us"] = 1e6 * median_time(lambda: hand.controller(*ref), repeat, 500)
+    import sympy as sp
+
+    inputs, outputs = functions.SYMPY_SPECS["controller"]
+    syms = [x for _, group in inputs for x in group]
+    lam = sp.lambdify(syms, [e for _, e in outputs], modules="numpy")
+    flat = [float(v) for a in args for v in a]
+    out["controller_lambdify_us"] = 1e6 * median_time(lambda: lam(*flat), repeat, 200)
+    return out
+
+
+def bench_simulation(
+    s: config.Scenario, lib: build.Library, repeat: int, horizon: float
+) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    runs = [engine.simulate(s, lib) for _ in range(repeat)]
+    out["sim_loop_ms"] = 1e3 * statistics.median(r.loop_seconds for r in runs)
+    out["sim_steps_per_s"] = s.n_steps / (out["sim_loop_ms"] / 1e3)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ssmr_codegen.simulate",
+            "--out",
+            tempfile.mkdtemp(prefix="ssmr-bench-"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    out["simulate_command_s"] = time.perf_counter() - t0 if proc.returncode == 0 else float("nan")
+
+    # the slow alternatives run over the first `horizon` seconds and are scaled to 50 s
+    hand = _hand()
+    short = config.load("paper", [f"simulation.T={horizon}"])
+    W = config.exogenous(short, config.sample_times(short))
+    p, h = short.params(), short.simulation.dt
+
+    def numpy_loop() -> None:
+        x = short.initial_state()
+        for k in range(short.n_steps):
+            x, _ = hand.rk4_step(x, W[:, 3 * k : 3 * k + 3], h, p)
+
+    scale = s.simulation.T / horizon
+    out["numpy_loop_ms"] = 1e3 * scale * median_time(numpy_loop, max(1, repeat // 2))
+    out["speedup_vs_numpy"] = out["numpy_loop_ms"] / out["sim_loop_ms"]
+
+    from scipy.integrate import solve_ivp
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        return hand.closed_loop(x, config.exogenous(short, np.array([t]))[:, 0], p)[0]
+
+    t0 = time.perf_counter()
+    sol = solve_ivp(rhs, (0.0, horizon), short.initial_state(), method="RK45", rtol=1e-6, atol=1e-9)
+    elapsed = time.perf_counter() - t0
+    out["solve_ivp_ms"] = 1e3 * scale * elapsed
+    out["solve_ivp_nfev_over_horizon"] = int(sol.nfev)
+    out["solve_ivp_success"] = bool(sol.success)
+    out["speedup_vs_solve_ivp"] = out["solve_ivp_ms"] / out["sim_loop_ms"]
+    out["slow_alternatives_horizon_s"] = horizon
+    return out
+
+
+def bench_generate(repeat: int) -> dict[str, float]:
+    py = sys.executable
+    noop = median_time(
+        lambda: subprocess.run(
+            [py, "-m", "ssmr_codegen.generate"], check=True, capture_output=True
+        ),
+        repeat,
+    )
+
+    def clean() -> None:
+        with tempfile.TemporaryDirectory() as tmp:
+            subprocess.run(
+                [py, "-m", "ssmr_codegen.generate", "--out", tmp], check=True, capture_output=True
+            )
+
+    return {"generate_noop_s": noop, "generate_clean_s": median_time(clean, max(1, repeat // 2))}
+
+
+def table(results: dict[str, Any]) -> str:
+    r = results
+    rows = [
+        ("controller, compiled C (C harness)", f"{r['controller_c_ns']:.0f} ns", "<= 100 ns", 1.0),
+        (
+            "controller, C from Python (copies)",
+            f"{r['controller_python_us']:.2f} us",
+            "<= 5 us",
+            r["controller_python_us"] * 1e3 / r["controller_c_ns"],
+        ),
+        (
+            "controller, C from Python (prealloc)",
+            f"{r['controller_python_prealloc_us']:.2f} us",
+            "<= 5 us",
+            r["controller_python_prealloc_us"] * 1e3 / r["controller_c_ns"],
+        ),
+        (
+            "controller, CasADi interpreted",
+            f"{r['controller_casadi_us']:.1f} us",
+            "",
+            r["controller_casadi_us"] * 1e3 / r["controller_c_ns"],
+        ),
+        (
+            "controller, NumPy hand formulas",
+            f"{r['controller_numpy_us']:.1f} us",
+            "",
+            r["controller_numpy_us"] * 1e3 / r["controller_c_ns"],
+        ),
+        (
+            "controller, sympy.lambdify",
+            f"{r['controller_lambdify_us']:.1f} us",
+            "",
+            r["controller_lambdify_us"] * 1e3 / r["controller_c_ns"],
+        ),
+        ("50 s scenario, compiled runtime loop", f"{r['sim_loop_ms']:.1f} ms", "<= 50 ms", 1.0),
+        (
+            "50 s scenario, C harness loop",
+            f"{r['harness_sim_50s_ms']:.1f} ms",
+            "",
+            r["harness_sim_50s_ms"] / r["sim_loop_ms"],
+        ),
+        (
+            "50 s scenario, NumPy RK4 loop*",
+            f"{r['numpy_loop_ms'] / 1e3:.1f} s",
+            ">= 300x slower",
+            r["speedup_vs_numpy"],
+        ),
+        (
+            "50 s scenario, solve_ivp RK45*",
+            f"{r['solve_ivp_ms'] / 1e3:.1f} s",
+            "",
+            r["speedup_vs_solve_ivp"],
+        ),
+        (
+            "python -m ssmr_codegen.simulate",
+            f"{r['simulate_command_s']:.2f} s",
+            "<= 5 s",
+            float("nan"),
+        ),
+        ("make generate, nothing changed", f"{r['generate_noop_s']:.2f} s", "<= 1 s", float("nan")),
+        ("make generate, from clean", f"{r['generate_clean_s']:.1f} s", "<= 15 s", float("nan")),
+    ]
+    lines = [f"{'what':<40} {'median':>12} {'target':>15} {'x compiled':>11}", "-" * 81]
+    for what, val, target, ratio in rows:
+        rs = "" if ratio != ratio else f"{ratio:.1f}"
+        lines.append(f"{what:<40} {val:>12} {target:>15} {rs:>11}")
+    lines.append(
+        f"* measured over the first {r['slow_alternatives_horizon_s']:g} s and scaled to 50 s"
+    )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ssmr_codegen.bench", description=__doc__)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument(
+        "--horizon", type=float, default=2.0, help="seconds simulated by the slow baselines"
+    )
+    ap.add_argument("--out", type=Path, default=REPO / "bench.json")
+    args = ap.parse_args(argv)
+    lib = build.load()
+    s = config.load("paper")
+    results: dict[str, Any] = {}
+    results |= bench_controller(s, lib, args.repeat)
+    results |= bench_simulation(s, lib, args.repeat, args.horizon)
+    results |= bench_generate(max(3, args.repeat // 2))
+    results["targets"] = TARGETS
+    print(table(results))
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
