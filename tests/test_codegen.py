@@ -101,7 +101,8 @@ def test_generated_file_header(path: Path) -> None:
     assert not re.search(r'#include\s*"', text)
 
 
-def test_library_is_current_after_generate() -> None:
+def test_loaded_library_is_current() -> None:
+    lib()  # builds build/libssmr.so from generated/ if it is missing or stale
     assert build.is_current()
 
 
