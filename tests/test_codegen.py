@@ -131,10 +131,13 @@ def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray]) -> No
     interp = interp if isinstance(interp, tuple | list) else [interp]
     for g, i in zip(got, interp, strict=True):
         _close(g, np.array(i).ravel(order="F"), f"{name}: C vs CasADi interpreted")
+    flat = [float(v) for a in args for v in np.ravel(a, order="F")]
     if name in functions.SYMPY_SPECS:
-        flat = [float(v) for a in args for v in np.ravel(a, order="F")]
         for g, s in zip(got, sympy_function(name)(*flat), strict=True):
             _close(g, np.asarray(s, dtype=float), f"{name}: C vs SymPy")
+    elif name == "plant_dynamics":  # M~ and the forcing from SymPy, solved here
+        M, f = (np.asarray(a, dtype=float) for a in sympy_function("plant_mass_forcing")(*flat))
+        _close(got[0], np.linalg.solve(M, f.ravel()), f"{name}: C vs SymPy")
 
 
 @settings(max_examples=N_POINTS)
@@ -277,3 +280,15 @@ def test_chunk_equals_repeated_steps() -> None:
         np.testing.assert_array_equal(Y[:, k], y)
         np.testing.assert_array_equal(X[:, k], x_next)
         x = x_next
+
+
+def test_lyapunov_map_equals_per_sample_lyapunov() -> None:
+    rng = np.random.default_rng(7)
+    n = layout.CHUNK_STEPS
+    S, S_dot = rng.normal(size=(2, n)), rng.normal(size=(2, n))
+    xc, xc_dot = rng.normal(size=(6, n)), rng.normal(size=(6, n))
+    bounds, alpha = rng.uniform(0, 3, 4), rng.uniform(1, 30, 2)
+    V, V_dot = (o.copy() for o in lib().lyapunov_map(S, S_dot, xc, xc_dot, bounds, alpha))
+    for k in range(0, n, 37):
+        want = hand.lyapunov(S[:, k], S_dot[:, k], xc[:, k], xc_dot[:, k], bounds, alpha)
+        _close(np.array([V[k], V_dot[k]]), np.array(want), f"sample {k}")

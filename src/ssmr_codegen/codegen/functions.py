@@ -44,6 +44,24 @@ PLANT_WORLD_SYMS = (mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot)
 plant_friction_sel = sp.Symbol("plant_friction", real=True)
 TAU_D_T = sp.Matrix(sp.symbols("tau_d_t1 tau_d_t2", real=True))
 
+#: every vector argument of the generated functions, by name, with the symbols it holds
+ARGS: dict[str, tuple[sp.Symbol, ...]] = {
+    "q": tuple(mdl.q), "eta": tuple(mdl.eta), "q_ref": tuple(ctl.q_ref), "ref": REF_SYMS,
+    "xc": XC_SYMS, "robot": ROBOT_SYMS, "nominal": NOMINAL_SYMS, "gains": GAIN_SYMS,
+    "options": OPTION_SYMS, "tau": tuple(mdl.tau), "tau_d": tuple(TAU_D_T),
+    "world": PLANT_WORLD_SYMS, "friction": (plant_friction_sel, mdl.eps),
+    "eta_dot": tuple(ctl.eta_dot_sym), "x_icr": (mdl.x_icr,), "S": tuple(ctl.S_sym),
+    "S_dot": tuple(ctl.S_dot_sym),
+    "xc_dot": (*ctl.e_z_dot_sym, *ctl.b0_hat_dot_sym, *ctl.b1_hat_dot_sym),
+    "bounds": (*ctl.b0, *ctl.b1), "alpha": (ctl.alpha0, ctl.alpha1),
+}  # fmt: skip
+
+
+def sig(*names: str) -> list[tuple[str, tuple[sp.Symbol, ...]]]:
+    """A signature from argument names of :data:`ARGS`."""
+    return [(n, ARGS[n]) for n in names]
+
+
 assert len(ROBOT_SYMS) == len(layout.ROBOT) and len(GAIN_SYMS) == len(layout.GAINS)
 assert len(OPTION_SYMS) == len(layout.OPTIONS) and len(NOMINAL_SYMS) == len(layout.NOMINAL)
 
@@ -137,14 +155,7 @@ class GeneratedSet:
 def plant_functions() -> list[ca.Function]:
     red = mdl.reduced_model("generic")
     R_t = _decide_friction(red.R_t, plant_friction_sel)
-    plant_in: Signature = [
-        ("eta", list(mdl.eta)),
-        ("tau", list(mdl.tau)),
-        ("tau_d", list(TAU_D_T)),
-        ("world", PLANT_WORLD_SYMS),
-        ("robot", ROBOT_SYMS),
-        ("friction", (plant_friction_sel, mdl.eps)),
-    ]
+    plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "friction")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
     mass_forcing = sx_function("plant_mass_forcing", plant_in, [("M", red.M_t), ("f", forcing)])
     # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
@@ -154,28 +165,18 @@ def plant_functions() -> list[ca.Function]:
     plant = ca.Function("plant_dynamics", args, [eta_dot], [n for n, _ in plant_in], ["eta_dot"])
     kin = sx_function(
         "kinematics",
-        [("q", list(mdl.q)), ("eta", list(mdl.eta)), ("x_icr", (mdl.x_icr,))],
+        sig("q", "eta", "x_icr"),
         [("q_dot", mdl.kinematics().S * mdl.eta)],
     )
     ref = sx_function(
         "reference",
-        [("q_ref", list(ctl.q_ref)), ("ref", (ctl.v_ref, ctl.omega_ref))],
+        [*sig("q_ref"), ("ref", (ctl.v_ref, ctl.omega_ref))],
         [("q_ref_dot", ctl.reference_rates())],
     )
     return [mass_forcing, plant, kin, ref]
 
 
-CONTROLLER_IN: Signature = [
-    ("q", list(mdl.q)),
-    ("eta", list(mdl.eta)),
-    ("q_ref", list(ctl.q_ref)),
-    ("ref", REF_SYMS),
-    ("xc", XC_SYMS),
-    ("robot", ROBOT_SYMS),
-    ("nominal", NOMINAL_SYMS),
-    ("gains", GAIN_SYMS),
-    ("options", OPTION_SYMS),
-]
+CONTROLLER_IN = sig("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", "options")
 
 
 def control_functions() -> list[ca.Function]:
@@ -194,29 +195,14 @@ def control_functions() -> list[ca.Function]:
     )
     surface = sx_function(
         "surface",
-        [
-            ("q", list(mdl.q)),
-            ("eta", list(mdl.eta)),
-            ("q_ref", list(ctl.q_ref)),
-            ("ref", REF_SYMS),
-            ("xc", XC_SYMS),
-            ("gains", GAIN_SYMS),
-        ],
+        sig("q", "eta", "q_ref", "ref", "xc", "gains"),
         [("S", c.S)],
     )
     nominal = selectable_nominal()
     rho = nominal.B * mdl.tau - nominal.M0 * ctl.eta_dot_sym - nominal.C0 * mdl.eta - nominal.R0
     lumped = sx_function(
         "lumped_uncertainty",
-        [
-            ("q", list(mdl.q)),
-            ("eta", list(mdl.eta)),
-            ("tau", list(mdl.tau)),
-            ("eta_dot", list(ctl.eta_dot_sym)),
-            ("robot", ROBOT_SYMS),
-            ("nominal", NOMINAL_SYMS),
-            ("options", OPTION_SYMS),
-        ],
+        sig("q", "eta", "tau", "eta_dot", "robot", "nominal", "options"),
         [("rho", rho)],
     )
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25).
@@ -229,28 +215,12 @@ def control_functions() -> list[ca.Function]:
     S_dot_true = S_dot_true.xreplace(dict(zip(ctl.e_sym, e, strict=True)))
     surface_rate = sx_function(
         "surface_rate",
-        [
-            ("q", list(mdl.q)),
-            ("eta", list(mdl.eta)),
-            ("q_ref", list(ctl.q_ref)),
-            ("ref", REF_SYMS),
-            ("eta_dot", list(ctl.eta_dot_sym)),
-            ("x_icr", (mdl.x_icr,)),
-            ("gains", GAIN_SYMS),
-        ],
+        sig("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains"),
         [("S_dot", S_dot_true)],
     )
-    bounds = (*ctl.b0, *ctl.b1)
     lyap = sx_function(
         "lyapunov",
-        [
-            ("S", list(ctl.S_sym)),
-            ("S_dot", list(ctl.S_dot_sym)),
-            ("xc", XC_SYMS),
-            ("xc_dot", (*ctl.e_z_dot_sym, *ctl.b0_hat_dot_sym, *ctl.b1_hat_dot_sym)),
-            ("bounds", bounds),
-            ("alpha", (ctl.alpha0, ctl.alpha1)),
-        ],
+        sig("S", "S_dot", "xc", "xc_dot", "bounds", "alpha"),
         [("V", sp.Matrix([ctl.lyapunov()])), ("V_dot", sp.Matrix([ctl.lyapunov_rate()]))],
     )
     return [controller, surface, lumped, surface_rate, lyap]

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import sympy as sp
+
+from ssmr_codegen import model as mdl
 from ssmr_codegen.paper import control_checks, model_checks
-from ssmr_codegen.paper.report import markdown_report, verdict_entries, verdicts_json
+from ssmr_codegen.paper.report import latex, markdown_report, verdict_entries, verdicts_json
 
 MODEL_INTRO = """\
 The model of Sections 2-3, derived with SymPy from the wheel positions, the ICR constraint
@@ -28,7 +31,16 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
     model = model_checks.model_comparisons()
     control = control_checks.control_comparisons()
     power = model_checks.printed_power_minimum()
+    kin = mdl.kinematics()
     model_sections = [
+        (
+            "Checks",
+            "S^T A^T simplifies to "
+            f"${latex(sp.simplify(kin.S.T * kin.A.T))}$ (checked symbolically), so the "
+            "Lagrange multiplier of (8) drops out of (9). M~ is diagonal with "
+            f"det M~ = ${latex(sp.factor(mdl.reduced_model().M_t.det()))}$ > 0: symmetric "
+            "positive definite for every X_ICR, in particular on (-a, b).",
+        ),
         (
             "Dissipation",
             "The derived friction only dissipates: eta^T R~ = sum_i N_i (mu_x |v_ix| + mu_y "
@@ -36,7 +48,7 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
             "options). The printed R~ does not: on a grid of states of the paper's robot its "
             f"power eta^T R~ reaches {power['power_W']:.1f} W at v = {power['v']:g} m/s, "
             f"omega = {power['omega']:g} rad/s, theta = {power['theta']:.4f} rad.",
-        )
+        ),
     ]
     control_sections = [
         ("Proof steps (31)-(37)", control_checks.proof_section()),
