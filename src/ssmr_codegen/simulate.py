@@ -76,6 +76,8 @@ def print_summary(
         ("bounds (22): b0", lyap["bounds"]["b0"]),
         ("bounds (22): b1", lyap["bounds"]["b1"]),
         ("share of time with V_dot <= 0", lyap["share_V_dot_nonpositive"]),
+        ("share of time with S^T S_dot <= 0", lyap["share_S_S_dot_nonpositive"]),
+        ("b_hat <= b throughout (assumed in (36))", lyap["b_hat_below_b_throughout"]),
         (
             "worst V_dot [1/s] at t [s]",
             [f"{e['V_dot']:.3g}@{e['t_s']:.3f}" for e in lyap["worst_V_dot"][:3]],

@@ -133,6 +133,10 @@ def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> 
     eta_abs = np.abs(r.x[:, 6:8])
     b0, b1 = fit_bounds(rho, eta_abs)
     V, V_dot = lyapunov(r, b0, b1, (s.gains.alpha0, s.gains.alpha1), lib)
+    S, S_dot = (
+        r.y[:, 2:4],
+        r.y[:, [layout.SIGNALS.index("S_1_dot"), layout.SIGNALS.index("S_2_dot")]],
+    )
     t = r.t
     reach = [reaching_time(t, r.signal(k), s.simulation.reaching_tolerance) for k in ("S_1", "S_2")]
     t_reach = None if any(x is None for x in reach) else max(x for x in reach if x is not None)
@@ -150,6 +154,11 @@ def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> 
             "max_abs_rho": np.abs(rho).max(axis=0).tolist(),
         },
         "share_V_dot_nonpositive": float(np.mean(V_dot <= 0)),
+        # the surface part alone: V_dot minus the estimation-error terms
+        "share_S_S_dot_nonpositive": float(np.mean(np.sum(S * S_dot, axis=1) <= 0)),
+        "b_hat_below_b_throughout": bool(
+            np.all(r.x[:, 10:12] <= b0 + 1e-12) and np.all(r.x[:, 12:14] <= b1 + 1e-12)
+        ),
         "V_0": V0,
         "V_final": float(V[-1]),
         "worst_V_dot": _events(t, V_dot),
