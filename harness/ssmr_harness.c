@@ -6,6 +6,8 @@
  *                                           generated sim_chunk and rk4_step; prints
  *                                           t,X,Y,theta,v,omega,tau_left,tau_right every 10 ms
  *   ssmr_harness bench [N]                  time N controller evaluations and the 50 s run
+ *   ssmr_harness controller N | sim T       only N controller calls, or only a T-second run,
+ *                                           with no output (for instruction counts)
  *
  * Links against generated/ssmr_sim.c and generated/ssmr_control.c only. C99, no allocation
  * beyond static buffers, so it runs unchanged on a microcontroller-class toolchain with
@@ -157,45 +159,62 @@ static int run(double T) {
     return simulate(x, 0, n, stdout);
 }
 
-static int bench(long n_calls) {
+/* n_calls controller evaluations at a fixed mid-run state; returns the mean tau_left. */
+static int controller_loop(long n_calls, double *mean_tau) {
     double q[3] = {2.0, 1.0, 0.78}, eta[2] = {0.4, 0.1}, q_ref[3] = {0.1, 0.2, 0.3};
     double ref[4] = {0.5, 0.2, 0.0, 0.0}, xc[6] = {0.01, -0.02, 0.1, 0.1, 0.05, 0.05};
     double tau[2], xc_dot[6], S[2], z_c_dot[2], e[3], z_c_ddot[2];
-    double acc = 0.0, t0, dt_ctrl, dt_sim, x[NX];
+    double acc = 0.0;
     long i;
     g_arg[0] = q; g_arg[1] = eta; g_arg[2] = q_ref; g_arg[3] = ref; g_arg[4] = xc;
     g_arg[5] = PARAMS; g_arg[6] = PARAMS + 7; g_arg[7] = PARAMS + 10; g_arg[8] = PARAMS + 28;
     g_res[0] = tau; g_res[1] = xc_dot; g_res[2] = S; g_res[3] = z_c_dot; g_res[4] = e;
     g_res[5] = z_c_ddot;
-    t0 = now();
     for (i = 0; i < n_calls; ++i) {
         eta[0] = 0.4 + 1e-9 * (double)(i & 1023); /* defeat hoisting */
         if (controller(g_arg, g_res, g_iw, g_w, 0)) return 1;
         acc += tau[0];
     }
+    *mean_tau = n_calls > 0 ? acc / (double)n_calls : 0.0;
+    return 0;
+}
+
+static int bench(long n_calls) {
+    double acc = 0.0, t0, dt_ctrl, dt_sim, x[NX];
+    t0 = now();
+    if (controller_loop(n_calls, &acc)) return 1;
     dt_ctrl = (now() - t0) / (double)n_calls;
     initial_state(x);
     t0 = now();
     if (simulate(x, 0, 50000, NULL)) return 1;
     dt_sim = now() - t0;
     printf("{\"controller_ns\": %.2f, \"sim_50s_ms\": %.3f, \"steps_per_s\": %.0f, \"check\": %.6g}\n",
-           dt_ctrl * 1e9, dt_sim * 1e3, 50000.0 / dt_sim, acc / (double)n_calls);
+           dt_ctrl * 1e9, dt_sim * 1e3, 50000.0 / dt_sim, acc);
     return 0;
 }
 
 int main(int argc, char **argv) {
     int rc;
-    if (argc < 2 || (strcmp(argv[1], "run") != 0 && strcmp(argv[1], "bench") != 0)) {
-        fprintf(stderr, "usage: %s run [T] | bench [N]\n", argv[0]);
+    const char *mode = argc > 1 ? argv[1] : "";
+    if (strcmp(mode, "run") != 0 && strcmp(mode, "bench") != 0 && strcmp(mode, "controller") != 0
+        && strcmp(mode, "sim") != 0) {
+        fprintf(stderr, "usage: %s run [T] | bench [N] | controller N | sim T\n", argv[0]);
         return 2;
     }
     if (!alloc_work()) {
         fprintf(stderr, "out of memory\n");
         return 1;
     }
-    if (strcmp(argv[1], "run") == 0) {
+    if (strcmp(mode, "run") == 0) {
         double T = argc > 2 ? atof(argv[2]) : 50.0;
         rc = run(T > 0 ? T : 50.0);
+    } else if (strcmp(mode, "controller") == 0) {
+        double mean_tau;
+        rc = controller_loop(argc > 2 ? atol(argv[2]) : 0, &mean_tau);
+    } else if (strcmp(mode, "sim") == 0) {
+        double x[NX];
+        initial_state(x);
+        rc = simulate(x, 0, lround((argc > 2 ? atof(argv[2]) : 0.0) / H), NULL);
     } else {
         long n = argc > 2 ? atol(argv[2]) : 2000000;
         rc = bench(n > 0 ? n : 2000000);

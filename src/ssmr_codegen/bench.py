@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -84,6 +86,7 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
     ]
     out["controller_c_ns"] = statistics.median(r["controller_ns"] for r in runs)
     out["harness_sim_50s_ms"] = statistics.median(r["sim_50s_ms"] for r in runs)
+    out |= instruction_counts(harness)
     f = lib.controller
     out["controller_python_us"] = 1e6 * median_time(lambda: f(*args), repeat, 20000)
     for buf, a in zip(f.inputs, args, strict=True):
@@ -118,6 +121,33 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
     flat = [float(v) for a in args for v in a]
     out["controller_lambdify_us"] = 1e6 * median_time(lambda: lam(*flat), repeat, 200)
     return out
+
+
+def instruction_counts(harness: Path) -> dict[str, float]:
+    """Instructions per controller call and per closed-loop RK4 step (valgrind callgrind).
+
+    Unlike wall-clock times these are repeatable on a busy or virtualised machine.
+    """
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        return {}
+
+    def count(*args: str) -> int:
+        proc = subprocess.run(
+            [valgrind, "--tool=callgrind", "--callgrind-out-file=/dev/null", str(harness), *args],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return int(re.search(r"Collected : (\d+)", proc.stderr).group(1))  # type: ignore[union-attr]
+
+    calls, seconds = 20000, 5.0
+    return {
+        "controller_instructions": (count("controller", str(calls)) - count("controller", "0"))
+        / calls,
+        "rk4_step_instructions": (count("sim", str(seconds)) - count("sim", "0"))
+        / (seconds / 1e-3),
+    }
 
 
 def bench_simulation(
@@ -259,6 +289,11 @@ def table(results: dict[str, Any]) -> str:
     lines.append(
         f"* measured over the first {r['slow_alternatives_horizon_s']:g} s and scaled to 50 s"
     )
+    if "controller_instructions" in r:
+        lines.append(
+            f"instructions (callgrind, repeatable): {r['controller_instructions']:.0f} per"
+            f" controller call, {r['rk4_step_instructions']:.0f} per closed-loop RK4 step"
+        )
     return "\n".join(lines)
 
 

@@ -150,7 +150,8 @@ def compare(
             key, title, derived, printed, "matches", diff, "symbolic", note_if_matches
         )
     err, scale = numeric_max_difference(D, P)
-    method = f"numeric ({N_RANDOM_POINTS} points)"
     if err <= RELATIVE_TOLERANCE * max(scale, 1.0):
+        method = f"numeric: zero at {N_RANDOM_POINTS} random points"
         return Comparison(key, title, derived, printed, "matches", diff, method, note_if_matches)
+    method = f"symbolic difference nonzero, confirmed at {N_RANDOM_POINTS} random points"
     return Comparison(key, title, derived, printed, "differs", diff, method, note_if_differs)
