@@ -14,36 +14,17 @@ import hand
 from conftest import numeric
 from ssmr_codegen import control as ctl
 from ssmr_codegen import model as mdl
+from ssmr_codegen.codegen import functions
 from ssmr_codegen.paper import control_checks
 from ssmr_codegen.paper.compare import _simplify
-from ssmr_codegen.paper.printed_control import printed_nominal_model
 
 finite = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
 vec2 = st.tuples(finite, finite)
 OPTION_GRID = list(itertools.product((0, 1), (0, 1, 2), (0, 1, 2), (0, 1)))
 
 
-def selectable_controller() -> ctl.Controller:
-    """Nominal model selected by opt_nominal, friction by opt_friction (as codegen does)."""
-    models = {
-        (kind, fr): (ctl.nominal_model(fr) if kind == "derived" else printed_nominal_model(fr))
-        for kind in ctl.NOMINAL_MODELS for fr in mdl.FRICTION_KINDS
-    }  # fmt: skip
-
-    def pick(attr: str) -> sp.Matrix:
-        by_fric = [
-            ctl.select_matrix(
-                ctl.opt_friction, *(getattr(models[(k, f)], attr) for f in mdl.FRICTION_KINDS)
-            )
-            for k in ctl.NOMINAL_MODELS
-        ]
-        return ctl.select_matrix(ctl.opt_nominal, *by_fric)
-
-    nominal = ctl.NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
-    return ctl.assemble(nominal)
-
-
-CONTROLLER = selectable_controller()
+# every option selectable, exactly as the code generator assembles it
+CONTROLLER = functions.selectable_controller()
 FIELDS = ("tau", "e_z_dot", "b0_hat_dot", "b1_hat_dot", "S", "z_c_dot", "z_c_ddot", "e")
 COMPILED = {f: numeric(getattr(CONTROLLER, f)) for f in FIELDS}
 
