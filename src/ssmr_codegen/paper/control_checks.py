@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import sympy as sp
 
@@ -173,9 +175,7 @@ def control_comparisons() -> list[Comparison]:
         if agree_at_zero
         else "they do not agree even at X_ICR = 0"
     )
-    out[1] = Comparison(
-        **{**out[1].__dict__, "extra": {"condition": "X_ICR omega = 0", "check": extra16}}
-    )
+    out[1] = dataclasses.replace(out[1], extra={"condition": "X_ICR omega = 0", "check": extra16})
     return out
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, fields
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin
@@ -448,6 +449,17 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
     return W
 
 
+@lru_cache(maxsize=4)
+def rk4_exogenous(s: Scenario) -> np.ndarray:
+    """w at every RK4 sample time of the run, (10, 3 N), read-only.
+
+    Computed once per scenario: ``load`` validates it, the simulation reuses it.
+    """
+    W = exogenous(s, sample_times(s), s.source)
+    W.flags.writeable = False
+    return W
+
+
 def _source_of(s: Scenario, key: str) -> str:
     section, name = key.split(".")
     return str(getattr(getattr(s, section), name))
@@ -527,7 +539,7 @@ def _load(config: str | None, overrides: list[str] | None) -> Scenario:
         **parts,  # type: ignore[arg-type]
     )
     _check_ranges(scenario, shown)
-    exogenous(scenario, sample_times(scenario), shown)
+    rk4_exogenous(scenario)  # validates every value the schedules reach
     return scenario
 
 

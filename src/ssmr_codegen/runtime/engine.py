@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.runtime.config import Scenario, exogenous, sample_times
+from ssmr_codegen.runtime.config import Scenario, exogenous, rk4_exogenous
 
 #: |signal| above which a run is stopped as diverged (units of the signal)
 SANE_BOUNDS = {
@@ -101,7 +101,7 @@ def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:
     n = scenario.n_steps
     nx, ny = len(layout.STATE), len(layout.SIGNALS)
     t0 = time.perf_counter()
-    W = exogenous(scenario, sample_times(scenario))  # (nw, 3n), Fortran order
+    W = rk4_exogenous(scenario)  # (nw, 3n), Fortran order
     t_sampled = time.perf_counter()
     p = scenario.params()
     hh = np.array([h])
