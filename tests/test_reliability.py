@@ -84,6 +84,14 @@ def test_bad_file_names_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert code == 2 and err.startswith("error: ") and err.count("\n") == 1
 
 
+def test_output_path_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = tmp_path / "taken"
+    target.write_text("keep me")
+    code, _, err = run_cli(["--out", str(target), "--set", "simulation.T=0.1"], capsys)
+    assert code == 2 and "not a folder" in err and err.count("\n") == 1
+    assert target.read_text() == "keep me"
+
+
 def test_diverging_run_stops_with_time_and_signal(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -109,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     out: Path = args.out or Path("results") / scenario.name
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {out}: exists and is not a folder", file=sys.stderr)
+        return EXIT_CONFIG
     try:
         lib = build.load()
     except build.BuildError as exc:
@@ -134,7 +137,11 @@ def main(argv: list[str] | None = None) -> int:
 
     timings["total_s"] = float("nan")  # filled below; the file is written with the final value
     summ = outputs.summary(scenario, metrics, lyap, timings)
-    outputs.write_results(out, scenario, result, lyap, summ, figures)
+    try:
+        outputs.write_results(out, scenario, result, lyap, summ, figures)
+    except OSError as exc:
+        print(f"error: --out {out}: cannot write results ({exc.strerror or exc})", file=sys.stderr)
+        return EXIT_CONFIG
     timings["total_s"] = time.perf_counter() - t_start
     summ["timings_s"] = timings
     outputs.rewrite_summary(out, summ)
