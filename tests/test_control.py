@@ -16,7 +16,7 @@ from ssmr_codegen import control as ctl
 from ssmr_codegen import model as mdl
 from ssmr_codegen.codegen import functions
 from ssmr_codegen.paper import control_checks
-from ssmr_codegen.paper.compare import _simplify
+from ssmr_codegen.paper.compare import simplify_nonsmooth
 
 finite = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
 vec2 = st.tuples(finite, finite)
@@ -75,7 +75,7 @@ def test_closed_loop_surface_rate_is_the_reaching_law() -> None:
     for name, comp in ctl.compensation(ctl.sliding_surface()).items():
         law = ctl.torque_law(nominal, comp)
         S_dot = ctl.closed_loop_surface_rate(nominal, law).xreplace({ctl.rho[0]: 0, ctl.rho[1]: 0})
-        diff = (S_dot - ctl.reaching_dynamics(comp)).applyfunc(_simplify)
+        diff = (S_dot - ctl.reaching_dynamics(comp)).applyfunc(simplify_nonsmooth)
         assert diff == sp.zeros(2, 1), name
 
 

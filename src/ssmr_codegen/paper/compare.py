@@ -82,7 +82,8 @@ def _freeze_nonsmooth(e: sp.Expr) -> tuple[sp.Expr, dict[sp.Symbol, sp.Expr]]:
     return out, back
 
 
-def _simplify(e: sp.Expr) -> sp.Expr:
+def simplify_nonsmooth(e: sp.Expr) -> sp.Expr:
+    """Simplify an expression with sgn/Abs/tanh in it without case splits."""
     e = sp.expand(e)
     if e == 0:
         return sp.S.Zero
@@ -144,7 +145,7 @@ def compare(
         return Comparison(
             key, title, derived, printed, "not comparable", None, "shape", note_if_differs
         )
-    diff = (D - P).applyfunc(_simplify)
+    diff = (D - P).applyfunc(simplify_nonsmooth)
     if all(e == 0 for e in diff):
         return Comparison(
             key, title, derived, printed, "matches", diff, "symbolic", note_if_matches

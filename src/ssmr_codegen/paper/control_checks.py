@@ -10,7 +10,7 @@ import sympy as sp
 from ssmr_codegen import control as ctl
 from ssmr_codegen import model as mdl
 from ssmr_codegen.paper import printed_control as pc
-from ssmr_codegen.paper.compare import Comparison, compare
+from ssmr_codegen.paper.compare import Comparison, compare, simplify_nonsmooth
 
 
 def _no_reference_rates(m: sp.Matrix) -> sp.Matrix:
@@ -31,7 +31,8 @@ def control_comparisons() -> list[Comparison]:
     )
     w_dot = sp.Matrix(sp.symbols("w_dot_1 w_dot_2", real=True))
     d0, d1 = ctl.derived_adaptive_laws()
-    S_dot_cl = ctl.closed_loop_surface_rate(nominal, law_printed_comp)
+    # simplified for display; the comparison itself does not depend on it
+    S_dot_cl = ctl.closed_loop_surface_rate(nominal, law_printed_comp).applyfunc(simplify_nonsmooth)
     e16 = ctl.tracking_error_rate()
     agree_at_zero = all(sp.simplify(x) == 0 for x in (e16 - pc.eq16).xreplace({mdl.x_icr: 0}))
     out = [

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -38,11 +39,36 @@ LATEX_NAMES: dict[str, str] = {
 }
 
 
+_PATTERNS = [
+    (re.compile(r"^b([01])_hat([12])_dot$"), r"\dot{{\hat{{b}}}}_{{{0}{1}}}"),
+    (re.compile(r"^b([01])_hat([12])$"), r"\hat{{b}}_{{{0}{1}}}"),
+    (re.compile(r"^b_([01])([12])$"), r"b_{{{0}{1}}}"),
+    (re.compile(r"^e_z([12])_dot$"), r"\dot{{e}}_{{z{0}}}"),
+    (re.compile(r"^e_z([12])$"), r"e_{{z{0}}}"),
+    (re.compile(r"^e_(x|y)_dot$"), r"\dot{{e}}_{0}"),
+    (re.compile(r"^e_theta_dot$"), r"\dot{{e}}_\theta"),
+    (re.compile(r"^S_([12])_dot$"), r"\dot{{S}}_{0}"),
+    (re.compile(r"^v_c_dot$"), r"\dot{{v}}_c"),
+    (re.compile(r"^omega_c_dot$"), r"\dot{{\omega}}_c"),
+    (re.compile(r"^(v|omega)_dot$"), r"\dot{{\{0}}}"),
+]
+
+
+def _latex_name(name: str) -> str | None:
+    if name in LATEX_NAMES:
+        return LATEX_NAMES[name]
+    for pattern, template in _PATTERNS:
+        m = pattern.match(name)
+        if m:
+            return template.format(*m.groups()).replace("\\v", "v")
+    return None
+
+
 def latex(expr: sp.Basic | None) -> str:
     """LaTeX for ``expr`` with the paper's symbol names."""
     if expr is None:
         return r"\text{--}"
-    names = {s: LATEX_NAMES[s.name] for s in expr.free_symbols if s.name in LATEX_NAMES}
+    names = {s: n for s in expr.free_symbols if (n := _latex_name(s.name)) is not None}
     return sp.latex(expr, symbol_names=names, mat_delim="[", mat_str="matrix")
 
 
