@@ -53,7 +53,7 @@ def test_compiled_simulation_equals_numpy_rk4_step_by_step_over_first_second() -
     """Every step of the compiled run is the NumPy RK4 map of the hand formulas, to 1e-9."""
     s = _smooth_first_second()
     r = engine.simulate(s)
-    W = config.exogenous(s, config.sample_times(s))
+    W = config.rk4_exogenous(s)
     p, h = s.params(), s.simulation.dt
     for k in range(s.n_steps):
         x_next, y = hand.rk4_step(r.x[k], W[:, 3 * k : 3 * k + 3], h, p)
@@ -70,7 +70,7 @@ def test_compiled_trajectory_equals_numpy_rk4_trajectory() -> None:
     """
     s = _smooth_first_second()
     r = engine.simulate(s)
-    W = config.exogenous(s, config.sample_times(s))
+    W = config.rk4_exogenous(s)
     p, h, x = s.params(), s.simulation.dt, s.initial_state()
     for k in range(300):
         x, _ = hand.rk4_step(x, W[:, 3 * k : 3 * k + 3], h, p)

@@ -174,7 +174,7 @@ def bench_simulation(
     # the slow alternatives run over the first `horizon` seconds and are scaled to 50 s
     hand = _hand()
     short = config.load("paper", [f"simulation.T={horizon}"])
-    W = config.exogenous(short, config.sample_times(short))
+    W = config.rk4_exogenous(short)
     p, h = short.params(), short.simulation.dt
 
     def numpy_loop() -> None:
