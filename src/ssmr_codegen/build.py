@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -35,10 +36,26 @@ class BuildError(RuntimeError):
 
 
 def compiler() -> str:
+    """The C compiler command as a string (``$CC`` may carry flags, e.g. ``gcc -O0``)."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
         raise BuildError("no C compiler found: install gcc (or set CC) to build the generated code")
     return cc
+
+
+def compiler_command() -> list[str]:
+    """:func:`compiler` split into words, its program checked to exist."""
+    cc = compiler()
+    try:
+        words = shlex.split(cc)
+    except ValueError as exc:
+        raise BuildError(f"CC = {cc!r} is not a valid command ({exc})") from None
+    if not words or shutil.which(words[0]) is None:
+        raise BuildError(
+            f"CC = {cc!r}: no such compiler; set CC to an installed C compiler (e.g. gcc) "
+            "or unset it"
+        )
+    return words
 
 
 def sources(generated: Path = GENERATED_DIR) -> list[Path]:
@@ -66,7 +83,7 @@ def build_library(
     if not force and is_current(generated, build):
         return lib
     build.mkdir(parents=True, exist_ok=True)
-    cc = compiler()
+    cc = compiler_command()
     with tempfile.TemporaryDirectory(dir=build) as tmp:
         objs, procs = [], []
         for src in sources(generated):
@@ -74,7 +91,7 @@ def build_library(
             objs.append(obj)
             procs.append(
                 subprocess.Popen(
-                    [cc, *CFLAGS, "-c", str(src), "-o", str(obj)],
+                    [*cc, *CFLAGS, "-c", str(src), "-o", str(obj)],
                     stdout=subprocess.PIPE,
                     stderr=subprocess.STDOUT,
                     text=True,
@@ -89,7 +106,7 @@ def build_library(
             raise BuildError("compiling the generated code failed:\n" + "\n".join(errors))
         tmp_lib = Path(tmp) / LIB_NAME
         link = subprocess.run(
-            [cc, "-shared", *(str(o) for o in objs), "-o", str(tmp_lib), "-lm"],
+            [*cc, "-shared", *(str(o) for o in objs), "-o", str(tmp_lib), "-lm"],
             capture_output=True,
             text=True,
         )
@@ -247,7 +264,15 @@ def build_harness(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR) -> P
     build.mkdir(parents=True, exist_ok=True)
     tmp = build / (HARNESS_NAME + ".tmp")
     proc = subprocess.run(
-        [compiler(), *HARNESS_CFLAGS, f"-I{generated}", *map(str, srcs), "-o", str(tmp), "-lm"],
+        [
+            *compiler_command(),
+            *HARNESS_CFLAGS,
+            f"-I{generated}",
+            *map(str, srcs),
+            "-o",
+            str(tmp),
+            "-lm",
+        ],
         capture_output=True,
         text=True,
     )

@@ -8,9 +8,10 @@ relative to the file) and then override only the keys it changes. Every mistake 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
-from dataclasses import dataclass, fields
-from functools import lru_cache
+from collections.abc import Iterator
+from dataclasses import MISSING, dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin
@@ -20,7 +21,16 @@ import numpy as np
 from ssmr_codegen import layout
 from ssmr_codegen.runtime import expr
 
-MAX_STEPS = 5_000_000
+#: the step cap; output is streamed, so nothing proportional to T stays in memory
+MAX_STEPS = 100_000_000
+#: steps per block when schedules are sampled (each costs about 2 kB per step while evaluated)
+SAMPLE_BLOCK_STEPS = 10_000
+#: a scenario name becomes a folder name: no separators, no leading dot
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
+NAME_RULE = (
+    "1-100 letters, digits, '_', '-' or '.', not starting with '.' (it names the output folder)"
+)
+SERIES_CHOICES = ("both", "csv", "hdf5", "none")
 
 
 class ConfigError(ValueError):
@@ -127,6 +137,14 @@ class Simulation:
 
 
 @dataclass(frozen=True)
+class Output:
+    """What the time series output holds; metrics always use every step."""
+
+    every: int = 1  # record every k-th step (the final step is always recorded)
+    series: str = "both"  # csv | hdf5 | both | none
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     description: str
@@ -139,6 +157,7 @@ class Scenario:
     initial: Initial
     uncertainty: Uncertainty
     simulation: Simulation
+    output: Output = Output()
     source: str = ""
 
     @property
@@ -199,6 +218,7 @@ SECTIONS: dict[str, type] = {
     "initial": Initial,
     "uncertainty": Uncertainty,
     "simulation": Simulation,
+    "output": Output,
 }
 CHOICES = {
     ("controller", "nominal_model"): layout.NOMINAL_MODELS,
@@ -206,6 +226,52 @@ CHOICES = {
     ("controller", "adaptation"): layout.ADAPTATIONS,
     ("controller", "friction"): layout.FRICTIONS,
     ("plant", "friction"): layout.FRICTIONS,
+    ("output", "series"): SERIES_CHOICES,
+}
+#: physically meaningful closed ranges [lo, hi] of every number (units of the field); values
+#: outside them either make no sense for a skid-steer robot or overflow the model's arithmetic
+RANGES: dict[tuple[str, str], tuple[float, float, str]] = {
+    ("robot", "a"): (1e-3, 10.0, "m"),
+    ("robot", "b"): (1e-3, 10.0, "m"),
+    ("robot", "c"): (1e-3, 10.0, "m"),
+    ("robot", "r"): (1e-3, 5.0, "m"),
+    ("robot", "m"): (1e-2, 1e5, "kg"),
+    ("robot", "I"): (1e-4, 1e6, "kg m^2"),
+    ("robot", "g"): (0.1, 100.0, "m/s^2"),
+    ("nominal", "mu_x0"): (0.0, 5.0, ""),
+    ("nominal", "mu_y0"): (0.0, 5.0, ""),
+    ("gains", "k_x"): (1e-6, 1e6, "1/s"),
+    ("gains", "k_y"): (1e-6, 1e6, "1/m^2"),
+    ("gains", "k_theta"): (1e-6, 1e6, "1/s"),
+    ("gains", "alpha0"): (1e-6, 1e9, ""),
+    ("gains", "alpha1"): (1e-6, 1e9, ""),
+    ("gains", "beta"): (1e-6, 1e6, ""),
+    ("gains", "k1"): (1e-6, 1e6, ""),
+    ("gains", "k2"): (1e-6, 1e6, ""),
+    ("gains", "phi"): (1e-9, 1e3, ""),
+    ("gains", "kappa"): (0.0, 1e6, ""),
+    ("gains", "delta"): (0.0, 1e6, ""),
+    ("controller", "epsilon"): (1e-9, 10.0, "m/s"),
+    ("plant", "epsilon"): (1e-9, 10.0, "m/s"),
+    ("reference", "q_ref0"): (-1e3, 1e3, "m, m, rad"),
+    ("initial", "q"): (-1e3, 1e3, "m, m, rad"),
+    ("initial", "eta"): (-50.0, 50.0, "m/s, rad/s"),
+    ("initial", "e_z"): (-1e3, 1e3, "m, rad"),
+    ("initial", "b0_hat"): (-1e6, 1e6, ""),
+    ("initial", "b1_hat"): (-1e6, 1e6, ""),
+    ("simulation", "T"): (1e-6, 1e6, "s"),
+    ("simulation", "dt"): (1e-6, 1.0, "s"),
+    ("simulation", "transient"): (0.0, 1e6, "s"),
+    ("simulation", "reaching_tolerance"): (1e-12, 1e6, ""),
+    ("output", "every"): (1, 1e6, "steps"),
+}
+#: admissible values of the exogenous signals the schedules produce (row of EXOGENOUS)
+SIGNAL_RANGES = {
+    "mu_x": (0.0, 5.0),
+    "mu_y": (0.0, 5.0),
+    "tau_d1": (-1e5, 1e5),
+    "v_ref": (-50.0, 50.0),
+    "omega_ref": (-50.0, 50.0),
 }
 SCHEDULES = {("reference", "v_ref"), ("reference", "omega_ref")} | {
     ("uncertainty", f.name) for f in fields(Uncertainty)
@@ -221,6 +287,14 @@ def _scenario_path(name: str) -> Path:
     return Path(str(resources.files("ssmr_codegen") / "scenarios" / f"{name}.toml"))
 
 
+def _parse_toml(text: str) -> dict[str, Any]:
+    """tomllib.loads, with pathological nesting reported as a TOML error (not a crash)."""
+    try:
+        return tomllib.loads(text)
+    except (RecursionError, MemoryError):
+        raise tomllib.TOMLDecodeError("values nested too deeply") from None
+
+
 def _read_toml(path: Path, shown: str) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
@@ -234,7 +308,7 @@ def _read_toml(path: Path, shown: str) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(shown, "(file)", str(path), f"cannot be read: {exc}") from None
     try:
-        return tomllib.loads(text)
+        return _parse_toml(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(shown, "(syntax)", str(exc), "the file must be valid TOML") from None
 
@@ -246,25 +320,52 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _load_raw(path: Path, shown: str, depth: int = 0) -> dict[str, Any]:
+MAX_BASE_DEPTH = 8
+
+
+def _load_raw(path: Path, shown: str, chain: tuple[str, ...] = ()) -> dict[str, Any]:
     data = _read_toml(path, shown)
     base = data.pop("base", None)
     if base is None:
         return data
-    if not isinstance(base, str) or depth > 8:
+    if not isinstance(base, str) or not base:
         raise ConfigError(shown, "base", base, "a shipped scenario name or a path to a TOML file")
-    candidate = (path.parent / base) if base.endswith(".toml") else _scenario_path(base)
-    return _merge(
-        _load_raw(candidate, str(candidate) if base.endswith(".toml") else base, depth + 1), data
-    )
+    is_path = base.endswith(".toml")
+    candidate = (path.parent / base) if is_path else _scenario_path(base)
+    if not is_path and base not in shipped_scenarios():
+        raise ConfigError(
+            shown,
+            "base",
+            base,
+            f"not a shipped scenario ({', '.join(shipped_scenarios())}) nor a .toml path",
+        )
+    here = str(path.resolve())
+    there = str(candidate.resolve())
+    seen = (*chain, here)
+    if there in seen:
+        names = " -> ".join(Path(p).name for p in (*seen, there))
+        raise ConfigError(shown, "base", base, f"inheritance cycle ({names}); remove one base")
+    if len(seen) > MAX_BASE_DEPTH:
+        raise ConfigError(shown, "base", base, f"at most {MAX_BASE_DEPTH} levels of base")
+    return _merge(_load_raw(candidate, str(candidate) if is_path else base, seen), data)
 
 
 def _number(file: str, key: str, v: object) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ConfigError(file, key, v, "must be a number")
-    if not math.isfinite(v):
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
         raise ConfigError(file, key, v, "must be a finite number")
-    return float(v)
+    return x
+
+
+def _integer(file: str, key: str, v: object) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(file, key, v, "must be a whole number")
+    return int(v)
 
 
 def _convert(file: str, section: str, name: str, tp: object, v: object) -> object:
@@ -272,6 +373,8 @@ def _convert(file: str, section: str, name: str, tp: object, v: object) -> objec
     if (section, name) in SCHEDULES:
         if isinstance(v, bool) or not isinstance(v, str | int | float):
             raise ConfigError(file, key, v, "must be a number or an expression of t in quotes")
+        if isinstance(v, int | float):
+            v = _number(file, key, v)
         try:
             expr.parse(v)
         except expr.ExpressionError as exc:
@@ -279,6 +382,8 @@ def _convert(file: str, section: str, name: str, tp: object, v: object) -> objec
         return str(v) if isinstance(v, str) else repr(float(v))
     if tp is float:
         return _number(file, key, v)
+    if tp is int:
+        return _integer(file, key, v)
     if tp is str:
         choices = CHOICES.get((section, name))
         if not isinstance(v, str):
@@ -309,45 +414,44 @@ def _section(file: str, name: str, cls: type, table: object) -> object:
                 file, f"{name}.{k}", table[k], f"unknown key; [{name}] takes {', '.join(names)}"
             )
     kwargs = {}
-    hints = {f.name: f.type for f in fields(cls)}
-    resolved = {"float": float, "str": str, "Vec2": Vec2, "Vec3": Vec3}
-    for f in names:
-        if f not in table:
-            raise ConfigError(file, f"{name}.{f}", "(missing)", "required key is missing")
-        tp = resolved.get(str(hints[f]), hints[f])
-        kwargs[f] = _convert(file, name, f, tp, table[f])
+    resolved = {"float": float, "int": int, "str": str, "Vec2": Vec2, "Vec3": Vec3}
+    for f in fields(cls):
+        if f.name not in table:
+            if f.default is not MISSING:
+                continue
+            raise ConfigError(file, f"{name}.{f.name}", "(missing)", "required key is missing")
+        tp = resolved.get(str(f.type), f.type)
+        kwargs[f.name] = _convert(file, name, f.name, tp, table[f.name])
     return cls(**kwargs)
 
 
-def _check_ranges(s: Scenario, file: str) -> None:
+def _fmt_range(lo: float, hi: float, unit: str) -> str:
+    return f"must lie in [{lo:g}, {hi:g}]" + (f" ({unit})" if unit else "")
+
+
+def _check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset()) -> None:
     def need(cond: bool, key: str, value: object, allowed: str) -> None:
         if not cond:
             raise ConfigError(file, key, value, allowed)
 
-    r = s.robot
-    for f in fields(Robot):
-        need(getattr(r, f.name) > 0, f"robot.{f.name}", getattr(r, f.name), "must be > 0")
-    n = s.nominal
-    need(n.mu_x0 >= 0, "nominal.mu_x0", n.mu_x0, "must be >= 0")
-    need(n.mu_y0 >= 0, "nominal.mu_y0", n.mu_y0, "must be >= 0")
+    for (section, name), (lo, hi, unit) in RANGES.items():
+        v = getattr(getattr(s, section), name)
+        shown = list(v) if isinstance(v, tuple) else v
+        values = v if isinstance(v, tuple) else (v,)
+        rule = _fmt_range(lo, hi, unit)
+        need(
+            all(lo <= x <= hi for x in values),
+            f"{section}.{name}",
+            shown,
+            rule if not isinstance(v, tuple) else "each entry " + rule,
+        )
+    r, n, g = s.robot, s.nominal, s.gains
     need(
         -r.a < n.x_icr0 < r.b,
         "nominal.x_icr0",
         n.x_icr0,
         f"must lie in (-a, b) = ({-r.a:g}, {r.b:g})",
     )
-    g = s.gains
-    for k in ("k_x", "k_y", "k_theta", "alpha0", "alpha1", "phi"):
-        need(getattr(g, k) > 0, f"gains.{k}", getattr(g, k), "must be > 0")
-    for k in ("kappa", "delta"):
-        need(getattr(g, k) >= 0, f"gains.{k}", getattr(g, k), "must be >= 0")
-    for k in ("beta", "k1", "k2"):
-        need(
-            all(x > 0 for x in getattr(g, k)),
-            f"gains.{k}",
-            list(getattr(g, k)),
-            "each entry must be > 0",
-        )
     need(
         all(1 < x < 2 for x in g.gamma),
         "gains.gamma",
@@ -360,27 +464,44 @@ def _check_ranges(s: Scenario, file: str) -> None:
         list(g.sigma),
         "each entry must satisfy 0 < sigma < 1",
     )
-    need(s.controller.epsilon > 0, "controller.epsilon", s.controller.epsilon, "must be > 0")
-    need(s.plant.epsilon > 0, "plant.epsilon", s.plant.epsilon, "must be > 0")
     sim = s.simulation
-    need(sim.T > 0, "simulation.T", sim.T, "must be > 0")
-    need(sim.dt > 0, "simulation.dt", sim.dt, "must be > 0")
     need(sim.dt <= sim.T, "simulation.dt", sim.dt, f"must be <= T = {sim.T:g}")
-    need(s.n_steps <= MAX_STEPS, "simulation.dt", sim.dt, f"T/dt must be at most {MAX_STEPS} steps")
-    need(sim.transient >= 0, "simulation.transient", sim.transient, "must be >= 0")
-    need(
-        sim.reaching_tolerance > 0,
-        "simulation.reaching_tolerance",
-        sim.reaching_tolerance,
-        "must be > 0",
-    )
+    steps = sim.T / sim.dt
+    # blame the one of T and dt that the user changed (T when both or neither)
+    by_dt = "simulation.dt" in overridden and "simulation.T" not in overridden
+    if not by_dt:
+        key, value = "simulation.T", sim.T
+        too_many = f"gives T/dt = {steps:.4g} steps with dt = {sim.dt:g} s"
+        not_whole = f"must be a whole number of steps dt = {sim.dt:g} s (for example " + (
+            f"{math.floor(steps) * sim.dt:.10g} or {math.ceil(steps) * sim.dt:.10g})"
+        )
+    else:
+        key, value = "simulation.dt", sim.dt
+        too_many = f"gives T/dt = {steps:.4g} steps with T = {sim.T:g} s"
+        not_whole = f"must divide T = {sim.T:g} s into a whole number of steps"
+    need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
+    need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
 
 
-def sample_times(s: Scenario) -> np.ndarray:
-    """The RK4 sample times t_k, t_k + h/2, t_k + h for every step, shape (3 N,)."""
+def sample_times(s: Scenario, k0: int = 0, k1: int | None = None) -> np.ndarray:
+    """The RK4 sample times t_k, t_k + h/2, t_k + h for steps k0 <= k < k1, shape (3 (k1-k0),)."""
     h = s.simulation.dt
-    t = np.arange(s.n_steps) * h
+    t = np.arange(k0, s.n_steps if k1 is None else k1) * h
     return np.stack([t, t + h / 2, t + h], axis=1).ravel()
+
+
+SOURCE_OF_ROW = (
+    "uncertainty.delta_mu_x",
+    "uncertainty.delta_mu_y",
+    "uncertainty.delta_x_icr",
+    "uncertainty.delta_x_icr",
+    "uncertainty.delta_tau_d",
+    "uncertainty.delta_tau_d",
+    "reference.v_ref",
+    "reference.omega_ref",
+    "reference.v_ref",
+    "reference.omega_ref",
+)
 
 
 def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
@@ -409,23 +530,12 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
         w_ref.der,
     ]
     W = np.asfortranarray(np.vstack(rows))
-    source = {
-        0: "uncertainty.delta_mu_x",
-        1: "uncertainty.delta_mu_y",
-        2: "uncertainty.delta_x_icr",
-        3: "uncertainty.delta_x_icr",
-        4: "uncertainty.delta_tau_d",
-        5: "uncertainty.delta_tau_d",
-        6: "reference.v_ref",
-        7: "reference.omega_ref",
-        8: "reference.v_ref",
-        9: "reference.omega_ref",
-    }
     bad = ~np.isfinite(W)
     if bad.any():
         i, k = np.argwhere(bad)[0]
-        key = source[int(i)]
-        raise ConfigError(file, key, _source_of(s, key), f"is not finite at t = {t[k]:g} s")
+        key = SOURCE_OF_ROW[int(i)]
+        what = "its time derivative" if i in (3, 8, 9) else "it"
+        raise ConfigError(file, key, _source_of(s, key), f"{what} is not finite at t = {t[k]:g} s")
     r = s.robot
     out = (x_icr <= -r.a) | (x_icr >= r.b)
     if out.any():
@@ -437,27 +547,42 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
             f"makes X_ICR = {x_icr[k]:g} m at t = {t[k]:g} s; X_ICR must stay in "
             f"(-a, b) = ({-r.a:g}, {r.b:g})",
         )
-    for row, key in ((0, "uncertainty.delta_mu_x"), (1, "uncertainty.delta_mu_y")):
-        if (W[row] < 0).any():
-            k = int(np.argmax(W[row] < 0))
+    for name, (lo, hi) in SIGNAL_RANGES.items():
+        row = layout.EXOGENOUS.index(name)
+        outside = (W[row] < lo) | (W[row] > hi)
+        if outside.any():
+            k = int(np.argmax(outside))
+            key = SOURCE_OF_ROW[row]
             raise ConfigError(
                 file,
                 key,
                 _source_of(s, key),
-                f"makes the friction coefficient {W[row, k]:g} < 0 at t = {t[k]:g} s",
+                f"makes {name} = {W[row, k]:g} at t = {t[k]:g} s; {name} must stay in "
+                f"[{lo:g}, {hi:g}]",
             )
     return W
 
 
-@lru_cache(maxsize=4)
-def rk4_exogenous(s: Scenario) -> np.ndarray:
-    """w at every RK4 sample time of the run, (10, 3 N), read-only.
+def rk4_exogenous(s: Scenario, k0: int = 0, k1: int | None = None) -> np.ndarray:
+    """w at the RK4 sample times of steps k0 <= k < k1 (default: the whole run), (10, 3 (k1-k0)).
 
-    Computed once per scenario: ``load`` validates it, the simulation reuses it.
+    Column 3 j + i is stage i (t, t + h/2, t + h) of step k0 + j. Nothing is cached: sampled
+    signals are passed explicitly, and long runs sample them block by block.
     """
-    W = exogenous(s, sample_times(s), s.source)
-    W.flags.writeable = False
-    return W
+    return exogenous(s, sample_times(s, k0, k1), s.source)
+
+
+def exogenous_blocks(s: Scenario, block: int = SAMPLE_BLOCK_STEPS) -> Iterator[np.ndarray]:
+    """rk4_exogenous of consecutive blocks of ``block`` steps covering the run."""
+    for k0 in range(0, s.n_steps, block):
+        yield rk4_exogenous(s, k0, min(k0 + block, s.n_steps))
+
+
+def validate_schedules(s: Scenario) -> None:
+    """Check every value the schedules reach at the RK4 sample times and at t = T."""
+    for _ in exogenous_blocks(s):
+        pass
+    exogenous(s, np.array([s.n_steps * s.simulation.dt]), s.source)
 
 
 def _source_of(s: Scenario, key: str) -> str:
@@ -479,8 +604,10 @@ def _apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, An
                 f"key must be section.key with section one of {', '.join(SECTIONS)}",
             )
         try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
+            value = _parse_toml(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError as exc:
+            if "nested too deeply" in str(exc):
+                raise ConfigError("--set", key, raw, "values nested too deeply") from None
             value = raw  # a bare word such as sign or an expression of t
         section = data.setdefault(path[0], {})
         if not isinstance(section, dict):
@@ -495,16 +622,16 @@ def load(config: str | None = None, overrides: list[str] | None = None) -> Scena
     ``overrides`` are ``section.key=value`` strings (TOML values); a mistake in one of them
     is reported against ``--set``.
     """
-    overridden = {item.split("=", 1)[0].strip() for item in overrides or []}
+    overridden = frozenset(item.split("=", 1)[0].strip() for item in overrides or [])
     try:
-        return _load(config, overrides)
+        return _load(config, overrides, overridden)
     except ConfigError as exc:
         if exc.key.split("[")[0] in overridden and exc.file != "--set":
             raise ConfigError("--set", exc.key, exc.value, exc.allowed) from None
         raise
 
 
-def _load(config: str | None, overrides: list[str] | None) -> Scenario:
+def _load(config: str | None, overrides: list[str] | None, overridden: frozenset[str]) -> Scenario:
     if config is None or (not config.endswith(".toml") and "/" not in config):
         name = config or "paper"
         if name not in shipped_scenarios():
@@ -531,15 +658,19 @@ def _load(config: str | None, overrides: list[str] | None) -> Scenario:
     for k in ("name", "description"):
         if k in meta and not isinstance(meta[k], str):
             raise ConfigError(shown, k, meta[k], "must be a string")
-    parts = {name: _section(shown, name, cls, data.get(name, {})) for name, cls in SECTIONS.items()}
+    name = str(meta.get("name", path.stem))
+    if not NAME_PATTERN.fullmatch(name):
+        why = NAME_RULE if "name" in meta else f"{NAME_RULE}; the file name gives it: set name ="
+        raise ConfigError(shown, "name", name, why)
+    parts = {key: _section(shown, key, cls, data.get(key, {})) for key, cls in SECTIONS.items()}
     scenario = Scenario(
-        name=str(meta.get("name", path.stem)),
+        name=name,
         description=str(meta.get("description", "")),
         source=shown,
         **parts,  # type: ignore[arg-type]
     )
-    _check_ranges(scenario, shown)
-    rk4_exogenous(scenario)  # validates every value the schedules reach
+    _check_ranges(scenario, shown, overridden)
+    validate_schedules(scenario)
     return scenario
 
 

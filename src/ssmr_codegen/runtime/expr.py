@@ -109,8 +109,14 @@ class _Evaluator:
 
     def visit_Constant(self, node: ast.Constant) -> Dual:
         if isinstance(node.value, bool) or not isinstance(node.value, int | float):
-            raise ExpressionError(f"constant {node.value!r} is not a number")
-        return _const(node.value, self.n)
+            raise ExpressionError(f"constant {str(node.value)[:20]!r} is not a number")
+        try:
+            value = float(node.value)
+        except OverflowError:
+            value = math.inf
+        if not math.isfinite(value):
+            raise ExpressionError("a number in it is too large (at most about 1.8e308)")
+        return _const(value, self.n)
 
     def visit_Name(self, node: ast.Name) -> Dual:
         if node.id == "t":
@@ -143,8 +149,11 @@ class _Evaluator:
                 return Dual(a.val / b.val, (a.der * b.val - a.val * b.der) / b.val**2)
             if isinstance(op, ast.Pow):
                 val = a.val**b.val
-                # d(a^b) = b a^(b-1) a' + ln|a| a^b b'; each term only where its rate is nonzero
-                d1 = np.where(a.der == 0, 0.0, b.val * a.val ** (b.val - 1) * a.der)
+                # d(a^b) = b a^(b-1) a' + ln|a| a^b b'; each term only where its rate is
+                # nonzero, and 0 at a = 0 like sqrt: t**0.5 and sqrt(t) are the same schedule
+                d1 = np.where(
+                    (a.der == 0) | (a.val == 0), 0.0, b.val * a.val ** (b.val - 1) * a.der
+                )
                 d2 = np.where(b.der == 0, 0.0, np.log(np.abs(a.val)) * val * b.der)
                 return Dual(val, d1 + d2)
         raise ExpressionError(f"operator {type(op).__name__} is not allowed")
@@ -209,17 +218,41 @@ class Schedule:
         return _Evaluator(np.atleast_1d(np.asarray(t, dtype=float))).visit(self.tree)
 
 
+MAX_LENGTH = 2000
+#: deepest nesting of operations; deeper trees would exhaust Python's recursion limit
+MAX_DEPTH = 60
+
+
+def _depth(tree: ast.AST) -> int:
+    deepest, stack = 0, [(tree, 1)]
+    while stack:  # iterative: a recursive walk would itself overflow on hostile input
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        stack.extend((child, d + 1) for child in ast.iter_child_nodes(node))
+    return deepest
+
+
 def parse(source: str | float | int) -> Schedule:
     """Parse and check a schedule; numbers are constant schedules."""
     if isinstance(source, bool):
         raise ExpressionError("a boolean is not a schedule")
-    text = repr(float(source)) if isinstance(source, int | float) else str(source)
-    if len(text) > 2000:
-        raise ExpressionError("expression longer than 2000 characters")
+    if isinstance(source, int | float):
+        try:
+            text = repr(float(source))
+        except OverflowError:
+            raise ExpressionError("the number is too large (at most about 1.8e308)") from None
+    else:
+        text = str(source)
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"does not parse: {exc.msg}") from None
+    except (RecursionError, MemoryError):
+        raise ExpressionError(f"nested more than {MAX_DEPTH} levels deep") from None
+    if _depth(tree) > MAX_DEPTH:
+        raise ExpressionError(f"nested more than {MAX_DEPTH} levels deep")
     sched = Schedule(text, tree)
     sched(np.array([0.0, 1.0]))  # reject disallowed constructs now, not mid-run
     return sched
