@@ -1,15 +1,20 @@
-"""Result files: time series (CSV, NPZ), summary.json, figures; written atomically.
+"""Result files: the time series (CSV, HDF5), summary.json and the folder marker.
 
-Everything goes into a temporary folder beside the output folder, which then replaces the
-old one: an interrupted run leaves either the previous results or none.
+The series is streamed: rows are buffered in blocks of :data:`BUFFER_ROWS` and appended to
+the files as the run produces them. Everything goes into a staging folder beside the
+output folder, which then replaces the old one (``fsutil.swap_in``): an interrupted run
+leaves either the previous results or none.
+
+A results folder is recognised by its ``summary.json``, which names the tool
+(:data:`TOOL`) and the format version (:data:`FORMAT_VERSION`); only such a folder, holding
+nothing but result files, may be replaced.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
-from collections.abc import Callable
+import math
+import re
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -17,9 +22,25 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.fsutil import atomic_write_text
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
-from ssmr_codegen.runtime.engine import Result
+from ssmr_codegen.runtime.engine import Block
+
+TOOL = "ssmr-codegen"
+KIND = "simulate"
+#: 2: HDF5 series instead of NPZ, the marker keys, strict JSON
+FORMAT_VERSION = 2
+SERIES_CSV = "timeseries.csv"
+SERIES_HDF5 = "timeseries.h5"
+SUMMARY = "summary.json"
+#: names a results folder may hold (figures are matched by pattern)
+RESULT_FILES = re.compile(
+    r"^(summary\.json|timeseries\.(csv|h5|npz)|fig\d+_[a-z_]+\.png|lyapunov[a-z_]*\.png)$"
+)
+BUFFER_ROWS = 16_384
+#: rows formatted at once for the CSV (Python floats cost about 32 bytes each)
+CSV_FORMAT_ROWS = 1_024
 
 COLUMNS = (
     "t",
@@ -51,27 +72,189 @@ COLUMNS = (
     "V",
     "V_dot",
 )
+UNITS = {
+    "t": "s",
+    "X": "m",
+    "Y": "m",
+    "theta": "rad",
+    "X_ref": "m",
+    "Y_ref": "m",
+    "theta_ref": "rad",
+    "v": "m/s",
+    "omega": "rad/s",
+    "v_c": "m/s",
+    "omega_c": "rad/s",
+    "e_x": "m",
+    "e_y": "m",
+    "e_theta": "rad",
+    "e_z1": "m",
+    "e_z2": "rad",
+    "S_1": "m/s",
+    "S_2": "rad/s",
+    "tau_left": "N m",
+    "tau_right": "N m",
+    "b0_hat1": "",
+    "b0_hat2": "",
+    "b1_hat1": "",
+    "b1_hat2": "",
+    "rho_1": "",
+    "rho_2": "",
+    "V": "",
+    "V_dot": "1/s",
+}
+WRAPPED = ("theta", "theta_ref", "e_theta")
+#: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
+CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
+HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 
-def table(r: Result, V: np.ndarray, V_dot: np.ndarray) -> np.ndarray:
-    """The time series as an (N+1, len(COLUMNS)) array; headings wrapped to (-pi, pi]."""
+def table(b: Block, V: np.ndarray, V_dot: np.ndarray) -> np.ndarray:
+    """The rows of a block as an (m, len(COLUMNS)) array; headings wrapped to (-pi, pi]."""
     cols = []
     for c in COLUMNS:
         if c == "t":
-            cols.append(r.t)
+            col = b.t
         elif c in ("V", "V_dot"):
-            cols.append(V if c == "V" else V_dot)
-        elif c in ("theta", "theta_ref"):
-            cols.append(wrap(r.state(c)))
+            col = V if c == "V" else V_dot
         elif c in layout.STATE:
-            cols.append(r.state(c))
+            col = b.state(c)
         else:
-            cols.append(r.signal(c))
+            col = b.signal(c)
+        cols.append(wrap(col) if c in WRAPPED else col)
     return np.column_stack(cols)
 
 
+def recorded_rows(s: Scenario) -> int:
+    """Rows the series holds: every ``output.every``-th step, and always the last one."""
+    n, k = s.n_steps, s.output.every
+    return n // k + 1 + (1 if n % k else 0)
+
+
+def estimate_bytes(s: Scenario) -> dict[str, int]:
+    """Upper estimates of the files the series writes, in bytes."""
+    rows = recorded_rows(s)
+    out = {}
+    if s.output.series in ("csv", "both"):
+        out[SERIES_CSV] = rows * CSV_BYTES_PER_ROW
+    if s.output.series in ("hdf5", "both"):
+        out[SERIES_HDF5] = rows * HDF5_BYTES_PER_ROW
+    return out
+
+
+class SeriesWriter:
+    """Streams the recorded rows of a run into timeseries.csv and/or timeseries.h5."""
+
+    def __init__(self, folder: Path, s: Scenario) -> None:
+        self.every, self.n = s.output.every, s.n_steps
+        self.rows = recorded_rows(s)
+        self.written = 0
+        self.buffer = np.empty((min(BUFFER_ROWS, self.rows), len(COLUMNS)))
+        self.filled = 0
+        self.csv = None
+        self.h5: Any = None
+        self.datasets: list[Any] = []
+        kind = s.output.series
+        if kind in ("csv", "both"):
+            self.csv = (folder / SERIES_CSV).open("w", encoding="ascii", newline="\n")
+            self.csv.write(",".join(COLUMNS) + "\n")
+            self.row_format = ",".join(["%.10g"] * len(COLUMNS)) + "\n"
+        if kind in ("hdf5", "both"):
+            import h5py  # imported here: only runs that write HDF5 pay for it
+
+            # no chunk cache: every write is a whole chunk (BUFFER_ROWS rows), and HDF5's
+            # cache otherwise keeps every chunk of a long run in memory (measured: 180 MB for
+            # 600 k rows)
+            self.h5 = h5py.File(folder / SERIES_HDF5, "w", track_order=True, rdcc_nbytes=0)
+            self.h5.attrs.update(
+                {
+                    "tool": TOOL,
+                    "format_version": FORMAT_VERSION,
+                    "scenario": s.name,
+                    "dt_s": s.simulation.dt,
+                    "every": self.every,
+                    "columns": ",".join(COLUMNS),
+                }
+            )
+            chunk = (min(self.rows, BUFFER_ROWS),)
+            for c in COLUMNS:
+                ds = self.h5.create_dataset(
+                    c,
+                    shape=(self.rows,),
+                    dtype="f8",
+                    chunks=chunk,
+                    compression="gzip",
+                    compression_opts=1,
+                    shuffle=True,
+                )
+                ds.attrs["units"] = UNITS[c]
+                self.datasets.append(ds)
+
+    def write(self, b: Block, V: np.ndarray, V_dot: np.ndarray) -> None:
+        if self.csv is None and self.h5 is None:
+            return
+        k = np.arange(b.k0, b.k0 + b.t.size)
+        sel = (k % self.every == 0) | (k == self.n)
+        if not sel.any():
+            return
+        rows = table(b, V, V_dot)[sel]
+        while rows.shape[0]:
+            take = min(rows.shape[0], self.buffer.shape[0] - self.filled)
+            self.buffer[self.filled : self.filled + take] = rows[:take]
+            self.filled += take
+            rows = rows[take:]
+            if self.filled == self.buffer.shape[0]:
+                self.flush()
+
+    def flush(self) -> None:
+        rows = self.buffer[: self.filled]
+        if not self.filled:
+            return
+        if self.csv is not None:
+            for i in range(0, self.filled, CSV_FORMAT_ROWS):
+                part = rows[i : i + CSV_FORMAT_ROWS]
+                self.csv.write((self.row_format * part.shape[0]) % tuple(part.ravel().tolist()))
+        if self.h5 is not None:
+            for i, ds in enumerate(self.datasets):
+                ds[self.written : self.written + self.filled] = rows[:, i]
+        self.written += self.filled
+        self.filled = 0
+
+    def close(self) -> None:
+        try:
+            self.flush()
+            if self.written != self.rows and (self.csv or self.h5):
+                raise AssertionError(f"wrote {self.written} of {self.rows} rows")
+        finally:
+            if self.csv is not None:
+                self.csv.close()
+            if self.h5 is not None:
+                self.h5.close()
+
+    def files(self) -> list[str]:
+        return [n for n, on in ((SERIES_CSV, self.csv), (SERIES_HDF5, self.h5)) if on]
+
+
+def load_timeseries(path: Path | str) -> dict[str, np.ndarray]:
+    """The time series of a results folder (or of its timeseries.h5 / .csv) by column name.
+
+    >>> series = load_timeseries("results/paper")   # doctest: +SKIP
+    >>> series["X"], series["tau_left"]              # doctest: +SKIP
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / SERIES_HDF5 if (p / SERIES_HDF5).exists() else p / SERIES_CSV
+    if p.suffix == ".h5":
+        import h5py
+
+        with h5py.File(p, "r") as f:
+            return {name: f[name][:] for name in f}
+    data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+    names = p.open().readline().strip().split(",")
+    return {name: data[:, i] for i, name in enumerate(names)}
+
+
 def tool_versions() -> dict[str, str]:
-    names = ("numpy", "matplotlib", "sympy", "casadi", "ssmr-codegen")
+    names = ("numpy", "matplotlib", "h5py", "sympy", "casadi", "ssmr-codegen")
     out = {}
     for n in names:
         try:
@@ -89,13 +272,32 @@ def generated_input_hash(generated: Path = build.GENERATED_DIR) -> str:
     return "unknown"
 
 
+def strict(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict(v) for v in value]
+    return value
+
+
 def summary(
-    s: Scenario, metrics: dict[str, Any], lyap: dict[str, Any], timings: dict[str, float]
+    s: Scenario,
+    metrics: dict[str, Any],
+    lyap: dict[str, Any],
+    timings: dict[str, float],
+    run: dict[str, Any],
 ) -> dict[str, Any]:
     return {
+        "tool": TOOL,
+        "kind": KIND,
+        "format_version": FORMAT_VERSION,
+        "run": run,
         "scenario": as_dict(s),
         "metrics": metrics,
-        "lyapunov": {k: v for k, v in lyap.items() if not k.startswith("_")},
+        "lyapunov": lyap,
         "timings_s": timings,
         "tool_versions": tool_versions(),
         "generated_inputs_sha256": generated_input_hash(),
@@ -103,49 +305,29 @@ def summary(
     }
 
 
-def write_results(
-    out: Path,
-    s: Scenario,
-    r: Result,
-    lyap: dict[str, Any],
-    summ: dict[str, Any],
-    figures: Callable[[Path], list[Path]] | None,
-) -> list[Path]:
-    """Write all result files into ``out`` atomically (folder swap); returns their paths."""
-    out = out.resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    V, V_dot = lyap["_series"]["V"], lyap["_series"]["V_dot"]
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+def write_summary(folder: Path, summ: dict[str, Any]) -> None:
+    """summary.json, strict JSON (atomically replaced when written again)."""
+    atomic_write_text(folder / SUMMARY, json.dumps(strict(summ), indent=2, allow_nan=False) + "\n")
+
+
+def is_results_folder(folder: Path) -> tuple[bool, str]:
+    """Whether ``folder`` may be replaced: empty, or a results folder of this tool holding
+    only result files. The reason says what was found otherwise."""
+    entries = sorted(p.name for p in folder.iterdir())
+    if not entries:
+        return True, "empty"
     try:
-        data = table(r, V, V_dot)
-        arrays: dict[str, Any] = {c: data[:, i] for i, c in enumerate(COLUMNS)}
-        np.savez(tmp / "timeseries.npz", allow_pickle=False, **arrays)
-        np.savetxt(
-            tmp / "timeseries.csv",
-            data,
-            delimiter=",",
-            header=",".join(COLUMNS),
-            comments="",
-            fmt="%.10g",
-        )
-        (tmp / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-        if figures is not None:
-            figures(tmp)
-        old = out.with_name(f".{out.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        if out.exists():
-            out.rename(old)
-        tmp.rename(out)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return sorted(out.iterdir())
-
-
-def rewrite_summary(out: Path, summ: dict[str, Any]) -> None:
-    """Replace summary.json (atomically) once the total run time is known."""
-    from ssmr_codegen.fsutil import atomic_write_text
-
-    atomic_write_text(out / "summary.json", json.dumps(summ, indent=2) + "\n")
+        marker = json.loads((folder / SUMMARY).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, f"it has no {SUMMARY} written by {TOOL}"
+    ours = isinstance(marker, dict) and (
+        marker.get("tool") == TOOL
+        # format 1 had no marker keys; it is recognised by its provenance block
+        or (isinstance(marker.get("tool_versions"), dict) and TOOL in marker["tool_versions"])
+    )
+    if not ours:
+        return False, f"its {SUMMARY} was not written by {TOOL}"
+    foreign = [e for e in entries if not RESULT_FILES.match(e)]
+    if foreign:
+        return False, f"it also holds {foreign[0]!r}, which is not a result file"
+    return True, "results"

@@ -1,14 +1,29 @@
-"""Metrics of a run and the Lyapunov check (NumPy only)."""
+"""Metrics of a run and the Lyapunov check, computed block by block (NumPy only).
+
+Every quantity is reduced on the fly from the blocks the engine streams out, so memory
+does not grow with the run length. The check needs two passes: the first fits the bounds
+(22) over the whole run, the second evaluates V and V_dot of (32) with them. For a run
+kept in memory (:class:`engine.Result`) :func:`metrics` and :func:`lyapunov_check` feed
+its blocks through the same accumulators.
+"""
 
 from __future__ import annotations
 
+import heapq
+import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.runtime.config import Scenario
-from ssmr_codegen.runtime.engine import Result, lyapunov
+from ssmr_codegen.runtime.engine import Block, Result, lyapunov_block
+
+#: ratios |rho_i|/|eta_i| kept to choose the b1 candidates; past this a stride subsample
+MAX_RATIO_SAMPLES = 250_000
+#: positive V_dot samples kept to find the largest separated peaks
+MAX_PEAK_CANDIDATES = 5_000
 
 
 def wrap(angle: np.ndarray) -> np.ndarray:
@@ -25,94 +40,262 @@ def reaching_time(t: np.ndarray, s: np.ndarray, tol: float) -> float | None:
     return None if last + 1 >= t.size else float(t[last + 1])
 
 
-def metrics(s: Scenario, r: Result) -> dict[str, Any]:
-    t = r.t
-    after = t >= s.simulation.transient
-    if not after.any():  # transient longer than the run: use all of it
-        after = np.ones_like(after)
-    pos_err = np.hypot(r.signal("e_x"), r.signal("e_y"))
-    tau = r.y[:, 0:2]
-    dt = s.simulation.dt
-    tv = np.abs(np.diff(tau, axis=0)).sum(axis=0)
-    reach = [reaching_time(t, r.signal(k), s.simulation.reaching_tolerance) for k in ("S_1", "S_2")]
-    return {
-        "position_error_rms_after_transient_m": float(np.sqrt(np.mean(pos_err[after] ** 2))),
-        "position_error_max_after_transient_m": float(pos_err[after].max()),
-        "final_position_error_m": float(pos_err[-1]),
-        "final_heading_error_rad": float(wrap(r.signal("e_theta"))[-1]),
-        "max_abs_torque_Nm": float(np.abs(tau).max()),
-        "max_abs_torque_after_transient_Nm": float(np.abs(tau[after]).max()),
-        "chattering_index_Nm_per_s": [float(x) for x in tv / s.simulation.T],
-        "control_energy_N2m2s": float(np.sum(tau[:-1] ** 2) * dt),
-        "reaching_time_s": reach,
-        "max_abs_S_after_transient": [
-            float(np.abs(r.signal(k)[after]).max()) for k in ("S_1", "S_2")
-        ],
-        "transient_s": s.simulation.transient,
-        "reaching_tolerance": s.simulation.reaching_tolerance,
-    }
+class _Reaching:
+    """Streaming reaching_time for several channels: the last sample with |s| >= tol."""
+
+    def __init__(self, n_channels: int, tol: float) -> None:
+        self.tol = tol
+        self.last = np.full(n_channels, -1, dtype=np.int64)
+        self.n = 0
+
+    def update(self, k0: int, s: np.ndarray) -> None:
+        above = np.abs(s) >= self.tol
+        hit = above.any(axis=0)
+        last = s.shape[0] - 1 - np.argmax(above[::-1], axis=0)
+        self.last = np.where(hit, k0 + last, self.last)
+        self.n = k0 + s.shape[0]
+
+    def times(self, dt: float) -> list[float | None]:
+        return [
+            0.0 if k < 0 else (None if k + 1 >= self.n else float((k + 1) * dt)) for k in self.last
+        ]
+
+
+class Metrics:
+    """Tracking, torque and surface metrics of a run, fed block by block."""
+
+    def __init__(self, s: Scenario) -> None:
+        self.s = s
+        sim = s.simulation
+        # a transient longer than the run: use all of it
+        self.t_after = sim.transient if sim.transient <= s.n_steps * sim.dt else -math.inf
+        self.dt = sim.dt
+        self.sum_sq = 0.0
+        self.count = 0
+        self.pos_max = 0.0
+        self.tau_max = 0.0
+        self.tau_max_after = 0.0
+        self.S_max_after = np.zeros(2)
+        self.tv = np.zeros(2)
+        self.energy = 0.0
+        self.prev_tau: np.ndarray | None = None
+        self.final: dict[str, float] = {}
+        self.reach = _Reaching(2, sim.reaching_tolerance)
+        self.n_total = s.n_steps + 1
+        sig = layout.SIGNALS
+        self.i_tau = [sig.index("tau_left"), sig.index("tau_right")]
+        self.i_S = [sig.index("S_1"), sig.index("S_2")]
+
+    def update(self, b: Block) -> None:
+        after = b.t >= self.t_after
+        pos_err = np.hypot(b.signal("e_x"), b.signal("e_y"))
+        tau = b.y[:, self.i_tau]
+        S = b.y[:, self.i_S]
+        if after.any():
+            self.sum_sq += float(np.sum(pos_err[after] ** 2))
+            self.count += int(after.sum())
+            self.pos_max = max(self.pos_max, float(pos_err[after].max()))
+            self.tau_max_after = max(self.tau_max_after, float(np.abs(tau[after]).max()))
+            self.S_max_after = np.maximum(self.S_max_after, np.abs(S[after]).max(axis=0))
+        self.tau_max = max(self.tau_max, float(np.abs(tau).max()))
+        joined = tau if self.prev_tau is None else np.vstack([self.prev_tau, tau])
+        self.tv += np.abs(np.diff(joined, axis=0)).sum(axis=0)
+        # the energy integral is a left Riemann sum: the sample at t_N has no interval
+        last = b.k0 + b.t.size == self.n_total
+        self.energy += float(np.sum(tau[:-1] ** 2 if last else tau**2)) * self.dt
+        self.prev_tau = tau[-1:].copy()
+        self.reach.update(b.k0, S)
+        self.final = {
+            "pos": float(pos_err[-1]),
+            "heading": float(wrap(b.signal("e_theta")[-1:])[0]),
+        }
+
+    def result(self) -> dict[str, Any]:
+        sim = self.s.simulation
+        return {
+            "position_error_rms_after_transient_m": math.sqrt(self.sum_sq / self.count),
+            "position_error_max_after_transient_m": self.pos_max,
+            "final_position_error_m": self.final["pos"],
+            "final_heading_error_rad": self.final["heading"],
+            "max_abs_torque_Nm": self.tau_max,
+            "max_abs_torque_after_transient_Nm": self.tau_max_after,
+            "chattering_index_Nm_per_s": [float(x) for x in self.tv / sim.T],
+            "control_energy_N2m2s": self.energy,
+            "reaching_time_s": self.reach.times(self.dt),
+            "max_abs_S_after_transient": [float(x) for x in self.S_max_after],
+            "transient_s": sim.transient,
+            "reaching_tolerance": sim.reaching_tolerance,
+        }
+
+
+class BoundsFit:
+    """Streaming fit of the bounds (22): smallest (b0_i, b1_i) >= 0 on a grid with
+    |rho_i| <= b0_i + |eta_i| b1_i at every sample.
+
+    (22) as printed is one-sided; the two-sided form is what a Lyapunov argument needs and
+    implies the printed one. The grid (41 quantiles of |rho_i|/|eta_i|, and 0) minimises the
+    mean bound b0_i + mean|eta_i| b1_i. Only the Pareto front of the points (|eta_i|,
+    |rho_i|) (no other point with smaller |eta| and larger |rho|) can attain
+    max(|rho| - |eta| b1) for b1 >= 0, so that front is all that is kept: the result is the
+    same as over the whole series, bit for bit.
+    """
+
+    def __init__(self, s: Scenario) -> None:
+        n = s.n_steps + 1
+        self.stride = max(1, math.ceil(n / MAX_RATIO_SAMPLES))
+        self.front = [np.zeros((0, 2)) for _ in range(2)]
+        self.ratios: list[list[np.ndarray]] = [[], []]
+        self.sum_eta = np.zeros(2)
+        self.n = 0
+        self.max_rho = np.zeros(2)
+        sig = layout.SIGNALS
+        self.i_rho = [sig.index("rho_1"), sig.index("rho_2")]
+        self.i_eta = [layout.STATE.index("v"), layout.STATE.index("omega")]
+
+    @staticmethod
+    def _pareto(points: np.ndarray) -> np.ndarray:
+        order = np.lexsort((-points[:, 1], points[:, 0]))  # |eta| up, then |rho| down
+        p = points[order]
+        best = np.maximum.accumulate(p[:, 1])
+        keep = np.ones(len(p), dtype=bool)
+        keep[1:] = p[1:, 1] > best[:-1]
+        return p[keep]
+
+    def update(self, b: Block) -> None:
+        r_abs = np.abs(b.y[:, self.i_rho])
+        e_abs = np.abs(b.x[:, self.i_eta])
+        self.max_rho = np.maximum(self.max_rho, r_abs.max(axis=0))
+        self.sum_eta += e_abs.sum(axis=0)
+        self.n += b.t.size
+        sel = (np.arange(b.k0, b.k0 + b.t.size) % self.stride) == 0
+        for i in range(2):
+            self.front[i] = self._pareto(
+                np.vstack([self.front[i], np.column_stack([e_abs[:, i], r_abs[:, i]])])
+            )
+            e, r = e_abs[sel, i], r_abs[sel, i]
+            self.ratios[i].append(r[e > 1e-9] / e[e > 1e-9])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        b0, b1 = np.zeros(2), np.zeros(2)
+        for i in range(2):
+            e, r_abs = self.front[i][:, 0], self.front[i][:, 1]
+            ratios = np.concatenate(self.ratios[i])
+            cands = (
+                np.unique(np.concatenate([[0.0], np.quantile(ratios, np.linspace(0, 1, 41))]))
+                if ratios.size
+                else np.zeros(1)
+            )
+            mean_eta = float(self.sum_eta[i] / self.n)
+            best = None
+            for c1 in cands:
+                c0 = float(np.max(r_abs - e * c1, initial=0.0))
+                cost = c0 + mean_eta * c1
+                if best is None or cost < best[0]:
+                    best = (cost, max(c0, 0.0), float(c1))
+            assert best is not None
+            b0[i], b1[i] = best[1], best[2]
+        return b0, b1
 
 
 def fit_bounds(rho: np.ndarray, eta_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest (b0_i, b1_i) >= 0 on a grid with |rho_i| <= b0_i + |eta_i| b1_i over the run.
+    """:class:`BoundsFit` over whole arrays rho (N, 2) and |eta| (N, 2)."""
 
-    (22) as printed is one-sided; the two-sided form is what a Lyapunov argument needs and
-    implies the printed one. The grid minimises the mean bound b0_i + mean|eta_i| b1_i.
-    """
-    b0, b1 = np.zeros(2), np.zeros(2)
-    for i in range(2):
-        r_abs, e = np.abs(rho[:, i]), eta_abs[:, i]
-        ratios = r_abs[e > 1e-9] / e[e > 1e-9]
-        cands = (
-            np.unique(np.concatenate([[0.0], np.quantile(ratios, np.linspace(0, 1, 41))]))
-            if ratios.size
-            else np.zeros(1)
-        )
-        best = None
-        for c1 in cands:
-            c0 = float(np.max(r_abs - e * c1, initial=0.0))
-            cost = c0 + float(np.mean(e)) * c1
-            if best is None or cost < best[0]:
-                best = (cost, max(c0, 0.0), float(c1))
-        assert best is not None
-        b0[i], b1[i] = best[1], best[2]
-    return b0, b1
+    class _S:  # the fit only needs the sample count
+        n_steps = rho.shape[0] - 1
+
+    fit = BoundsFit(_S)  # type: ignore[arg-type]
+    nx, ny = len(layout.STATE), len(layout.SIGNALS)
+    x, y = np.zeros((rho.shape[0], nx)), np.zeros((rho.shape[0], ny))
+    x[:, fit.i_eta], y[:, fit.i_rho] = eta_abs, rho
+    empty = np.zeros(rho.shape[0])
+    fit.update(Block(0, empty, x, y, np.zeros((rho.shape[0], len(layout.EXOGENOUS)))))
+    return fit.bounds()
 
 
-def _events(
-    t: np.ndarray, v: np.ndarray, count: int = 5, separation: float = 0.5
-) -> list[dict[str, float]]:
-    order = np.argsort(-v)
-    picked: list[int] = []
-    for k in order:
-        if v[k] <= 0 or len(picked) == count:
-            break
-        if all(abs(t[k] - t[j]) >= separation for j in picked):
-            picked.append(int(k))
-    return [{"t_s": float(t[k]), "V_dot": float(v[k])} for k in picked]
+class _Rises:
+    """The largest increases of V over maximal rising runs, streamed."""
+
+    def __init__(self, count: int = 5) -> None:
+        self.count = count
+        self.best: list[tuple[float, float, float]] = []  # (increase, from, to)
+        self.prev: tuple[float, float] | None = None  # (t, V) of the last sample
+        self.start: tuple[float, float] | None = None  # where the current run started
+
+    def update(self, t: np.ndarray, V: np.ndarray) -> None:
+        if self.prev is not None:
+            t = np.concatenate([[self.prev[0]], t])
+            V = np.concatenate([[self.prev[1]], V])
+        rising = np.diff(V) > 0
+        state = np.concatenate([[self.start is not None], rising]).astype(np.int8)
+        edge = np.diff(state)  # +1: a run starts at sample k; -1: it ends at sample k
+        starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1)
+        if self.start is not None and ends.size:
+            self._close(float(t[ends[0]]), float(V[ends[0]]))
+            ends = ends[1:]
+        closed = min(starts.size, ends.size)
+        if closed:
+            inc = V[ends[:closed]] - V[starts[:closed]]
+            top = np.argsort(-inc)[: self.count]
+            for j in top:
+                self.start = (float(t[starts[j]]), float(V[starts[j]]))
+                self._close(float(t[ends[j]]), float(V[ends[j]]))
+        if starts.size > closed:
+            self.start = (float(t[starts[-1]]), float(V[starts[-1]]))
+        self.prev = (float(t[-1]), float(V[-1]))
+
+    def _close(self, t: float, V: float) -> None:
+        assert self.start is not None
+        heapq.heappush(self.best, (V - self.start[1], self.start[0], t))
+        if len(self.best) > self.count:
+            heapq.heappop(self.best)
+        self.start = None
+
+    def result(self) -> list[dict[str, float]]:
+        if self.start is not None and self.prev is not None:
+            self._close(*self.prev)
+        return [
+            {"from_s": a, "to_s": b, "increase": inc}
+            for inc, a, b in sorted(self.best, key=lambda e: -e[0])
+        ]
 
 
-def _largest_rises(t: np.ndarray, V: np.ndarray, count: int = 5) -> list[dict[str, float]]:
-    rising = np.diff(V) > 0
-    out, k, n = [], 0, rising.size
-    while k < n:
-        if rising[k]:
-            j = k
-            while j < n and rising[j]:
-                j += 1
-            out.append({"from_s": float(t[k]), "to_s": float(t[j]), "increase": float(V[j] - V[k])})
-            k = j
-        else:
-            k += 1
-    return sorted(out, key=lambda e: -e["increase"])[:count]
+class _Peaks:
+    """The largest positive V_dot samples, at least ``separation`` s apart (greedy)."""
+
+    def __init__(self, count: int = 5, separation: float = 0.5) -> None:
+        self.count, self.separation = count, separation
+        self.t = np.zeros(0)
+        self.v = np.zeros(0)
+        self.truncated_below = -math.inf
+
+    def update(self, t: np.ndarray, v: np.ndarray) -> None:
+        pos = v > 0
+        if not pos.any():
+            return
+        self.t = np.concatenate([self.t, t[pos]])
+        self.v = np.concatenate([self.v, v[pos]])
+        if self.v.size > 2 * MAX_PEAK_CANDIDATES:
+            keep = np.argpartition(-self.v, MAX_PEAK_CANDIDATES)[:MAX_PEAK_CANDIDATES]
+            dropped = np.setdiff1d(np.arange(self.v.size), keep)
+            self.truncated_below = max(self.truncated_below, float(self.v[dropped].max()))
+            self.t, self.v = self.t[keep], self.v[keep]
+
+    def result(self) -> list[dict[str, float]]:
+        picked: list[int] = []
+        for k in np.argsort(-self.v):
+            if len(picked) == self.count or self.v[k] <= self.truncated_below:
+                break
+            if all(abs(self.t[k] - self.t[j]) >= self.separation for j in picked):
+                picked.append(int(k))
+        return [{"t_s": float(self.t[k]), "V_dot": float(self.v[k])} for k in picked]
 
 
-def gamma_terms(s: Scenario, r: Result) -> np.ndarray:
-    """Gamma_1..Gamma_6 of (43)-(44) along the run, shape (N+1, 6)."""
+def gamma_terms(s: Scenario, b: Block | Result) -> np.ndarray:
+    """Gamma_1..Gamma_6 of (43)-(44) at the samples of a block or run, shape (n, 6)."""
     g = s.gains
-    eta = r.x[:, 6:8]
-    w = r.y[:, [layout.SIGNALS.index("v_c"), layout.SIGNALS.index("omega_c")]] - eta
-    S = r.y[:, 2:4]
+    eta = np.column_stack([b.state("v"), b.state("omega")])
+    w = np.column_stack([b.signal("v_c"), b.signal("omega_c")]) - eta
+    S = np.column_stack([b.signal("S_1"), b.signal("S_2")])
     gam, k1 = np.array(g.gamma), np.array(g.k1)
     base = gam * np.abs(w) ** (gam - 1) * np.abs(S)
     return np.column_stack(
@@ -127,46 +310,141 @@ def gamma_terms(s: Scenario, r: Result) -> np.ndarray:
     )
 
 
-def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> dict[str, Any]:
-    """rho, the bounds (22), V and V_dot along the run, and the reaching-time bound (48)."""
-    rho = r.y[:, 4:6]
-    eta_abs = np.abs(r.x[:, 6:8])
-    b0, b1 = fit_bounds(rho, eta_abs)
-    V, V_dot = lyapunov(r, b0, b1, (s.gains.alpha0, s.gains.alpha1), lib)
-    S, S_dot = (
-        r.y[:, 2:4],
-        r.y[:, [layout.SIGNALS.index("S_1_dot"), layout.SIGNALS.index("S_2_dot")]],
-    )
-    t = r.t
-    reach = [reaching_time(t, r.signal(k), s.simulation.reaching_tolerance) for k in ("S_1", "S_2")]
-    t_reach = None if any(x is None for x in reach) else max(x for x in reach if x is not None)
-    eta_t = gamma_terms(s, r).min(axis=1)
-    phase = t <= (t_reach if t_reach is not None else t[-1])
-    eta_min = float(eta_t[phase].min())
-    V0 = float(V[0])
-    bound_printed = float(np.sqrt(2) / (2 * eta_min) * np.sqrt(V0)) if eta_min > 0 else float("inf")
-    bound_corrected = float(np.sqrt(2) / eta_min * np.sqrt(V0)) if eta_min > 0 else float("inf")
-    return {
-        "bounds": {
-            "b0": b0.tolist(),
-            "b1": b1.tolist(),
-            "rule": "|rho_i| <= b0_i + |eta_i| b1_i at every sample (two-sided (22))",
-            "max_abs_rho": np.abs(rho).max(axis=0).tolist(),
-        },
-        "share_V_dot_nonpositive": float(np.mean(V_dot <= 0)),
+class LyapunovPass:
+    """The second pass of the check: V, V_dot of (32) with the fitted bounds, streamed.
+
+    ``t_reach`` is the observed reaching time from the first pass (None if never); the
+    reaching-phase minimum of eta = min Gamma_i is taken over t <= t_reach.
+    """
+
+    def __init__(
+        self,
+        s: Scenario,
+        b0: np.ndarray,
+        b1: np.ndarray,
+        t_reach: float | None,
+        max_rho: np.ndarray,
+        lib: build.Library,
+    ) -> None:
+        self.s, self.lib = s, lib
+        self.b0, self.b1, self.max_rho = b0, b1, max_rho
+        self.bounds = np.concatenate([b0, b1]).astype(float)
+        self.alpha = np.array([s.gains.alpha0, s.gains.alpha1], dtype=float)
+        self.t_reach = t_reach
+        self.t_phase = t_reach if t_reach is not None else math.inf
+        self.n = 0
+        self.n_vdot_nonpos = 0
+        self.n_ssdot_nonpos = 0
+        self.b_hat_ok = True
+        self.V0 = self.V_final = math.nan
+        self.eta_min = math.inf
+        self.eta_t0 = math.nan
+        self.peaks = _Peaks()
+        self.rises = _Rises()
+        st, sig = layout.STATE, layout.SIGNALS
+        self.i_b0 = [st.index("b0_hat1"), st.index("b0_hat2")]
+        self.i_b1 = [st.index("b1_hat1"), st.index("b1_hat2")]
+        self.i_S = [sig.index("S_1"), sig.index("S_2")]
+        self.i_S_dot = [sig.index("S_1_dot"), sig.index("S_2_dot")]
+
+    def update(self, b: Block) -> tuple[np.ndarray, np.ndarray]:
+        """Reduce one block; returns its V and V_dot (each (m,))."""
+        V, V_dot = lyapunov_block(b, self.bounds, self.alpha, self.lib)
+        S, S_dot = b.y[:, self.i_S], b.y[:, self.i_S_dot]
+        if b.k0 == 0:
+            self.V0 = float(V[0])
+        self.V_final = float(V[-1])
+        self.n += b.t.size
+        self.n_vdot_nonpos += int(np.sum(V_dot <= 0))
         # the surface part alone: V_dot minus the estimation-error terms
-        "share_S_S_dot_nonpositive": float(np.mean(np.sum(S * S_dot, axis=1) <= 0)),
-        "b_hat_below_b_throughout": bool(
-            np.all(r.x[:, 10:12] <= b0 + 1e-12) and np.all(r.x[:, 12:14] <= b1 + 1e-12)
-        ),
-        "V_0": V0,
-        "V_final": float(V[-1]),
-        "worst_V_dot": _events(t, V_dot),
-        "largest_V_increases": _largest_rises(t, V),
-        "reaching_time_observed_s": t_reach,
-        "reaching_time_bound_48_printed_s": bound_printed,
-        "reaching_time_bound_48_corrected_s": bound_corrected,
-        "eta_min_over_reaching_phase": eta_min,
-        "eta_at_t0": float(eta_t[0]),
-        "_series": {"V": V, "V_dot": V_dot},
-    }
+        self.n_ssdot_nonpos += int(np.sum(np.sum(S * S_dot, axis=1) <= 0))
+        self.b_hat_ok = bool(
+            self.b_hat_ok
+            and np.all(b.x[:, self.i_b0] <= self.b0 + 1e-12)
+            and np.all(b.x[:, self.i_b1] <= self.b1 + 1e-12)
+        )
+        eta_t = gamma_terms(self.s, b).min(axis=1)
+        if b.k0 == 0:
+            self.eta_t0 = float(eta_t[0])
+        phase = b.t <= self.t_phase
+        if phase.any():
+            self.eta_min = min(self.eta_min, float(eta_t[phase].min()))
+        self.peaks.update(b.t, V_dot)
+        self.rises.update(b.t, V)
+        return V, V_dot
+
+    def result(self) -> dict[str, Any]:
+        eta_min, V0 = self.eta_min, self.V0
+        if eta_min > 0:
+            printed: float | None = math.sqrt(2) / (2 * eta_min) * math.sqrt(V0)
+            corrected: float | None = math.sqrt(2) / eta_min * math.sqrt(V0)
+            why = None
+        else:
+            # JSON has no infinity: say why there is no finite bound instead
+            printed = corrected = None
+            why = (
+                "infinite: eta = min Gamma_i reaches 0 during the reaching phase "
+                "(it vanishes whenever v, omega, S_i or e_z_dot_i does)"
+            )
+        return {
+            "bounds": {
+                "b0": self.b0.tolist(),
+                "b1": self.b1.tolist(),
+                "rule": "|rho_i| <= b0_i + |eta_i| b1_i at every sample (two-sided (22))",
+                "max_abs_rho": self.max_rho.tolist(),
+            },
+            "share_V_dot_nonpositive": self.n_vdot_nonpos / self.n,
+            "share_S_S_dot_nonpositive": self.n_ssdot_nonpos / self.n,
+            "b_hat_below_b_throughout": self.b_hat_ok,
+            "V_0": V0,
+            "V_final": self.V_final,
+            "worst_V_dot": self.peaks.result(),
+            "largest_V_increases": self.rises.result(),
+            "reaching_time_observed_s": self.t_reach,
+            "reaching_time_bound_48_printed_s": printed,
+            "reaching_time_bound_48_corrected_s": corrected,
+            "reaching_time_bound_48_note": why,
+            "eta_min_over_reaching_phase": eta_min,
+            "eta_at_t0": self.eta_t0,
+        }
+
+
+def observed_reaching_time(reach: list[float | None]) -> float | None:
+    """When both surfaces have been reached for good; None if either never is."""
+    if any(x is None for x in reach):
+        return None
+    return max(x for x in reach if x is not None)
+
+
+def metrics(s: Scenario, r: Result) -> dict[str, Any]:
+    """The metrics of a run kept in memory."""
+    m = Metrics(s)
+    for b in r.blocks():
+        m.update(b)
+    return m.result()
+
+
+@dataclass(frozen=True)
+class LyapunovCheck:
+    """The check's summary (plain data for summary.json) and V, V_dot along the run (N+1,)."""
+
+    summary: dict[str, Any]
+    V: np.ndarray
+    V_dot: np.ndarray
+
+
+def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> LyapunovCheck:
+    """rho, the bounds (22), V and V_dot along a kept run, and the reaching-time bound (48)."""
+    lib = lib or build.load()
+    fit, reach = BoundsFit(s), _Reaching(2, s.simulation.reaching_tolerance)
+    blocks = r.blocks()
+    for b in blocks:
+        fit.update(b)
+        reach.update(b.k0, np.column_stack([b.signal("S_1"), b.signal("S_2")]))
+    b0, b1 = fit.bounds()
+    t_reach = observed_reaching_time(reach.times(s.simulation.dt))
+    second = LyapunovPass(s, b0, b1, t_reach, fit.max_rho, lib)
+    parts = [second.update(b) for b in blocks]
+    V = np.concatenate([p[0] for p in parts])
+    V_dot = np.concatenate([p[1] for p in parts])
+    return LyapunovCheck(second.result(), V, V_dot)

@@ -1,19 +1,23 @@
 """The closed-loop simulation: a thin loop over the compiled multi-step function.
 
 Stage 6 of the pipeline. No SymPy, no CasADi: the schedules are sampled with NumPy at the
-RK4 stage times, and C is called once per chunk of ``layout.CHUNK_STEPS`` steps, writing
-straight into the preallocated result arrays.
+RK4 stage times, block by block, and C is called once per chunk of ``layout.CHUNK_STEPS``
+steps into reused buffers. Each chunk is handed to the caller as a :class:`Block` and then
+overwritten, so nothing proportional to the run length stays in memory: consumers (metrics,
+file writers, figure decimators) keep what they need. :func:`simulate` is the in-memory
+convenience for short runs and tests.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.runtime.config import Scenario, exogenous, rk4_exogenous
+from ssmr_codegen.runtime.config import Scenario, exogenous, exogenous_blocks
 
 #: |signal| above which a run is stopped as diverged (units of the signal)
 SANE_BOUNDS = {
@@ -29,11 +33,50 @@ SANE_BOUNDS = {
 
 
 class SimulationFaultError(RuntimeError):
-    """The run became non-finite or left sane bounds."""
+    """The run became non-finite or left sane bounds.
 
-    def __init__(self, t: float, signal: str, value: float, reason: str) -> None:
-        self.t, self.signal, self.value = t, signal, value
+    ``at_start`` is True when the loop was not finite within the first step: the inputs,
+    not the dynamics, are then to blame.
+    """
+
+    def __init__(self, t: float, signal: str, value: float, reason: str, at_start: bool) -> None:
+        self.t, self.signal, self.value, self.at_start = t, signal, value, at_start
         super().__init__(f"simulation stopped at t = {t:.4f} s: {signal} = {value:g} ({reason})")
+
+
+@dataclass
+class Block:
+    """Samples k0 .. k0 + m - 1 of a run, at t_k = k dt.
+
+    t : (m,); x : (m, 14) states (layout.STATE); y : (m, 19) signals (layout.SIGNALS);
+    w : (m, 10) exogenous inputs (layout.EXOGENOUS). The arrays are views of buffers that
+    the next block overwrites: copy what you keep.
+    """
+
+    k0: int
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+
+    def state(self, name: str) -> np.ndarray:
+        return self.x[:, layout.STATE.index(name)]
+
+    def signal(self, name: str) -> np.ndarray:
+        return self.y[:, layout.SIGNALS.index(name)]
+
+    def exogenous(self, name: str) -> np.ndarray:
+        return self.w[:, layout.EXOGENOUS.index(name)]
+
+
+@dataclass
+class RunInfo:
+    """What a streamed run reports besides its blocks (times in s)."""
+
+    n_steps: int
+    final_state: np.ndarray
+    loop_seconds: float
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -57,8 +100,25 @@ class Result:
     def signal(self, name: str) -> np.ndarray:
         return self.y[:, layout.SIGNALS.index(name)]
 
+    def exogenous(self, name: str) -> np.ndarray:
+        return self.w[:, layout.EXOGENOUS.index(name)]
 
-_BOUNDED = {
+    def blocks(self, size: int = layout.CHUNK_STEPS) -> list[Block]:
+        """The run as consecutive blocks, as :func:`run` hands them out."""
+        n = self.t.size
+        return [
+            Block(
+                k,
+                self.t[k : k + size],
+                self.x[k : k + size],
+                self.y[k : k + size],
+                self.w[k : k + size],
+            )
+            for k in range(0, n, size)
+        ]
+
+
+_BOUNDED: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {
     names: (
         np.array([names.index(k) for k in SANE_BOUNDS if k in names], dtype=int),
         np.array([SANE_BOUNDS[k] for k in SANE_BOUNDS if k in names]),
@@ -68,84 +128,173 @@ _BOUNDED = {
 
 
 def _check(block_x: np.ndarray, block_y: np.ndarray, t0: float, h: float) -> None:
-    """Raise SimulationFaultError at the first non-finite or out-of-bounds sample of a chunk.
+    """Raise SimulationFaultError at the earliest non-finite or out-of-bounds sample.
 
     block_x[:, k] is the state at t0 + (k + 1) h; block_y[:, k] the signals at t0 + k h.
+    The earliest time wins, so a bound violation is reported before the NaN it leads to.
     """
-    for block, names, offset in ((block_y, layout.SIGNALS, 0), (block_x, layout.STATE, 1)):
+    first: tuple[float, int, str, float, str] | None = None
+    # states first at equal times: a state out of bounds is the cause of its signals
+    for order, (block, names, offset) in enumerate(
+        ((block_x, layout.STATE, 1), (block_y, layout.SIGNALS, 0))
+    ):
         rows, bounds = _BOUNDED[names]
         peak = np.abs(block[rows]).max(axis=1)
         # NaN fails every comparison, so one sum-and-compare catches it along with inf
         if np.all(peak <= bounds) and np.isfinite(block.sum()):
             continue
-        finite = np.isfinite(block)
-        if not finite.all():
-            k, i = np.argwhere(~finite.T)[0]
-            raise SimulationFaultError(
-                t0 + (k + offset) * h, names[i], float(block[i, k]), "not finite"
-            )
-        for i, bound in zip(rows, bounds, strict=True):
-            over = np.abs(block[i]) > bound
-            if over.any():
-                k = int(np.argmax(over))
-                raise SimulationFaultError(
-                    t0 + (k + offset) * h, names[i], float(block[i, k]), f"|{names[i]}| > {bound:g}"
-                )
+        bad = ~np.isfinite(block)
+        with np.errstate(invalid="ignore"):
+            bad[rows] |= np.abs(block[rows]) > bounds[:, None]
+        k = int(np.argmax(bad.any(axis=0)))
+        column = block[:, k]
+        # at that instant, name a finite value out of bounds before a non-finite one
+        over = [
+            i
+            for i, b in zip(rows, bounds, strict=True)
+            if np.isfinite(column[i]) and abs(column[i]) > b
+        ]
+        if over:
+            i = int(over[0])
+            reason = f"|{names[i]}| > {SANE_BOUNDS[names[i]]:g}"
+        else:
+            i = int(np.argmax(~np.isfinite(column)))
+            reason = "not finite"
+        when = t0 + (k + offset) * h
+        if first is None or (when, order) < (first[0], first[1]):
+            first = (when, order, names[i], float(column[i]), reason)
+    if first is not None:
+        when, _, name, value, reason = first
+        # non-finite within the first step: no dynamics had time to diverge, the inputs did it
+        at_start = when <= h * (1 + 1e-9) and reason == "not finite"
+        raise SimulationFaultError(when, name, value, reason, at_start)
 
 
-def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:
-    """Run the scenario. Raises SimulationFaultError if the run diverges."""
-    lib = lib or build.load()
+def run(
+    scenario: Scenario,
+    lib: build.Library,
+    on_block: Callable[[Block], None],
+    on_progress: Callable[[int, int], None] | None = None,
+) -> RunInfo:
+    """Run the scenario, handing each chunk of samples to ``on_block`` in time order.
+
+    Samples k = 0..N arrive exactly once; the last block holds t_N alone (its signals are
+    evaluated at the final state). ``on_progress(steps_done, n_steps)`` is called after each
+    block of sampled schedules. Raises SimulationFaultError if the run diverges.
+    """
     chunk, step, closed_loop = lib.sim_chunk, lib.rk4_step, lib.closed_loop
     h = scenario.simulation.dt
     n = scenario.n_steps
     nx, ny = len(layout.STATE), len(layout.SIGNALS)
-    t0 = time.perf_counter()
-    W = rk4_exogenous(scenario)  # (nw, 3n), Fortran order
-    t_sampled = time.perf_counter()
+    m = layout.CHUNK_STEPS
     p = scenario.params()
     hh = np.array([h])
-    X = np.empty((nx, n + 1), order="F")  # state at t_0..t_n
-    Y = np.empty((ny, n + 1), order="F")  # signals at t_0..t_n
+    # reused buffers: column 0 of X is the state at the start of the chunk
+    X = np.zeros((nx, m + 1), order="F")
+    Y = np.zeros((ny, m), order="F")
     X[:, 0] = scenario.initial_state()
-    m = layout.CHUNK_STEPS
+    sampling = looping = 0.0
     k = 0
-    t_loop = time.perf_counter()
-    while k + m <= n:
-        x_in = X[:, k]  # a column of an F-ordered array is contiguous
-        outs = [X[:, k + 1 : k + 1 + m].ctypes.data, Y[:, k : k + m].ctypes.data]
-        ins = [
-            x_in.ctypes.data,
-            W[:, 3 * k : 3 * (k + m)].ctypes.data,
-            hh.ctypes.data,
-            p.ctypes.data,
-        ]
-        chunk.call_pointers(ins, outs)
-        _check(X[:, k + 1 : k + 1 + m], Y[:, k : k + m], k * h, h)
-        k += m
-    while k < n:  # the remainder, one step at a time
-        ins = [
-            X[:, k].ctypes.data,
-            W[:, 3 * k : 3 * k + 3].ctypes.data,
-            hh.ctypes.data,
-            p.ctypes.data,
-        ]
-        step.call_pointers(ins, [X[:, k + 1].ctypes.data, Y[:, k].ctypes.data])
-        _check(X[:, k + 1 : k + 2], Y[:, k : k + 1], k * h, h)
-        k += 1
-    loop = time.perf_counter() - t_loop
+    t_start = time.perf_counter()
+    for W in exogenous_blocks(scenario):
+        t_loop = time.perf_counter()
+        sampling += t_loop - t_start
+        steps_in_block = W.shape[1] // 3
+        j = 0  # step within the block of sampled schedules
+        while j < steps_in_block:
+            q = m if j + m <= steps_in_block else 1  # the remainder runs one step at a time
+            ins = [
+                X[:, 0].ctypes.data,
+                W[:, 3 * j : 3 * (j + q)].ctypes.data,
+                hh.ctypes.data,
+                p.ctypes.data,
+            ]
+            outs = [X[:, 1 : 1 + q].ctypes.data, Y[:, 0:q].ctypes.data]
+            (chunk if q == m else step).call_pointers(ins, outs)
+            _check(X[:, 1 : 1 + q], Y[:, 0:q], k * h, h)
+            looping += time.perf_counter() - t_loop
+            on_block(
+                Block(
+                    k,
+                    np.arange(k, k + q) * h,
+                    X[:, 0:q].T,
+                    Y[:, 0:q].T,
+                    W[:, 3 * j : 3 * (j + q) : 3].T,
+                )
+            )
+            t_loop = time.perf_counter()
+            X[:, 0] = X[:, q]
+            j += q
+            k += q
+        looping += time.perf_counter() - t_loop
+        t_start = time.perf_counter()
+        if on_progress is not None:
+            on_progress(k, n)
     # signals at the final time, from the final state
     w_end = exogenous(scenario, np.array([n * h]))
     x_dot_end = np.empty(nx)  # kept referenced while C writes into it
     closed_loop.call_pointers(
-        [X[:, n].ctypes.data, w_end.ctypes.data, p.ctypes.data],
-        [x_dot_end.ctypes.data, Y[:, n].ctypes.data],
+        [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
+        [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
     )
-    _check(X[:, n : n + 1], Y[:, n : n + 1], n * h, h)
-    t = np.arange(n + 1) * h
-    w_t = np.concatenate([W[:, 0::3], w_end], axis=1)
-    timings = {"sample_schedules_s": t_sampled - t0, "loop_s": loop}
-    return Result(t, X.T, Y.T, w_t.T, loop, timings)
+    # the state was checked with its chunk; the signals are those at t_N = n h
+    _check(X[:, 0:1], Y[:, 0:1], n * h, h)
+    final = X[:, 0].copy()
+    on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.T))
+    timings = {"sample_schedules_s": sampling, "loop_s": looping}
+    return RunInfo(n, final, looping, timings)
+
+
+def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:
+    """Run the scenario and keep the whole time series in memory (short runs, tests).
+
+    Raises SimulationFaultError if the run diverges.
+    """
+    lib = lib or build.load()
+    n = scenario.n_steps
+    x = np.empty((n + 1, len(layout.STATE)))
+    y = np.empty((n + 1, len(layout.SIGNALS)))
+    w = np.empty((n + 1, len(layout.EXOGENOUS)))
+
+    def keep(b: Block) -> None:
+        end = b.k0 + b.t.size
+        x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
+
+    info = run(scenario, lib, keep)
+    t = np.arange(n + 1) * scenario.simulation.dt
+    return Result(t, x, y, w, info.loop_seconds, dict(info.timings))
+
+
+def lyapunov_block(
+    b: Block,
+    bounds: np.ndarray,
+    alpha: np.ndarray,
+    lib: build.Library,
+) -> tuple[np.ndarray, np.ndarray]:
+    """V and V_dot of (32) at the samples of one block; bounds = [b0, b1] (4,), alpha (2,)."""
+    f = lib.lyapunov_map
+    m = layout.CHUNK_STEPS
+    n = b.t.size
+    sig = layout.SIGNALS
+    S = b.y[:, [sig.index("S_1"), sig.index("S_2")]]
+    S_dot = b.y[:, [sig.index("S_1_dot"), sig.index("S_2_dot")]]
+    xc = b.x[:, layout.STATE.index("e_z1") : layout.STATE.index("b1_hat2") + 1]
+    rates = [sig.index(k) for k in ("b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")]
+    xc_dot = np.column_stack([np.zeros((n, 2)), b.y[:, rates]])
+    V = np.empty(m)
+    V_dot = np.empty(m)
+    outs = []
+    for j in range(0, n, m):
+        q = min(m, n - j)
+        ins = [np.zeros((a.shape[1], m), order="F") for a in (S, S_dot, xc, xc_dot)]
+        for buf, a in zip(ins, (S, S_dot, xc, xc_dot), strict=True):
+            buf[:, :q] = a[j : j + q].T
+        f.call_pointers(
+            [a.ctypes.data for a in ins] + [bounds.ctypes.data, alpha.ctypes.data],
+            [V.ctypes.data, V_dot.ctypes.data],
+        )
+        outs.append((V[:q].copy(), V_dot[:q].copy()))
+    return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
 
 
 def lyapunov(
@@ -155,34 +304,9 @@ def lyapunov(
     alpha: tuple[float, float],
     lib: build.Library | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """V(t) and V_dot(t) of (32) along the run, with true bounds b0, b1 (each 2,)."""
+    """V(t) and V_dot(t) of (32) along a kept run, with true bounds b0, b1 (each 2,)."""
     lib = lib or build.load()
-    f = lib.lyapunov_map
-    m = layout.CHUNK_STEPS
-    n = result.t.shape[0]
-    pad = (-n) % m
-    S = _padded(result.y[:, [layout.SIGNALS.index("S_1"), layout.SIGNALS.index("S_2")]], pad)
-    S_dot = _padded(
-        result.y[:, [layout.SIGNALS.index("S_1_dot"), layout.SIGNALS.index("S_2_dot")]], pad
-    )
-    xc = _padded(result.x[:, 8:14], pad)
-    rates = [
-        layout.SIGNALS.index(k)
-        for k in ("b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")
-    ]
-    xc_dot = _padded(np.column_stack([np.zeros((n, 2)), result.y[:, rates]]), pad)
     bounds = np.concatenate([b0, b1]).astype(float)
     al = np.asarray(alpha, dtype=float)
-    V = np.empty(n + pad)
-    V_dot = np.empty(n + pad)
-    for j in range(0, n + pad, m):
-        ins = [np.asfortranarray(a[j : j + m].T) for a in (S, S_dot, xc, xc_dot)]
-        f.call_pointers(
-            [a.ctypes.data for a in ins] + [bounds.ctypes.data, al.ctypes.data],
-            [V[j : j + m].ctypes.data, V_dot[j : j + m].ctypes.data],
-        )
-    return V[:n], V_dot[:n]
-
-
-def _padded(a: np.ndarray, pad: int) -> np.ndarray:
-    return np.concatenate([a, np.zeros((pad, a.shape[1]))]) if pad else a
+    parts = [lyapunov_block(b, bounds, al, lib) for b in result.blocks()]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
