@@ -1,9 +1,12 @@
-"""Stage-free helpers: atomic file writes and content hashing (standard library only)."""
+"""Stage-free helpers: atomic writes, content hashing, output folders that are safe to
+replace (staging, swap, locks) - standard library only."""
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
+import shutil
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
@@ -57,3 +60,125 @@ def hash_files(paths: Iterable[Path], root: Path | None, extra: Iterable[str] = 
         h.update(s.encode())
         h.update(b"\0")
     return h.hexdigest()
+
+
+# --- output folders that a tool may replace -----------------------------------------------
+#: a file inside every staging folder: it names the run that owns the folder
+STAGING_MARK = ".ssmr-staging"
+_STAGING_RE = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+$")
+
+
+class FolderInUseError(RuntimeError):
+    """Another live run holds the lock on this output folder."""
+
+
+def umask_mode(mode: int = 0o777) -> int:
+    """``mode`` as the process umask lets new files and folders have it."""
+    current = os.umask(0)
+    os.umask(current)
+    return mode & ~current
+
+
+def pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_staging(parent: Path) -> list[Path]:
+    """Remove staging and replaced folders of runs that died (SIGKILL, OOM) in ``parent``.
+
+    Only folders named like ours, carrying :data:`STAGING_MARK`, whose process is gone.
+    """
+    removed: list[Path] = []
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _STAGING_RE.match(p.name)
+        if not m or not p.is_dir() or p.is_symlink() or not (p / STAGING_MARK).is_file():
+            continue
+        if int(m["pid"]) == os.getpid() or pid_alive(int(m["pid"])):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def make_staging(out: Path) -> Path:
+    """A new empty folder beside ``out`` to write into, mode as the umask allows."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
+    os.chmod(tmp, umask_mode(0o777))
+    (tmp / STAGING_MARK).write_text(f"{os.getpid()}\n")
+    return tmp
+
+
+def swap_in(staging: Path, out: Path) -> None:
+    """Replace ``out`` by ``staging`` (two renames); the old folder is then removed."""
+    (staging / STAGING_MARK).unlink(missing_ok=True)
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+        (old / STAGING_MARK).write_text(f"{os.getpid()}\n")  # reclaimable if we die now
+        # rename over an empty folder is atomic on POSIX
+        os.replace(out, old / "replaced")
+    os.replace(staging, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+class FolderLock:
+    """An exclusive, non-blocking lock on an output folder, held by ``.NAME.lock`` beside it.
+
+    The lock file is removed on release; a holder re-checks after locking that the file it
+    locked is still the one at the path, so a release racing with a new locker is safe.
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.path = out.parent / f".{out.name}.lock"
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        import fcntl
+
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, umask_mode(0o666))
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise FolderInUseError(holder) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()}\n".encode())
+                self.fd = fd
+                return
+            os.close(fd)  # the previous holder removed it meanwhile: lock the new one
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            os.close(self.fd)
+            self.fd = None
+
+    def __enter__(self) -> FolderLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()

@@ -1,21 +1,36 @@
-"""``python -m ssmr_codegen.simulate``: run a scenario, check Lyapunov, write results.
+"""python -m ssmr_codegen.simulate: run a scenario, check Lyapunov, write results.
+
+The results go into one folder (default results/NAME, or results/NAME-HASH when --set is
+used, HASH naming the overrides). An existing folder is replaced only if it is empty or
+holds the results of an earlier run (its summary.json says so); anything else is refused.
+Files appear all at once: the run writes into a staging folder that replaces the old one.
 
 Exit status: 0 success, 2 bad input (nothing written), 3 the run diverged (nothing
-written), 4 the compiled library is missing and cannot be built.
+written), 4 the compiled library is missing and cannot be built, 130/143 interrupted by
+SIGINT/SIGTERM (nothing written).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import os
+import signal
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 from typing import Any, NoReturn
 
-from ssmr_codegen import build
+from ssmr_codegen import build, fsutil
 from ssmr_codegen.runtime import analysis, config, engine
 
 EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+#: above this many bytes of output a run says how much it will write
+LARGE_OUTPUT_BYTES = 300 * 2**20
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,7 +52,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         + ", ".join(config.shipped_scenarios())
         + ") or path to a TOML file; default: paper",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder; default results/<name>")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder; default results/NAME (results/NAME-HASH with --set). An "
+        "existing folder is replaced only if it is empty or holds earlier results",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -48,6 +68,59 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     return p.parse_args(argv)
+
+
+class _RefusedError(Exception):
+    """A one-line input error (exit 2)."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that cleanup runs as for Ctrl-C."""
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise _Terminated
+
+
+def overrides_tag(overrides: list[str]) -> str:
+    """A short hash naming a set of --set overrides (order kept: a later one wins)."""
+    return hashlib.sha256("\0".join(overrides).encode()).hexdigest()[:8]
+
+
+def default_out(scenario: config.Scenario, overrides: list[str]) -> Path:
+    name = scenario.name + (f"-{overrides_tag(overrides)}" if overrides else "")
+    return Path("results") / name
+
+
+def check_out(raw: str | None, out: Path) -> Path:
+    """Resolve ``--out`` and refuse folders a run must never replace; returns it absolute."""
+    if raw is not None and raw.strip() in ("", ".", "./"):
+        raise _RefusedError(
+            f"--out {raw!r}: refusing to replace the current folder; name a new folder"
+        )
+    resolved = out.expanduser().resolve()
+    cwd = Path.cwd().resolve()
+    home = Path.home().resolve()
+    protected = {Path("/"), home, build.REPO_ROOT.resolve()}
+    if resolved in protected or resolved == cwd or resolved in cwd.parents:
+        raise _RefusedError(
+            f"--out {out}: refusing to replace {resolved} (the root, home, repository or "
+            "current folder, or one holding it); name a new folder"
+        )
+    if (resolved / ".git").exists():
+        raise _RefusedError(f"--out {out}: {resolved} is a git repository; name a new folder")
+    if resolved.exists() or resolved.is_symlink():
+        if not resolved.is_dir():
+            raise _RefusedError(f"--out {out}: exists and is not a folder; name a new folder")
+        from ssmr_codegen.report.outputs import is_results_folder
+
+        ok, why = is_results_folder(resolved)
+        if not ok:
+            raise _RefusedError(
+                f"--out {out}: the folder exists and {why}; it is not replaced: "
+                "name a new or empty folder, or remove it yourself"
+            )
+    return resolved
 
 
 def _fmt(v: Any) -> str:
@@ -63,6 +136,7 @@ def _fmt(v: Any) -> str:
 def print_summary(
     name: str, m: dict[str, Any], lyap: dict[str, Any], timings: dict[str, float], out: Path
 ) -> None:
+    worst = lyap["worst_V_dot"][:3]
     rows = [
         ("position error RMS after transient [m]", m["position_error_rms_after_transient_m"]),
         ("position error max after transient [m]", m["position_error_max_after_transient_m"]),
@@ -80,12 +154,20 @@ def print_summary(
         ("b_hat <= b throughout (assumed in (36))", lyap["b_hat_below_b_throughout"]),
         (
             "worst V_dot [1/s] at t [s]",
-            [f"{e['V_dot']:.3g}@{e['t_s']:.3f}" for e in lyap["worst_V_dot"][:3]],
+            ", ".join(f"{e['V_dot']:.3g} at {e['t_s']:.3f}" for e in worst)
+            or "none (V_dot <= 0 throughout)",
         ),
         ("observed reaching time [s]", lyap["reaching_time_observed_s"]),
         (
             "bound (48) as printed / corrected [s]",
-            [lyap["reaching_time_bound_48_printed_s"], lyap["reaching_time_bound_48_corrected_s"]],
+            "infinite (eta = min Gamma_i reaches 0)"
+            if lyap["reaching_time_bound_48_printed_s"] is None
+            else _fmt(
+                [
+                    lyap["reaching_time_bound_48_printed_s"],
+                    lyap["reaching_time_bound_48_corrected_s"],
+                ]
+            ),
         ),
         ("simulation loop [ms]", 1e3 * timings["loop_s"]),
         ("closed-loop RK4 steps per second", timings["steps_per_s"]),
@@ -97,56 +179,222 @@ def print_summary(
         print(f"  {k:<{width}}  {_fmt(v)}")
 
 
+def _progress(label: str, t0: float) -> Callable[[int, int], None] | None:
+    """A one-line progress report on a terminal (runs done, rate, time left)."""
+    if not sys.stderr.isatty():
+        return None
+
+    def report(done: int, total: int) -> None:
+        elapsed = time.perf_counter() - t0
+        if elapsed < 1.0 and done < total:
+            return
+        rate = done / elapsed if elapsed > 0 else float("inf")
+        left = (total - done) / rate if rate > 0 else float("inf")
+        end = "\n" if done >= total else ""
+        print(
+            f"\r{label}: {done}/{total} steps ({100 * done / total:.0f}%), "
+            f"{rate / 1e6:.2f} M steps/s, {left:.0f} s left ",
+            end=end,
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return report
+
+
+@contextmanager
+def _sigterm_as_exception() -> Iterator[None]:
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _mib(n: float) -> str:
+    return f"{n / 2**30:.1f} GB" if n >= 2**30 else f"{n / 2**20:.0f} MB"
+
+
+def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int:
+    try:
+        scenario = config.load(args.config, args.overrides)
+    except config.ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    out_arg = Path(args.out) if args.out is not None else default_out(scenario, args.overrides)
+    try:
+        out = check_out(args.out, out_arg)
+    except _RefusedError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    # create the parent now, so that an unusable --out fails before the run, not after it
+    created = [p for p in reversed(out.parents) if not p.exists()]
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(
+            f"error: --out {out_arg}: cannot create its parent folder ({exc.strerror or exc})",
+            file=sys.stderr,
+        )
+        return EXIT_CONFIG
+    state["created"] = created
+    lock = fsutil.FolderLock(out)
+    try:
+        lock.acquire()
+    except fsutil.FolderInUseError as exc:
+        print(
+            f"error: --out {out_arg}: in use by another run (pid {exc}); wait for it or "
+            "choose another folder",
+            file=sys.stderr,
+        )
+        return EXIT_CONFIG
+    except OSError as exc:
+        print(
+            f"error: --out {out_arg}: cannot write there ({exc.strerror or exc})", file=sys.stderr
+        )
+        return EXIT_CONFIG
+    state["lock"] = lock
+    fsutil.remove_stale_staging(out.parent)
+    try:
+        staging = fsutil.make_staging(out)
+    except OSError as exc:
+        print(
+            f"error: --out {out_arg}: cannot write there ({exc.strerror or exc})", file=sys.stderr
+        )
+        return EXIT_CONFIG
+    state["staging"] = staging
+    try:
+        lib = build.load()
+    except (build.BuildError, OSError) as exc:
+        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return EXIT_BUILD
+
+    from ssmr_codegen.report import outputs
+    from ssmr_codegen.report.series import FigureCollector
+
+    sizes = outputs.estimate_bytes(scenario)
+    if sum(sizes.values()) > LARGE_OUTPUT_BYTES:
+        files = ", ".join(f"{k} {_mib(v)}" for k, v in sizes.items())
+        print(
+            f"note: this run writes about {_mib(sum(sizes.values()))} ({files}, at most) and "
+            "needs about 200 MB of memory; [output] every = K or series = ... writes less",
+            file=sys.stderr,
+        )
+    # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run
+    metrics = analysis.Metrics(scenario)
+    fit = analysis.BoundsFit(scenario)
+
+    def first(b: engine.Block) -> None:
+        metrics.update(b)
+        fit.update(b)
+
+    try:
+        info1 = engine.run(scenario, lib, first, _progress("pass 1/2", time.perf_counter()))
+        m = metrics.result()
+        b0, b1 = fit.bounds()
+        t_reach = analysis.observed_reaching_time(m["reaching_time_s"])
+        second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
+        figures = None if args.no_plots else FigureCollector(scenario)
+        writer = outputs.SeriesWriter(staging, scenario)
+
+        def again(b: engine.Block) -> None:
+            V, V_dot = second.update(b)
+            writer.write(b, V, V_dot)
+            if figures is not None:
+                figures.update(b, V)
+
+        try:
+            # pass 2: the same deterministic run again, now with V, the series and figures
+            info2 = engine.run(scenario, lib, again, _progress("pass 2/2", time.perf_counter()))
+        finally:
+            writer.close()
+    except engine.SimulationFaultError as exc:
+        if exc.at_start:
+            where = scenario.source + (" with --set" if args.overrides else "")
+            print(
+                f"error: {where}: the closed loop is not finite at the first step "
+                f"({exc.signal} = {exc.value:g} at t = {exc.t:.4g} s): the inputs are outside "
+                "what the model can evaluate; no results were written",
+                file=sys.stderr,
+            )
+            return EXIT_CONFIG
+        print(f"error: {exc}; no results were written", file=sys.stderr)
+        return EXIT_FAULT
+    if not (info1.final_state == info2.final_state).all():  # pragma: no cover
+        raise AssertionError("the two passes of a deterministic run differ")
+    lyap = second.result()
+    timings = dict(info1.timings)
+    timings["steps_per_s"] = scenario.n_steps / info1.loop_seconds
+    timings["second_pass_loop_s"] = info2.loop_seconds
+    run_info = {
+        "horizon_s": scenario.n_steps * scenario.simulation.dt,
+        "n_steps": scenario.n_steps,
+        "recorded_rows": outputs.recorded_rows(scenario),
+        "every": scenario.output.every,
+        "series_files": writer.files(),
+        "overrides": list(args.overrides),
+    }
+    if figures is not None:
+        from ssmr_codegen.report.figures import write_figures
+
+        write_figures(figures.result(), staging)
+    timings["total_s"] = time.perf_counter() - t_start
+    summ = outputs.summary(scenario, m, lyap, timings, run_info)
+    try:
+        outputs.write_summary(staging, summ)
+        fsutil.swap_in(staging, out)
+    except OSError as exc:
+        print(
+            f"error: --out {out_arg}: cannot write results ({exc.strerror or exc})", file=sys.stderr
+        )
+        return EXIT_CONFIG
+    state["staging"] = None
+    state["written"] = out
+    print_summary(scenario.name, m, lyap, timings, out_arg)
+    return 0
+
+
+def _cleanup(state: dict[str, Any]) -> None:
+    staging = state.get("staging")
+    if staging is not None:
+        import shutil
+
+        shutil.rmtree(staging, ignore_errors=True)
+    lock = state.get("lock")
+    if lock is not None:
+        lock.release()
+    if state.get("written") is None:
+        for p in reversed(state.get("created", [])):  # folders this run made, if still empty
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+
 def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     try:
         args = parse_args(argv)
     except SystemExit as exc:  # --help, or a bad flag already reported in one line
         return int(exc.code or 0)
+    state: dict[str, Any] = {}
     try:
-        scenario = config.load(args.config, args.overrides)
-    except config.ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    out: Path = args.out or Path("results") / scenario.name
-    if out.exists() and not out.is_dir():
-        print(f"error: --out {out}: exists and is not a folder", file=sys.stderr)
-        return EXIT_CONFIG
-    try:
-        lib = build.load()
-    except build.BuildError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BUILD
-    try:
-        result = engine.simulate(scenario, lib)
-    except engine.SimulationFaultError as exc:
-        print(f"error: {exc}; no results were written", file=sys.stderr)
-        return EXIT_FAULT
-    metrics = analysis.metrics(scenario, result)
-    lyap = analysis.lyapunov_check(scenario, result, lib)
-    timings = dict(result.timings)
-    timings["steps_per_s"] = scenario.n_steps / result.loop_seconds
-    from ssmr_codegen.report import outputs  # imported late: matplotlib is slow to import
-
-    figures = None
-    if not args.no_plots:
-        from ssmr_codegen.report.figures import write_figures
-
-        def figures(folder: Path) -> list[Path]:
-            return write_figures(scenario, result, lyap["_series"]["V"], folder)
-
-    timings["total_s"] = float("nan")  # filled below; the file is written with the final value
-    summ = outputs.summary(scenario, metrics, lyap, timings)
-    try:
-        outputs.write_results(out, scenario, result, lyap, summ, figures)
-    except OSError as exc:
-        print(f"error: --out {out}: cannot write results ({exc.strerror or exc})", file=sys.stderr)
-        return EXIT_CONFIG
-    timings["total_s"] = time.perf_counter() - t_start
-    summ["timings_s"] = timings
-    outputs.rewrite_summary(out, summ)
-    print_summary(scenario.name, metrics, lyap, timings, out)
-    return 0
+        with _sigterm_as_exception():
+            try:
+                return _run(args, t_start, state)
+            finally:
+                _cleanup(state)
+    except (KeyboardInterrupt, _Terminated) as exc:
+        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+        done = state.get("written")
+        tail = f"results in {done} are complete" if done else "no results were written"
+        print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
+        return EXIT_SIGTERM if isinstance(exc, _Terminated) else EXIT_SIGINT
+    except BrokenPipeError:
+        # the reader went away (simulate | head): the results are written; stay quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
