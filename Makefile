@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup generate build test lint typecheck pytest simulate bench clean
+.PHONY: setup generate build test lint typecheck pytest simulate bench fuzz clean
 
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
@@ -36,6 +36,11 @@ simulate: setup
 
 bench: setup
 	$(PY) -m ssmr_codegen.bench
+
+# Hostile-input fuzzing of the CLI with fresh random seeds (CI runs a derandomized share).
+FUZZ_EXAMPLES ?= 2000
+fuzz: setup
+	SSMR_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/test_fuzz.py -q -p no:cacheprovider
 
 clean:
 	rm -rf build results bench.json .pytest_cache .mypy_cache .ruff_cache .hypothesis

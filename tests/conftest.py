@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -15,7 +16,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 settings.register_profile(
     "ci", deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
 )
-settings.load_profile("ci")
+# `make fuzz` explores with fresh random seeds; CI stays derandomized and repeatable
+settings.register_profile("fuzz", deadline=None, suppress_health_check=list(HealthCheck))
+settings.load_profile("fuzz" if os.environ.get("SSMR_FUZZ_EXAMPLES") else "ci")
 
 
 def numeric(expr: sp.Basic) -> Callable[[Mapping[sp.Symbol, float]], np.ndarray]:

@@ -12,6 +12,7 @@ import pytest
 
 import hand
 from ssmr_codegen import layout
+from ssmr_codegen.report import outputs
 from ssmr_codegen.runtime import analysis, config, engine
 from ssmr_codegen.simulate import main
 
@@ -114,11 +115,12 @@ def test_controller_friction_tanh_runs() -> None:
 def test_lyapunov_check_reports_consistent_numbers() -> None:
     s = config.load("paper")
     r = paper_run()
-    lyap = analysis.lyapunov_check(s, r)
+    check = analysis.lyapunov_check(s, r)
+    lyap = check.summary
     b0, b1 = np.array(lyap["bounds"]["b0"]), np.array(lyap["bounds"]["b1"])
     rho, eta_abs = np.abs(r.y[:, 4:6]), np.abs(r.x[:, 6:8])
     assert np.all(rho <= b0 + eta_abs * b1 + 1e-9)  # the bounds satisfy (22) over the run
-    V = lyap["_series"]["V"]
+    V = check.V
     S, bh = r.y[:, 2:4], r.x[:, 10:14]
     bb = bh - np.concatenate([b0, b1])
     expected = (
@@ -136,7 +138,7 @@ def test_command_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[st
     names = {p.name for p in out.iterdir()}
     figures = {"fig3_velocity.png", "fig4_angular_velocity.png", "fig5_pose.png", "fig6_path.png",
                "fig7_torque.png", "fig8_sliding_surface.png", "lyapunov.png"}  # fmt: skip
-    assert figures | {"timeseries.csv", "timeseries.npz", "summary.json"} <= names
+    assert figures | {"timeseries.csv", "timeseries.h5", "summary.json"} <= names
     for f in figures:
         data = (out / f).read_bytes()
         assert (
@@ -149,9 +151,9 @@ def test_command_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[st
         summary
     )
     assert summary["scenario"]["simulation"]["T"] == 12.0
-    npz = np.load(out / "timeseries.npz")
+    series = outputs.load_timeseries(out)
     for key in ("t", "X", "tau_left", "S_1", "b0_hat1", "rho_1", "V", "V_dot", "e_z1"):
-        assert key in npz
+        assert series[key].shape == (12001,), key
     csv_head = (out / "timeseries.csv").read_text().splitlines()[0]
     assert csv_head.startswith("t,X,Y,theta")
     assert "scenario paper" in capsys.readouterr().out
