@@ -11,13 +11,18 @@ convenience for short runs and tests.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.runtime.config import Scenario, exogenous, exogenous_blocks
+from ssmr_codegen.runtime.config import (
+    SAMPLE_BLOCK_STEPS,
+    Scenario,
+    exogenous,
+    exogenous_blocks,
+)
 
 #: |signal| above which a run is stopped as diverged (units of the signal)
 SANE_BOUNDS = {
@@ -175,12 +180,16 @@ def run(
     lib: build.Library,
     on_block: Callable[[Block], None],
     on_progress: Callable[[int, int], None] | None = None,
+    signals: tuple[Iterable[np.ndarray], np.ndarray] | None = None,
 ) -> RunInfo:
-    """Run the scenario, handing each chunk of samples to ``on_block`` in time order.
+    """Run the scenario, handing blocks of samples to ``on_block`` in time order.
 
-    Samples k = 0..N arrive exactly once; the last block holds t_N alone (its signals are
-    evaluated at the final state). ``on_progress(steps_done, n_steps)`` is called after each
-    block of sampled schedules. Raises SimulationFaultError if the run diverges.
+    Samples k = 0..N arrive exactly once, in blocks of up to ``SAMPLE_BLOCK_STEPS``; the
+    last block holds t_N alone (its signals are evaluated at the final state).
+    ``on_progress(steps_done, n_steps)`` is called after each block. ``signals`` gives the
+    sampled exogenous inputs explicitly, as (blocks of rk4_exogenous covering the run, w at
+    t_N (10, 1)); by default they are sampled from the scenario's schedules. Raises
+    SimulationFaultError if the run diverges.
     """
     chunk, step, closed_loop = lib.sim_chunk, lib.rk4_step, lib.closed_loop
     h = scenario.simulation.dt
@@ -189,58 +198,59 @@ def run(
     m = layout.CHUNK_STEPS
     p = scenario.params()
     hh = np.array([h])
-    # reused buffers: column 0 of X is the state at the start of the chunk
-    X = np.zeros((nx, m + 1), order="F")
-    Y = np.zeros((ny, m), order="F")
+    if signals is None:
+        w_blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
+        w_end = exogenous(scenario, np.array([n * h]))
+    else:
+        w_blocks, w_end = signals
+    # reused buffers, one block long: column 0 of X is the state at the start of the block
+    bs = min(SAMPLE_BLOCK_STEPS, n)
+    X = np.zeros((nx, bs + 1), order="F")
+    Y = np.zeros((ny, bs), order="F")
     X[:, 0] = scenario.initial_state()
     sampling = looping = 0.0
     k = 0
     t_start = time.perf_counter()
-    for W in exogenous_blocks(scenario):
+    for W in w_blocks:
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
-        steps_in_block = W.shape[1] // 3
-        j = 0  # step within the block of sampled schedules
-        while j < steps_in_block:
-            q = m if j + m <= steps_in_block else 1  # the remainder runs one step at a time
+        steps = W.shape[1] // 3
+        j = 0  # step within the block
+        while j < steps:
+            q = m if j + m <= steps else 1  # the remainder runs one step at a time
             ins = [
-                X[:, 0].ctypes.data,
+                X[:, j].ctypes.data,
                 W[:, 3 * j : 3 * (j + q)].ctypes.data,
                 hh.ctypes.data,
                 p.ctypes.data,
             ]
-            outs = [X[:, 1 : 1 + q].ctypes.data, Y[:, 0:q].ctypes.data]
+            outs = [X[:, j + 1 : j + 1 + q].ctypes.data, Y[:, j : j + q].ctypes.data]
             (chunk if q == m else step).call_pointers(ins, outs)
-            _check(X[:, 1 : 1 + q], Y[:, 0:q], k * h, h)
-            looping += time.perf_counter() - t_loop
-            on_block(
-                Block(
-                    k,
-                    np.arange(k, k + q) * h,
-                    X[:, 0:q].T,
-                    Y[:, 0:q].T,
-                    W[:, 3 * j : 3 * (j + q) : 3].T,
-                )
-            )
-            t_loop = time.perf_counter()
-            X[:, 0] = X[:, q]
             j += q
-            k += q
+        # checked once per block: a NaN only makes the rest of the block NaN, and the
+        # earliest violation is found wherever it is
+        _check(X[:, 1 : 1 + steps], Y[:, 0:steps], k * h, h)
         looping += time.perf_counter() - t_loop
+        on_block(Block(k, np.arange(k, k + steps) * h, X[:, 0:steps].T, Y[:, 0:steps].T,
+                       W[:, 0 : 3 * steps : 3].T))  # fmt: skip
+        X[:, 0] = X[:, steps]
+        k += steps
         t_start = time.perf_counter()
         if on_progress is not None:
             on_progress(k, n)
+    if k != n:
+        raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
     # signals at the final time, from the final state
-    w_end = exogenous(scenario, np.array([n * h]))
     x_dot_end = np.empty(nx)  # kept referenced while C writes into it
+    w_end = np.ascontiguousarray(w_end, dtype=float)
     closed_loop.call_pointers(
         [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
         [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
     )
-    # the state was checked with its chunk; the signals are those at t_N = n h
+    # the state was checked with its block; the signals are those at t_N = n h
     _check(X[:, 0:1], Y[:, 0:1], n * h, h)
     final = X[:, 0].copy()
-    on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.T))
+    on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1)))
     timings = {"sample_schedules_s": sampling, "loop_s": looping}
     return RunInfo(n, final, looping, timings)
 
