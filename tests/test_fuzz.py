@@ -180,14 +180,20 @@ def _check_outcome(code: int, err: str, box: Sandbox, out: Path | None, before: 
         assert err.startswith("error: ") and err.count("\n") == 1, err
     after = snapshot(box.root, out if code == 0 else None)
     if code == 0:
+        assert out is not None
+        # a successful run replaces its output folder and may create the folders on the
+        # way to it; everything else must be as it was
         before = {
             k: v
             for k, v in before.items()
-            if out is None or not (box.root / k == out or out in (box.root / k).parents)
+            if not _inside(box.root / k, out) and (box.root / k) not in out.parents
         }
-    # results/ (the default parent) may be created by a successful run
-    after = {k: v for k, v in after.items() if code != 0 or not k.startswith("work/results")}
+        after = {k: v for k, v in after.items() if (box.root / k) not in out.parents}
     assert after == before, sorted(set(after) ^ set(before))
+
+
+def _inside(p: Path, folder: Path) -> bool:
+    return p == folder or folder in p.parents
 
 
 def _in_process(args: list[str]) -> tuple[int, str]:

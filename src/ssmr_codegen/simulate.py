@@ -35,7 +35,7 @@ LARGE_OUTPUT_BYTES = 300 * 2**20
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, no usage dump, exit 2
-        print(f"error: {message} (see --help)", file=sys.stderr)
+        _error(f"{message} (see --help)")
         raise SystemExit(EXIT_CONFIG)
 
 
@@ -92,11 +92,20 @@ def default_out(scenario: config.Scenario, overrides: list[str]) -> Path:
     return Path("results") / name
 
 
-def check_out(raw: str | None, out: Path) -> Path:
-    """Resolve ``--out`` and refuse folders a run must never replace; returns it absolute."""
+def check_out(
+    raw: str | None,
+    out: Path,
+    replaceable: Callable[[Path], tuple[bool, str]] | None = None,
+    flag: str = "--out",
+) -> Path:
+    """Resolve ``--out`` and refuse folders a run must never replace; returns it absolute.
+
+    ``replaceable(folder)`` says whether an existing folder may be replaced, and why not
+    (default: results of ``simulate``).
+    """
     if raw is not None and raw.strip() in ("", ".", "./"):
         raise _RefusedError(
-            f"--out {raw!r}: refusing to replace the current folder; name a new folder"
+            f"{flag} {raw!r}: refusing to replace the current folder; name a new folder"
         )
     resolved = out.expanduser().resolve()
     cwd = Path.cwd().resolve()
@@ -104,23 +113,30 @@ def check_out(raw: str | None, out: Path) -> Path:
     protected = {Path("/"), home, build.REPO_ROOT.resolve()}
     if resolved in protected or resolved == cwd or resolved in cwd.parents:
         raise _RefusedError(
-            f"--out {out}: refusing to replace {resolved} (the root, home, repository or "
+            f"{flag} {out}: refusing to replace {resolved} (the root, home, repository or "
             "current folder, or one holding it); name a new folder"
         )
     if (resolved / ".git").exists():
-        raise _RefusedError(f"--out {out}: {resolved} is a git repository; name a new folder")
+        raise _RefusedError(f"{flag} {out}: {resolved} is a git repository; name a new folder")
     if resolved.exists() or resolved.is_symlink():
         if not resolved.is_dir():
-            raise _RefusedError(f"--out {out}: exists and is not a folder; name a new folder")
-        from ssmr_codegen.report.outputs import is_results_folder
+            raise _RefusedError(f"{flag} {out}: exists and is not a folder; name a new folder")
+        if replaceable is None:
+            from ssmr_codegen.report.outputs import is_results_folder
 
-        ok, why = is_results_folder(resolved)
+            replaceable = is_results_folder
+        ok, why = replaceable(resolved)
         if not ok:
             raise _RefusedError(
-                f"--out {out}: the folder exists and {why}; it is not replaced: "
+                f"{flag} {out}: the folder exists and {why}; it is not replaced: "
                 "name a new or empty folder, or remove it yourself"
             )
     return resolved
+
+
+def _error(message: str) -> None:
+    """One line on stderr, whatever the message quotes from the input."""
+    print("error: " + config.one_line(message), file=sys.stderr)
 
 
 def _fmt(v: Any) -> str:
@@ -219,54 +235,46 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     try:
         scenario = config.load(args.config, args.overrides)
     except config.ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _error(str(exc))
         return EXIT_CONFIG
     out_arg = Path(args.out) if args.out is not None else default_out(scenario, args.overrides)
     try:
         out = check_out(args.out, out_arg)
     except _RefusedError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _error(f"{exc}")
         return EXIT_CONFIG
     # create the parent now, so that an unusable --out fails before the run, not after it
     created = [p for p in reversed(out.parents) if not p.exists()]
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        print(
-            f"error: --out {out_arg}: cannot create its parent folder ({exc.strerror or exc})",
-            file=sys.stderr,
-        )
+        _error(f"--out {out_arg}: cannot create its parent folder ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["created"] = created
     lock = fsutil.FolderLock(out)
     try:
         lock.acquire()
     except fsutil.FolderInUseError as exc:
-        print(
-            f"error: --out {out_arg}: in use by another run (pid {exc}); wait for it or "
-            "choose another folder",
-            file=sys.stderr,
+        _error(
+            f"--out {out_arg}: in use by another run (pid {exc}); wait for it or "
+            "choose another folder"
         )
         return EXIT_CONFIG
     except OSError as exc:
-        print(
-            f"error: --out {out_arg}: cannot write there ({exc.strerror or exc})", file=sys.stderr
-        )
+        _error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["lock"] = lock
     fsutil.remove_stale_staging(out.parent)
     try:
         staging = fsutil.make_staging(out)
     except OSError as exc:
-        print(
-            f"error: --out {out_arg}: cannot write there ({exc.strerror or exc})", file=sys.stderr
-        )
+        _error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = staging
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
-        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        _error(f"{str(exc).splitlines()[0]}")
         return EXIT_BUILD
 
     from ssmr_codegen.report import outputs
@@ -311,14 +319,13 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     except engine.SimulationFaultError as exc:
         if exc.at_start:
             where = scenario.source + (" with --set" if args.overrides else "")
-            print(
-                f"error: {where}: the closed loop is not finite at the first step "
+            _error(
+                f"{where}: the closed loop is not finite at the first step "
                 f"({exc.signal} = {exc.value:g} at t = {exc.t:.4g} s): the inputs are outside "
-                "what the model can evaluate; no results were written",
-                file=sys.stderr,
+                "what the model can evaluate; no results were written"
             )
             return EXIT_CONFIG
-        print(f"error: {exc}; no results were written", file=sys.stderr)
+        _error(f"{exc}; no results were written")
         return EXIT_FAULT
     if not (info1.final_state == info2.final_state).all():  # pragma: no cover
         raise AssertionError("the two passes of a deterministic run differ")
@@ -344,9 +351,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         outputs.write_summary(staging, summ)
         fsutil.swap_in(staging, out)
     except OSError as exc:
-        print(
-            f"error: --out {out_arg}: cannot write results ({exc.strerror or exc})", file=sys.stderr
-        )
+        _error(f"--out {out_arg}: cannot write results ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = None
     state["written"] = out

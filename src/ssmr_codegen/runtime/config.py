@@ -7,6 +7,7 @@ relative to the file) and then override only the keys it changes. Every mistake 
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
@@ -33,15 +34,24 @@ NAME_RULE = (
 SERIES_CHOICES = ("both", "csv", "hdf5", "none")
 
 
+def one_line(text: str) -> str:
+    """``text`` with control characters (newlines among them) escaped."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
 class ConfigError(ValueError):
     """A configuration mistake, worded for the user."""
 
     def __init__(self, file: str, key: str, value: object, allowed: str) -> None:
         self.file, self.key, self.value, self.allowed = file, key, value, allowed
-        shown = repr(value) if not isinstance(value, str) else f'"{value}"'
+        shown = repr(value) if not isinstance(value, str) else json.dumps(value, ensure_ascii=False)
         if len(shown) > 120:
             shown = shown[:117] + "..."
-        super().__init__(f"{file}: {key} = {shown}: {allowed}")
+        # one line whatever the input holds: control characters are shown escaped
+        super().__init__(one_line(f"{file}: {one_line(key)} = {shown}: {allowed}"))
 
 
 Vec2 = tuple[float, float]
@@ -530,6 +540,14 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
         w_ref.der,
     ]
     W = np.asfortranarray(np.vstack(rows))
+    check_exogenous(s, W, t, file)
+    return W
+
+
+def check_exogenous(s: Scenario, W: np.ndarray, t: np.ndarray, file: str = "") -> None:
+    """Raise ConfigError if w (10, len(t)) at the times ``t`` leaves its admissible range."""
+    u = s.uncertainty
+    x_icr = W[layout.EXOGENOUS.index("x_icr")]
     bad = ~np.isfinite(W)
     if bad.any():
         i, k = np.argwhere(bad)[0]
@@ -560,7 +578,6 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
                 f"makes {name} = {W[row, k]:g} at t = {t[k]:g} s; {name} must stay in "
                 f"[{lo:g}, {hi:g}]",
             )
-    return W
 
 
 def rk4_exogenous(s: Scenario, k0: int = 0, k1: int | None = None) -> np.ndarray:
@@ -616,22 +633,39 @@ def _apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, An
     return data
 
 
+#: sections that other commands read from a scenario file (simulate ignores them)
+EXTRA_SECTIONS = ("montecarlo",)
+
+
 def load(config: str | None = None, overrides: list[str] | None = None) -> Scenario:
     """Load a scenario: a shipped name (default ``paper``) or a path to a TOML file.
 
     ``overrides`` are ``section.key=value`` strings (TOML values); a mistake in one of them
     is reported against ``--set``.
     """
+    return load_with_extras(config, overrides)[0]
+
+
+def load_with_extras(
+    config: str | None = None, overrides: list[str] | None = None
+) -> tuple[Scenario, dict[str, Any]]:
+    """:func:`load`, and the raw tables of :data:`EXTRA_SECTIONS` found in the file."""
     overridden = frozenset(item.split("=", 1)[0].strip() for item in overrides or [])
     try:
-        return _load(config, overrides, overridden)
+        extras: dict[str, Any] = {}
+        return _load(config, overrides, overridden, extras), extras
     except ConfigError as exc:
         if exc.key.split("[")[0] in overridden and exc.file != "--set":
             raise ConfigError("--set", exc.key, exc.value, exc.allowed) from None
         raise
 
 
-def _load(config: str | None, overrides: list[str] | None, overridden: frozenset[str]) -> Scenario:
+def _load(
+    config: str | None,
+    overrides: list[str] | None,
+    overridden: frozenset[str],
+    extras: dict[str, Any],
+) -> Scenario:
     if config is None or (not config.endswith(".toml") and "/" not in config):
         name = config or "paper"
         if name not in shipped_scenarios():
@@ -647,13 +681,15 @@ def _load(config: str | None, overrides: list[str] | None, overridden: frozenset
     data = _load_raw(path, shown)
     data = _apply_overrides(data, list(overrides or []))
     meta = {k: data.pop(k) for k in ("name", "description") if k in data}
+    extras.update({k: data.pop(k) for k in EXTRA_SECTIONS if k in data})
     for k in data:
         if k not in SECTIONS:
             raise ConfigError(
                 shown,
                 k,
                 data[k],
-                f"unknown section; allowed: name, description, base, {', '.join(SECTIONS)}",
+                "unknown section; allowed: name, description, base, "
+                + ", ".join([*SECTIONS, *EXTRA_SECTIONS]),
             )
     for k in ("name", "description"):
         if k in meta and not isinstance(meta[k], str):

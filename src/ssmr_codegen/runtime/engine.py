@@ -108,19 +108,15 @@ class Result:
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
 
-    def blocks(self, size: int = layout.CHUNK_STEPS) -> list[Block]:
-        """The run as consecutive blocks, as :func:`run` hands them out."""
-        n = self.t.size
+    def blocks(self, size: int = SAMPLE_BLOCK_STEPS) -> list[Block]:
+        """The run as consecutive blocks, as :func:`run` hands them out (the last sample alone,
+        like the final block of a run), so streamed sums add in the same order."""
+        n = self.t.size - 1
         return [
-            Block(
-                k,
-                self.t[k : k + size],
-                self.x[k : k + size],
-                self.y[k : k + size],
-                self.w[k : k + size],
-            )
+            Block(k, self.t[k:e], self.x[k:e], self.y[k:e], self.w[k:e])
             for k in range(0, n, size)
-        ]
+            for e in [min(k + size, n)]
+        ] + [Block(n, self.t[n:], self.x[n:], self.y[n:], self.w[n:])]
 
 
 _BOUNDED: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {

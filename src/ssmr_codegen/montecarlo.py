@@ -1,0 +1,550 @@
+"""python -m ssmr_codegen.montecarlo: a Monte Carlo robustness study of a scenario.
+
+Each run draws its parameters from the scenario's [montecarlo] section with a seed made of
+(--seed, run index) alone, and keeps only its metrics, so results do not depend on the
+number of workers or the order of completion. Runs go to a Dask cluster: by default a
+LocalCluster with one single-threaded worker process per core, started and closed by this
+command; --scheduler ADDRESS uses an existing cluster; --workers 0 runs in this process.
+
+The study folder (default results/NAME-mc-nN-sSEED) receives each finished batch at once
+(runs.jsonl), so Ctrl-C keeps the finished runs and --resume DIR completes the study. At
+the end: runs.csv, summary.json (quantiles, share meeting the criterion, rank
+correlations, provenance), figures, and worst_run.toml, which simulate re-runs exactly.
+
+Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
+interrupted (finished runs kept; resume with --resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import Any, NoReturn
+
+from ssmr_codegen import build, fsutil
+from ssmr_codegen.report import study as out_files
+from ssmr_codegen.runtime import batch, config, sampling
+from ssmr_codegen.simulate import _RefusedError, check_out
+
+EXIT_CONFIG, EXIT_BUILD, EXIT_SIGINT, EXIT_SIGTERM = 2, 4, 130, 143
+CONTROLLERS = ("ntsmc",)  # the controller plug-ins a study can run
+SCHEDULER_TIMEOUT_S = 5
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {config.one_line(message)} (see --help)", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = _Parser(
+        prog="python -m ssmr_codegen.montecarlo",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="scenario with a [montecarlo] section "
+        "(shipped: paper_mc) or a TOML path; default paper_mc",
+    )
+    p.add_argument("--n", type=int, default=None, help="number of runs (default 1000)")
+    p.add_argument("--seed", type=int, default=None, help="study seed (default 1)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local worker processes (default: one per core; 0: in this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of an existing Dask scheduler, "
+        "e.g. tcp://host:8786 (its workers need this package installed)",
+    )
+    p.add_argument(
+        "--controllers",
+        default=None,
+        help=f"comma-separated controllers to run ({', '.join(CONTROLLERS)})",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="study folder; an existing one is replaced only "
+        "if it is empty or holds an earlier study",
+    )
+    p.add_argument(
+        "--keep",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also write the full results of the K worst runs (kept/)",
+    )
+    p.add_argument(
+        "--keep-by",
+        default="final_position_error_m",
+        metavar="METRIC",
+        help="metric that ranks runs for --keep and worst_run.toml",
+    )
+    p.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="complete an interrupted study in DIR (its settings are reused)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, as for simulate (repeatable)",
+    )
+    p.add_argument("--batch-size", type=int, default=None, help="runs per task (default: auto)")
+    return p.parse_args(argv)
+
+
+class _Terminated(BaseException):
+    pass
+
+
+@contextmanager
+def _sigterm_as_exception() -> Iterator[None]:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _error(message: str) -> None:
+    print("error: " + config.one_line(message), file=sys.stderr)
+
+
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings that define a study (stored in study.json; --resume reuses them)."""
+    if args.resume is not None:
+        folder = Path(args.resume)
+        try:
+            stored = json.loads((folder / out_files.STUDY).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            raise _RefusedError(
+                f"--resume {folder}: no {out_files.STUDY} of a study there"
+            ) from None
+        if stored.get("tool") != out_files.TOOL or stored.get("kind") != out_files.KIND:
+            raise _RefusedError(f"--resume {folder}: not a study of {out_files.TOOL}")
+        for flag in ("config", "n", "seed", "controllers", "out"):
+            if getattr(args, flag) is not None:
+                raise _RefusedError(f"--resume takes the study's own settings; drop --{flag}")
+        return dict(stored["settings"])
+    n = 1000 if args.n is None else args.n
+    if n < 1:
+        raise _RefusedError(f"--n {n}: must be at least 1")
+    seed = 1 if args.seed is None else args.seed
+    if seed < 0:
+        raise _RefusedError(f"--seed {seed}: must be >= 0")
+    controllers = (args.controllers or "ntsmc").split(",")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise _RefusedError(f"--controllers {c}: unknown; available: {', '.join(CONTROLLERS)}")
+    return {
+        "config": args.config or "paper_mc",
+        "overrides": list(args.overrides),
+        "n": n,
+        "seed": seed,
+        "controllers": controllers,
+    }
+
+
+def _load(settings: dict[str, Any]) -> tuple[config.Scenario, sampling.StudySpec, str]:
+    scenario, extras = config.load_with_extras(settings["config"], settings["overrides"])
+    spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
+    sampling.check_support(scenario.source, spec, scenario)
+    _check_combined(scenario, spec)
+    digest = hashlib.sha256(
+        json.dumps(
+            [config.as_dict(scenario), extras.get("montecarlo")], sort_keys=True, default=str
+        ).encode()
+    ).hexdigest()
+    return scenario, spec, digest
+
+
+def _check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
+    """Refuse distributions that, with the scenario's schedules on top, leave a physical
+    range at some time (X_ICR in (-a, b), friction >= 0, ...)."""
+    signals = batch.BaseSignals(s)
+    dists = {d.name: d for d in spec.distributions}
+    ranges = {
+        "mu_x": (0.0, 5.0, "mu_x0"),
+        "mu_y": (0.0, 5.0, "mu_y0"),
+        "x_icr": (-s.robot.a, s.robot.b, "x_icr0"),
+    }
+    for name, (lo, hi, nominal_key) in ranges.items():
+        d = dists.get(f"plant.{name}") or dists.get(f"nominal.{nominal_key}")
+        if d is None:
+            continue
+        base = getattr(s.nominal, nominal_key)
+        row_lo, row_hi = signals.extremes(name)
+        s_lo, s_hi = d.support()
+        worst_lo, worst_hi = row_lo - base + s_lo, row_hi - base + s_hi
+        strict = name == "x_icr"
+        bad = (worst_lo <= lo or worst_hi >= hi) if strict else (worst_lo < lo or worst_hi > hi)
+        if bad:
+            raise config.ConfigError(
+                s.source,
+                f"montecarlo.parameters.{d.name}",
+                {**d.args},
+                f"with the scenario's schedule on top, {name} can reach "
+                f"[{worst_lo:g}, {worst_hi:g}]; it must stay in {'(' if strict else '['}"
+                f"{lo:g}, {hi:g}{')' if strict else ']'} (narrow or truncate the distribution)",
+            )
+
+
+def _progress(total: int, t0: float, done0: int) -> Callable[[int], None]:
+    tty = sys.stderr.isatty()
+    last = [0.0]
+
+    def report(done: int) -> None:
+        now = time.perf_counter()
+        if not tty or (now - last[0] < 0.2 and done < total):
+            return
+        last[0] = now
+        rate = (done - done0) / max(now - t0, 1e-9)
+        left = (total - done) / rate if rate > 0 else math.inf
+        bar = "#" * int(30 * done / total)
+        print(
+            f"\r[{bar:<30}] {done}/{total} runs, {rate:.1f} runs/s, {left:.0f} s left ",
+            end="\n" if done >= total else "",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return report
+
+
+def _batches(indices: list[int], size: int) -> list[list[int]]:
+    return [indices[i : i + size] for i in range(0, len(indices), size)]
+
+
+def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
+    for r in rows:
+        log.write(json.dumps(out_files.strict_row(r)) + "\n")
+    log.flush()
+    os.fsync(log.fileno())
+
+
+def _read_log(path: Path) -> dict[int, dict[str, Any]]:
+    done: dict[int, dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:  # a line cut short by a kill: that run is redone
+            continue
+        done[int(row["index"])] = out_files.unstrict_row(row)
+    return done
+
+
+def _run_dask(
+    study: batch.Study,
+    todo: list[list[int]],
+    lib: build.Library,
+    args: argparse.Namespace,
+    on_rows: Callable[[list[dict[str, Any]]], None],
+    info: dict[str, Any],
+    client: Any = None,
+) -> None:
+    """Run the batches on ``client`` (an existing cluster's) or on a LocalCluster started
+    and closed here."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    t0 = time.perf_counter()
+    cluster = None
+    if client is None:
+        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
+        client = Client(cluster)
+        info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
+    else:
+        info["engine"] = f"dask scheduler {args.scheduler}"
+    try:
+        info["workers"] = len(client.scheduler_info()["workers"])
+        info["cluster_start_s"] = time.perf_counter() - t0
+        # the library travels as bytes: a ctypes handle cannot be pickled, and remote
+        # workers need no compiler (they must run the same platform)
+        data = Path(lib.path).read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        shipped = client.scatter(data, broadcast=True)
+        futures = [
+            client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
+        ]
+        try:
+            for fut in as_completed(futures):
+                on_rows(fut.result())
+        except BaseException:
+            client.cancel(futures)
+            raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _connect(address: str) -> Any:
+    """A client of an existing scheduler; a one-line error if it cannot be reached."""
+    from dask.distributed import Client
+
+    try:
+        return Client(address, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise _RefusedError(
+            f"--scheduler {address}: cannot reach it within {SCHEDULER_TIMEOUT_S} s "
+            f"({type(exc).__name__})"
+        ) from None
+
+
+def _finish(
+    folder: Path,
+    settings: dict[str, Any],
+    spec: sampling.StudySpec,
+    scenario: config.Scenario,
+    rows: list[dict[str, Any]],
+    info: dict[str, Any],
+    args: argparse.Namespace,
+) -> dict[str, Any]:
+    names = spec.names
+    out_files.write_runs_csv(folder / out_files.RUNS_CSV, rows, names)
+    summ = out_files.summarise(rows, names, spec.final_error_criterion_m)
+    worst = out_files.worst(rows, args.keep_by, max(1, args.keep))
+    w = worst[0]
+    applied = sampling.apply(scenario, sampling.draw(spec, settings["seed"], w["index"]))
+    fsutil.atomic_write_text(
+        folder / out_files.WORST_TOML,
+        out_files.scenario_toml(
+            applied.scenario,
+            f"{scenario.name}_mc{w['index']}",
+            f"run {w['index']} of the study (seed {settings['seed']}), worst by {args.keep_by}",
+        ),
+    )
+    summ["worst_run"] = {
+        "index": w["index"],
+        "by": args.keep_by,
+        "value": w[args.keep_by],
+        "diverged": w["diverged"],
+        "toml": out_files.WORST_TOML,
+    }
+    summ["engine"] = info
+    summ["settings"] = settings
+    summ["provenance"] = out_files.provenance()
+    out_files.write_figures(rows, summ, names, folder)
+    kept = []
+    if args.keep:
+        from ssmr_codegen import simulate
+
+        for r in worst:
+            a = sampling.apply(scenario, sampling.draw(spec, settings["seed"], r["index"]))
+            toml = folder / out_files.KEPT / f"run_{r['index']}.toml"
+            toml.parent.mkdir(exist_ok=True)
+            toml.write_text(
+                out_files.scenario_toml(
+                    a.scenario, f"{scenario.name}_mc{r['index']}", f"run {r['index']} of the study"
+                )
+            )
+            with open(os.devnull, "w") as sink:
+                old = sys.stdout
+                sys.stdout = sink
+                try:
+                    simulate.main(
+                        ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
+                    )
+                finally:
+                    sys.stdout = old
+            kept.append(r["index"])
+    summ["kept_runs"] = kept
+    fsutil.atomic_write_text(
+        folder / out_files.SUMMARY,
+        json.dumps(out_files.strict(summ), indent=2, allow_nan=False) + "\n",
+    )
+    return summ
+
+
+def _write_marker(
+    folder: Path, settings: dict[str, Any], digest: str, status: str, done: int
+) -> None:
+    marker = {
+        "tool": out_files.TOOL,
+        "kind": out_files.KIND,
+        "format_version": out_files.FORMAT_VERSION,
+        "status": status,
+        "runs_done": done,
+        "settings": settings,
+        "scenario_sha256": digest,
+    }
+    fsutil.atomic_write_text(folder / out_files.STUDY, json.dumps(marker, indent=2) + "\n")
+
+
+def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
+    t_start = time.perf_counter()
+    try:
+        settings = _settings(args)
+        scenario, spec, digest = _load(settings)
+        if args.keep < 0:
+            raise _RefusedError(f"--keep {args.keep}: must be >= 0")
+        if args.keep_by not in batch.METRICS:
+            raise _RefusedError(f"--keep-by {args.keep_by}: one of {', '.join(batch.METRICS)}")
+        if args.workers is not None and args.workers < 0:
+            raise _RefusedError(f"--workers {args.workers}: must be >= 0")
+        if args.batch_size is not None and args.batch_size < 1:
+            raise _RefusedError(f"--batch-size {args.batch_size}: must be >= 1")
+        if args.resume is not None:
+            folder = Path(args.resume).resolve()
+            stored = json.loads((folder / out_files.STUDY).read_text())
+            if stored["scenario_sha256"] != digest:
+                raise _RefusedError(
+                    f"--resume {args.resume}: the scenario changed since the "
+                    "study started; start a new study instead"
+                )
+        else:
+            raw = args.out
+            name = f"{scenario.name}-mc-n{settings['n']}-s{settings['seed']}"
+            if settings["overrides"]:
+                tag = hashlib.sha256("\0".join(settings["overrides"]).encode()).hexdigest()[:8]
+                name += f"-{tag}"
+            out = Path(raw) if raw is not None else Path("results") / name
+            folder = check_out(raw, out, out_files.is_study_folder)
+            settings["out"] = str(out)
+        client = _connect(args.scheduler) if args.scheduler else None
+    except (config.ConfigError, _RefusedError) as exc:
+        _error(str(exc))
+        return EXIT_CONFIG
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _error(f"--out {folder}: cannot create its parent folder ({exc.strerror or exc})")
+        return EXIT_CONFIG
+    lock = fsutil.FolderLock(folder)
+    try:
+        lock.acquire()
+    except fsutil.FolderInUseError as exc:
+        _error(f"{folder}: in use by another run (pid {exc}); wait for it or choose another")
+        return EXIT_CONFIG
+    state["lock"] = lock
+    try:
+        lib = build.load()
+    except (build.BuildError, OSError) as exc:
+        _error(str(exc).splitlines()[0])
+        return EXIT_BUILD
+    log_path = folder / out_files.RUNS_LOG
+    if args.resume is None:
+        if folder.exists():
+            shutil.rmtree(folder)  # checked above: empty, or an earlier study's files only
+        folder.mkdir(mode=fsutil.umask_mode(0o777))
+    done = _read_log(log_path)
+    done = {i: r for i, r in done.items() if i < settings["n"]}
+    _write_marker(folder, settings, digest, "running", len(done))
+    state.update(folder=folder, settings=settings, digest=digest, done=done)
+    todo_idx = [i for i in range(settings["n"]) if i not in done]
+    workers = 1 if args.workers == 0 else (args.workers or os.cpu_count() or 1)
+    size = args.batch_size or max(1, min(25, len(todo_idx) // (8 * workers) or 1))
+    todo = _batches(todo_idx, size)
+    study = batch.Study(digest, scenario, spec, settings["seed"], settings["controllers"][0])
+    t0 = time.perf_counter()
+    report = _progress(settings["n"], t0, len(done))
+    info: dict[str, Any] = {"batch_size": size}
+    with log_path.open("a", encoding="utf-8") as log:
+
+        def on_rows(rows: list[dict[str, Any]]) -> None:
+            _append_rows(log, rows)
+            for r in rows:
+                done[r["index"]] = r
+            report(len(done))
+
+        if not todo:
+            info["engine"] = "nothing left to run"
+            if client is not None:
+                client.close()
+        elif args.workers == 0 and not args.scheduler:
+            info["engine"] = "in this process"
+            for idx in todo:
+                on_rows(batch.run_batch(study, idx))
+        else:
+            _run_dask(study, todo, lib, args, on_rows, info, client)
+    study_s = time.perf_counter() - t0
+    ran = len(todo_idx)
+    info.update(
+        study_s=study_s,
+        runs_run=ran,
+        runs_per_s=ran / study_s if ran else None,
+        run_seconds_in_workers=None,
+    )
+    rows = [done[i] for i in range(settings["n"])]
+    summ = _finish(folder, settings, spec, scenario, rows, info, args)
+    _write_marker(folder, settings, digest, "complete", len(rows))
+    state["complete"] = True
+    total = time.perf_counter() - t_start
+    print(
+        f"study {scenario.name}: {settings['n']} runs in {folder} ({total:.1f} s, "
+        f"{ran} run now at {info['runs_per_s'] or 0:.1f} runs/s); "
+        f"{100 * summ['share_meeting_criterion']:.1f}% meet '{summ['criterion']}', "
+        f"{summ['diverged']} diverged"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    state: dict[str, Any] = {}
+    try:
+        with _sigterm_as_exception():
+            try:
+                return _run(args, state)
+            finally:
+                lock = state.get("lock")
+                if lock is not None:
+                    lock.release()
+    except (KeyboardInterrupt, _Terminated) as exc:
+        folder, done = state.get("folder"), state.get("done", {})
+        if folder is not None and not state.get("complete"):
+            _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
+            tail = (
+                f"{len(done)} of {state['settings']['n']} runs are saved in {folder}; "
+                f"resume with --resume {folder}"
+            )
+        else:
+            tail = "nothing was written"
+        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+        print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
+        return EXIT_SIGTERM if isinstance(exc, _Terminated) else EXIT_SIGINT
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Monte Carlo study outputs: runs.csv, quantiles, rank correlations, figures, worst run TOML."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssmr_codegen.runtime.batch import METRICS, OUTCOME
+from ssmr_codegen.runtime.config import SECTIONS, Scenario
+
+TOOL = "ssmr-codegen"
+KIND = "montecarlo"
+FORMAT_VERSION = 1
+STUDY = "study.json"
+RUNS_LOG = "runs.jsonl"
+RUNS_CSV = "runs.csv"
+SUMMARY = "summary.json"
+WORST_TOML = "worst_run.toml"
+KEPT = "kept"
+QUANTILES = (5, 50, 95, 99)
+#: the metrics the figures show
+MAIN_METRICS = (
+    "final_position_error_m",
+    "position_error_rms_after_transient_m",
+    "max_abs_torque_after_transient_Nm",
+    "chattering_index_left_Nm_per_s",
+)
+STUDY_FILES = re.compile(
+    r"^(study\.json|runs\.(jsonl|csv)|summary\.json|worst_run\.toml|kept|[a-z0-9_]+\.png)$"
+)
+
+
+def columns(param_names: tuple[str, ...]) -> list[str]:
+    return ["index", *param_names, *METRICS, *OUTCOME]
+
+
+def write_runs_csv(path: Path, rows: list[dict[str, Any]], param_names: tuple[str, ...]) -> None:
+    cols = columns(param_names)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for row in sorted(rows, key=lambda r: r["index"]):
+            w.writerow([_cell(row[c]) for c in cols])
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+def ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks with ties averaged (for Spearman's rank correlation)."""
+    order = np.argsort(x, kind="stable")
+    r = np.empty(x.size)
+    r[order] = np.arange(x.size, dtype=float)
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    sums = np.bincount(inverse, weights=r)
+    return (sums / counts)[inverse]
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float | None:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3:
+        return None
+    rx, ry = ranks(x[ok]), ranks(y[ok])
+    if rx.std() == 0 or ry.std() == 0:
+        return None
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def summarise(
+    rows: list[dict[str, Any]], param_names: tuple[str, ...], criterion_m: float
+) -> dict[str, Any]:
+    """Quantiles of every metric over the runs that did not diverge, the share meeting the
+    tracking criterion, and the rank correlation of each metric with each parameter."""
+    n = len(rows)
+    ok = [r for r in rows if not r["diverged"]]
+    quant: dict[str, Any] = {}
+    for m in METRICS:
+        v = np.array([r[m] for r in ok], dtype=float)
+        v = v[np.isfinite(v)]
+        quant[m] = (
+            {f"p{q}": float(np.percentile(v, q)) for q in QUANTILES}
+            | {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max())}
+            if v.size
+            else None
+        )
+    corr: dict[str, dict[str, float | None]] = {}
+    for m in MAIN_METRICS:
+        y = np.array([r[m] for r in rows], dtype=float)
+        corr[m] = {p: spearman(np.array([r[p] for r in rows], dtype=float), y) for p in param_names}
+    return {
+        "runs": n,
+        "diverged": n - len(ok),
+        "criterion": f"final position error < {criterion_m:g} m and no divergence",
+        "share_meeting_criterion": sum(bool(r["meets_criterion"]) for r in rows) / n,
+        "quantiles_percent": list(QUANTILES),
+        "metrics": quant,
+        "rank_correlation": corr,
+    }
+
+
+def worst(rows: list[dict[str, Any]], metric: str, k: int = 1) -> list[dict[str, Any]]:
+    """The k worst runs by ``metric`` (larger is worse); diverged runs are worst of all."""
+
+    def badness(r: dict[str, Any]) -> tuple[int, float]:
+        v = r[metric]
+        return (1, math.inf) if r["diverged"] else (0, -math.inf if math.isnan(v) else v)
+
+    return sorted(rows, key=badness, reverse=True)[:k]
+
+
+def _toml(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string is a JSON string
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    raise TypeError(v)
+
+
+def scenario_toml(s: Scenario, name: str, description: str) -> str:
+    """A standalone scenario file that ``simulate`` runs exactly as ``s``."""
+    lines = [
+        "# Written by ssmr-codegen montecarlo: one sample of a study, standalone.",
+        f"name = {_toml(name)}",
+        f"description = {_toml(description)}",
+    ]
+    for section in SECTIONS:
+        lines.append(f"\n[{section}]")
+        sec = getattr(s, section)
+        for f in fields(sec):
+            v = getattr(sec, f.name)
+            whole = isinstance(v, int) and not isinstance(v, bool)  # [output] every
+            lines.append(f"{f.name} = {v if whole else _toml(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def write_figures(
+    rows: list[dict[str, Any]], summary: dict[str, Any], param_names: tuple[str, ...], out: Path
+) -> list[Path]:
+    """ECDFs and histograms of the main metrics; scatter of the final error against the
+    most influential parameters (largest |rank correlation|)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if not r["diverged"]]
+    files = []
+    for kind in ("ecdf", "histogram"):
+        fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
+        for ax, m in zip(axes.ravel(), MAIN_METRICS, strict=True):
+            v = np.sort(np.array([r[m] for r in ok], dtype=float))
+            v = v[np.isfinite(v)]
+            if kind == "ecdf":
+                ax.step(v, np.arange(1, v.size + 1) / max(v.size, 1), where="post")
+                ax.set_ylabel("share of runs")
+            else:
+                ax.hist(v, bins=min(50, max(5, v.size // 20)))
+                ax.set_ylabel("runs")
+            ax.set_xlabel(m)
+            ax.grid(alpha=0.3)
+        fig.suptitle(
+            f"{kind.upper() if kind == 'ecdf' else 'Histograms'} over {len(ok)} runs "
+            f"({len(rows) - len(ok)} diverged)"
+        )
+        fig.tight_layout()
+        path = out / f"{kind}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    corr = summary["rank_correlation"]["final_position_error_m"]
+    ranked = sorted((p for p in param_names if corr[p] is not None), key=lambda p: -abs(corr[p]))
+    top = ranked[:3]
+    if top:
+        fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 3.8), squeeze=False)
+        y = np.array([r["final_position_error_m"] for r in ok], dtype=float)
+        for ax, p in zip(axes[0], top, strict=True):
+            ax.scatter([r[p] for r in ok], y, s=6, alpha=0.6)
+            ax.set_xlabel(p)
+            ax.set_ylabel("final position error [m]")
+            ax.set_title(f"Spearman ρ = {corr[p]:.2f}")
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out / "scatter_final_error.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+def is_study_folder(folder: Path) -> tuple[bool, str]:
+    """Whether ``folder`` may be replaced by a new study: empty, or a study of this tool
+    holding only study files."""
+    entries = sorted(p.name for p in folder.iterdir())
+    if not entries:
+        return True, "empty"
+    try:
+        marker = json.loads((folder / STUDY).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, f"it has no {STUDY} written by {TOOL}"
+    if not (isinstance(marker, dict) and marker.get("tool") == TOOL and marker.get("kind") == KIND):
+        return False, f"its {STUDY} was not written by {TOOL} montecarlo"
+    foreign = [e for e in entries if not STUDY_FILES.match(e)]
+    if foreign:
+        return False, f"it also holds {foreign[0]!r}, which is not a study file"
+    return True, "study"
+
+
+def strict_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A run's row for JSON: NaN as None."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+
+
+def unstrict_row(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: (math.nan if v is None else v) for k, v in row.items()}
+
+
+def strict(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict(v) for v in value]
+    return value
+
+
+def provenance() -> dict[str, Any]:
+    from ssmr_codegen import build
+    from ssmr_codegen.report.outputs import generated_input_hash, tool_versions
+
+    return {
+        "tool_versions": tool_versions(),
+        "generated_inputs_sha256": generated_input_hash(),
+        "library_sources_sha256": build.source_hash(),
+    }

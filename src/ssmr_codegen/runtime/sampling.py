@@ -1,0 +1,378 @@
+"""Monte Carlo specification: distributions per parameter, sampling, and applying a sample.
+
+The ``[montecarlo]`` section of a scenario file declares what varies::
+
+    [montecarlo]
+    final_error_criterion_m = 0.02        # a run "meets the criterion" below this final error
+    [montecarlo.parameters]
+    "plant.mu_x" = { dist = "uniform", low = 0.10, high = 0.25 }
+    "plant.x_icr" = { dist = "normal", mean = -0.18, std = 0.03, low = -0.35, high = 0.0 }
+    "initial.theta" = { dist = "choice", values = [0.0, 0.785, 1.571] }
+    "disturbance.amplitude" = 20.0      # a plain number is a fixed value
+
+Sample i of a study with seed s is drawn from ``numpy.random.default_rng([s, i])`` alone,
+so it does not depend on how many workers run the study or in which order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+
+from ssmr_codegen.runtime.config import ConfigError, Scenario
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A parameter a study may vary: what it is, its unit and its physical range."""
+
+    name: str
+    unit: str
+    description: str
+    admissible: Callable[[Scenario, float], str | None]  # None if ok, else what is allowed
+
+
+def _between(lo: float, hi: float, unit: str) -> Callable[[Scenario, float], str | None]:
+    def check(s: Scenario, v: float) -> str | None:
+        return None if lo <= v <= hi else f"must lie in [{lo:g}, {hi:g}] {unit}".rstrip()
+
+    return check
+
+
+def _icr(s: Scenario, v: float) -> str | None:
+    a, b = s.robot.a, s.robot.b
+    return None if -a < v < b else f"must lie in (-a, b) = ({-a:g}, {b:g}) m"
+
+
+PARAMETERS = {
+    p.name: p
+    for p in (
+        Parameter(
+            "plant.mu_x",
+            "",
+            "true longitudinal friction coefficient, before the scenario's schedule is added",
+            _between(0.0, 5.0, ""),
+        ),
+        Parameter(
+            "plant.mu_y",
+            "",
+            "true lateral friction coefficient, before the schedule",
+            _between(0.0, 5.0, ""),
+        ),
+        Parameter("plant.x_icr", "m", "true X_ICR, before the schedule", _icr),
+        Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _between(0.0, 5.0, "")),
+        Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _between(0.0, 5.0, "")),
+        Parameter("nominal.x_icr0", "m", "the controller's nominal X_ICR", _icr),
+        Parameter(
+            "disturbance.amplitude",
+            "N m",
+            "tau_d~ applied on both sides in the window",
+            _between(-1e5, 1e5, "N m"),
+        ),
+        Parameter(
+            "disturbance.start", "s", "start of the disturbance window", _between(0.0, 1e6, "s")
+        ),
+        Parameter(
+            "disturbance.duration", "s", "length of the disturbance window", _between(0.0, 1e6, "s")
+        ),
+        Parameter("initial.X", "m", "initial X", _between(-1e3, 1e3, "m")),
+        Parameter("initial.Y", "m", "initial Y", _between(-1e3, 1e3, "m")),
+        Parameter("initial.theta", "rad", "initial heading", _between(-100.0, 100.0, "rad")),
+        Parameter("reference.v_ref", "m/s", "constant reference speed", _between(-50, 50, "m/s")),
+        Parameter(
+            "reference.omega_ref",
+            "rad/s",
+            "constant reference yaw rate",
+            _between(-50, 50, "rad/s"),
+        ),
+    )
+}
+DISTRIBUTIONS = {
+    "uniform": ("low", "high"),
+    "normal": ("mean", "std"),  # optional low, high: truncation
+    "lognormal": ("median", "sigma"),  # optional low, high: truncation
+    "choice": ("values",),
+}
+OPTIONAL = {"normal": ("low", "high"), "lognormal": ("low", "high")}
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """One parameter's distribution; ``draw`` maps a uniform u in (0, 1) to a value."""
+
+    name: str
+    kind: str
+    args: dict[str, Any]
+
+    def draw(self, u: float) -> float:
+        a = self.args
+        if self.kind == "fixed":
+            return float(a["value"])
+        if self.kind == "uniform":
+            return a["low"] + u * (a["high"] - a["low"])
+        if self.kind == "choice":
+            values = a["values"]
+            return float(values[min(int(u * len(values)), len(values) - 1)])
+        lo_p, hi_p = self._mass()
+        z = NormalDist().inv_cdf(lo_p + u * (hi_p - lo_p))
+        if self.kind == "normal":
+            return a["mean"] + a["std"] * z
+        return a["median"] * math.exp(a["sigma"] * z)
+
+    def _mass(self) -> tuple[float, float]:
+        """The normal probabilities of the truncation bounds (inverse-CDF sampling)."""
+        a, nd = self.args, NormalDist()
+
+        def z(x: float) -> float:
+            if self.kind == "normal":
+                return (x - a["mean"]) / a["std"]
+            return math.log(x / a["median"]) / a["sigma"] if x > 0 else -math.inf
+
+        lo = nd.cdf(z(a["low"])) if "low" in a and z(a["low"]) > -math.inf else 0.0
+        hi = nd.cdf(z(a["high"])) if "high" in a else 1.0
+        return lo, hi
+
+    def support(self) -> tuple[float, float]:
+        """The smallest and largest value the distribution can give (inf if unbounded)."""
+        a = self.args
+        if self.kind == "fixed":
+            return float(a["value"]), float(a["value"])
+        if self.kind == "uniform":
+            return a["low"], a["high"]
+        if self.kind == "choice":
+            return min(a["values"]), max(a["values"])
+        lo = a.get("low", -math.inf if self.kind == "normal" else 0.0)
+        return lo, a.get("high", math.inf)
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """The parsed ``[montecarlo]`` section."""
+
+    distributions: tuple[Distribution, ...]
+    final_error_criterion_m: float = 0.02
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.distributions)
+
+
+def _num(file: str, key: str, v: object) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(file, key, v, "must be a number")
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        raise ConfigError(file, key, v, "must be a finite number")
+    return x
+
+
+def _distribution(file: str, name: str, raw: object) -> Distribution:
+    key = f"montecarlo.parameters.{name}"
+    if isinstance(raw, int | float) and not isinstance(raw, bool):
+        return Distribution(name, "fixed", {"value": _num(file, key, raw)})
+    if not isinstance(raw, dict):
+        raise ConfigError(
+            file,
+            key,
+            raw,
+            'a number or a table such as { dist = "uniform", low = 0.1, high = 0.2 }',
+        )
+    kind = raw.get("dist")
+    if kind not in DISTRIBUTIONS:
+        raise ConfigError(file, f"{key}.dist", kind, f"must be one of {', '.join(DISTRIBUTIONS)}")
+    allowed = {"dist", *DISTRIBUTIONS[kind], *OPTIONAL.get(kind, ())}
+    for k in raw:
+        if k not in allowed:
+            raise ConfigError(
+                file,
+                f"{key}.{k}",
+                raw[k],
+                f"unknown; {kind} takes {', '.join(sorted(allowed - {'dist'}))}",
+            )
+    for k in DISTRIBUTIONS[kind]:
+        if k not in raw:
+            raise ConfigError(file, f"{key}.{k}", "(missing)", f"required for {kind}")
+    args: dict[str, Any] = {}
+    if kind == "choice":
+        values = raw["values"]
+        if not isinstance(values, list) or not values:
+            raise ConfigError(file, f"{key}.values", values, "must be a non-empty list of numbers")
+        args["values"] = [_num(file, f"{key}.values[{i}]", x) for i, x in enumerate(values)]
+        return Distribution(name, kind, args)
+    for k in allowed - {"dist"}:
+        if k in raw:
+            args[k] = _num(file, f"{key}.{k}", raw[k])
+    if kind == "uniform" and not args["low"] < args["high"]:
+        raise ConfigError(
+            file,
+            f"{key}.high",
+            args["high"],
+            f"must be > low = {args['low']:g} (empty or inverted bounds)",
+        )
+    spread = "std" if kind == "normal" else "sigma"
+    if kind in ("normal", "lognormal"):
+        if args[spread] <= 0:
+            raise ConfigError(file, f"{key}.{spread}", args[spread], "must be > 0")
+        if kind == "lognormal" and args["median"] <= 0:
+            raise ConfigError(file, f"{key}.median", args["median"], "must be > 0")
+        if "low" in args and "high" in args and not args["low"] < args["high"]:
+            raise ConfigError(
+                file,
+                f"{key}.high",
+                args["high"],
+                f"must be > low = {args['low']:g} (empty or inverted bounds)",
+            )
+        d = Distribution(name, kind, args)
+        lo_p, hi_p = d._mass()
+        if hi_p - lo_p < 1e-9:
+            raise ConfigError(
+                file,
+                key,
+                raw,
+                "the truncation [low, high] leaves no probability "
+                "mass; widen it or move it towards the centre",
+            )
+        return d
+    return Distribution(name, kind, args)
+
+
+def parse_spec(file: str, section: object) -> StudySpec:
+    """Parse the ``[montecarlo]`` table of a scenario file (ConfigError on any mistake)."""
+    if section is None:
+        raise ConfigError(
+            file,
+            "montecarlo",
+            "(missing)",
+            "a Monte Carlo study needs a [montecarlo] section with parameters",
+        )
+    if not isinstance(section, dict):
+        raise ConfigError(file, "montecarlo", section, "must be a table")
+    for k in section:
+        if k not in ("parameters", "final_error_criterion_m"):
+            raise ConfigError(
+                file,
+                f"montecarlo.{k}",
+                section[k],
+                "unknown key; [montecarlo] takes parameters, final_error_criterion_m",
+            )
+    params = section.get("parameters", {})
+    if not isinstance(params, dict) or not params:
+        raise ConfigError(
+            file, "montecarlo.parameters", params, "must be a table of at least one parameter"
+        )
+    for name in params:
+        if name not in PARAMETERS:
+            raise ConfigError(
+                file,
+                f"montecarlo.parameters.{name}",
+                params[name],
+                f"unknown parameter; allowed: {', '.join(PARAMETERS)}",
+            )
+    window = [n for n in params if n.startswith("disturbance.")]
+    if window and len(window) != 3:
+        raise ConfigError(
+            file,
+            f"montecarlo.parameters.{window[0]}",
+            params[window[0]],
+            "disturbance.amplitude, .start and .duration go together: give all "
+            "three (a plain number fixes one)",
+        )
+    criterion = _num(
+        file, "montecarlo.final_error_criterion_m", section.get("final_error_criterion_m", 0.02)
+    )
+    if criterion <= 0:
+        raise ConfigError(file, "montecarlo.final_error_criterion_m", criterion, "must be > 0")
+    dists = tuple(_distribution(file, n, params[n]) for n in params)
+    return StudySpec(dists, criterion)
+
+
+def check_support(file: str, spec: StudySpec, s: Scenario) -> None:
+    """Refuse distributions that can give values outside a parameter's physical range."""
+    for d in spec.distributions:
+        lo, hi = d.support()
+        for v in (lo, hi):
+            why = PARAMETERS[d.name].admissible(s, v)
+            if why is not None:
+                raise ConfigError(
+                    file,
+                    f"montecarlo.parameters.{d.name}",
+                    {**d.args},
+                    f"can give {v:g}; {d.name} {why} (truncate with low/high)",
+                )
+
+
+def draw(spec: StudySpec, seed: int, index: int) -> dict[str, float]:
+    """The values of sample ``index`` (depends only on seed and index)."""
+    rng = np.random.default_rng([seed, index])
+    u = rng.random(len(spec.distributions))
+    return {d.name: d.draw(float(x)) for d, x in zip(spec.distributions, u, strict=True)}
+
+
+@dataclass(frozen=True)
+class Applied:
+    """A sample applied to a scenario: the scenario the plant and controller see, and the
+    constant offsets of the true plant relative to the (possibly sampled) nominal model."""
+
+    scenario: Scenario
+    offsets: dict[str, float]  # exogenous row name -> value added to the sampled schedule
+    disturbance: tuple[float, float, float] | None  # amplitude, start, duration
+
+
+def apply(base: Scenario, values: dict[str, float]) -> Applied:
+    """The scenario of one sample. True-plant values become constant offsets added to the
+    exogenous rows (the scenario's own schedule still applies on top of them)."""
+    s = base
+    nominal = {k.split(".")[1]: v for k, v in values.items() if k.startswith("nominal.")}
+    if nominal:
+        s = replace(s, nominal=replace(s.nominal, **nominal))
+    q = list(s.initial.q)
+    for i, k in enumerate(("initial.X", "initial.Y", "initial.theta")):
+        if k in values:
+            q[i] = values[k]
+    s = replace(s, initial=replace(s.initial, q=(q[0], q[1], q[2])))
+    ref: dict[str, Any] = {
+        k.split(".")[1]: repr(v) for k, v in values.items() if k.startswith("reference.")
+    }
+    if ref:
+        s = replace(s, reference=replace(s.reference, **ref))
+    offsets = {}
+    for name, nominal_value in (
+        ("mu_x", s.nominal.mu_x0),
+        ("mu_y", s.nominal.mu_y0),
+        ("x_icr", s.nominal.x_icr0),
+    ):
+        if f"plant.{name}" in values:
+            offsets[name] = values[f"plant.{name}"] - nominal_value
+    disturbance = None
+    if "disturbance.amplitude" in values:
+        disturbance = (
+            values["disturbance.amplitude"],
+            values["disturbance.start"],
+            values["disturbance.duration"],
+        )
+        s = replace(
+            s,
+            uncertainty=replace(
+                s.uncertainty,
+                delta_tau_d=(
+                    f"{disturbance[0]!r} * ({disturbance[1]!r} <= t <= "
+                    f"{disturbance[1] + disturbance[2]!r})"
+                ),
+            ),
+        )
+    # the true plant's constant offsets, written into the schedules so that the scenario
+    # alone reproduces the sample (simulate re-runs it exactly)
+    u = s.uncertainty
+    for name, field in (("mu_x", "delta_mu_x"), ("mu_y", "delta_mu_y"), ("x_icr", "delta_x_icr")):
+        if name in offsets:
+            u = replace(u, **{field: f"{offsets[name]!r} + ({getattr(u, field)})"})
+    s = replace(s, uncertainty=u)
+    return Applied(s, offsets, disturbance)
