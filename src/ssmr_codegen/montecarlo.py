@@ -267,7 +267,7 @@ def _run_dask(
     todo: list[list[int]],
     lib: build.Library,
     args: argparse.Namespace,
-    on_rows: Callable[[list[dict[str, Any]]], None],
+    on_rows: Callable[[batch.BatchResult], None],
     info: dict[str, Any],
     client: Any = None,
 ) -> None:
@@ -475,11 +475,13 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     report = _progress(settings["n"], t0, len(done))
     info: dict[str, Any] = {"batch_size": size}
     with log_path.open("a", encoding="utf-8") as log:
+        run_seconds = [0.0]
 
-        def on_rows(rows: list[dict[str, Any]]) -> None:
-            _append_rows(log, rows)
-            for r in rows:
+        def on_rows(result: batch.BatchResult) -> None:
+            _append_rows(log, result.rows)
+            for r in result.rows:
                 done[r["index"]] = r
+            run_seconds[0] += result.run_seconds
             report(len(done))
 
         if not todo:
@@ -494,11 +496,15 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             _run_dask(study, todo, lib, args, on_rows, info, client)
     study_s = time.perf_counter() - t0
     ran = len(todo_idx)
+    slots = info.get("workers", 1)
     info.update(
         study_s=study_s,
         runs_run=ran,
         runs_per_s=ran / study_s if ran else None,
-        run_seconds_in_workers=None,
+        run_seconds_in_workers=run_seconds[0],
+        # the share of the workers' time not spent in runs: scheduling, transfer, filling
+        # each worker's cache, and workers idle at the end
+        engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
     )
     rows = [done[i] for i in range(settings["n"])]
     summ = _finish(folder, settings, spec, scenario, rows, info, args)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -183,9 +184,17 @@ def run_one(study: Study, index: int, lib: build.Library, signals: BaseSignals) 
     return row
 
 
+@dataclass(frozen=True)
+class BatchResult:
+    """The rows of a batch and the seconds its runs took in the worker (for the overhead)."""
+
+    rows: list[dict[str, Any]]
+    run_seconds: float
+
+
 def run_batch(
     study: Study, indices: list[int], lib_bytes: bytes | None = None, lib_digest: str = ""
-) -> list[dict[str, Any]]:
+) -> BatchResult:
     """Run samples ``indices`` of a study (in a worker, or in-process without lib_bytes)."""
     cached = _WORKER_CACHE.get(study.key)
     if cached is None:
@@ -194,4 +203,6 @@ def run_batch(
         _WORKER_CACHE.clear()  # one study at a time per worker: bounded memory
         _WORKER_CACHE[study.key] = cached
     lib, signals = cached
-    return [run_one(study, i, lib, signals) for i in indices]
+    t0 = time.perf_counter()
+    rows = [run_one(study, i, lib, signals) for i in indices]
+    return BatchResult(rows, time.perf_counter() - t0)
