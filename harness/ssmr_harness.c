@@ -1,15 +1,16 @@
 /* ssmr_harness: the paper scenario's closed loop from the generated C alone.
  *
  * Usage:
- *   ssmr_harness run [T] > trajectory.csv   simulate the paper scenario (Section 5, schedule
+ *   ssmr_harness run [T [fast]] > traj.csv  simulate the paper scenario (Section 5, schedule
  *                                           as printed) for T seconds (default 50) with the
- *                                           generated sim_chunk and rk4_step; prints
+ *                                           generated sim_loop (or sim_loop_fast); prints
  *                                           t,X,Y,theta,v,omega,tau_left,tau_right every 10 ms
- *   ssmr_harness bench [N]                  time N controller evaluations and the 50 s run
- *   ssmr_harness controller N | sim T       only N controller calls, or only a T-second run,
- *                                           with no output (for instruction counts)
+ *   ssmr_harness bench [N]                  time N controller evaluations and the 50 s run,
+ *                                           generic and fast variants
+ *   ssmr_harness controller N [fast]        only N controller calls, or only a T-second run,
+ *   ssmr_harness sim T [fast]               with no output (for instruction counts)
  *
- * Links against generated/ssmr_sim.c and generated/ssmr_control.c only. C99, no allocation
+ * Links against generated/ssmr_{sim,control,fast}.c only. C99, no allocation
  * beyond static buffers, so it runs unchanged on a microcontroller-class toolchain with
  * the printing and timing removed.
  */
@@ -21,6 +22,7 @@
 #include <time.h>
 
 #include "ssmr_control.h"
+#include "ssmr_fast.h"
 #include "ssmr_sim.h"
 
 #define NX 14
@@ -73,9 +75,14 @@ static casadi_real **g_res;
 
 static int alloc_work(void) {
     casadi_int a, r, i, w, ma = 0, mr = 0, mi = 0, mw = 0;
-    sim_chunk_work(&a, &r, &i, &w);
+    rk4_step_fast_work(&a, &r, &i, &w);
     ma = a; mr = r; mi = i; mw = w;
     rk4_step_work(&a, &r, &i, &w);
+    if (a > ma) ma = a;
+    if (r > mr) mr = r;
+    if (i > mi) mi = i;
+    if (w > mw) mw = w;
+    controller_fast_work(&a, &r, &i, &w);
     if (a > ma) ma = a;
     if (r > mr) mr = r;
     if (i > mi) mi = i;
@@ -101,12 +108,16 @@ static void free_work(void) {
 
 static double g_X[NX * CHUNK], g_Y[NY * CHUNK], g_W[NW * 3 * CHUNK];
 
-/* Advance x (in place) by n steps from step index k0, writing each step's state into out. */
-static int simulate(double *x, long k0, long n_steps, FILE *out) {
+typedef int (*loop_fn)(const casadi_real *, const casadi_real *, const casadi_real *,
+                       const casadi_real *, casadi_int, casadi_real *, casadi_real *);
+
+/* Advance x (in place) by n steps from step index k0 with the generated step loop, writing
+ * every 10th step into out. */
+static int simulate(loop_fn loop, double *x, long k0, long n_steps, FILE *out) {
     long k = k0, end = k0 + n_steps;
     double h = H;
     while (k < end) {
-        long m = (end - k >= CHUNK) ? CHUNK : 1;
+        long m = (end - k >= CHUNK) ? CHUNK : end - k;
         long j;
         for (j = 0; j < m; ++j) {
             double t = (double)(k + j) * h;
@@ -114,17 +125,7 @@ static int simulate(double *x, long k0, long n_steps, FILE *out) {
             exogenous(t + h / 2, g_W + NW * (3 * j + 1));
             exogenous(t + h, g_W + NW * (3 * j + 2));
         }
-        g_arg[0] = x;
-        g_arg[1] = g_W;
-        g_arg[2] = &h;
-        g_arg[3] = PARAMS;
-        g_res[0] = g_X;
-        g_res[1] = g_Y;
-        if (m == CHUNK) {
-            if (sim_chunk(g_arg, g_res, g_iw, g_w, 0)) return 1;
-        } else {
-            if (rk4_step(g_arg, g_res, g_iw, g_w, 0)) return 1;
-        }
+        if (loop(x, g_W, &h, PARAMS, m, g_X, g_Y)) return 1;
         for (j = 0; j < m; ++j) {
             const double *xs = g_X + NX * j, *ys = g_Y + NY * j;
             long step = k + j; /* ys: signals at t_step; xs: state at t_step+1 */
@@ -151,16 +152,18 @@ static void initial_state(double *x) {
     x[2] = 3.14159265358979323846 / 4.0;
 }
 
-static int run(double T) {
+static int run(loop_fn loop, double T) {
     double x[NX];
     long n = lround(T / H);
     initial_state(x);
     printf("t,X,Y,theta,v,omega,tau_left,tau_right\n");
-    return simulate(x, 0, n, stdout);
+    return simulate(loop, x, 0, n, stdout);
 }
 
+typedef int (*casadi_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
+
 /* n_calls controller evaluations at a fixed mid-run state; returns the mean tau_left. */
-static int controller_loop(long n_calls, double *mean_tau) {
+static int controller_loop(casadi_fn controller_f, long n_calls, double *mean_tau) {
     double q[3] = {2.0, 1.0, 0.78}, eta[2] = {0.4, 0.1}, q_ref[3] = {0.1, 0.2, 0.3};
     double ref[4] = {0.5, 0.2, 0.0, 0.0}, xc[6] = {0.01, -0.02, 0.1, 0.1, 0.05, 0.05};
     double tau[2], xc_dot[6], S[2], z_c_dot[2], e[3], z_c_ddot[2];
@@ -172,7 +175,7 @@ static int controller_loop(long n_calls, double *mean_tau) {
     g_res[5] = z_c_ddot;
     for (i = 0; i < n_calls; ++i) {
         eta[0] = 0.4 + 1e-9 * (double)(i & 1023); /* defeat hoisting */
-        if (controller(g_arg, g_res, g_iw, g_w, 0)) return 1;
+        if (controller_f(g_arg, g_res, g_iw, g_w, 0)) return 1;
         acc += tau[0];
     }
     *mean_tau = n_calls > 0 ? acc / (double)n_calls : 0.0;
@@ -180,41 +183,55 @@ static int controller_loop(long n_calls, double *mean_tau) {
 }
 
 static int bench(long n_calls) {
-    double acc = 0.0, t0, dt_ctrl, dt_sim, x[NX];
+    double acc = 0.0, acc_fast = 0.0, t0, dt_ctrl, dt_ctrl_fast, dt_sim, dt_sim_fast, x[NX];
     t0 = now();
-    if (controller_loop(n_calls, &acc)) return 1;
+    if (controller_loop(controller, n_calls, &acc)) return 1;
     dt_ctrl = (now() - t0) / (double)n_calls;
+    t0 = now();
+    if (controller_loop(controller_fast, n_calls, &acc_fast)) return 1;
+    dt_ctrl_fast = (now() - t0) / (double)n_calls;
     initial_state(x);
     t0 = now();
-    if (simulate(x, 0, 50000, NULL)) return 1;
+    if (simulate(sim_loop, x, 0, 50000, NULL)) return 1;
     dt_sim = now() - t0;
-    printf("{\"controller_ns\": %.2f, \"sim_50s_ms\": %.3f, \"steps_per_s\": %.0f, \"check\": %.6g}\n",
-           dt_ctrl * 1e9, dt_sim * 1e3, 50000.0 / dt_sim, acc);
+    initial_state(x);
+    t0 = now();
+    if (simulate(sim_loop_fast, x, 0, 50000, NULL)) return 1;
+    dt_sim_fast = now() - t0;
+    printf("{\"controller_ns\": %.2f, \"controller_fast_ns\": %.2f, \"sim_50s_ms\": %.3f, "
+           "\"sim_50s_fast_ms\": %.3f, \"steps_per_s\": %.0f, \"check\": %.6g, "
+           "\"check_fast\": %.6g}\n",
+           dt_ctrl * 1e9, dt_ctrl_fast * 1e9, dt_sim * 1e3, dt_sim_fast * 1e3, 50000.0 / dt_sim,
+           acc, acc_fast);
     return 0;
 }
 
 int main(int argc, char **argv) {
-    int rc;
+    int rc, fast;
     const char *mode = argc > 1 ? argv[1] : "";
     if (strcmp(mode, "run") != 0 && strcmp(mode, "bench") != 0 && strcmp(mode, "controller") != 0
         && strcmp(mode, "sim") != 0) {
-        fprintf(stderr, "usage: %s run [T] | bench [N] | controller N | sim T\n", argv[0]);
+        fprintf(stderr, "usage: %s run [T [fast]] | bench [N] | controller N [fast] | sim T [fast]\n",
+                argv[0]);
         return 2;
     }
     if (!alloc_work()) {
         fprintf(stderr, "out of memory\n");
         return 1;
     }
+    fast = argc > 3 && strcmp(argv[3], "fast") == 0;
     if (strcmp(mode, "run") == 0) {
         double T = argc > 2 ? atof(argv[2]) : 50.0;
-        rc = run(T > 0 ? T : 50.0);
+        rc = run(fast ? sim_loop_fast : sim_loop, T > 0 ? T : 50.0);
     } else if (strcmp(mode, "controller") == 0) {
         double mean_tau;
-        rc = controller_loop(argc > 2 ? atol(argv[2]) : 0, &mean_tau);
+        rc = controller_loop(fast ? controller_fast : controller, argc > 2 ? atol(argv[2]) : 0,
+                             &mean_tau);
     } else if (strcmp(mode, "sim") == 0) {
         double x[NX];
         initial_state(x);
-        rc = simulate(x, 0, lround((argc > 2 ? atof(argv[2]) : 0.0) / H), NULL);
+        rc = simulate(fast ? sim_loop_fast : sim_loop, x, 0,
+                      lround((argc > 2 ? atof(argv[2]) : 0.0) / H), NULL);
     } else {
         long n = argc > 2 ? atol(argv[2]) : 2000000;
         rc = bench(n > 0 ? n : 2000000);

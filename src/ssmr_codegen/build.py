@@ -3,6 +3,17 @@
 Stage 5 of the pipeline. Neither SymPy nor CasADi is imported here: the loaded functions
 read their argument shapes from the library itself. The library is rebuilt only when the
 sources or the flags changed (the build stamp holds their hash).
+
+Two variants of the closed loop are compiled into the one library: ``generic`` (every
+option and exponent a run-time input) and ``fast`` (generated/ssmr_fast.c, specialised to
+``layout.FAST_FIXED``: default options, gamma = 1.5, sigma = 0.5; all other parameters are
+inputs). :func:`select_variant` picks one from the packed parameter vector, and
+:meth:`Library.chunk_function` / :meth:`Library.step_function` give the functions of
+either with one call signature, (x0, W, h, p) -> (X, Y).
+
+The build is portable by default. ``SSMR_MARCH=x86-64-v3`` (or ``make generate
+MARCH=x86-64-v3``) adds ``-march=...``; the flags never include -ffast-math, and -std=c99
+keeps floating-point contraction off, so results do not depend on the target.
 """
 
 from __future__ import annotations
@@ -12,26 +23,46 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ssmr_codegen import layout
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 GENERATED_DIR = REPO_ROOT / "generated"
 BUILD_DIR = REPO_ROOT / "build"
 LIB_NAME = "libssmr.so"
-CFLAGS = ("-std=c99", "-O3", "-fPIC", "-Wall", "-Wextra", "-Werror")
+BASE_CFLAGS = ("-std=c99", "-O3", "-fPIC", "-Wall", "-Wextra", "-Werror")
+#: environment variable naming an opt-in -march target (e.g. x86-64-v3, native)
+MARCH_ENV = "SSMR_MARCH"
 
 
 HARNESS_SOURCE = REPO_ROOT / "harness" / "ssmr_harness.c"
 HARNESS_NAME = "ssmr_harness"
-HARNESS_CFLAGS = ("-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-pedantic")
+# -O3 as for the library, so its instruction counts are those of the shipped code
+HARNESS_CFLAGS = ("-std=c99", "-O3", "-g", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
 class BuildError(RuntimeError):
     """The generated code is missing or does not compile."""
+
+
+def march_flags() -> tuple[str, ...]:
+    """("-march=X",) when $SSMR_MARCH is set (opt-in), else () for a portable build."""
+    target = os.environ.get(MARCH_ENV, "").strip()
+    if not target:
+        return ()
+    if not all(ch.isalnum() or ch in "-_." for ch in target):
+        raise BuildError(f"{MARCH_ENV}={target!r}: not a -march target name")
+    return (f"-march={target}",)
+
+
+def cflags() -> tuple[str, ...]:
+    """Flags of the shared library: portable C99 -O3, plus the opt-in -march."""
+    return BASE_CFLAGS + march_flags()
 
 
 def compiler() -> str:
@@ -49,7 +80,7 @@ def sources(generated: Path = GENERATED_DIR) -> list[Path]:
 
 
 def source_hash(generated: Path = GENERATED_DIR) -> str:
-    return hash_files(sources(generated), generated, [compiler(), *CFLAGS])
+    return hash_files(sources(generated), generated, [compiler(), *cflags()])
 
 
 def is_current(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR) -> bool:
@@ -74,7 +105,7 @@ def build_library(
             objs.append(obj)
             procs.append(
                 subprocess.Popen(
-                    [cc, *CFLAGS, "-c", str(src), "-o", str(obj)],
+                    [cc, *cflags(), "-c", str(src), "-o", str(obj)],
                     stdout=subprocess.PIPE,
                     stderr=subprocess.STDOUT,
                     text=True,
@@ -204,18 +235,122 @@ class CompiledFunction:
                 self._res[i] = a.ctypes.data
 
 
+class StepLoop:
+    """A generated plain C loop of RK4 steps (``sim_loop``, ``sim_loop_fast``).
+
+    The same call shape as ``sim_chunk``: (x0[14], W[10 x 3n], h[1], p[35]) -> (X[14 x n],
+    Y[19 x n]), all float64, column-major; X[:, k] is the state after step k, Y[:, k] the
+    signals at its start. ``call_pointers`` runs ``steps`` steps (``layout.CHUNK_STEPS``
+    unless changed), ``call_steps`` any number; nothing is copied. Not thread-safe.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, name: str, steps: int = layout.CHUNK_STEPS) -> None:
+        self.name = name
+        self.steps = steps
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [ctypes.c_void_p] * 4 + [_int] + [ctypes.c_void_p] * 2
+
+    def call_steps(self, inputs: Sequence[int], outputs: Sequence[int], n: int) -> None:
+        """n steps; inputs = addresses of x0, W, h, p; outputs = addresses of X, Y."""
+        x0, W, h, p = inputs
+        X, Y = outputs
+        if self._fn(x0, W, h, p, n, X, Y) != 0:
+            raise RuntimeError(f"{self.name} returned an error")
+
+    def call_pointers(self, inputs: Sequence[int], outputs: Sequence[int]) -> None:
+        """:attr:`steps` steps, like ``CompiledFunction.call_pointers`` of ``sim_chunk``."""
+        self.call_steps(inputs, outputs, self.steps)
+
+    def __call__(
+        self, x0: np.ndarray, W: np.ndarray, h: float | np.ndarray, p: np.ndarray
+    ) -> list[np.ndarray]:
+        """Convenience form: n = W.shape[1] // 3 steps into fresh arrays [X, Y]."""
+        nx, nw, ny = len(layout.STATE), len(layout.EXOGENOUS), len(layout.SIGNALS)
+        x0 = np.ascontiguousarray(x0, dtype=float).reshape(nx)
+        W = np.asfortranarray(W, dtype=float)
+        if W.ndim != 2 or W.shape[0] != nw or W.shape[1] % layout.RK4_SAMPLES:
+            raise ValueError(f"W must be ({nw}, 3n), got {W.shape}")
+        n = W.shape[1] // layout.RK4_SAMPLES
+        hh = np.array([float(np.ravel(h)[0])])
+        p = np.ascontiguousarray(p, dtype=float).reshape(len(layout.PARAMS))
+        X = np.empty((nx, n), order="F")
+        Y = np.empty((ny, n), order="F")
+        self.call_steps(
+            [x0.ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
+            [X.ctypes.data, Y.ctypes.data],
+            n,
+        )
+        return [X, Y]
+
+
+#: the closed-loop variants compiled into the library
+VARIANTS = ("generic", "fast")
+_SUFFIX = {"generic": "", "fast": "_fast"}
+_LOOP = {"generic": "sim_loop", "fast": "sim_loop_fast"}
+_FAST_INDEX = np.array([layout.PARAMS.index(k) for k in layout.FAST_FIXED])
+_FAST_VALUE = np.array(list(layout.FAST_FIXED.values()))
+
+
+def select_variant(p: np.ndarray) -> str:
+    """ "fast" if the packed parameters (layout.PARAMS order, 35,) are those the fast variant
+    is specialised to (layout.FAST_FIXED, compared exactly), else "generic".
+
+    The other parameters (robot, nominal model, all other gains, both epsilons, the plant's
+    friction option) are inputs of both variants, so they never matter here.
+    """
+    p = np.asarray(p, dtype=float)
+    if p.shape != (len(layout.PARAMS),):
+        raise ValueError(f"p must have shape ({len(layout.PARAMS)},), got {p.shape}")
+    return "fast" if bool(np.all(p[_FAST_INDEX] == _FAST_VALUE)) else "generic"
+
+
+def _check_variant(variant: str) -> None:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}: one of {', '.join(VARIANTS)}")
+
+
 class Library:
-    """The compiled generated code. ``lib.controller(...)`` etc."""
+    """The compiled generated code. ``lib.controller(...)`` etc.
+
+    Both closed-loop variants: :meth:`chunk_function`, :meth:`step_function`,
+    :meth:`closed_loop_function` and :meth:`controller_function` take ``"generic"`` or
+    ``"fast"`` (see :func:`select_variant`) and return functions with the same signature
+    for either.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._lib = ctypes.CDLL(str(path))
         self._cache: dict[str, CompiledFunction] = {}
+        self._loops: dict[str, StepLoop] = {}
 
     def function(self, name: str) -> CompiledFunction:
         if name not in self._cache:
             self._cache[name] = CompiledFunction(self._lib, name)
         return self._cache[name]
+
+    def chunk_function(self, variant: str = "generic") -> StepLoop:
+        """The C loop of RK4 steps: (x0, W, h, p) -> (X, Y), like ``sim_chunk``."""
+        _check_variant(variant)
+        if variant not in self._loops:
+            self._loops[variant] = StepLoop(self._lib, _LOOP[variant])
+        return self._loops[variant]
+
+    def step_function(self, variant: str = "generic") -> CompiledFunction:
+        """One RK4 step: (x[14], W[10x3], h, p[35]) -> (x_next[14], y[19])."""
+        _check_variant(variant)
+        return self.function("rk4_step" + _SUFFIX[variant])
+
+    def closed_loop_function(self, variant: str = "generic") -> CompiledFunction:
+        """(x[14], w[10], p[35]) -> (x_dot[14], y[19])."""
+        _check_variant(variant)
+        return self.function("closed_loop" + _SUFFIX[variant])
+
+    def controller_function(self, variant: str = "generic") -> CompiledFunction:
+        """The controller, same nine inputs and six outputs for both variants."""
+        _check_variant(variant)
+        return self.function("controller" + _SUFFIX[variant])
 
     def __getattr__(self, name: str) -> CompiledFunction:
         if name.startswith("_"):
@@ -239,15 +374,19 @@ def load(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR, rebuild: bool
 def build_harness(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR) -> Path:
     """Compile harness/ssmr_harness.c with the generated closed loop (strict flags)."""
     exe = build / HARNESS_NAME
-    srcs = [HARNESS_SOURCE, generated / "ssmr_sim.c", generated / "ssmr_control.c"]
-    digest = hash_files(srcs, None, [compiler(), *HARNESS_CFLAGS])
+    srcs = [
+        HARNESS_SOURCE,
+        *(generated / f"{n}.c" for n in ("ssmr_sim", "ssmr_control", "ssmr_fast")),
+    ]
+    flags = (*HARNESS_CFLAGS, *march_flags())
+    digest = hash_files(srcs, None, [compiler(), *flags])
     stamp = build / (HARNESS_NAME + ".sha256")
     if exe.exists() and stamp.exists() and stamp.read_text().strip() == digest:
         return exe
     build.mkdir(parents=True, exist_ok=True)
     tmp = build / (HARNESS_NAME + ".tmp")
     proc = subprocess.run(
-        [compiler(), *HARNESS_CFLAGS, f"-I{generated}", *map(str, srcs), "-o", str(tmp), "-lm"],
+        [compiler(), *flags, f"-I{generated}", *map(str, srcs), "-o", str(tmp), "-lm"],
         capture_output=True,
         text=True,
     )

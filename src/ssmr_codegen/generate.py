@@ -59,7 +59,7 @@ def write_derivations(root: Path, digest: str) -> list[Path]:
     return written
 
 
-GENERATED_FILES = ("ssmr_model", "ssmr_control", "ssmr_sim")
+GENERATED_FILES = ("ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast")
 
 
 def generated_outputs(root: Path) -> list[Path]:

@@ -39,6 +39,13 @@ RK4_SAMPLES = 3
 #: steps per call of the generated multi-step function
 CHUNK_STEPS = 1000
 
+#: the parameters the fast variant (generated/ssmr_fast.c) is specialised to; every other
+#: parameter stays a run-time input. Selector values are indices into the tuples below.
+FAST_FIXED = {
+    "nominal_model": 0.0, "compensation": 0.0, "adaptation": 0.0, "friction": 0.0,
+    "gamma_1": 1.5, "gamma_2": 1.5, "sigma_1": 0.5, "sigma_2": 0.5, "plant_friction": 0.0,
+}  # fmt: skip
+
 NOMINAL_MODELS = ("derived", "as_printed")
 COMPENSATIONS = ("as_printed", "sign", "saturation")
 ADAPTATIONS = ("as_printed", "leakage", "dead_zone")

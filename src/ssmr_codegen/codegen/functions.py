@@ -7,7 +7,7 @@ run time by selector inputs.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -86,8 +86,33 @@ _HEADING_ERROR_TRIG[sp.cos(-_e_theta)] = _HEADING_ERROR_TRIG[sp.cos(_e_theta)]
 SYMPY_SPECS: dict[str, tuple[Signature, Outputs]] = {}
 
 
-def sx_function(name: str, inputs: Signature, outputs: Outputs) -> ca.Function:
-    """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order."""
+#: exponents that lie in (0, 1) for every accepted configuration (config checks 1 < gamma < 2)
+UNIT_EXPONENTS = tuple(g - 1 for g in ctl.gamma)
+
+#: the fast variant: options and exponents fixed before code generation (layout.FAST_FIXED)
+FAST_FIXED: dict[sp.Symbol, sp.Expr] = {
+    **{s: sp.Integer(int(layout.FAST_FIXED[n])) for s, n in zip(
+        (ctl.opt_nominal, ctl.opt_compensation, ctl.opt_adaptation, ctl.opt_friction,
+         plant_friction_sel),
+        ("nominal_model", "compensation", "adaptation", "friction", "plant_friction"),
+        strict=True)},
+    **{s: sp.Rational(layout.FAST_FIXED[str(s)]) for s in (*ctl.gamma, *ctl.sigma)},
+}  # fmt: skip
+
+
+def sx_function(
+    name: str,
+    inputs: Signature,
+    outputs: Outputs,
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None,
+) -> ca.Function:
+    """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order.
+
+    ``fixed`` substitutes values for some symbols before translation (their inputs stay in
+    the signature, unused), so the SymPy side can fold selectors and exact powers.
+    """
+    if fixed:
+        outputs = [(n, expr.xreplace(fixed)) for n, expr in outputs]
     SYMPY_SPECS[name] = (inputs, outputs)
     outputs = [(n, expr.xreplace(_HEADING_ERROR_TRIG)) for n, expr in outputs]
     sx_in = [ca.SX.sym(n, len(syms)) for n, syms in inputs]
@@ -95,7 +120,7 @@ def sx_function(name: str, inputs: Signature, outputs: Outputs) -> ca.Function:
         s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)
     }
     tr = Translator(mapping)
-    tr.share_powers(expr for _, out in outputs for expr in out)
+    tr.share_powers((expr for _, out in outputs for expr in out), UNIT_EXPONENTS)
     sx_out = ca.cse([tr.matrix(expr) for _, expr in outputs])
     return ca.Function(
         name,
@@ -152,17 +177,26 @@ class GeneratedSet:
     functions: tuple[ca.Function, ...]
 
 
-def plant_functions() -> list[ca.Function]:
+def plant_functions(
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = ""
+) -> list[ca.Function]:
+    """plant_mass_forcing, plant_dynamics, kinematics, reference (names + suffix)."""
     red = mdl.reduced_model("generic")
     R_t = _decide_friction(red.R_t, plant_friction_sel)
     plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "friction")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
-    mass_forcing = sx_function("plant_mass_forcing", plant_in, [("M", red.M_t), ("f", forcing)])
+    mass_forcing = sx_function(
+        "plant_mass_forcing" + suffix, plant_in, [("M", red.M_t), ("f", forcing)], fixed
+    )
     # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
     args = [ca.SX.sym(n, len(s)) for n, s in plant_in]
     M, f = mass_forcing(*args)
     eta_dot = ca.solve(M, f)
-    plant = ca.Function("plant_dynamics", args, [eta_dot], [n for n, _ in plant_in], ["eta_dot"])
+    plant = ca.Function(
+        "plant_dynamics" + suffix, args, [eta_dot], [n for n, _ in plant_in], ["eta_dot"]
+    )
+    if suffix:  # kinematics and reference have nothing to specialise
+        return [mass_forcing, plant]
     kin = sx_function(
         "kinematics",
         sig("q", "eta", "x_icr"),
@@ -179,10 +213,13 @@ def plant_functions() -> list[ca.Function]:
 CONTROLLER_IN = sig("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", "options")
 
 
-def control_functions() -> list[ca.Function]:
+def control_functions(
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = ""
+) -> list[ca.Function]:
+    """controller, surface, lumped_uncertainty, surface_rate, lyapunov (names + suffix)."""
     c = selectable_controller()
     controller = sx_function(
-        "controller",
+        "controller" + suffix,
         CONTROLLER_IN,
         [
             ("tau", c.tau),
@@ -192,18 +229,21 @@ def control_functions() -> list[ca.Function]:
             ("e", c.e),
             ("z_c_ddot", c.z_c_ddot),
         ],
+        fixed,
     )
     surface = sx_function(
-        "surface",
+        "surface" + suffix,
         sig("q", "eta", "q_ref", "ref", "xc", "gains"),
         [("S", c.S)],
+        fixed,
     )
     nominal = selectable_nominal()
     rho = nominal.B * mdl.tau - nominal.M0 * ctl.eta_dot_sym - nominal.C0 * mdl.eta - nominal.R0
     lumped = sx_function(
-        "lumped_uncertainty",
+        "lumped_uncertainty" + suffix,
         sig("q", "eta", "tau", "eta_dot", "robot", "nominal", "options"),
         [("rho", rho)],
+        fixed,
     )
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25).
     e = ctl.tracking_error()
@@ -214,14 +254,16 @@ def control_functions() -> list[ca.Function]:
     )
     S_dot_true = S_dot_true.xreplace(dict(zip(ctl.e_sym, e, strict=True)))
     surface_rate = sx_function(
-        "surface_rate",
+        "surface_rate" + suffix,
         sig("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains"),
         [("S_dot", S_dot_true)],
+        fixed,
     )
     lyap = sx_function(
-        "lyapunov",
+        "lyapunov" + suffix,
         sig("S", "S_dot", "xc", "xc_dot", "bounds", "alpha"),
         [("V", sp.Matrix([ctl.lyapunov()])), ("V_dot", sp.Matrix([ctl.lyapunov_rate()]))],
+        fixed,
     )
     return [controller, surface, lumped, surface_rate, lyap]
 
@@ -235,10 +277,11 @@ def _split(v: ca.SX, sizes: Sequence[int]) -> list[ca.SX]:
 
 
 def simulation_functions(
-    plant: Sequence[ca.Function], control: Sequence[ca.Function]
+    plant: Sequence[ca.Function], control: Sequence[ca.Function], suffix: str = ""
 ) -> list[ca.Function]:
-    """Closed-loop right-hand side, one RK4 step, and the multi-step chunk."""
-    funcs = {f.name(): f for f in (*plant, *control)}
+    """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
+    the multi-step chunk and the Lyapunov map."""
+    funcs = {f.name().removesuffix(suffix): f for f in (*plant, *control)}
     nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS)
     x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
     q, q_ref, eta, xc = _split(x, (3, 3, 2, 6))
@@ -259,7 +302,12 @@ def simulation_functions(
     y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot, xc_dot[2:6])
     assert y.shape[0] == len(layout.SIGNALS)
     closed_loop = ca.Function(
-        "closed_loop", [x, w, p], [x_dot, y], ["x", "w", "p"], ["x_dot", "y"], {"cse": True}
+        "closed_loop" + suffix,
+        [x, w, p],
+        [x_dot, y],
+        ["x", "w", "p"],
+        ["x_dot", "y"],
+        {"cse": True},
     )
 
     W = ca.SX.sym("W", nw, layout.RK4_SAMPLES)
@@ -270,8 +318,15 @@ def simulation_functions(
     k4, _ = closed_loop(x + h * k3, W[:, 2], p)
     x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     rk4 = ca.Function(
-        "rk4_step", [x, W, h, p], [x_next, y0], ["x", "W", "h", "p"], ["x_next", "y"], {"cse": True}
+        "rk4_step" + suffix,
+        [x, W, h, p],
+        [x_next, y0],
+        ["x", "W", "h", "p"],
+        ["x_next", "y"],
+        {"cse": True},
     )
+    if suffix:
+        return [closed_loop, rk4]
 
     n = layout.CHUNK_STEPS
     acc = rk4.mapaccum("rk4_acc", n)
@@ -286,6 +341,27 @@ def simulation_functions(
     return [closed_loop, rk4, chunk, lyap_map]
 
 
+FAST_SUFFIX = "_fast"
+
+
+def fast_functions(plant: Sequence[ca.Function]) -> list[ca.Function]:
+    """controller_fast, closed_loop_fast, rk4_step_fast: the same signatures as the generic
+    functions, specialised to :data:`FAST_FIXED` (those inputs are ignored).
+
+    With every selector fixed the code has no conditional left but sgn/|.|, which lets
+    the C compiler merge each sin/cos pair of one angle into one sincos call.
+    """
+    control = control_functions(FAST_FIXED, FAST_SUFFIX)
+    generic_kin = [f for f in plant if f.name() in ("kinematics", "reference")]
+    plant_fast = [*plant_functions(FAST_FIXED, FAST_SUFFIX), *generic_kin]
+    closed_loop, rk4 = simulation_functions(plant_fast, control, FAST_SUFFIX)
+    return [control[0], closed_loop, rk4]
+
+
+#: generated files with a plain C loop over their RK4 step: file -> (loop name, step name)
+STEP_LOOPS = {"ssmr_sim": ("sim_loop", "rk4_step"), "ssmr_fast": ("sim_loop_fast", "rk4_step_fast")}
+
+
 def all_sets() -> list[GeneratedSet]:
     plant = plant_functions()
     control = control_functions()
@@ -294,4 +370,5 @@ def all_sets() -> list[GeneratedSet]:
         GeneratedSet("ssmr_model", tuple(plant)),
         GeneratedSet("ssmr_control", tuple(control)),
         GeneratedSet("ssmr_sim", tuple(sim)),
+        GeneratedSet("ssmr_fast", tuple(fast_functions(plant))),
     ]

@@ -51,6 +51,15 @@ def _pow(t: Translator, e: sp.Basic) -> SX:
         return ca.sqrt(b)
     if exp == sp.Rational(-1, 2):
         return 1 / ca.sqrt(b)
+    if exp.is_Rational and exp.q == 2:
+        # b^(n + 1/2) = b^n sqrt(b): libm pow costs several times a sqrt, and the one sqrt
+        # node is shared with every other half-integer power of the same base
+        if exp < 0:
+            return 1 / t(sp.Pow(base, -exp, evaluate=False))
+        return t(sp.Pow(base, exp - sp.Rational(1, 2))) * t(sp.sqrt(base))
+    upper = t.complement_power.get(e)
+    if upper is not None:  # b^q = b / b^p with p + q = 1, p, q > 0, and 0^q = 0
+        return ca.if_else(b == 0, 0, b / t(upper))
     return ca.power(b, t(exp))
 
 
@@ -128,9 +137,16 @@ class Translator:
     def __init__(self, symbols: Mapping[sp.Symbol, SX]) -> None:
         self._memo: dict[sp.Basic, SX] = dict(symbols)
         self.lower_power: dict[sp.Basic, sp.Basic] = {}
+        self.complement_power: dict[sp.Basic, sp.Basic] = {}
 
-    def share_powers(self, exprs: Iterable[sp.Basic]) -> None:
-        """Where both b^p and b^(p-1) occur (symbolic p), compute b^p as b * b^(p-1)."""
+    def share_powers(
+        self, exprs: Iterable[sp.Basic], unit_exponents: Iterable[sp.Expr] = ()
+    ) -> None:
+        """Share pow() calls between powers of one base (symbolic exponents).
+
+        b^p = b * b^(p-1) where both occur; b^(1-p) = b / b^p (0 at b = 0) where both occur
+        and p is one of ``unit_exponents``, exponents the caller guarantees lie in (0, 1).
+        """
         powers: set[sp.Basic] = set()
         for e in exprs:
             powers |= {p for p in e.atoms(sp.Pow) if not p.exp.is_Number}
@@ -138,6 +154,15 @@ class Translator:
             lower = sp.Pow(p.base, sp.expand(p.exp - 1))
             if lower in powers:
                 self.lower_power[p] = lower
+        # b^(2 - gamma) next to b^(gamma - 1): one pow() call, then a division. Only for
+        # exponents the caller declares to lie in (0, 1), so both are positive and 0^q = 0.
+        unit = {sp.expand(x) for x in unit_exponents}
+        for p in sorted(powers, key=sp.default_sort_key):
+            if p.exp not in unit or p in self.lower_power:
+                continue
+            other = sp.Pow(p.base, sp.expand(1 - p.exp))
+            if other in powers and other not in self.lower_power:
+                self.complement_power[other] = p
 
     def __call__(self, e: sp.Basic) -> SX:
         hit = self._memo.get(e)
