@@ -3,6 +3,14 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# Opt-in CPU target for build/libssmr.so and the C harness, e.g. `make generate bench
+# MARCH=x86-64-v3` (or native). Empty (the default) is a portable build. Passed on as
+# $SSMR_MARCH, which the Python loader also reads: export SSMR_MARCH to keep the choice,
+# otherwise the next load without it rebuilds the portable library.
+MARCH  ?=
+ifneq ($(strip $(MARCH)),)
+export SSMR_MARCH := $(MARCH)
+endif
 
 .PHONY: setup generate build test lint typecheck pytest simulate bench clean
 
@@ -34,6 +42,8 @@ test: setup lint typecheck pytest
 simulate: setup
 	$(PY) -m ssmr_codegen.simulate
 
+# Timings and instruction counts. The Numba and JAX rows need the bench extra:
+# `.venv/bin/pip install -e '.[dev,bench]'` (rows are skipped without it).
 bench: setup
 	$(PY) -m ssmr_codegen.bench
 

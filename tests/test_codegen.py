@@ -75,6 +75,51 @@ def test_translator_covers_the_constructs_of_the_derivation() -> None:
         _close(np.array(f(xv, yv, pv)), np.array(g(xv, yv, pv), dtype=float), "translator")
 
 
+def _pow_calls(f: ca.Function) -> int:
+    return sum(
+        f.instruction_id(k) in (ca.OP_POW, ca.OP_CONSTPOW) for k in range(f.n_instructions())
+    )
+
+
+def test_half_integer_powers_are_sqrt_times_an_integer_power() -> None:
+    x = sp.Symbol("x", real=True)
+    b = sp.Abs(x)
+    exprs = [b ** sp.Rational(1, 2), b ** sp.Rational(3, 2), b ** sp.Rational(5, 2),
+             b ** sp.Rational(-3, 2), sp.sign(x) * b ** sp.Rational(3, 2)]  # fmt: skip
+    X = ca.SX.sym("x")
+    tr = Translator({x: X})
+    f = ca.Function("f", [X], [ca.vertcat(*[tr(e) for e in exprs])])
+    assert _pow_calls(f) == 0
+    ops = [f.instruction_id(k) for k in range(f.n_instructions())]
+    assert ops.count(ca.OP_SQRT) == 1  # one sqrt, shared
+    g = sp.lambdify(x, exprs, modules="numpy")
+    for xv in (-2.5, -0.3, 0.7, 1.0, 4.0, 1e-8):
+        _close(np.array(f(xv)), np.array(g(xv), dtype=float), f"half powers at {xv}")
+    got = np.array(f(0.0)).ravel()
+    assert np.all(got[[0, 1, 2, 4]] == 0.0) and np.isinf(got[3])
+
+
+def test_complementary_powers_share_one_pow_and_are_exact_at_zero() -> None:
+    """b^(2 - g) = b / b^(g - 1) when g - 1 is declared in (0, 1); 0 at b = 0."""
+    x, g = sp.Symbol("x", real=True), sp.Symbol("g", positive=True)
+    b = sp.Abs(x)
+    exprs = [b ** (g - 1), sp.sign(x) * b ** (2 - g), b**g]
+    X, G = ca.SX.sym("x"), ca.SX.sym("g")
+    tr = Translator({x: X, g: G})
+    tr.share_powers(exprs, [g - 1])
+    f = ca.Function("f", [X, G], [ca.vertcat(*[tr(e) for e in exprs])])
+    assert _pow_calls(f) == 1
+    lam = sp.lambdify((x, g), exprs, modules="numpy")
+    for xv in (-2.0, -1e-300, 1e-12, 0.3, 5.0):
+        for gv in (1.01, 1.5, 1.99):
+            _close(np.array(f(xv, gv)), np.array(lam(xv, gv), dtype=float), f"{xv}, {gv}")
+    assert np.all(np.array(f(0.0, 1.5)).ravel() == 0.0)
+    undeclared = Translator({x: X, g: G})
+    undeclared.share_powers(exprs)  # without the range, b^(2-g) keeps its own pow()
+    h = ca.Function("h", [X, G], [ca.vertcat(*[undeclared(e) for e in exprs])])
+    assert _pow_calls(h) == 2
+
+
 def test_translator_names_an_unknown_construct() -> None:
     x = sp.Symbol("x")
     tr = Translator({x: ca.SX.sym("x")})

@@ -192,3 +192,17 @@ def test_loop_call_pointers_runs_one_chunk() -> None:
     np.testing.assert_array_equal(Y, want_Y)
     with pytest.raises(ValueError, match="3n"):
         loop(x0, W[:, :5], hh, p)
+
+
+# --- build flags ------------------------------------------------------------------------------
+def test_portable_build_by_default_and_march_only_by_opt_in(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv(build.MARCH_ENV, raising=False)
+    assert not any(f.startswith("-march") for f in build.cflags())
+    monkeypatch.setenv(build.MARCH_ENV, "x86-64-v3")
+    assert build.cflags()[-1] == "-march=x86-64-v3"
+    assert "-ffast-math" not in build.cflags() and "-std=c99" in build.cflags()
+    monkeypatch.setenv(build.MARCH_ENV, "native; rm -rf /")
+    with pytest.raises(build.BuildError, match="not a -march target"):
+        build.cflags()

@@ -51,3 +51,13 @@ def test_generation_is_deterministic(regenerated: tuple[Path, Path], folder: str
     assert names == _tree(second, folder)
     for name in names:
         assert (first / name).read_bytes() == (second / name).read_bytes(), name
+
+
+def test_fast_variant_is_generated_and_golden(regenerated: tuple[Path, Path]) -> None:
+    """generated/ssmr_fast.{c,h} are part of the golden set, with their C step loop."""
+    fresh, _ = regenerated
+    for name in ("ssmr_fast.c", "ssmr_fast.h", "ssmr_sim.c", "ssmr_sim.h"):
+        assert (fresh / "generated" / name).is_file(), name
+    assert "int sim_loop_fast(" in (fresh / "generated" / "ssmr_fast.h").read_text()
+    assert "int sim_loop(" in (fresh / "generated" / "ssmr_sim.h").read_text()
+    assert "pow(" not in (fresh / "generated" / "ssmr_fast.c").read_text()

@@ -3,8 +3,11 @@
 Controller evaluation: compiled C timed by the C harness, compiled C called from Python
 (with copies, and on preallocated buffers), CasADi's interpreted Function, the NumPy hand
 formulas of tests/hand.py, and sympy.lambdify. The 50 s paper scenario: the compiled
-runtime, a NumPy RK4 loop over the hand formulas, and scipy's solve_ivp. ``make generate``
-from clean and with nothing changed. Tests never assert any of this.
+runtime, the generated C loops of both variants called the way the engine calls them, the
+C harness, Numba and JAX loops (the ``bench`` extra; rows skipped without it), a NumPy RK4
+loop over the hand formulas, and scipy's solve_ivp. ``make generate`` from clean and with
+nothing changed. Instruction counts (callgrind) for both variants. Tests never assert any
+of this.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import config, engine
 
 REPO = build.REPO_ROOT
@@ -35,7 +38,12 @@ TARGETS = {
     "simulate_command_s": 5.0,
     "speedup_vs_numpy": 300.0,
     "generate_noop_s": 1.0,
-    "generate_clean_s": 15.0,
+    "generate_clean_s": 20.0,
+    "rk4_step_instructions": 8000.0,
+    "rk4_step_instructions_fast": 4000.0,
+    "controller_instructions_fast": 900.0,
+    "fast_vs_generic_position_m": 1e-9,
+    "baseline_final_error_agreement_m": 1e-6,
 }
 
 
@@ -85,7 +93,9 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
         for _ in range(repeat)
     ]
     out["controller_c_ns"] = statistics.median(r["controller_ns"] for r in runs)
+    out["controller_c_fast_ns"] = statistics.median(r["controller_fast_ns"] for r in runs)
     out["harness_sim_50s_ms"] = statistics.median(r["sim_50s_ms"] for r in runs)
+    out["harness_sim_50s_fast_ms"] = statistics.median(r["sim_50s_fast_ms"] for r in runs)
     out |= instruction_counts(harness)
     f = lib.controller
     out["controller_python_us"] = 1e6 * median_time(lambda: f(*args), repeat, 20000)
@@ -142,12 +152,46 @@ def instruction_counts(harness: Path) -> dict[str, float]:
         return int(re.search(r"Collected : (\d+)", proc.stderr).group(1))  # type: ignore[union-attr]
 
     calls, seconds = 20000, 5.0
-    return {
-        "controller_instructions": (count("controller", str(calls)) - count("controller", "0"))
-        / calls,
-        "rk4_step_instructions": (count("sim", str(seconds)) - count("sim", "0"))
-        / (seconds / 1e-3),
-    }
+    out = {}
+    for suffix, variant in (("", "generic"), ("_fast", "fast")):
+        out["controller_instructions" + suffix] = (
+            count("controller", str(calls), variant) - count("controller", "0", variant)
+        ) / calls
+        out["rk4_step_instructions" + suffix] = (
+            count("sim", str(seconds), variant) - count("sim", "0", variant)
+        ) / (seconds / 1e-3)
+    return out
+
+
+def runtime_demo(
+    s: config.Scenario,
+    lib: build.Library,
+    variant: str | None = None,
+    W: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The closed loop called the way the engine would call it with the variant API.
+
+    ``variant`` None picks it with :func:`build.select_variant`. Returns X (14, n+1),
+    Y (19, n) and the loop seconds (schedule sampling excluded, as in the engine). No fault
+    checks: this times the C kernel loop seen from Python. ``W`` reuses schedule samples.
+    """
+    p = s.params()
+    loop = lib.chunk_function(variant or build.select_variant(p))
+    n, m = s.n_steps, layout.CHUNK_STEPS
+    W = config.rk4_exogenous(s) if W is None else W
+    hh = np.array([s.simulation.dt])
+    X = np.empty((len(layout.STATE), n + 1), order="F")
+    Y = np.empty((len(layout.SIGNALS), n), order="F")
+    X[:, 0] = s.initial_state()
+    t0 = time.perf_counter()
+    for k in range(0, n, m):
+        steps = min(m, n - k)
+        loop.call_steps(
+            [X[:, k].ctypes.data, W[:, 3 * k :].ctypes.data, hh.ctypes.data, p.ctypes.data],
+            [X[:, k + 1 :].ctypes.data, Y[:, k:].ctypes.data],
+            steps,
+        )
+    return X, Y, time.perf_counter() - t0
 
 
 def bench_simulation(
@@ -157,6 +201,8 @@ def bench_simulation(
     runs = [engine.simulate(s, lib) for _ in range(repeat)]
     out["sim_loop_ms"] = 1e3 * statistics.median(r.loop_seconds for r in runs)
     out["sim_steps_per_s"] = s.n_steps / (out["sim_loop_ms"] / 1e3)
+    out["sim_variant_selected"] = build.select_variant(s.params())
+    out |= bench_loops(s, lib, repeat)
     t0 = time.perf_counter()
     proc = subprocess.run(
         [
@@ -199,6 +245,58 @@ def bench_simulation(
     out["solve_ivp_success"] = bool(sol.success)
     out["speedup_vs_solve_ivp"] = out["solve_ivp_ms"] / out["sim_loop_ms"]
     out["slow_alternatives_horizon_s"] = horizon
+    return out
+
+
+def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str, Any]:
+    """The C loops of both variants from Python, and the Numba and JAX rows (skipped with a
+    message when the bench extra is missing), interleaved run by run so that load from
+    other processes hits every row alike."""
+    from ssmr_codegen import bench_baselines as bl
+
+    out: dict[str, Any] = {}
+    W, p, x0, h = config.rk4_exogenous(s), s.params(), s.initial_state(), s.simulation.dt
+
+    def c_loop(variant: str) -> Callable[[], tuple[np.ndarray, float]]:
+        # the loop alone, as the engine times it
+        return lambda: (lambda r: (r[0], r[2]))(runtime_demo(s, lib, variant, W))
+
+    def timed(run: Callable[[], np.ndarray]) -> Callable[[], tuple[np.ndarray, float]]:
+        def go() -> tuple[np.ndarray, float]:
+            t0 = time.perf_counter()
+            X = run()
+            return X, time.perf_counter() - t0
+
+        return go
+
+    runners = {v: c_loop(v) for v in build.VARIANTS}
+    for name, make in (("numba", bl.numba_runner), ("jax", bl.jax_runner)):
+        try:
+            compile_s, run = make(x0, W, h, p)
+        except ImportError as exc:
+            print(f"bench: skipping the {name} row ({exc}); install the bench extra")
+            continue
+        out[f"{name}_compile_s"] = compile_s
+        runners[name] = timed(run)
+    times: dict[str, list[float]] = {k: [] for k in runners}
+    results: dict[str, np.ndarray] = {}
+    for _ in range(max(repeat, 5)):
+        for k, go in runners.items():
+            results[k], seconds = go()
+            times[k].append(seconds)
+    out["sim_loop_generic_ms"] = 1e3 * statistics.median(times["generic"])
+    out["sim_loop_fast_ms"] = 1e3 * statistics.median(times["fast"])
+    Xg, Xf = results["generic"], results["fast"]
+    out["fast_vs_generic_position_m"] = float(np.abs(Xg[0:2] - Xf[0:2]).max())
+    want = bl.final_position_error(Xf)
+    out["compiled_final_position_error_m"] = want
+    for name in ("numba", "jax"):
+        if name in runners:
+            got = bl.final_position_error(results[name])
+            out[f"{name}_ms"] = 1e3 * statistics.median(times[name])
+            out[f"{name}_final_position_error_m"] = got
+            agree = abs(got - want) <= TARGETS["baseline_final_error_agreement_m"]
+            out[f"{name}_agrees"] = bool(agree)
     return out
 
 
@@ -256,11 +354,39 @@ def table(results: dict[str, Any]) -> str:
         ),
         ("50 s scenario, compiled runtime loop", f"{r['sim_loop_ms']:.1f} ms", "<= 50 ms", 1.0),
         (
+            "50 s, fast C loop from Python",
+            f"{r['sim_loop_fast_ms']:.1f} ms",
+            "",
+            r["sim_loop_fast_ms"] / r["sim_loop_ms"],
+        ),
+        (
+            "50 s, generic C loop from Python",
+            f"{r['sim_loop_generic_ms']:.1f} ms",
+            "",
+            r["sim_loop_generic_ms"] / r["sim_loop_ms"],
+        ),
+        (
             "50 s scenario, C harness loop",
             f"{r['harness_sim_50s_ms']:.1f} ms",
             "",
             r["harness_sim_50s_ms"] / r["sim_loop_ms"],
         ),
+        (
+            "50 s scenario, C harness loop, fast",
+            f"{r['harness_sim_50s_fast_ms']:.1f} ms",
+            "",
+            r["harness_sim_50s_fast_ms"] / r["sim_loop_ms"],
+        ),
+        *[
+            (
+                f"50 s scenario, {name} ({r[key + '_compile_s']:.1f} s compile)",
+                f"{r[key + '_ms']:.1f} ms",
+                "",
+                r[key + "_ms"] / r["sim_loop_ms"],
+            )
+            for name, key in (("Numba @njit", "numba"), ("JAX jit+scan", "jax"))
+            if key + "_ms" in r
+        ],
         (
             "50 s scenario, NumPy RK4 loop*",
             f"{r['numpy_loop_ms'] / 1e3:.1f} s",
@@ -280,7 +406,7 @@ def table(results: dict[str, Any]) -> str:
             float("nan"),
         ),
         ("make generate, nothing changed", f"{r['generate_noop_s']:.2f} s", "<= 1 s", float("nan")),
-        ("make generate, from clean", f"{r['generate_clean_s']:.1f} s", "<= 15 s", float("nan")),
+        ("make generate, from clean", f"{r['generate_clean_s']:.1f} s", "<= 20 s", float("nan")),
     ]
     lines = [f"{'what':<40} {'median':>12} {'target':>15} {'x compiled':>11}", "-" * 81]
     for what, val, target, ratio in rows:
@@ -293,7 +419,30 @@ def table(results: dict[str, Any]) -> str:
         lines.append(
             f"instructions (callgrind, repeatable): {r['controller_instructions']:.0f} per"
             f" controller call, {r['rk4_step_instructions']:.0f} per closed-loop RK4 step"
+            " (generic; targets -, 8000)"
         )
+        lines.append(
+            f"  fast variant: {r['controller_instructions_fast']:.0f} per controller call,"
+            f" {r['rk4_step_instructions_fast']:.0f} per RK4 step (targets 900, 4000)"
+        )
+    lines.append(
+        f"scenario runs on the {r['sim_variant_selected']} variant; fast vs generic position"
+        f" over 50 s: {r['fast_vs_generic_position_m']:.2g} m (target 1e-9)"
+    )
+    if "numba_ms" in r:
+        fast, gen, nb = r["sim_loop_fast_ms"], r["sim_loop_generic_ms"], r["numba_ms"]
+        lines.append(
+            f"vs Numba: fast C loop {nb / fast:.2f}x faster (target >= 1.3x), generic"
+            f" {gen / nb:.2f}x Numba's time (target <= 1.5x); shipped runtime loop"
+            f" {nb / r['sim_loop_ms']:.2f}x faster"
+        )
+    for key in ("numba", "jax"):
+        if key + "_ms" in r:
+            lines.append(
+                f"{key} final position error {r[key + '_final_position_error_m']:.9g} m vs"
+                f" compiled {r['compiled_final_position_error_m']:.9g} m:"
+                f" {'agrees' if r[key + '_agrees'] else 'DISAGREES'} (1e-6 m)"
+            )
     return "\n".join(lines)
 
 
