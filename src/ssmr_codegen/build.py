@@ -12,8 +12,7 @@ inputs). :func:`select_variant` picks one from the packed parameter vector, and
 either with one call signature, (x0, W, h, p) -> (X, Y).
 
 The build is portable by default. ``SSMR_MARCH=x86-64-v3`` (or ``make generate
-MARCH=x86-64-v3``) adds ``-march=...``; the flags never include -ffast-math, and -std=c99
-keeps floating-point contraction off, so results do not depend on the target.
+MARCH=x86-64-v3``) adds ``-march=...``; the flags never include -ffast-math (exact math).
 """
 
 from __future__ import annotations
