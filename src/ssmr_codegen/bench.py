@@ -323,6 +323,12 @@ def table(results: dict[str, Any]) -> str:
     rows = [
         ("controller, compiled C (C harness)", f"{r['controller_c_ns']:.0f} ns", "<= 100 ns", 1.0),
         (
+            "controller, fast variant (C harness)",
+            f"{r['controller_c_fast_ns']:.0f} ns",
+            "<= 100 ns",
+            r["controller_c_fast_ns"] / r["controller_c_ns"],
+        ),
+        (
             "controller, C from Python (copies)",
             f"{r['controller_python_us']:.2f} us",
             "<= 5 us",
@@ -426,15 +432,16 @@ def table(results: dict[str, Any]) -> str:
             f" {r['rk4_step_instructions_fast']:.0f} per RK4 step (targets 900, 4000)"
         )
     lines.append(
-        f"scenario runs on the {r['sim_variant_selected']} variant; fast vs generic position"
-        f" over 50 s: {r['fast_vs_generic_position_m']:.2g} m (target 1e-9)"
+        f"select_variant picks {r['sim_variant_selected']} for this scenario (the engine does"
+        f" not use the variant API yet); fast vs generic position over 50 s:"
+        f" {r['fast_vs_generic_position_m']:.2g} m (target 1e-9)"
     )
     if "numba_ms" in r:
         fast, gen, nb = r["sim_loop_fast_ms"], r["sim_loop_generic_ms"], r["numba_ms"]
         lines.append(
             f"vs Numba: fast C loop {nb / fast:.2f}x faster (target >= 1.3x), generic"
-            f" {gen / nb:.2f}x Numba's time (target <= 1.5x); shipped runtime loop"
-            f" {nb / r['sim_loop_ms']:.2f}x faster"
+            f" {gen / nb:.2f}x Numba's time (target <= 1.5x); runtime loop as shipped"
+            f" {r['sim_loop_ms'] / nb:.2f}x Numba's time"
         )
     for key in ("numba", "jax"):
         if key + "_ms" in r:
