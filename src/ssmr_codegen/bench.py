@@ -194,6 +194,33 @@ def runtime_demo(
     return X, Y, time.perf_counter() - t0
 
 
+def streaming_demo(
+    s: config.Scenario, lib: build.Library, variant: str, W: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """The same loop into one reused chunk buffer, as a runtime that streams each chunk out
+    (to a file, or reduced to metrics) would call it. Returns the final state (14,) and the
+    loop seconds; nothing is kept."""
+    p = s.params()
+    loop = lib.chunk_function(variant)
+    n, m = s.n_steps, layout.CHUNK_STEPS
+    hh = np.array([s.simulation.dt])
+    x = s.initial_state().copy()
+    X = np.empty((len(layout.STATE), m), order="F")
+    Y = np.empty((len(layout.SIGNALS), m), order="F")
+    X.fill(0.0)  # first touch outside the timed loop
+    Y.fill(0.0)
+    t0 = time.perf_counter()
+    for k in range(0, n, m):
+        steps = min(m, n - k)
+        loop.call_steps(
+            [x.ctypes.data, W[:, 3 * k :].ctypes.data, hh.ctypes.data, p.ctypes.data],
+            [X.ctypes.data, Y.ctypes.data],
+            steps,
+        )
+        x[:] = X[:, steps - 1]
+    return x, time.perf_counter() - t0
+
+
 def bench_simulation(
     s: config.Scenario, lib: build.Library, repeat: int, horizon: float
 ) -> dict[str, Any]:
@@ -261,6 +288,9 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
         # the loop alone, as the engine times it
         return lambda: (lambda r: (r[0], r[2]))(runtime_demo(s, lib, variant, W))
 
+    def stream(variant: str) -> Callable[[], tuple[np.ndarray, float]]:
+        return lambda: streaming_demo(s, lib, variant, W)
+
     def timed(run: Callable[[], np.ndarray]) -> Callable[[], tuple[np.ndarray, float]]:
         def go() -> tuple[np.ndarray, float]:
             t0 = time.perf_counter()
@@ -278,12 +308,18 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
             continue
         out[f"{name}_compile_s"] = compile_s
         runners[name] = timed(run)
+    for v in build.VARIANTS:
+        runners[v + "_stream"] = stream(v)
     times: dict[str, list[float]] = {k: [] for k in runners}
     results: dict[str, np.ndarray] = {}
     for _ in range(max(repeat, 5)):
         for k, go in runners.items():
             results[k], seconds = go()
             times[k].append(seconds)
+    for v in build.VARIANTS:
+        out[f"sim_loop_{v}_stream_ms"] = 1e3 * statistics.median(times[v + "_stream"])
+        final = results[v + "_stream"]
+        assert np.array_equal(final, results[v][:, -1]), "streaming loop differs"
     out["sim_loop_generic_ms"] = 1e3 * statistics.median(times["generic"])
     out["sim_loop_fast_ms"] = 1e3 * statistics.median(times["fast"])
     Xg, Xf = results["generic"], results["fast"]
@@ -372,6 +408,18 @@ def table(results: dict[str, Any]) -> str:
             r["sim_loop_generic_ms"] / r["sim_loop_ms"],
         ),
         (
+            "50 s, fast C loop, reused buffer",
+            f"{r['sim_loop_fast_stream_ms']:.1f} ms",
+            "",
+            r["sim_loop_fast_stream_ms"] / r["sim_loop_ms"],
+        ),
+        (
+            "50 s, generic C loop, reused buffer",
+            f"{r['sim_loop_generic_stream_ms']:.1f} ms",
+            "",
+            r["sim_loop_generic_stream_ms"] / r["sim_loop_ms"],
+        ),
+        (
             "50 s scenario, C harness loop",
             f"{r['harness_sim_50s_ms']:.1f} ms",
             "",
@@ -442,6 +490,11 @@ def table(results: dict[str, Any]) -> str:
             f"vs Numba: fast C loop {nb / fast:.2f}x faster (target >= 1.3x), generic"
             f" {gen / nb:.2f}x Numba's time (target <= 1.5x); runtime loop as shipped"
             f" {r['sim_loop_ms'] / nb:.2f}x Numba's time"
+        )
+        fs, gs = r["sim_loop_fast_stream_ms"], r["sim_loop_generic_stream_ms"]
+        lines.append(
+            f"  into a reused chunk buffer (a streaming runtime): fast {nb / fs:.2f}x faster,"
+            f" generic {gs / nb:.2f}x Numba's time"
         )
     for key in ("numba", "jax"):
         if key + "_ms" in r:

@@ -34,7 +34,11 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 GENERATED_DIR = REPO_ROOT / "generated"
 BUILD_DIR = REPO_ROOT / "build"
 LIB_NAME = "libssmr.so"
-BASE_CFLAGS = ("-std=c99", "-O3", "-fPIC", "-Wall", "-Wextra", "-Werror")
+# -fno-semantic-interposition: the exported rk4_step* may then be inlined into the C step
+# loops of the same file (arguments known non-null): 10-15% faster loops, identical results
+BASE_CFLAGS = (
+    "-std=c99", "-O3", "-fPIC", "-fno-semantic-interposition", "-Wall", "-Wextra", "-Werror",
+)  # fmt: skip
 #: environment variable naming an opt-in -march target (e.g. x86-64-v3, native)
 MARCH_ENV = "SSMR_MARCH"
 
