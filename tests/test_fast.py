@@ -3,6 +3,9 @@ the plain C step loops against CasADi's mapaccum chunk."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
 from functools import cache
 
 import numpy as np
@@ -206,3 +209,37 @@ def test_portable_build_by_default_and_march_only_by_opt_in(
     monkeypatch.setenv(build.MARCH_ENV, "native; rm -rf /")
     with pytest.raises(build.BuildError, match="not a -march target"):
         build.cflags()
+
+
+# --- the C harness on the fast variant --------------------------------------------------------
+def _harness_rows(*cmd: str) -> np.ndarray:
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.strip() == "", proc.stderr
+    return np.array([[float(v) for v in line.split(",")] for line in proc.stdout.splitlines()[1:]])
+
+
+def test_harness_fast_run_matches_the_python_fast_loop() -> None:
+    """generated/ssmr_fast.c alone (the C harness, strict flags) gives the library's run."""
+    exe = build.build_harness()
+    rows = _harness_rows(str(exe), "run", "50", "fast")
+    s = paper()
+    X, Y = paper_runs()["fast"]
+    X = np.column_stack([s.initial_state(), X])
+    k = np.rint(rows[:, 0] / s.simulation.dt).astype(int)
+    python = np.column_stack([k * s.simulation.dt, X[[0, 1, 2, 6, 7]][:, k].T, Y[0:2, k].T])
+    assert rows.shape == python.shape == (5000, 8)
+    np.testing.assert_allclose(rows, python, rtol=0, atol=1e-9)
+
+
+def test_harness_fast_run_is_clean_under_valgrind() -> None:
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        if os.environ.get("CI"):
+            pytest.fail("valgrind is required in CI (.ci/run installs it)")
+        pytest.skip("valgrind not installed")
+    exe = build.build_harness()
+    memcheck = [valgrind, "--tool=memcheck", "--error-exitcode=9", "--leak-check=full",
+                "--errors-for-leak-kinds=all", "-q"]  # fmt: skip
+    rows = _harness_rows(*memcheck, str(exe), "run", "2", "fast")
+    assert rows.shape == (200, 8) and np.all(np.isfinite(rows))
