@@ -66,6 +66,7 @@ def header(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> str
         " * Regenerate with `make generate`. Every argument is a dense column-major double array.",
         " * Call convention (CasADi): int f(const double** arg, double** res, long long* iw,",
         " *   double* w, int mem); sizes from f_work().",
+        *(f" * {line}" for line in gset.note.splitlines()),
         " *",
     ]
     for f in gset.functions:
@@ -150,7 +151,9 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
     if gset.file in STEP_LOOPS:
         loop, step = STEP_LOOPS[gset.file]
         body, decl = step_loop(loop, next(f for f in gset.functions if f.name() == step))
-        c_code += "\n" + body
+        # inside the extern "C" block, like CasADi's own definitions
+        cut = c_code.rindex("#ifdef __cplusplus")
+        c_code = c_code[:cut] + body + "\n" + c_code[cut:]
         # before the closing extern "C" block of the header
         cut = h_code.rindex("#ifdef __cplusplus")
         h_code = h_code[:cut] + decl + "\n" + h_code[cut:]

@@ -175,6 +175,7 @@ class GeneratedSet:
 
     file: str
     functions: tuple[ca.Function, ...]
+    note: str = ""  # extra header lines
 
 
 def plant_functions(
@@ -358,6 +359,17 @@ def fast_functions(plant: Sequence[ca.Function]) -> list[ca.Function]:
     return [control[0], closed_loop, rk4]
 
 
+FAST_NOTE = (
+    "Fast variant: the closed loop specialised before code generation to\n"
+    + "\n".join(
+        "  " + ", ".join(f"{k} = {layout.FAST_FIXED[k]:g}" for k in keys)
+        for keys in (list(layout.FAST_FIXED)[:4], list(layout.FAST_FIXED)[4:])
+    )
+    + "\n(src/ssmr_codegen/layout.py FAST_FIXED); those entries of p/options/gains are\n"
+    "ignored, every other parameter is an input. Use it only when p holds exactly these\n"
+    "values (ssmr_codegen.build.select_variant), else generated/ssmr_sim.c."
+)
+
 #: generated files with a plain C loop over their RK4 step: file -> (loop name, step name)
 STEP_LOOPS = {"ssmr_sim": ("sim_loop", "rk4_step"), "ssmr_fast": ("sim_loop_fast", "rk4_step_fast")}
 
@@ -370,5 +382,5 @@ def all_sets() -> list[GeneratedSet]:
         GeneratedSet("ssmr_model", tuple(plant)),
         GeneratedSet("ssmr_control", tuple(control)),
         GeneratedSet("ssmr_sim", tuple(sim)),
-        GeneratedSet("ssmr_fast", tuple(fast_functions(plant))),
+        GeneratedSet("ssmr_fast", tuple(fast_functions(plant)), FAST_NOTE),
     ]
