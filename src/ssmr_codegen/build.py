@@ -244,7 +244,9 @@ class StepLoop:
     The same call shape as ``sim_chunk``: (x0[14], W[10 x 3n], h[1], p[35]) -> (X[14 x n],
     Y[19 x n]), all float64, column-major; X[:, k] is the state after step k, Y[:, k] the
     signals at its start. ``call_pointers`` runs ``steps`` steps (``layout.CHUNK_STEPS``
-    unless changed), ``call_steps`` any number; nothing is copied. Not thread-safe.
+    unless changed), ``call_steps`` any number; nothing is copied. Re-entrant: the C loop
+    keeps its work arrays on the stack and ctypes releases the GIL during the call, so
+    independent runs may go in parallel threads.
     """
 
     def __init__(self, lib: ctypes.CDLL, name: str, steps: int = layout.CHUNK_STEPS) -> None:
