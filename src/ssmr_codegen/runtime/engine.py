@@ -82,6 +82,7 @@ class RunInfo:
     final_state: np.ndarray
     loop_seconds: float
     timings: dict[str, float] = field(default_factory=dict)
+    variant: str = "generic"  # the generated code that ran
 
 
 @dataclass
@@ -177,6 +178,7 @@ def run(
     on_block: Callable[[Block], None],
     on_progress: Callable[[int, int], None] | None = None,
     signals: tuple[Iterable[np.ndarray], np.ndarray] | None = None,
+    variant: str | None = None,
 ) -> RunInfo:
     """Run the scenario, handing blocks of samples to ``on_block`` in time order.
 
@@ -184,15 +186,17 @@ def run(
     last block holds t_N alone (its signals are evaluated at the final state).
     ``on_progress(steps_done, n_steps)`` is called after each block. ``signals`` gives the
     sampled exogenous inputs explicitly, as (blocks of rk4_exogenous covering the run, w at
-    t_N (10, 1)); by default they are sampled from the scenario's schedules. Raises
-    SimulationFaultError if the run diverges.
+    t_N (10, 1)); by default they are sampled from the scenario's schedules. ``variant``
+    forces the "generic" or "fast" generated code; by default the fast variant runs whenever
+    the scenario's options and exponents are those it is specialised to
+    (:func:`build.select_variant`). Raises SimulationFaultError if the run diverges.
     """
-    chunk, step, closed_loop = lib.sim_chunk, lib.rk4_step, lib.closed_loop
     h = scenario.simulation.dt
     n = scenario.n_steps
     nx, ny = len(layout.STATE), len(layout.SIGNALS)
-    m = layout.CHUNK_STEPS
     p = scenario.params()
+    variant = variant or build.select_variant(p)
+    loop, closed_loop = lib.chunk_function(variant), lib.closed_loop_function(variant)
     hh = np.array([h])
     if signals is None:
         w_blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
@@ -211,18 +215,14 @@ def run(
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
         steps = W.shape[1] // 3
-        j = 0  # step within the block
-        while j < steps:
-            q = m if j + m <= steps else 1  # the remainder runs one step at a time
-            ins = [
-                X[:, j].ctypes.data,
-                W[:, 3 * j : 3 * (j + q)].ctypes.data,
-                hh.ctypes.data,
-                p.ctypes.data,
-            ]
-            outs = [X[:, j + 1 : j + 1 + q].ctypes.data, Y[:, j : j + q].ctypes.data]
-            (chunk if q == m else step).call_pointers(ins, outs)
-            j += q
+        if not W.flags.f_contiguous:  # the C loop reads it as one column-major array
+            raise ValueError("exogenous blocks must be Fortran-ordered")
+        # one C call per block: the generated loop runs all its steps
+        loop.call_steps(
+            [X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
+            [X[:, 1 : 1 + steps].ctypes.data, Y[:, 0:steps].ctypes.data],
+            steps,
+        )
         # checked once per block: a NaN only makes the rest of the block NaN, and the
         # earliest violation is found wherever it is
         _check(X[:, 1 : 1 + steps], Y[:, 0:steps], k * h, h)
@@ -248,10 +248,12 @@ def run(
     final = X[:, 0].copy()
     on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1)))
     timings = {"sample_schedules_s": sampling, "loop_s": looping}
-    return RunInfo(n, final, looping, timings)
+    return RunInfo(n, final, looping, timings, variant)
 
 
-def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:
+def simulate(
+    scenario: Scenario, lib: build.Library | None = None, variant: str | None = None
+) -> Result:
     """Run the scenario and keep the whole time series in memory (short runs, tests).
 
     Raises SimulationFaultError if the run diverges.
@@ -266,7 +268,7 @@ def simulate(scenario: Scenario, lib: build.Library | None = None) -> Result:
         end = b.k0 + b.t.size
         x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
 
-    info = run(scenario, lib, keep)
+    info = run(scenario, lib, keep, variant=variant)
     t = np.arange(n + 1) * scenario.simulation.dt
     return Result(t, x, y, w, info.loop_seconds, dict(info.timings))
 
