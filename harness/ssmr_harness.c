@@ -25,7 +25,7 @@
 
 #define NX 14
 #define NW 10
-#define NP 35
+#define NP 36
 #define NY 19
 #define CHUNK 1000
 #define H 1e-3
@@ -36,7 +36,7 @@ static const double PARAMS[NP] = {
     0.15, 0.35, -0.18,                                /* nominal mu_x0 mu_y0 x_icr0 */
     1.5, 20.5, 2.5, 2.4, 2.4, 1.5, 1.5, 4.5, 4.5,     /* k_x k_y k_theta beta gamma k1 */
     20.0, 20.0, 0.5, 0.5, 22.0, 22.0, 0.05, 0.01, 0.01, /* k2 sigma alpha0 alpha1 phi kappa delta */
-    0.0, 0.0, 0.0, 0.0, 0.01,                         /* options: derived, as_printed x2, sgn, eps */
+    0.0, 0.0, 0.0, 0.0, 0.01, 0.0,                    /* options: derived, as_printed x2, sgn, eps, com */
     0.0, 0.01                                         /* plant friction: sgn, eps */
 };
 

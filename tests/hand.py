@@ -9,7 +9,8 @@ robot   = [a, b, c, r, m, I, g]
 nominal = [mu_x0, mu_y0, x_icr0]
 gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
            sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
-options = [nominal_model, compensation, adaptation, friction, epsilon]
+options = [nominal_model, compensation, adaptation, friction, epsilon, kinematics]
+(kinematics may be left off: 0, the centre of mass)
 """
 
 from __future__ import annotations
@@ -136,26 +137,26 @@ def nominal_terms(q, eta, robot, nominal, options):
     return M0, C0, R0
 
 
-def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options):
-    """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors."""
+def tracks_icr_point(options) -> bool:
+    return len(options) > 5 and options[5] >= 0.5
+
+
+def kinematic_loop(q, eta, q_ref, ref, gains, offset, slip):
+    """e (14) of the body point at x = offset, its rate, z_c_dot (17) and z_c_ddot.
+
+    ``slip`` is that point's lateral velocity term in e_y_dot: (X_ICR - offset) omega along
+    the true kinematics, what the controller assumes for its own rate.
+    """
     X, Y, th = q
     v, w = eta
     v_ref, w_ref, v_ref_dot, w_ref_dot = ref
-    kx, ky, kth, be1, be2, ga1, ga2, k11, k12, k21, k22, si1, si2, al0, al1, phi, kap, dlt = gains
-    beta = np.array([be1, be2])
-    gam = np.array([ga1, ga2])
-    k1 = np.array([k11, k12])
-    k2 = np.array([k21, k22])
-    sig = np.array([si1, si2])
-    opt_nom, opt_comp, opt_adapt = options[:3]
-    x0 = nominal[2]
-
+    kx, ky, kth = gains[0:3]
     ct, st = np.cos(th), np.sin(th)
-    dX, dY = q_ref[0] - X, q_ref[1] - Y
+    # the point P = (X + offset cos th, Y + offset sin th)
+    dX, dY = q_ref[0] - X - offset * ct, q_ref[1] - Y - offset * st
     ex, ey, eth = ct * dX + st * dY, -st * dX + ct * dY, q_ref[2] - th
-    lateral = x0 * w if opt_nom < 0.5 else 0.0  # the printed (16) omits the ICR slip
     exd = ey * w - v + v_ref * np.cos(eth)
-    eyd = -ex * w + lateral + v_ref * np.sin(eth)
+    eyd = -ex * w + slip + v_ref * np.sin(eth)
     ethd = w_ref - w
     zc = np.array(
         [kx * ex + v_ref * np.cos(eth), w_ref + ky * v_ref * ey + kth * v_ref * np.sin(eth)]
@@ -167,6 +168,27 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
             + kth * (v_ref_dot * np.sin(eth) + v_ref * np.cos(eth) * ethd),
         ]
     )  # fmt: skip
+    return np.array([ex, ey, eth]), np.array([exd, eyd, ethd]), zc, zcdd
+
+
+def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options):
+    """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors."""
+    w = eta[1]
+    be1, be2, ga1, ga2, k11, k12, k21, k22, si1, si2, al0, al1, phi, kap, dlt = gains[3:]
+    beta = np.array([be1, be2])
+    gam = np.array([ga1, ga2])
+    k1 = np.array([k11, k12])
+    k2 = np.array([k21, k22])
+    sig = np.array([si1, si2])
+    opt_nom, opt_comp, opt_adapt = options[:3]
+    x0 = nominal[2]
+
+    if tracks_icr_point(options):
+        offset, slip = x0, 0.0  # P at X_ICR0 has no slip in the nominal model: (16)
+    else:
+        # the printed (16) omits the centre of mass' slip X_ICR0 omega
+        offset, slip = 0.0, (x0 * w if opt_nom < 0.5 else 0.0)
+    e, _, zc, zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, slip)
     wz = zc - np.asarray(eta)
     S = beta * np.asarray(e_z) + np.abs(wz) ** gam * np.sign(wz)
 
@@ -195,13 +217,13 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
         d0, d1 = d0 * on, d1 * on
     return {
         "tau": tau, "e_z_dot": wz, "b0_hat_dot": d0, "b1_hat_dot": d1, "S": S,
-        "z_c_dot": zc, "z_c_ddot": zcdd, "e": np.array([ex, ey, eth]),
+        "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
     }  # fmt: skip
 
 
 def split_params(p):
     """robot, nominal, gains, options, plant friction (mode, eps) from the packed vector."""
-    return p[0:7], p[7:10], p[10:28], p[28:33], p[33:35]
+    return p[0:7], p[7:10], p[10:28], p[28:34], p[34:36]
 
 
 def closed_loop(x, w, p):
@@ -218,10 +240,8 @@ def closed_loop(x, w, p):
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr)
-    true_opts = np.array([0.0, *options[1:]])
-    true_nom = np.array([nominal[0], nominal[1], x_icr])
-    zcdd = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, true_nom, gains,
-                      true_opts)["z_c_ddot"]  # fmt: skip
+    offset = nominal[2] if tracks_icr_point(options) else 0.0
+    zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, (x_icr - offset) * eta[1])[3]
     beta, gam = gains[3:5], gains[5:7]
     wz = c["e_z_dot"]
     S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)

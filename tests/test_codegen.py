@@ -111,8 +111,15 @@ unit = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
 angle = st.floats(-np.pi, np.pi)
 pos = st.floats(0.0, 2.0)
 frac = st.floats(0.05, 0.95)
+#: (nominal_model, compensation, adaptation, friction, kinematics); epsilon goes in between
 options_st = st.tuples(st.sampled_from((0.0, 1.0)), st.sampled_from((0.0, 1.0, 2.0)),
-                       st.sampled_from((0.0, 1.0, 2.0)), st.sampled_from((0.0, 1.0)))  # fmt: skip
+                       st.sampled_from((0.0, 1.0, 2.0)), st.sampled_from((0.0, 1.0)),
+                       st.sampled_from((0.0, 1.0)))  # fmt: skip
+
+
+def _options(opts: tuple[float, ...], eps: float = 0.05) -> np.ndarray:
+    """The packed options vector (layout.OPTIONS) from a draw of ``options_st``."""
+    return np.array([*opts[:4], eps, *opts[4:]])
 
 
 def _vec(n: int, elem: st.SearchStrategy[float] = unit) -> st.SearchStrategy[np.ndarray]:
@@ -144,7 +151,7 @@ def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray]) -> No
 @given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(6), options_st, frac)
 def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
     q[2] *= np.pi
-    options = np.array([*opts, 0.05])
+    options = _options(opts)
     nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
     xc[2:] = np.abs(xc[2:])
     h = hand.controller(
@@ -153,7 +160,7 @@ def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
     want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"]]), h["S"],
             h["z_c_dot"], h["e"], h["z_c_ddot"]]  # fmt: skip
     _three_ways("controller", [q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS, options], want)
-    _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS], [h["S"]])
+    _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS, nominal, options], [h["S"]])
 
 
 @settings(max_examples=N_POINTS)
@@ -181,23 +188,22 @@ def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta) -> None:
 @settings(max_examples=N_POINTS)
 @given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac)
 def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, ref, s) -> None:
-    options = np.array([*opts, 0.05])
+    options = _options(opts)
     tau = 200 * tau
     M0, C0, R0 = hand.nominal_terms(q, eta, ROBOT, NOMINAL, options)
     rho = hand.B_tilde(ROBOT) @ tau - M0 @ eta_dot - C0 @ eta - R0
     _three_ways("lumped_uncertainty", [q, eta, tau, eta_dot, ROBOT, NOMINAL, options], [rho])
     x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
-    xc = np.zeros(6)
-    true_nominal = np.array([0.15, 0.35, x_icr])
-    opts0 = np.array([0, 0, 0, 0, 0.05])
-    h = hand.controller(
-        q, eta, q_ref, ref, xc[:2], xc[2:4], xc[4:], ROBOT, true_nominal, GAINS, opts0
+    # the tracked point and its rate along the true kinematics (true x_icr)
+    offset = NOMINAL[2] if hand.tracks_icr_point(options) else 0.0
+    _, _, zc, zcdd = hand.kinematic_loop(
+        q, eta, q_ref, ref, GAINS, offset, (x_icr - offset) * eta[1]
     )
+    w_z = zc - eta
     beta, gam = GAINS[3:5], GAINS[5:7]
-    S_dot = beta * h["e_z_dot"] + gam * np.abs(h["e_z_dot"]) ** (gam - 1) * (
-        h["z_c_ddot"] - eta_dot
-    )
-    _three_ways("surface_rate", [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS], [S_dot])
+    S_dot = beta * w_z + gam * np.abs(w_z) ** (gam - 1) * (zcdd - eta_dot)
+    args = [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS, NOMINAL, options]
+    _three_ways("surface_rate", args, [S_dot])
 
 
 @settings(max_examples=N_POINTS)
@@ -224,13 +230,13 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
     x[10:] = np.abs(x[10:])
     w[0:2] = np.abs(w[0:2])
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
-    p = _params(np.array([*opts, 0.05]), fric)
+    p = _params(_options(opts), fric)
     x_dot, y = hand.closed_loop(x, w, p)
     _three_ways("closed_loop", [x, w, p], [x_dot, y])
     # For the step: generic states and smooth friction (see ``generic``).
     x = x_generic
     x[10:] = np.abs(x[10:])
-    p = _params(np.array([*opts[:3], 1.0, 0.05]), 1.0)
+    p = _params(_options((*opts[:3], 1.0, *opts[4:])), 1.0)
     W = np.column_stack([w, w, w])
     x_next, y0 = hand.rk4_step(x, W, 1e-3, p)
     _three_ways("rk4_step", [x, W, np.array([1e-3]), p], [x_next, y0])
@@ -249,7 +255,7 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
     rounding by ~1.5x per step in both implementations alike.
     """
     # smooth (tanh) friction in plant and controller: sgn switching makes this ill-posed
-    p = _params(np.array([0, 0, 0, 1, 0.05]), 1.0)
+    p = _params(np.array([0, 0, 0, 1, 0.05, 0]), 1.0)
     x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
     x_free = x_c.copy()
     h = 1e-3
@@ -267,7 +273,7 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
 
 
 def test_chunk_equals_repeated_steps() -> None:
-    p = _params(np.array([0, 0, 0, 0, 0.05]), 0.0)
+    p = _params(np.array([0, 0, 0, 0, 0.05, 0]), 0.0)
     x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
     n, h = layout.CHUNK_STEPS, 1e-3
     W = np.tile(_paper_w(0)[:, None], (1, layout.RK4_SAMPLES * n))

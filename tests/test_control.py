@@ -20,7 +20,13 @@ from ssmr_codegen.paper.compare import simplify_nonsmooth
 
 finite = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
 vec2 = st.tuples(finite, finite)
-OPTION_GRID = list(itertools.product((0, 1), (0, 1, 2), (0, 1, 2), (0, 1)))
+#: (nominal_model, compensation, adaptation, friction, kinematics)
+OPTION_GRID = list(itertools.product((0, 1), (0, 1, 2), (0, 1, 2), (0, 1), (0, 1)))
+
+
+def _options(opts: tuple[int, ...], eps: float = 0.05) -> tuple[float, ...]:
+    """The packed options (layout.OPTIONS) from an OPTION_GRID entry."""
+    return (*opts[:4], eps, *opts[4:])
 
 
 # every option selectable, exactly as the code generator assembles it
@@ -47,7 +53,8 @@ def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -
             ctl.dead_zone: g[17]}  # fmt: skip
     opt = options
     out |= {ctl.opt_nominal: opt[0], ctl.opt_compensation: opt[1], ctl.opt_adaptation: opt[2],
-            ctl.opt_friction: opt[3], mdl.eps: opt[4]}  # fmt: skip
+            ctl.opt_friction: opt[3], mdl.eps: opt[4],
+            ctl.opt_kinematics: opt[5] if len(opt) > 5 else 0.0}  # fmt: skip
     return out
 
 
@@ -59,7 +66,7 @@ def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -
     st.sampled_from(OPTION_GRID),
 )  # fmt: skip
 def test_law_matches_numpy_transcription(q, eta, q_ref, ref, e_z, b0h, b1h, opts) -> None:
-    options = (*opts, 0.05)
+    options = _options(opts)
     vals = values(q, eta, q_ref, ref, e_z, b0h, b1h, options)
     expected = hand.controller(q, eta, q_ref, ref, e_z, b0h, b1h, hand.PAPER_ROBOT,
                                hand.PAPER_NOMINAL, hand.PAPER_GAINS, options)  # fmt: skip
@@ -105,10 +112,13 @@ def test_law_has_no_singular_powers() -> None:
 
 @given(st.sampled_from(OPTION_GRID))
 def test_torque_finite_where_the_surface_is_singular(opts) -> None:
-    options = (*opts, 0.05)
-    # choose q_ref so that e = 0, eta = z_c_dot: e_z_dot = 0, e_z = 0 so S = 0, and eta = 0
+    options = _options(opts)
+    # choose q_ref so that e = 0, eta = z_c_dot: e_z_dot = 0, e_z = 0 so S = 0, and eta = 0;
+    # q_ref is the tracked point: the centre of mass, or P at X_ICR0 along the heading
+    d = hand.PAPER_NOMINAL[2] if opts[4] else 0.0
+    q_ref = (1.0 + d * np.cos(0.3), 2.0 + d * np.sin(0.3), 0.3)
     for eta, ref in (((0.0, 0.0), (0.0, 0.0, 0.0, 0.0)), ((0.5, 0.2), (0.5, 0.2, 0.0, 0.0))):
-        vals = values((1.0, 2.0, 0.3), eta, (1.0, 2.0, 0.3), ref, (0.0, 0.0), (0.3, 0.1),
+        vals = values((1.0, 2.0, 0.3), eta, q_ref, ref, (0.0, 0.0), (0.3, 0.1),
                       (0.2, 0.1), options)  # fmt: skip
         assert np.allclose(COMPILED["e_z_dot"](vals).ravel(), 0.0)
         assert np.allclose(COMPILED["S"](vals).ravel(), 0.0)
@@ -193,3 +203,44 @@ def test_control_verdicts() -> None:
 def test_step_37_is_not_an_upper_bound() -> None:
     cx = control_checks.step_37_counterexample()
     assert cx["rhs37"] < cx["rhs36"]
+
+
+# --- the ICR-point kinematic loop ------------------------------------------------------------
+def test_icr_point_claims_hold_symbolically() -> None:
+    claims = control_checks.icr_point_claims()
+    assert [c.key for c in claims] == [
+        "icr_point.kinematics", "icr_point.error", "icr_point.16", "icr_point.16_mismatch",
+        "kinematic_lyapunov.icr_point", "kinematic_lyapunov.com",
+        "kinematic_lyapunov.icr_point_mismatch", "kinematic_lyapunov.coupling",
+    ]  # fmt: skip
+    for c in claims:
+        assert (c.verdict, c.method) == ("matches", "symbolic"), c.key
+
+
+def test_icr_point_is_the_only_point_without_slip() -> None:
+    # a body point at x = d moves like a unicycle iff d = X_ICR
+    p_dot = ctl.tracked_point_rates()
+    unicycle = sp.Matrix([mdl.v * sp.cos(mdl.theta), mdl.v * sp.sin(mdl.theta), mdl.omega])
+    slip = sp.simplify(ctl.rotation_T(mdl.theta) * (p_dot - unicycle))
+    assert slip == sp.Matrix([0, (ctl.point_offset - mdl.x_icr) * mdl.omega, 0])
+
+
+def test_point_error_rate_reduces_to_the_centre_of_mass_rate() -> None:
+    at_com = ctl.point_tracking_error_rate().xreplace({ctl.point_offset: 0})
+    assert sp.simplify(at_com - ctl.tracking_error_rate()) == sp.zeros(3, 1)
+
+
+def test_kinematic_lyapunov_rate_signs() -> None:
+    z_c = ctl.backstepping_law()
+    icr = numeric(ctl.kinematic_lyapunov_rate(ctl.nominal_point_error_rate(), z_c))
+    com = numeric(ctl.kinematic_lyapunov_rate(ctl.tracking_error_rate(), z_c))
+    rng = np.random.default_rng(4)
+    positive = 0
+    for _ in range(300):
+        vals = {ctl.e_x: rng.uniform(-1, 1), ctl.e_y: rng.uniform(-1, 1),
+                ctl.e_theta: rng.uniform(-np.pi, np.pi), ctl.v_ref: rng.uniform(0, 1),
+                ctl.omega_ref: rng.uniform(-1, 1), ctl.k_x: 1.5, ctl.k_y: 20.5,
+                ctl.k_theta: 2.5, mdl.x_icr: -0.18}  # fmt: skip
+        assert float(icr(vals)) <= 1e-12  # negative semi-definite for v_ref >= 0
+        positive += float(com(vals)) > 0
+    assert positive > 0  # the centre of mass' e_y X_ICR omega has no sign

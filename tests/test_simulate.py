@@ -93,17 +93,22 @@ def test_alternative_schedule_runs_and_differs() -> None:
 
 
 @pytest.mark.parametrize(
-    "nominal,comp,adapt",
-    list(itertools.product(layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS)),
+    "nominal,comp,adapt,kin",
+    list(
+        itertools.product(
+            layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, layout.KINEMATICS
+        )
+    ),
 )
-def test_each_controller_option_runs(nominal: str, comp: str, adapt: str) -> None:
+def test_each_controller_option_runs(nominal: str, comp: str, adapt: str, kin: str) -> None:
     s = config.load("paper", [f'controller.nominal_model="{nominal}"',
                               f'controller.compensation="{comp}"',
-                              f'controller.adaptation="{adapt}"', "simulation.T=12.0"])  # fmt: skip
+                              f'controller.adaptation="{adapt}"',
+                              f'controller.kinematics="{kin}"', "simulation.T=12.0"])  # fmt: skip
     r = engine.simulate(s)
     assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.y))
     pos_err = np.hypot(r.signal("e_x"), r.signal("e_y"))
-    assert pos_err[-1] < 0.1, (nominal, comp, adapt)
+    assert pos_err[-1] < 0.1, (nominal, comp, adapt, kin)
 
 
 def test_controller_friction_tanh_runs() -> None:

@@ -68,7 +68,7 @@ def controller_inputs(s: config.Scenario) -> list[np.ndarray]:
         p[0:7],
         p[7:10],
         p[10:28],
-        p[28:33],
+        p[28:34],
     ]
 
 

@@ -11,6 +11,13 @@ nominal model   0 ``derived`` (default)   1 ``as_printed`` (printed R~, (10)-(12
 compensation    0 ``as_printed`` (default) 1 ``sign``  2 ``saturation``
 adaptation      0 ``as_printed`` (default) 1 ``leakage`` 2 ``dead_zone``
 friction        0 ``sign`` (default)       1 ``tanh``  (the controller's nominal friction)
+kinematics      0 ``com`` (default, as printed: the law tracks the centre of mass)
+                1 ``icr_point`` (the law tracks the body point P at x = X_ICR0)
+
+Why the ICR point: the body point P on the longitudinal axis at x = X_ICR has no lateral
+velocity, so (P, theta) is an exact unicycle with the inputs (v, omega). Designing (17) on
+P's error makes the printed unicycle error dynamics (16) exact at X_ICR = X_ICR0, which
+they are not for the centre of mass (the robot crabs at -X_ICR omega).
 """
 
 from __future__ import annotations
@@ -57,10 +64,14 @@ eta_dot_sym = sp.Matrix(sp.symbols("v_dot omega_dot", real=True))
 opt_nominal, opt_compensation, opt_adaptation, opt_friction = sp.symbols(
     "opt_nominal opt_compensation opt_adaptation opt_friction", real=True
 )
+opt_kinematics = sp.Symbol("opt_kinematics", real=True)
+#: body x (m) of a tracked point on the longitudinal axis, a symbol for the derivation
+point_offset = sp.Symbol("d_P", real=True)
 
 NOMINAL_MODELS = ("derived", "as_printed")
 COMPENSATIONS = ("as_printed", "sign", "saturation")
 ADAPTATIONS = ("as_printed", "leakage", "dead_zone")
+KINEMATICS = ("com", "icr_point")
 
 
 def select(selector: sp.Symbol, *choices: sp.Expr) -> sp.Expr:
@@ -120,6 +131,123 @@ def tracking_error_rate() -> sp.Matrix:
     return e_dot.xreplace(in_e).applyfunc(
         lambda x: sp.factor_terms(sp.simplify(sp.expand_trig(sp.expand(x))))
     )
+
+
+# --- the tracked point: centre of mass or the ICR point P -------------------------------------
+def tracked_point(offset: sp.Expr = point_offset) -> sp.Matrix:
+    """[X_P, Y_P, theta] of the body point at x = ``offset`` on the longitudinal axis, 3x1."""
+    return q + sp.Matrix([offset * sp.cos(theta), offset * sp.sin(theta), 0])
+
+
+@cache
+def tracked_point_rates(offset: sp.Expr = point_offset) -> sp.Matrix:
+    """d/dt tracked_point along q_dot = S(q) eta (X_ICR may vary), 3x1.
+
+    At offset = X_ICR the lateral slip cancels: p_dot = [v cos(theta), v sin(theta), omega].
+    """
+    t = mdl.t
+    funcs = {s: sp.Function(s.name, real=True)(t) for s in q}
+    p_t = tracked_point(offset).xreplace(funcs)
+    q_dot = mdl.kinematics().S * eta
+    rates = {sp.Derivative(funcs[s], t): q_dot[i] for i, s in enumerate(q)}
+    p_dot = p_t.diff(t).xreplace(rates).xreplace({f: s for s, f in funcs.items()})
+    return p_dot.applyfunc(lambda x: sp.factor_terms(sp.expand(x)))
+
+
+def point_tracking_error(offset: sp.Expr = point_offset) -> sp.Matrix:
+    """(14) for the tracked point: e_P = T(theta) (q_ref - p), 3x1 (m, m, rad).
+
+    Simplifies to the centre-of-mass error minus [offset, 0, 0]: the offset is along the
+    body x axis, in which T(theta) expresses the error.
+    """
+    e_p = rotation_T(theta) * (q_ref - tracked_point(offset))
+    return e_p.applyfunc(lambda x: sp.expand(sp.trigsimp(sp.expand(x))))
+
+
+@cache
+def point_tracking_error_rate(offset: sp.Expr = point_offset) -> sp.Matrix:
+    """e_P_dot along the true kinematics (true X_ICR) and (13), written in e_P, 3x1.
+
+    At offset = 0 this is :func:`tracking_error_rate`; at offset = X_ICR it is (16).
+    """
+    t = mdl.t
+    funcs = {s: sp.Function(s.name, real=True)(t) for s in (*q, *q_ref)}
+    e_t = point_tracking_error(offset).xreplace(funcs)
+    q_dot = mdl.kinematics().S * eta
+    rates = {sp.Derivative(funcs[s], t): q_dot[i] for i, s in enumerate(q)}
+    rates |= {sp.Derivative(funcs[s], t): reference_rates()[i] for i, s in enumerate(q_ref)}
+    e_dot = e_t.diff(t).xreplace(rates).xreplace({f: s for s, f in funcs.items()})
+    # Express in e_P: q_ref = p + T(theta)^T e_P.
+    back = rotation_T(theta).T * e_sym
+    p = tracked_point(offset)
+    in_e = {X_ref: p[0] + back[0], Y_ref: p[1] + back[1], theta_ref: theta + e_theta}
+    return e_dot.xreplace(in_e).applyfunc(
+        lambda x: sp.factor_terms(sp.simplify(sp.expand_trig(sp.expand(x))))
+    )
+
+
+def unicycle_error_rate() -> sp.Matrix:
+    """(16) re-derived: the error dynamics of an exact unicycle (no slip), 3x1."""
+    return sp.Matrix(
+        [
+            e_y * omega - v + v_ref * sp.cos(e_theta),
+            -e_x * omega + v_ref * sp.sin(e_theta),
+            omega_ref - omega,
+        ]
+    )
+
+
+def selected_offset() -> sp.Expr:
+    """Body x of the point the law tracks: 0 (``com``) or X_ICR0 (``icr_point``), m.
+
+    A 0/1 weight rather than a Piecewise, and exact for the selector values 0 and 1: the
+    offset ends up inside the dead zone's relational |S| >= delta, where SymPy would fold
+    a Piecewise into ITE conditions that its printers (lambdify) rewrite unsafely
+    (|x|^g sgn x as x^(g+1)/|x|). The rates are selected by Piecewise as usual.
+    """
+    return x_icr0 * opt_kinematics
+
+
+def selected_tracking_error() -> sp.Matrix:
+    """The controller's error (14) for the selected point, 3x1.
+
+    Written as the centre-of-mass error minus [offset, 0, 0] (:func:`point_tracking_error`):
+    with ``com`` the offset is an exact 0.0, so the printed design's numbers do not change.
+    """
+    return tracking_error() - sp.Matrix([selected_offset(), 0, 0])
+
+
+def nominal_point_error_rate() -> sp.Matrix:
+    """The ICR point's error dynamics at X_ICR = X_ICR0, in e_P, 3x1: exactly (16)."""
+    return point_tracking_error_rate(x_icr0).xreplace({mdl.x_icr: x_icr0})
+
+
+def true_point_error_rate() -> sp.Matrix:
+    """The ICR point's (P at X_ICR0) error dynamics along the true X_ICR, in e_P, 3x1:
+    (16) + (X_ICR - X_ICR0) omega [0, 1, 0]."""
+    return point_tracking_error_rate(x_icr0)
+
+
+def selected_error_rate(com_rate: sp.Matrix, icr_rate: sp.Matrix | None = None) -> sp.Matrix:
+    """e_dot of the selected point: ``com_rate`` (``com``) or, by default, the nominal
+    ICR-point rate (16) (``icr_point``), 3x1."""
+    icr = nominal_point_error_rate() if icr_rate is None else icr_rate
+    return select_matrix(opt_kinematics, com_rate, icr)
+
+
+# --- kinematic Lyapunov function ---------------------------------------------------------------
+def kinematic_lyapunov() -> sp.Expr:
+    """V_k = (e_x^2 + e_y^2)/2 + (1 - cos e_theta)/k_y (Kanayama), m^2."""
+    return (e_x**2 + e_y**2) / 2 + (1 - sp.cos(e_theta)) / k_y
+
+
+def kinematic_lyapunov_rate(e_dot: sp.Matrix, eta_value: sp.Matrix | None = None) -> sp.Expr:
+    """dV_k/dt along ``e_dot`` (3x1, in e), with eta replaced by ``eta_value`` (2x1) if given."""
+    V_k = kinematic_lyapunov()
+    rate = sum((sp.diff(V_k, e_sym[i]) * e_dot[i] for i in range(3)), sp.S.Zero)
+    if eta_value is not None:
+        rate = rate.xreplace(dict(zip(eta, eta_value, strict=True)))
+    return sp.expand(rate)
 
 
 def backstepping_law() -> sp.Matrix:
@@ -423,14 +551,15 @@ def assemble(
 ) -> Controller:
     """Substitute the chain e -> z_c_dot -> e_z_dot -> z_c_ddot into the torque law.
 
-    ``comp`` and ``adaptation`` default to the selectable (Piecewise) forms.
+    ``comp`` and ``adaptation`` default to the selectable (Piecewise) forms; the tracked
+    point is always selectable (``opt_kinematics``).
     """
     law = torque_law(nominal, comp)
-    e = tracking_error()
+    e = selected_tracking_error()
     in_e = dict(zip(e_sym, e, strict=True))
     z_c_dot = backstepping_law()
     e_z_dot = velocity_error_rate()
-    z_c_ddot = backstepping_rate(nominal.e_dot)
+    z_c_ddot = backstepping_rate(selected_error_rate(nominal.e_dot))
     if adaptation is None:
         options = adaptive_laws().values()
         d0 = select_matrix(opt_adaptation, *(o[0] for o in options))

@@ -12,8 +12,9 @@ GAINS = (
     "k_x", "k_y", "k_theta", "beta_1", "beta_2", "gamma_1", "gamma_2", "k_11", "k_12",
     "k_21", "k_22", "sigma_1", "sigma_2", "alpha_0", "alpha_1", "phi", "kappa", "delta",
 )  # fmt: skip
-#: selector values are small integers stored as doubles; epsilon is the controller's tanh width
-OPTIONS = ("nominal_model", "compensation", "adaptation", "friction", "epsilon")
+#: selector values are small integers stored as doubles; epsilon is the controller's tanh width.
+#: New options are appended, so the index of every existing one stays.
+OPTIONS = ("nominal_model", "compensation", "adaptation", "friction", "epsilon", "kinematics")
 PLANT_FRICTION = ("friction", "epsilon")
 PARAMS = ROBOT + NOMINAL + GAINS + OPTIONS + tuple(f"plant_{n}" for n in PLANT_FRICTION)
 
@@ -43,6 +44,8 @@ NOMINAL_MODELS = ("derived", "as_printed")
 COMPENSATIONS = ("as_printed", "sign", "saturation")
 ADAPTATIONS = ("as_printed", "leakage", "dead_zone")
 FRICTIONS = ("sign", "tanh")
+#: the point the kinematic loop tracks: the centre of mass (as printed) or the ICR point P
+KINEMATICS = ("com", "icr_point")
 
 
 def index(names: tuple[str, ...], name: str) -> int:

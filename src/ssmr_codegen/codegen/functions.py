@@ -37,7 +37,14 @@ GAIN_SYMS = (
     ctl.leakage,
     ctl.dead_zone,
 )
-OPTION_SYMS = (ctl.opt_nominal, ctl.opt_compensation, ctl.opt_adaptation, ctl.opt_friction, mdl.eps)
+OPTION_SYMS = (
+    ctl.opt_nominal,
+    ctl.opt_compensation,
+    ctl.opt_adaptation,
+    ctl.opt_friction,
+    mdl.eps,
+    ctl.opt_kinematics,
+)
 REF_SYMS = (ctl.v_ref, ctl.omega_ref, ctl.v_ref_dot, ctl.omega_ref_dot)
 XC_SYMS = (*ctl.e_z, *ctl.b0_hat, *ctl.b1_hat)
 PLANT_WORLD_SYMS = (mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot)
@@ -195,7 +202,7 @@ def control_functions() -> list[ca.Function]:
     )
     surface = sx_function(
         "surface",
-        sig("q", "eta", "q_ref", "ref", "xc", "gains"),
+        sig("q", "eta", "q_ref", "ref", "xc", "gains", "nominal", "options"),
         [("S", c.S)],
     )
     nominal = selectable_nominal()
@@ -205,9 +212,11 @@ def control_functions() -> list[ca.Function]:
         sig("q", "eta", "tau", "eta_dot", "robot", "nominal", "options"),
         [("rho", rho)],
     )
-    # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25).
-    e = ctl.tracking_error()
-    z_c_ddot_true = ctl.backstepping_rate(ctl.tracking_error_rate())
+    # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25), for
+    # the tracked point; its error and rates depend on x_icr0 and opt_kinematics.
+    e = ctl.selected_tracking_error()
+    true_rate = ctl.selected_error_rate(ctl.tracking_error_rate(), ctl.true_point_error_rate())
+    z_c_ddot_true = ctl.backstepping_rate(true_rate)
     S_dot_true = ctl.sliding_surface_rate(z_c_ddot_true - ctl.eta_dot_sym)
     S_dot_true = S_dot_true.xreplace(
         dict(zip(ctl.e_z_dot_sym, ctl.velocity_error_rate(), strict=True))
@@ -215,7 +224,7 @@ def control_functions() -> list[ca.Function]:
     S_dot_true = S_dot_true.xreplace(dict(zip(ctl.e_sym, e, strict=True)))
     surface_rate = sx_function(
         "surface_rate",
-        sig("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains"),
+        sig("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains", "nominal", "options"),
         [("S_dot", S_dot_true)],
     )
     lyap = sx_function(
@@ -254,7 +263,7 @@ def simulation_functions(
     q_dot = funcs["kinematics"](q, eta, x_icr)
     q_ref_dot = funcs["reference"](q_ref, ref[0:2])
     rho = funcs["lumped_uncertainty"](q, eta, tau, eta_dot, robot, nominal, options)
-    S_dot = funcs["surface_rate"](q, eta, q_ref, ref, eta_dot, x_icr, gains)
+    S_dot = funcs["surface_rate"](q, eta, q_ref, ref, eta_dot, x_icr, gains, nominal, options)
     x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, xc_dot)
     y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot, xc_dot[2:6])
     assert y.shape[0] == len(layout.SIGNALS)

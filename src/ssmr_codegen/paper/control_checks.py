@@ -279,3 +279,172 @@ def proof_section() -> str:
         cx_S=cx["S"], cx_g=cx["g"], cx_b=cx["abs_bbar0"], cx_bh=cx["b0_hat"],
         cx_36=f"{cx['rhs36']:.3f}", cx_37=f"{cx['rhs37']:.3f}",
     )  # fmt: skip
+
+
+# --- beyond the paper: the ICR-point kinematic loop --------------------------------------------
+def _claimed_vk_rate(extra: sp.Expr = sp.S.Zero) -> sp.Expr:
+    """-k_x e_x^2 - (k_theta v_ref / k_y) sin^2 e_theta + extra."""
+    return (
+        -ctl.k_x * ctl.e_x**2 - ctl.k_theta * ctl.v_ref / ctl.k_y * sp.sin(ctl.e_theta) ** 2 + extra
+    )
+
+
+def icr_point_claims() -> list[Comparison]:
+    """Machine checks of the ICR-point loop and of the kinematic Lyapunov function V_k.
+
+    Each entry compares a derivation with a claim stated in closed form (not a printed
+    equation); keys are ``icr_point.*`` and ``kinematic_lyapunov.*``.
+    """
+    lateral = sp.Matrix([0, 1, 0])
+    z_c = ctl.backstepping_law()
+    w = ctl.e_z_dot_sym
+    e_x, e_y, e_theta = ctl.e_sym
+    unicycle_rate = ctl.nominal_point_error_rate()
+    mismatch = (mdl.x_icr - ctl.x_icr0) * mdl.omega
+    return [
+        compare(
+            "icr_point.kinematics",
+            "Kinematics of the ICR point P from S(q)",
+            ctl.tracked_point_rates(mdl.x_icr),
+            sp.Matrix([mdl.v * sp.cos(mdl.theta), mdl.v * sp.sin(mdl.theta), mdl.omega]),
+            "P's velocity is not that of a unicycle.",
+            "Differentiating p = [X + X_ICR cos(theta), Y + X_ICR sin(theta)] along "
+            "q_dot = S(q) eta gives p_dot = v [cos(theta), sin(theta)] exactly: P has no "
+            "lateral velocity, so (p, theta) is a unicycle with the robot's own inputs "
+            "(v, omega) and the dynamic loop in eta is unchanged. A body point at x = d "
+            "slides sideways at (d - X_ICR) omega; the centre of mass (d = 0) at "
+            "-X_ICR omega.",
+        ),
+        compare(
+            "icr_point.error",
+            "Tracking error (14) of the point P at X_ICR0",
+            ctl.point_tracking_error(ctl.x_icr0),
+            ctl.tracking_error() - sp.Matrix([ctl.x_icr0, 0, 0]),
+            "P's error is not the centre-of-mass error shifted along the body x axis.",
+            "T(theta) (q_ref - p) is the centre-of-mass error minus [X_ICR0, 0, 0]: the offset "
+            "lies on the body x axis, in which T(theta) expresses the error. This is how the "
+            'controller computes it (`kinematics = "icr_point"`); with `com` the offset is 0.',
+        ),
+        compare(
+            "icr_point.16",
+            "Error dynamics of P at X_ICR = X_ICR0 against (16)",
+            unicycle_rate,
+            pc.eq16,
+            "P's error dynamics differ from (16) even at the nominal X_ICR.",
+            "Differentiating P's error along the true kinematics at X_ICR = X_ICR0 gives the "
+            "printed (16) exactly: the unicycle error dynamics the paper designs (17) on are "
+            "exact for P (for the centre of mass they miss X_ICR omega, see (16) above).",
+        ),
+        compare(
+            "icr_point.16_mismatch",
+            "Error dynamics of P when X_ICR differs from X_ICR0",
+            ctl.true_point_error_rate(),
+            pc.eq16 + mismatch * lateral,
+            "P's error dynamics are not (16) plus a lateral slip term.",
+            "With the true X_ICR different from the nominal X_ICR0 at which P sits, the error "
+            "dynamics are (16) plus (X_ICR - X_ICR0) omega in e_y_dot: P then slides sideways "
+            "at -(X_ICR - X_ICR0) omega, the only kinematic mismatch left.",
+        ),
+        compare(
+            "kinematic_lyapunov.icr_point",
+            "V_k_dot for the ICR point with eta = eta_c",
+            ctl.kinematic_lyapunov_rate(unicycle_rate, z_c),
+            _claimed_vk_rate(),
+            "V_k_dot is not the claimed negative semi-definite form.",
+            "With V_k = (e_x^2 + e_y^2)/2 + (1 - cos e_theta)/k_y, the law (17) and eta = "
+            "eta_c, V_k_dot = -k_x e_x^2 - (k_theta v_ref / k_y) sin^2 e_theta <= 0 for "
+            "v_ref >= 0: the e_y omega cross terms cancel and so does k_y v_ref e_y sin e_theta.",
+        ),
+        compare(
+            "kinematic_lyapunov.com",
+            "V_k_dot for the centre of mass with eta = eta_c",
+            ctl.kinematic_lyapunov_rate(ctl.tracking_error_rate(), z_c),
+            _claimed_vk_rate(e_y * mdl.x_icr * z_c[1]),
+            "V_k_dot for the centre of mass is not the claimed form.",
+            "For the centre of mass V_k_dot picks up e_y X_ICR omega (omega = omega_c), which "
+            "has no sign: at e = 0 it vanishes but e_y_dot = X_ICR omega does not, so e = 0 is "
+            "not an equilibrium while the robot turns. This is the structural 8.8 mm / 0.0716 "
+            "rad offset of the printed design, for every gain.",
+        ),
+        compare(
+            "kinematic_lyapunov.icr_point_mismatch",
+            "V_k_dot for the ICR point with eta = eta_c and X_ICR != X_ICR0",
+            ctl.kinematic_lyapunov_rate(ctl.true_point_error_rate(), z_c),
+            _claimed_vk_rate(e_y * (mdl.x_icr - ctl.x_icr0) * z_c[1]),
+            "V_k_dot with an X_ICR mismatch is not the claimed form.",
+            "A mismatch X_ICR != X_ICR0 adds e_y (X_ICR - X_ICR0) omega: only ultimate "
+            "boundedness while the true X_ICR differs from the nominal.",
+        ),
+        compare(
+            "kinematic_lyapunov.coupling",
+            "V_k_dot for the ICR point with eta = eta_c - e_z_dot (the cascade)",
+            ctl.kinematic_lyapunov_rate(unicycle_rate, z_c - w),
+            _claimed_vk_rate(e_x * w[0] + sp.sin(e_theta) * w[1] / ctl.k_y),
+            "The coupling of the two loops is not the claimed form.",
+            "While the torque loop has not converged (eta = eta_c - e_z_dot), V_k_dot gains "
+            "e_x e_z1_dot + sin(e_theta) e_z2_dot / k_y: the kinematic argument applies once "
+            "e_z_dot = 0, which the terminal sliding surface reaches in finite time after S = 0.",
+        ),
+    ]
+
+
+ICR_POINT_INTRO = """
+Checks of the design that fixes the printed one's kinematic shortfall, derived the same way
+(`ssmr_codegen.control`: `tracked_point`, `point_tracking_error`, `point_tracking_error_rate`,
+`kinematic_lyapunov`). The right-hand sides are closed-form claims, not printed equations.
+Select it with `[controller] kinematics = "icr_point"` (default `"com"`, as printed): the law
+then tracks P, the body point at x = X_ICR0, so the reference trajectory is P's and the centre
+of mass follows at the fixed body offset -X_ICR0 along the heading. Nothing else changes: the
+dynamic loop in eta, the surface, the adaptive laws and every option are as before. In the
+generated code P's error is the centre-of-mass error minus `[X_ICR0 opt_kinematics, 0, 0]`
+(exact for the selector values 0 and 1) and the error rate used in z_c_ddot is chosen by a
+Piecewise selector: (16) for P, the derived rate for the centre of mass.
+"""
+
+CORRECTED_DESIGN = """
+`scenarios/corrected.toml` (base `paper`) combines the ICR-point loop with the `sign`
+compensation and the adaptive laws (38)-(41) (the `as_printed` adaptation). The measured
+comparison with the printed design is in `docs/side_by_side.md`
+(`python -m ssmr_codegen.side_by_side`). What the combination lets one prove, and what it
+does not:
+
+* **Kinematic loop: shown.** For P at X_ICR = X_ICR0 the error dynamics are (16) exactly
+  (`icr_point.16`), so with eta = eta_c the Kanayama function gives V_k_dot = -k_x e_x^2 -
+  (k_theta v_ref / k_y) sin^2 e_theta <= 0 (`kinematic_lyapunov.icr_point`). With v_ref > 0
+  and bounded reference rates, Barbalat's lemma gives e_x -> 0 and sin e_theta -> 0, and
+  then e_y -> 0 from e_theta_dot -> 0. The centre-of-mass design cannot have this: its V_k_dot
+  carries e_y X_ICR omega (`kinematic_lyapunov.com`) and e = 0 is not an equilibrium while
+  the robot turns.
+* **Kinematic loop under an X_ICR mismatch: ultimate boundedness only.** While the true X_ICR
+  differs from X_ICR0 (25-30 s in the paper scenario), V_k_dot gains e_y (X_ICR - X_ICR0) omega
+  (`kinematic_lyapunov.icr_point_mismatch`): the error stays bounded by a size set by
+  |X_ICR - X_ICR0| omega and the gains, and decays again when the mismatch ends. P is defined by
+  the nominal X_ICR0; no choice of P removes an unknown mismatch.
+* **Cascade: shown once the torque loop has converged.** With eta = eta_c - e_z_dot the two loops
+  couple through e_x e_z1_dot + sin(e_theta) e_z2_dot / k_y (`kinematic_lyapunov.coupling`). On
+  S = 0, e_z_dot = -|beta e_z|^(1/gamma) sgn(e_z) drives e_z and e_z_dot to 0 in finite time, so
+  after that eta = eta_c and the first item applies. Before it the coupling is bounded on
+  the finite interval; no ISS gain of the kinematic loop is claimed.
+* **Torque loop: V_dot <= 0 shown, without b_hat <= b.** With `sign` compensation and (38)-(41),
+  for any bound |(M0^-1 rho)_i| <= b0_i + |eta_i| b1_i, V_dot = sum_i g_i [-k1_i S_i^2 -
+  k2_i |S_i|^(1+sigma_i) + (b0_i + |eta_i| b1_i)(S_i theta_i - |S_i|)] <= 0 with |theta_i| <= 1
+  (tests/test_control.py checks the identity). It holds for every b_hat, so the assumption
+  b_hat <= b of (36) is not needed. V non-increasing bounds |b_hat - b|^2 by 2 V(0)/alpha, so
+  the estimates stay bounded; whether b_hat <= b holds depends on which valid bound b one
+  names, and b must bound M0^-1 rho, the quantity b_hat estimates, not rho as (22) prints it.
+  The side-by-side table reports it against the smallest such bound fitted along the run.
+  `dead_zone` or `leakage` adaptation keep the estimates bounded also under noise but give up
+  V_dot <= 0 inside the zone (uniform ultimate boundedness); `saturation` gives the same
+  argument outside the layer |S_i| >= phi and a continuous torque.
+* **Finite-time reaching (48): not shown, and no option closes the gap.** eta = min Gamma_i
+  vanishes whenever any S_i, e_z_dot_i, v or omega does, at t = 0 in particular, because every
+  Gamma_i carries g_i = gamma_i |e_z_dot_i|^(gamma_i - 1) or |eta_i|. What can be shown instead,
+  per channel and wherever the compensation dominates the uncertainty: d/dt |S_i|^(1-sigma_i)
+  <= -(1 - sigma_i) k2_i g_i, so reaching |S_i| <= tol needs int_0^T g_i dt <=
+  (|S_i(0)|^(1-sigma_i) - tol^(1-sigma_i)) / ((1 - sigma_i) k2_i), a finite bound on the
+  g-weighted time. It becomes a time bound T <= that value / g_bar under the assumption that
+  the mean of g_i over the reaching phase is at least g_bar > 0 (true as long as e_z_dot_i does
+  not linger near 0; the phase-plane argument of nonsingular TSM shows e_z_dot_i = 0 is not an
+  attractor while S_i != 0). `ssmr_codegen.runtime.tracking.reaching_check` evaluates both
+  sides along a run; the table lists them.
+"""

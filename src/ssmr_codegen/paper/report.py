@@ -91,8 +91,17 @@ def markdown_report(
     input_hash: str,
     versions: dict[str, str],
     sections: Iterable[tuple[str, str]] = (),
+    claims: Sequence[Comparison] = (),
+    claims_heading: str = "Beyond the paper",
+    claims_intro: str = "",
+    closing_sections: Iterable[tuple[str, str]] = (),
 ) -> str:
-    """The report text: a summary table, then each equation, then free-form sections."""
+    """The report text: a summary table, then each equation, then free-form sections.
+
+    ``claims`` are checks of closed-form statements that are not printed equations (the
+    right side is "claimed", not "printed"); they get their own table and section, followed
+    by ``closing_sections``.
+    """
     lines = [header_comment(input_hash, versions), "", f"# {title}", "", intro, ""]
     lines += ["| eq. | what | verdict | method |", "|---|---|---|---|"]
     for c in comparisons:
@@ -107,6 +116,20 @@ def markdown_report(
         if c.verdict == "differs" and c.difference is not None:
             lines += ["Derived minus printed, simplified:", "", _block(c.difference), ""]
     for heading, body in sections:
+        lines += [f"## {heading}", "", body.strip(), ""]
+    if claims:
+        lines += [f"## {claims_heading}", "", claims_intro.strip(), ""]
+        lines += ["| key | what | verdict | method |", "|---|---|---|---|"]
+        for c in claims:
+            lines.append(f"| `{c.key}` | {c.title} | **{c.verdict}** | {c.method} |")
+        lines.append("")
+        for c in claims:
+            lines += [f"### `{c.key}` {c.title}", "", f"**Verdict: {c.verdict}** ({c.method}).", ""]
+            lines += [c.note, ""]
+            lines += ["Derived:", "", _block(c.derived), "", "Claimed:", "", _block(c.printed), ""]
+            if c.verdict == "differs" and c.difference is not None:
+                lines += ["Derived minus claimed, simplified:", "", _block(c.difference), ""]
+    for heading, body in closing_sections:
         lines += [f"## {heading}", "", body.strip(), ""]
     return "\n".join(lines).rstrip() + "\n"
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -84,6 +84,7 @@ class Controller:
     adaptation: str
     friction: str
     epsilon: float  # tanh width, m/s
+    kinematics: str = "com"  # tracked point; optional in TOML so older files still load
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,7 @@ class Scenario:
             layout.ADAPTATIONS.index(c.adaptation),
             layout.FRICTIONS.index(c.friction),
             c.epsilon,
+            layout.KINEMATICS.index(c.kinematics),
             layout.FRICTIONS.index(p.friction),
             p.epsilon,
         ]
@@ -205,6 +207,7 @@ CHOICES = {
     ("controller", "compensation"): layout.COMPENSATIONS,
     ("controller", "adaptation"): layout.ADAPTATIONS,
     ("controller", "friction"): layout.FRICTIONS,
+    ("controller", "kinematics"): layout.KINEMATICS,
     ("plant", "friction"): layout.FRICTIONS,
 }
 SCHEDULES = {("reference", "v_ref"), ("reference", "omega_ref")} | {
@@ -311,8 +314,11 @@ def _section(file: str, name: str, cls: type, table: object) -> object:
     kwargs = {}
     hints = {f.name: f.type for f in fields(cls)}
     resolved = {"float": float, "str": str, "Vec2": Vec2, "Vec3": Vec3}
+    defaults = {f.name for f in fields(cls) if f.default is not MISSING}
     for f in names:
         if f not in table:
+            if f in defaults:  # an optional key added later: the dataclass default
+                continue
             raise ConfigError(file, f"{name}.{f}", "(missing)", "required key is missing")
         tp = resolved.get(str(hints[f]), hints[f])
         kwargs[f] = _convert(file, name, f, tp, table[f])
