@@ -1,0 +1,313 @@
+"""The paper's design as printed against the corrected one, side by side.
+
+Usage: ``python -m ssmr_codegen.side_by_side [--out FILE.md] [--figures DIR]``
+
+Runs the ``paper`` and ``paper_sin`` scenarios with the printed design, with the ICR-point
+loop alone, and with the corrected design (the controller options of
+``scenarios/corrected.toml``), and prints one Markdown table of the metrics the issue asks
+for. Uses only the existing engine and analysis APIs plus :mod:`ssmr_codegen.runtime.tracking`;
+writes nothing unless ``--out`` / ``--figures`` are given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssmr_codegen import build
+from ssmr_codegen.runtime import analysis, config, engine, tracking
+
+SCENARIOS = ("paper", "paper_sin")
+#: an a priori bound on |M0^-1 rho| for the paper's uncertainty, m/s^2 and rad/s^2
+PRIOR_BOUND = (1.5, 3.5)
+
+
+def corrected_overrides(base: str = "paper", corrected: str = "corrected") -> list[str]:
+    """``--set`` strings that turn ``base`` into ``corrected`` (every key that differs,
+    uncertainty excluded), so the corrected controller can run on any scenario."""
+    a, b = config.load(base), config.load(corrected)
+    out = []
+    for section in config.SECTIONS:
+        if section == "uncertainty":
+            continue
+        sa, sb = getattr(a, section), getattr(b, section)
+        for f in fields(sb):
+            va, vb = getattr(sa, f.name), getattr(sb, f.name)
+            if va != vb:
+                shown = (
+                    f'"{vb}"'
+                    if isinstance(vb, str)
+                    else repr(list(vb) if isinstance(vb, tuple) else vb)
+                )
+                out.append(f"{section}.{f.name}={shown}")
+    return out
+
+
+#: design label -> overrides applied to each scenario
+DESIGNS: dict[str, Callable[[], list[str]]] = {
+    "printed": lambda: [],
+    "printed + icr_point": lambda: ['controller.kinematics="icr_point"'],
+    "corrected": corrected_overrides,
+    # the continuous variant: sat(S/phi) for sgn(S)
+    "corrected, saturation": lambda: [
+        *corrected_overrides(),
+        'controller.compensation="saturation"',
+    ],
+    # the estimates started at a bound on |M0^-1 rho| (above the fitted [1.25, 3.24]): the
+    # sign compensation then dominates the uncertainty from t = 0
+    "corrected, b0_hat(0) = bound": lambda: [
+        *corrected_overrides(),
+        f"initial.b0_hat={list(PRIOR_BOUND)}",
+    ],
+}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One simulated design on one scenario, with everything the table needs."""
+
+    scenario: config.Scenario
+    result: engine.Result
+    lyapunov: dict[str, Any]
+    row: dict[str, Any]
+    parts: tracking.LyapunovParts
+    V_dot: np.ndarray
+
+
+def _signals(r: engine.Result, *names: str) -> np.ndarray:
+    return np.column_stack([r.signal(n) for n in names])
+
+
+def _tracked_offset(s: config.Scenario) -> float:
+    return s.nominal.x_icr0 if s.controller.kinematics == "icr_point" else 0.0
+
+
+def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
+    """Simulate ``s`` and compute the side-by-side metrics."""
+    r = engine.simulate(s, lib)
+    m = analysis.metrics(s, r)
+    lyap = analysis.lyapunov_check(s, r, lib)
+    t, x, sim = r.t, r.x, s.simulation
+    after = t >= sim.transient
+    err = tracking.position_errors(x[:, 0:3], x[:, 3:6], _tracked_offset(s))
+    # bounds on M0^-1 rho, the quantity b_hat estimates (M~ is diagonal)
+    m0 = np.array([s.robot.m, s.robot.m * s.nominal.x_icr0**2 + s.robot.I])
+    u_rho = tracking.virtual_uncertainty(_signals(r, "rho_1", "rho_2"), m0)
+    b0, b1 = analysis.fit_bounds(u_rho, np.abs(x[:, 6:8]))
+    alpha = (s.gains.alpha0, s.gains.alpha1)
+    _, V_dot = engine.lyapunov(r, b0, b1, alpha, lib)
+    S = _signals(r, "S_1", "S_2")
+    S_dot = _signals(r, "S_1_dot", "S_2_dot")
+    t_reach = lyap["reaching_time_observed_s"]
+    reached = t >= (t_reach if t_reach is not None else np.inf)
+    e = _signals(r, "e_x", "e_y", "e_theta")  # the tracked point's error
+    parts = tracking.lyapunov_parts(S, x[:, 10:14], b0, b1, alpha, e, s.gains.k_y)
+    w_z = _signals(r, "v_c", "omega_c") - x[:, 6:8]  # e_z_dot
+    g = s.gains
+    reach = [
+        tracking.reaching_check(
+            t, S[:, i], w_z[:, i], g.gamma[i], g.sigma[i], g.k2[i], sim.reaching_tolerance
+        )
+        for i in range(2)
+    ]
+    tau = _signals(r, "tau_left", "tau_right")
+    row = {
+        "tracked point": "P (X_ICR0)" if _tracked_offset(s) else "centre of mass",
+        "final position error, tracked point (m)": float(err.tracked[-1]),
+        "RMS position error after 5 s, tracked point (m)": tracking.rms(err.tracked[after]),
+        "max position error after 5 s, tracked point (m)": float(err.tracked[after].max()),
+        "final distance reference - centre of mass (m)": float(err.com[-1]),
+        "final heading error (rad)": m["final_heading_error_rad"],
+        "reaching time |S_i| < tol (s)": t_reach,
+        "share S^T S_dot <= 0 after reaching": tracking.share(
+            np.sum(S * S_dot, axis=1) <= 0, reached
+        ),
+        "share V_dot <= 0, b on M0^-1 rho": tracking.share(V_dot <= 0),
+        "share V_dot <= 0, b on rho (summary.json)": lyap["share_V_dot_nonpositive"],
+        "b_hat <= b, b on M0^-1 rho": tracking.estimates_below(x[:, 10:14], b0, b1),
+        "b_hat <= b, b on rho (summary.json)": lyap["b_hat_below_b_throughout"],
+        "b_hat <= b for b0 = max|M0^-1 rho|, b1 = max b1_hat": tracking.estimates_below(
+            x[:, 10:14], np.abs(u_rho).max(axis=0), x[:, 12:14].max(axis=0)
+        ),
+        "fitted b0, b1 on M0^-1 rho": f"{_fmt_vec(b0)}, {_fmt_vec(b1)}",
+        "final b0_hat, b1_hat": f"{_fmt_vec(x[-1, 10:12])}, {_fmt_vec(x[-1, 12:14])}",
+        "TV(tau)/T (N m/s)": _fmt_vec(tracking.total_variation_rate(tau, sim.T)),
+        "peak |tau| (N m)": float(np.abs(tau).max()),
+        "peak |tau| after 5 s (N m)": float(np.abs(tau[after]).max()),
+        "int g_i dt to reaching <= bound (time bound, s)": "; ".join(
+            f"{c.g_integral:.3g} <= {c.g_integral_bound:.3g}: {_fmt(c.holds)} "
+            f"({c.time_bound_s:.3g})"
+            for c in reach
+        ),
+    }
+    return Run(s, r, lyap, row, parts, V_dot)
+
+
+def _fmt_vec(v: Sequence[float] | np.ndarray) -> str:
+    return "[" + ", ".join(f"{float(x):.3g}" for x in v) + "]"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if v is None:
+        return "never"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def _cell(text: str) -> str:
+    """A Markdown table cell: a literal | (as in |S_i|) would end the cell."""
+    return text.replace("|", "\\|")
+
+
+def markdown_table(runs: dict[tuple[str, str], Run]) -> str:
+    """One row per metric, one column per (scenario, design)."""
+    keys = list(runs)
+    header = "| metric | " + " | ".join(f"{sc}: {d}" for sc, d in keys) + " |"
+    lines = [header, "|---" * (len(keys) + 1) + "|"]
+    for metric in next(iter(runs.values())).row:
+        cells = " | ".join(_cell(_fmt(runs[k].row[metric])) for k in keys)
+        lines.append(f"| {_cell(metric)} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+HEADER = """\
+<!-- written by `python -m ssmr_codegen.side_by_side --out docs/side_by_side.md
+--figures docs/figures`; rerun it after changing the controller. -->
+
+# The printed design vs the corrected one, side by side
+
+Columns: scenario and design. `printed` is `paper.toml` / `paper_sin.toml` as shipped (the
+paper's design); `printed + icr_point` changes only `kinematics`; `corrected` is the
+controller of `scenarios/corrected.toml` (ICR point, `sign` compensation, laws (38)-(41));
+`corrected, saturation` swaps in sat(S/phi); the last design also starts b0_hat at a bound
+on |M0^-1 rho|. "After 5 s" is after `simulation.transient`; "after reaching" is after every
+|S_i| stays below `reaching_tolerance`. Bounds b are fitted along each run as in
+summary.json (smallest mean two-sided bound, `analysis.fit_bounds`), on M0^-1 rho (what
+b_hat estimates) and, for comparison, on rho as summary.json does. The argument behind each
+row is in derivations/control.md, "The corrected design".
+"""
+
+
+def notes(runs: dict[tuple[str, str], Run]) -> str:
+    """What the table shows, with its numbers."""
+    p, i = runs[("paper", "printed")].row, runs[("paper", "printed + icr_point")].row
+    c, b = runs[("paper", "corrected")].row, runs[("paper", "corrected, b0_hat(0) = bound")].row
+    sat = runs[("paper", "corrected, saturation")].row
+    pk = "peak |tau| (N m)"
+    e = "final position error, tracked point (m)"
+    h = "final heading error (rad)"
+    d = "final distance reference - centre of mass (m)"
+    ss = "share S^T S_dot <= 0 after reaching"
+    tv = "TV(tau)/T (N m/s)"
+    return f"""
+## Notes
+
+* The ICR-point loop alone removes the structural offset: on `paper` the tracked point's
+  final error falls from {p[e]:.3g} m to {i[e]:.3g} m and the heading error from {p[h]:.3g} rad
+  to {i[h]:.3g} rad; the centre of mass then runs {i[d]:.3g} m from the reference, the body
+  offset |X_ICR0|. The RMS and maximum after 5 s are those of the approach from the initial
+  pose (the maximum is at t = 5 s) and of the X_ICR window (25-30 s), the one mismatch the
+  loop cannot remove (`kinematic_lyapunov.icr_point_mismatch`); the error is in the
+  micrometre range again from about 35 s. On `paper_sin` the mu_x uncertainty keeps varying
+  to the end, so the final error is larger than on `paper`.
+* V_dot <= 0 holds at every sample for every design, so it discriminates nothing: where
+  b_hat < b the estimation term alpha (b_hat - b)^T b_hat_dot <= 0 dominates (b_hat_dot >= 0),
+  and where b_hat >= b the compensation does.
+  S^T S_dot <= 0 is the informative part: {p[ss]:.3g} (printed), {c[ss]:.3g} (corrected),
+  {b[ss]:.3g} with b0_hat started at a bound on |M0^-1 rho| (the `sign` compensation then
+  dominates the uncertainty from t = 0; final error {b[e]:.3g} m).
+* b_hat <= b of (36) fails against the smallest fitted bounds for every design: those set a
+  component of b0 or b1 to 0, while (38)-(41) make every estimate positive from t = 0. It holds
+  for the constant bound b0 = max|M0^-1 rho| (with b1 = max b1_hat) unless the estimates are
+  started at or above the bound, which is what makes S^T S_dot <= 0 hold. The corrected
+  argument needs neither (control.md).
+* The `sign` compensation costs chattering: TV(tau)/T {c[tv]} N m/s against {p[tv]} for the
+  printed design; `saturation` (phi = 0.05) gives {sat[tv]} N m/s with a final error of
+  {sat[e]:.3g} m, its argument holding outside the layer only. Peak torques are set by the
+  start from rest ({p[pk]:.4g} N m printed, {c[pk]:.4g} N m corrected).
+* The finite-time bound (48) stays infinite (eta = min Gamma_i = 0 at t = 0). The last row is
+  the finite statement that replaces it, per channel: the g-weighted reaching time
+  int g_i dt against (|S_i(0)|^(1-sigma) - tol^(1-sigma)) / ((1 - sigma) k2), and in brackets
+  the time bound it gives with the observed mean of g_i standing in for the assumed lower
+  bound (compare the observed reaching time above).
+"""
+
+
+def document(runs: dict[tuple[str, str], Run]) -> str:
+    return HEADER + "\n" + markdown_table(runs) + notes(runs)
+
+
+def run_all(lib: build.Library | None = None) -> dict[tuple[str, str], Run]:
+    runs = {}
+    for sc in SCENARIOS:
+        for design, overrides in DESIGNS.items():
+            runs[(sc, design)] = evaluate(config.load(sc, overrides()), lib)
+    return runs
+
+
+def lyapunov_parts_figure(run: Run, title: str) -> Any:
+    """The parts of V and V_k on a log scale, V_dot > 0 marked; a matplotlib Figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, p = run.result.t, run.parts
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    floor = 1e-16  # log scale: exact zeros drawn at the floor
+    for y, label in (
+        (p.surface, r"$\frac{1}{2} S^T S$"),
+        (p.estimation, r"estimation $\frac{\alpha}{2}|\hat b - b|^2$"),
+        (p.kinematic, r"$V_k$ (tracked point)"),
+    ):
+        ax.semilogy(t, np.maximum(y, floor), label=label, lw=1)
+    bad = run.V_dot > 0
+    if bad.any():
+        ax.fill_between(t, floor, 1e8, where=bad, color="tab:red", alpha=0.15, lw=0,
+                        label=r"$\dot V > 0$")  # fmt: skip
+    ax.set_xlabel("t (s)")
+    ax.set_title(title)
+    ax.set_ylim(floor, None)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m ssmr_codegen.side_by_side", description=__doc__
+    )
+    parser.add_argument("--out", type=Path, help="write the Markdown table to this file")
+    parser.add_argument("--figures", type=Path, help="write the Lyapunov-parts PNGs here")
+    args = parser.parse_args(argv)
+    lib = build.load()
+    runs = run_all(lib)
+    text = document(runs)
+    sys.stdout.write(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text, encoding="utf-8")
+    if args.figures:
+        args.figures.mkdir(parents=True, exist_ok=True)
+        for sc, design in (("paper", "printed"), ("paper", "corrected")):
+            run = runs[(sc, design)]
+            fig = lyapunov_parts_figure(run, f"{sc}: {design}")
+            fig.savefig(
+                args.figures
+                / f"lyapunov_parts_{sc}_{design.replace(' ', '').replace('+', '_')}.png",
+                dpi=110,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
