@@ -212,6 +212,7 @@ def test_icr_point_claims_hold_symbolically() -> None:
         "icr_point.kinematics", "icr_point.error", "icr_point.16", "icr_point.16_mismatch",
         "kinematic_lyapunov.icr_point", "kinematic_lyapunov.com",
         "kinematic_lyapunov.icr_point_mismatch", "kinematic_lyapunov.coupling",
+        "ntsmc.error_acceleration",
     ]  # fmt: skip
     for c in claims:
         assert (c.verdict, c.method) == ("matches", "symbolic"), c.key

@@ -129,7 +129,9 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
             np.sum(S * S_dot, axis=1) <= 0, reached
         ),
         "share V_dot <= 0, b on M0^-1 rho": tracking.share(V_dot <= 0),
+        "samples with V_dot > 0, b on M0^-1 rho": int(np.sum(V_dot > 0)),
         "share V_dot <= 0, b on rho (summary.json)": lyap["share_V_dot_nonpositive"],
+        "samples with V_dot > 0, b on rho": int(np.sum(lyap["_series"]["V_dot"] > 0)),
         "b_hat <= b, b on M0^-1 rho": tracking.estimates_below(x[:, 10:14], b0, b1),
         "b_hat <= b, b on rho (summary.json)": lyap["b_hat_below_b_throughout"],
         "b_hat <= b for b0 = max|M0^-1 rho|, b1 = max b1_hat": tracking.estimates_below(
@@ -159,7 +161,9 @@ def _fmt(v: Any) -> str:
     if v is None:
         return "never"
     if isinstance(v, float):
-        return f"{v:.3g}"
+        shown = f"{v:.3g}"
+        # a share just below 1 must not print as 1
+        return f"{v:.6g}" if shown == "1" and v < 1 else shown
     return str(v)
 
 
@@ -203,6 +207,7 @@ def notes(runs: dict[tuple[str, str], Run]) -> str:
     c, b = runs[("paper", "corrected")].row, runs[("paper", "corrected, b0_hat(0) = bound")].row
     sat = runs[("paper", "corrected, saturation")].row
     pk = "peak |tau| (N m)"
+    vp, vc = (r["samples with V_dot > 0, b on M0^-1 rho"] for r in (p, c))
     e = "final position error, tracked point (m)"
     h = "final heading error (rad)"
     d = "final distance reference - centre of mass (m)"
@@ -219,9 +224,10 @@ def notes(runs: dict[tuple[str, str], Run]) -> str:
   loop cannot remove (`kinematic_lyapunov.icr_point_mismatch`); the error is in the
   micrometre range again from about 35 s. On `paper_sin` the mu_x uncertainty keeps varying
   to the end, so the final error is larger than on `paper`.
-* V_dot <= 0 holds at every sample for every design, so it discriminates nothing: where
-  b_hat < b the estimation term alpha (b_hat - b)^T b_hat_dot <= 0 dominates (b_hat_dot >= 0),
-  and where b_hat >= b the compensation does.
+* V_dot <= 0 (b on M0^-1 rho) fails at {vp} samples of the printed design on `paper` and
+  at {vc} of the corrected one, and holds at every sample with b on rho (summary.json): it
+  discriminates little, because where b_hat < b the estimation term alpha (b_hat - b)^T
+  b_hat_dot <= 0 dominates (b_hat_dot >= 0), and where b_hat >= b the compensation does.
   S^T S_dot <= 0 is the informative part: {p[ss]:.3g} (printed), {c[ss]:.3g} (corrected),
   {b[ss]:.3g} with b0_hat started at a bound on |M0^-1 rho| (the `sign` compensation then
   dominates the uncertainty from t = 0; final error {b[e]:.3g} m).
@@ -275,8 +281,32 @@ def lyapunov_parts_figure(run: Run, title: str) -> Any:
         ax.fill_between(t, floor, 1e8, where=bad, color="tab:red", alpha=0.15, lw=0,
                         label=r"$\dot V > 0$")  # fmt: skip
     ax.set_xlabel("t (s)")
-    ax.set_title(title)
+    ax.set_title(f"{title} ({'V_dot > 0 shaded' if bad.any() else 'V_dot <= 0 throughout'})")
     ax.set_ylim(floor, None)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def path_figure(run: Run, title: str) -> Any:
+    """Reference, tracked point and centre of mass in the plane; a matplotlib Figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = run.result.x
+    offset = _tracked_offset(run.scenario)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(x[:, 3], x[:, 4], "k--", lw=1, label="reference")
+    ax.plot(x[:, 0], x[:, 1], lw=1, label="centre of mass")
+    if offset:
+        p = tracking.body_point(x[:, 0:3], offset)
+        ax.plot(p[:, 0], p[:, 1], lw=1, label="ICR point P (tracked)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     return fig
@@ -300,11 +330,12 @@ def main(argv: list[str] | None = None) -> int:
         args.figures.mkdir(parents=True, exist_ok=True)
         for sc, design in (("paper", "printed"), ("paper", "corrected")):
             run = runs[(sc, design)]
-            fig = lyapunov_parts_figure(run, f"{sc}: {design}")
-            fig.savefig(
-                args.figures
-                / f"lyapunov_parts_{sc}_{design.replace(' ', '').replace('+', '_')}.png",
-                dpi=110,
+            tag = design.replace(" ", "").replace("+", "_")
+            path_figure(run, f"{sc}: {design}").savefig(
+                args.figures / f"path_{sc}_{tag}.png", dpi=110
+            )
+            lyapunov_parts_figure(run, f"{sc}: {design}").savefig(
+                args.figures / f"lyapunov_parts_{sc}_{tag}.png", dpi=110
             )
     return 0
 

@@ -385,7 +385,35 @@ def icr_point_claims() -> list[Comparison]:
             "e_x e_z1_dot + sin(e_theta) e_z2_dot / k_y: the kinematic argument applies once "
             "e_z_dot = 0, which the terminal sliding surface reaches in finite time after S = 0.",
         ),
+        _error_acceleration_claim(),
     ]
+
+
+def _error_acceleration_claim() -> Comparison:
+    """e_z_ddot in closed loop: why e_z_dot = 0 is not an attractor while S != 0."""
+    nominal = ctl.nominal_model("sign")
+    law = ctl.torque_law(nominal, ctl.compensation(ctl.sliding_surface())["sign"])
+    w = ctl.e_z_dot_sym
+    claimed = sp.Matrix(
+        [
+            -(ctl.beta[i] / ctl.gamma[i]) * sp.Abs(w[i]) ** (2 - ctl.gamma[i]) * sp.sign(w[i])
+            - law.u_r[i]
+            for i in range(2)
+        ]
+    ) + nominal.M0.LUsolve(ctl.rho)
+    return compare(
+        "ntsmc.error_acceleration",
+        "Closed-loop e_z_ddot with the law (30), `sign` compensation",
+        ctl.error_dynamics(nominal, law.tau),
+        claimed,
+        "The closed-loop error acceleration is not the claimed form.",
+        "Substituting (30) into (23): e_z_ddot = -(beta/gamma)|e_z_dot|^(2-gamma) sgn(e_z_dot) - "
+        "u_r + M0^-1 rho. At e_z_dot_i = 0 it is -(k1 S + k2 |S|^sigma sgn S + compensation)_i + "
+        "(M0^-1 rho)_i, nonzero wherever the reaching terms dominate the uncertainty and S_i != "
+        "0: e_z_dot_i = 0 is crossed, not approached, so g_i = gamma_i |e_z_dot_i|^(gamma_i - 1) "
+        "vanishes only at isolated instants during reaching. This is what the finite reaching "
+        "statement of the corrected design needs in place of a uniform eta in (48).",
+    )
 
 
 ICR_POINT_INTRO = """
@@ -398,7 +426,9 @@ of mass follows at the fixed body offset -X_ICR0 along the heading. Nothing else
 dynamic loop in eta, the surface, the adaptive laws and every option are as before. In the
 generated code P's error is the centre-of-mass error minus `[X_ICR0 opt_kinematics, 0, 0]`
 (exact for the selector values 0 and 1) and the error rate used in z_c_ddot is chosen by a
-Piecewise selector: (16) for P, the derived rate for the centre of mass.
+Piecewise selector: (16) for P, the derived rate for the centre of mass. The last entry,
+`ntsmc.error_acceleration`, belongs to the torque loop; the corrected design's reaching
+statement rests on it.
 """
 
 CORRECTED_DESIGN = """
@@ -433,18 +463,26 @@ does not:
   the estimates stay bounded; whether b_hat <= b holds depends on which valid bound b one
   names, and b must bound M0^-1 rho, the quantity b_hat estimates, not rho as (22) prints it.
   The side-by-side table reports it against the smallest such bound fitted along the run.
+  Along the runs V_dot <= 0 at every sample, but mostly through the estimation term: started at
+  0, the estimates stay far below |M0^-1 rho| (their rate is proportional to |S|, tiny after
+  reaching), so the compensation does not dominate the uncertainty and S^T S_dot <= 0 holds only
+  part of the time. Started at a bound on |M0^-1 rho| it dominates and S^T S_dot <= 0 holds at
+  (nearly) every sample after reaching, but then b_hat >= b: the assumption of (36) and a
+  dominating compensation pull in opposite directions, and only the latter helps the reaching
+  argument below.
   `dead_zone` or `leakage` adaptation keep the estimates bounded also under noise but give up
   V_dot <= 0 inside the zone (uniform ultimate boundedness); `saturation` gives the same
   argument outside the layer |S_i| >= phi and a continuous torque.
 * **Finite-time reaching (48): not shown, and no option closes the gap.** eta = min Gamma_i
   vanishes whenever any S_i, e_z_dot_i, v or omega does, at t = 0 in particular, because every
-  Gamma_i carries g_i = gamma_i |e_z_dot_i|^(gamma_i - 1) or |eta_i|. What can be shown instead,
+  Gamma_i carries g_i |S_i| with g_i = gamma_i |e_z_dot_i|^(gamma_i - 1), and Gamma_5, Gamma_6
+  also |v| or |omega|. What can be shown instead,
   per channel and wherever the compensation dominates the uncertainty: d/dt |S_i|^(1-sigma_i)
   <= -(1 - sigma_i) k2_i g_i, so reaching |S_i| <= tol needs int_0^T g_i dt <=
   (|S_i(0)|^(1-sigma_i) - tol^(1-sigma_i)) / ((1 - sigma_i) k2_i), a finite bound on the
   g-weighted time. It becomes a time bound T <= that value / g_bar under the assumption that
-  the mean of g_i over the reaching phase is at least g_bar > 0 (true as long as e_z_dot_i does
-  not linger near 0; the phase-plane argument of nonsingular TSM shows e_z_dot_i = 0 is not an
-  attractor while S_i != 0). `ssmr_codegen.runtime.tracking.reaching_check` evaluates both
-  sides along a run; the table lists them.
+  the mean of g_i over the reaching phase is at least g_bar > 0: e_z_dot_i = 0 is crossed, not
+  approached, while S_i != 0 and the reaching terms dominate (`ntsmc.error_acceleration`), but
+  no a priori g_bar follows from the design. `ssmr_codegen.runtime.tracking.reaching_check`
+  evaluates both sides along a run; the side-by-side table lists them.
 """
