@@ -186,17 +186,6 @@ def point_tracking_error_rate(offset: sp.Expr = point_offset) -> sp.Matrix:
     )
 
 
-def unicycle_error_rate() -> sp.Matrix:
-    """(16) re-derived: the error dynamics of an exact unicycle (no slip), 3x1."""
-    return sp.Matrix(
-        [
-            e_y * omega - v + v_ref * sp.cos(e_theta),
-            -e_x * omega + v_ref * sp.sin(e_theta),
-            omega_ref - omega,
-        ]
-    )
-
-
 def selected_offset() -> sp.Expr:
     """Body x of the point the law tracks: 0 (``com``) or X_ICR0 (``icr_point``), m.
 
