@@ -119,7 +119,11 @@ def test_fast_step_equals_generic_step(x, w, scale) -> None:
 def test_fast_controller_equals_generic_controller(q, eta, q_ref, ref, xc, scale) -> None:
     p = _fast_params(scale)
     xc[2:] = np.abs(xc[2:])
-    args = [q, eta, q_ref, ref, xc, p[0:7], p[7:10], p[10:28], p[28:33]]
+    blocks, k = [], 0
+    for names in (layout.ROBOT, layout.NOMINAL, layout.GAINS, layout.OPTIONS):
+        blocks.append(p[k : k + len(names)])
+        k += len(names)
+    args = [q, eta, q_ref, ref, xc, *blocks]
     want = [o.copy() for o in lib().controller_function("generic")(*args)]
     got = [o.copy() for o in lib().controller_function("fast")(*args)]
     for i, (g, v) in enumerate(zip(got, want, strict=True)):

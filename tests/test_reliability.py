@@ -192,7 +192,8 @@ def test_harness_under_valgrind_matches_python_runtime(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.strip() == "", proc.stderr
     rows = np.array([[float(v) for v in line.split(",")] for line in proc.stdout.splitlines()[1:]])
-    r = engine.simulate(config.load("paper"))
+    # the harness's "run" is the generic variant (test_fast covers the fast one)
+    r = engine.simulate(config.load("paper"), variant="generic")
     k = np.rint(rows[:, 0] / 1e-3).astype(int)
     python = np.column_stack([r.t[k], r.x[k][:, [0, 1, 2, 6, 7]], r.y[k][:, 0:2]])
     assert rows.shape == python.shape == (5000, 8)

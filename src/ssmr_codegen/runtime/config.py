@@ -104,6 +104,7 @@ class Controller:
     adaptation: str
     friction: str
     epsilon: float  # tanh width, m/s
+    kinematics: str = "com"  # tracked point; optional in TOML so older files still load
 
 
 @dataclass(frozen=True)
@@ -206,6 +207,7 @@ class Scenario:
             layout.ADAPTATIONS.index(c.adaptation),
             layout.FRICTIONS.index(c.friction),
             c.epsilon,
+            layout.KINEMATICS.index(c.kinematics),
             layout.FRICTIONS.index(p.friction),
             p.epsilon,
         ]
@@ -235,6 +237,7 @@ CHOICES = {
     ("controller", "compensation"): layout.COMPENSATIONS,
     ("controller", "adaptation"): layout.ADAPTATIONS,
     ("controller", "friction"): layout.FRICTIONS,
+    ("controller", "kinematics"): layout.KINEMATICS,
     ("plant", "friction"): layout.FRICTIONS,
     ("output", "series"): SERIES_CHOICES,
 }
