@@ -198,18 +198,19 @@ def _wait_for(cond: object, timeout: float = 60.0) -> None:
         time.sleep(0.02)
 
 
-def test_sigterm_cleans_up_and_exits_143(tmp_path: Path) -> None:
+@pytest.mark.parametrize("plots", [False, True])
+def test_sigterm_cleans_up_and_exits_143(plots: bool, tmp_path: Path) -> None:
     out = tmp_path / "res"
     proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
             "ssmr_codegen.simulate",
-            "--no-plots",
             "--out",
             str(out),
             "--set",
             "simulation.T=400",
+            *([] if plots else ["--no-plots"]),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -217,7 +218,8 @@ def test_sigterm_cleans_up_and_exits_143(tmp_path: Path) -> None:
     )
     try:
         _wait_for(lambda: any(".res.tmp-" in p.name for p in tmp_path.iterdir()))
-        time.sleep(0.3)
+        time.sleep(0.5)
+        children = _children(proc.pid)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -227,6 +229,20 @@ def test_sigterm_cleans_up_and_exits_143(tmp_path: Path) -> None:
         "Traceback" not in err and "interrupted (SIGTERM)" in err and err.strip().count("\n") == 0
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert plots == bool(children)  # the figure workers, and they are gone
+    assert not [c for c in children if Path(f"/proc/{c}").exists()]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if int((p / "stat").read_text().split(")")[1].split()[1]) == pid:
+                    out.append(int(p.name))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
 
 
 def test_stale_staging_of_dead_runs_is_removed(tmp_path: Path) -> None:
@@ -302,10 +318,19 @@ def test_is_results_folder_accepts_format_1_results(tmp_path: Path) -> None:
 def test_folders_of_a_killed_run_are_removed_by_the_next_run(tmp_path: Path) -> None:
     out = tmp_path / "res"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ssmr_codegen.simulate", "--no-plots", "--out", str(out),
-         "--set", "simulation.T=400"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "ssmr_codegen.simulate",
+            "--no-plots",
+            "--out",
+            str(out),
+            "--set",
+            "simulation.T=400",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         _wait_for(lambda: any(".res.tmp-" in p.name for p in tmp_path.iterdir()))
         time.sleep(0.3)

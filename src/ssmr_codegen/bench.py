@@ -35,7 +35,7 @@ TARGETS = {
     "controller_c_ns": 100.0,
     "controller_python_us": 5.0,
     "sim_loop_ms": 50.0,
-    "simulate_command_s": 5.0,
+    "simulate_command_s": 1.0,
     "speedup_vs_numpy": 300.0,
     "generate_noop_s": 1.0,
     "generate_clean_s": 20.0,
@@ -43,6 +43,11 @@ TARGETS = {
     "rk4_step_instructions_fast": 4000.0,
     "controller_instructions_fast": 900.0,
     "fast_vs_generic_position_m": 1e-9,
+    "long_run_peak_rss_mb": 400.0,
+    "montecarlo_s": 12.0,
+    "montecarlo_parallel_speedup": 1.8,
+    "montecarlo_overhead_share": 0.1,
+    "runtime_loop_vs_harness": 1.1,
     "baseline_final_error_agreement_m": 1e-6,
 }
 
@@ -480,10 +485,17 @@ def table(results: dict[str, Any]) -> str:
             f" {r['rk4_step_instructions_fast']:.0f} per RK4 step (targets 900, 4000)"
         )
     lines.append(
-        f"select_variant picks {r['sim_variant_selected']} for this scenario (the engine does"
-        f" not use the variant API yet); fast vs generic position over 50 s:"
-        f" {r['fast_vs_generic_position_m']:.2g} m (target 1e-9)"
+        f"the engine runs the {r['sim_variant_selected']} variant for this scenario; fast vs"
+        f" generic position over 50 s: {r['fast_vs_generic_position_m']:.2g} m (target 1e-9)"
     )
+    if "runtime_loop_vs_harness" in r:
+        lines.append(
+            "Python runtime loop / C harness loop, same variant:"
+            f" {r['runtime_loop_vs_harness']:.2f} (target <= 1.1)"
+        )
+    from ssmr_codegen.bench_system import table_lines
+
+    lines += table_lines(r)
     if "numba_ms" in r:
         fast, gen, nb = r["sim_loop_fast_ms"], r["sim_loop_generic_ms"], r["numba_ms"]
         lines.append(
@@ -513,6 +525,9 @@ def main(argv: list[str] | None = None) -> int:
         "--horizon", type=float, default=2.0, help="seconds simulated by the slow baselines"
     )
     ap.add_argument("--out", type=Path, default=REPO / "bench.json")
+    ap.add_argument(
+        "--quick", action="store_true", help="skip the whole-command, memory and Monte Carlo rows"
+    )
     args = ap.parse_args(argv)
     lib = build.load()
     s = config.load("paper")
@@ -520,6 +535,17 @@ def main(argv: list[str] | None = None) -> int:
     results |= bench_controller(s, lib, args.repeat)
     results |= bench_simulation(s, lib, args.repeat, args.horizon)
     results |= bench_generate(max(3, args.repeat // 2))
+    if not args.quick:
+        from ssmr_codegen import bench_system
+
+        results |= bench_system.bench_command(3)
+        results |= bench_system.bench_memory()
+        results |= bench_system.bench_montecarlo()
+    results["runtime_loop_vs_harness"] = (
+        results["sim_loop_ms"] / results["harness_sim_50s_fast_ms"]
+        if results.get("sim_variant_selected") == "fast"
+        else results["sim_loop_ms"] / results["harness_sim_50s_ms"]
+    )
     results["targets"] = TARGETS
     print(table(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")

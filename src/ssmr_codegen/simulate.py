@@ -271,6 +271,10 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         _error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = staging
+    if not args.no_plots:
+        from ssmr_codegen.report.render import Renderer
+
+        state["renderer"] = Renderer()  # its workers import matplotlib while the run goes
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
@@ -302,14 +306,14 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         b0, b1 = fit.bounds()
         t_reach = analysis.observed_reaching_time(m["reaching_time_s"])
         second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
-        figures = None if args.no_plots else FigureCollector(scenario)
+        figures = None if args.no_plots else FigureCollector(scenario, (b0, b1))
         writer = outputs.SeriesWriter(staging, scenario)
 
         def again(b: engine.Block) -> None:
             V, V_dot = second.update(b)
             writer.write(b, V, V_dot)
             if figures is not None:
-                figures.update(b, V)
+                figures.update(b, V, V_dot)
 
         try:
             # pass 2: the same deterministic run again, now with V, the series and figures
@@ -342,9 +346,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         "overrides": list(args.overrides),
     }
     if figures is not None:
-        from ssmr_codegen.report.figures import write_figures
-
-        write_figures(figures.result(), staging)
+        state["renderer"].draw(figures.result(), staging)
     timings["total_s"] = time.perf_counter() - t_start
     summ = outputs.summary(scenario, m, lyap, timings, run_info)
     try:
@@ -360,6 +362,9 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
 
 
 def _cleanup(state: dict[str, Any]) -> None:
+    renderer = state.get("renderer")
+    if renderer is not None:
+        renderer.close()
     staging = state.get("staging")
     if staging is not None:
         import shutil

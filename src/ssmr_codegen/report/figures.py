@@ -31,8 +31,13 @@ def _shade(ax: plt.Axes, windows: list[tuple[str, float, float]]) -> None:
         ax.axvspan(a, b, color=WINDOW_COLORS[name], alpha=0.12, label=label, lw=0)
 
 
-def _finish(fig: plt.Figure, path: Path) -> None:
-    fig.tight_layout()
+#: fixed margins (fractions of the figure) instead of tight_layout, which costs about as
+#: much as drawing the figure; the labels used here fit in them
+MARGINS = {"left": 0.11, "right": 0.97, "bottom": 0.13, "top": 0.91}
+
+
+def _finish(fig: plt.Figure, path: Path, **margins: float) -> None:
+    fig.subplots_adjust(**(MARGINS | margins))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -45,12 +50,29 @@ def figure_data(s: Scenario, r: Result, V: np.ndarray | None = None) -> FigureDa
     return c.result()
 
 
-def write_figures(d: FigureData, out: Path) -> list[Path]:
-    """Write the figures into ``out``; returns the files written."""
+#: the figures, in the order write_figures draws them
+FIGURES = (
+    "fig3_velocity.png",
+    "fig4_angular_velocity.png",
+    "fig5_pose.png",
+    "fig6_path.png",
+    "fig7_torque.png",
+    "fig8_sliding_surface.png",
+    "lyapunov.png",
+)
+
+
+def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) -> list[Path]:
+    """Write the figures (all, or those named in ``only``) into ``out``; returns the files."""
     win = d.windows
     files: list[Path] = []
 
+    def wanted(fname: str) -> bool:
+        return only is None or fname in only
+
     def series(name: str, ylabel: str, lines: list[tuple[str, str, str]], fname: str) -> None:
+        if not wanted(fname):
+            return
         fig, ax = plt.subplots(figsize=(7, 3.6))
         _shade(ax, win)
         for key, label, style in lines:
@@ -76,6 +98,29 @@ def write_figures(d: FigureData, out: Path) -> list[Path]:
         "fig4_angular_velocity.png",
     )
 
+    if wanted("fig5_pose.png"):
+        _pose(d, out, files)
+    if wanted("fig6_path.png"):
+        _path(d, out, files)
+    series(
+        "Fig. 7: torque input",
+        "τ [N m]",
+        [("tau_left", "τ_left", "-"), ("tau_right", "τ_right", "-")],
+        "fig7_torque.png",
+    )
+    series(
+        "Fig. 8: sliding surface",
+        "S",
+        [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
+        "fig8_sliding_surface.png",
+    )
+    if wanted("lyapunov.png"):
+        _lyapunov(d, out, files)
+    return files
+
+
+def _pose(d: FigureData, out: Path, files: list[Path]) -> None:
+    win = d.windows
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for ax, (q, qr, lab) in zip(
         axes,
@@ -91,12 +136,18 @@ def write_figures(d: FigureData, out: Path) -> list[Path]:
     axes[0].set_title("Fig. 5: pose (headings wrapped to (-π, π])")
     axes[-1].set_xlabel("t [s]")
     files.append(out / "fig5_pose.png")
-    _finish(fig, out / "fig5_pose.png")
+    _finish(fig, out / "fig5_pose.png", bottom=0.07, top=0.95, hspace=0.12)
 
+
+def _path(d: FigureData, out: Path, files: list[Path]) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     p = d.path
     ax.plot(p["X_ref"], p["Y_ref"], "--", lw=1.2, label="reference")
-    ax.plot(p["X"], p["Y"], "-", lw=1.2, label="robot")
+    if d.tracked_point == "icr_point":
+        ax.plot(p["X"], p["Y"], "-", lw=1.0, label="centre of mass")
+        ax.plot(p["P_X"], p["P_Y"], "-", lw=1.2, label="tracked point P (x = X_ICR0)")
+    else:
+        ax.plot(p["X"], p["Y"], "-", lw=1.2, label="robot (centre of mass)")
     ax.plot(p["X"][:1], p["Y"][:1], "o", label="start")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("X [m]")
@@ -105,29 +156,39 @@ def write_figures(d: FigureData, out: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     files.append(out / "fig6_path.png")
-    _finish(fig, out / "fig6_path.png")
+    _finish(fig, out / "fig6_path.png", left=0.14, bottom=0.1, top=0.93)
 
-    series(
-        "Fig. 7: torque input",
-        "τ [N m]",
-        [("tau_left", "τ_left", "-"), ("tau_right", "τ_right", "-")],
-        "fig7_torque.png",
-    )
-    series(
-        "Fig. 8: sliding surface",
-        "S",
-        [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
-        "fig8_sliding_surface.png",
-    )
 
+def _lyapunov(d: FigureData, out: Path, files: list[Path]) -> None:
+    win = d.windows
     fig, ax = plt.subplots(figsize=(7, 3.6))
     _shade(ax, win)
-    ax.semilogy(*d.V, lw=1.2, label="V(t)")
+    if d.parts:
+        # V of (32) is dominated by its estimation part: draw the parts, not the sum
+        labels = {
+            "surface": "½ SᵀS",
+            "estimation": "½ α₀|b̂₀ − b₀|² + ½ α₁|b̂₁ − b₁|²",
+            "kinematic": "V_k = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y",
+        }
+        for key, label in labels.items():
+            ax.semilogy(*d.parts[key], lw=1.1, label=label)
+    else:
+        ax.semilogy(*d.V, lw=1.2, label="V(t)")
+    if d.V_dot_positive_count:
+        lo = ax.get_ylim()[0]
+        ax.plot(
+            d.V_dot_positive_t,
+            np.full(d.V_dot_positive_t.size, lo),
+            "|",
+            color="k",
+            ms=8,
+            label=f"V̇ > 0 ({d.V_dot_positive_count} samples)",
+        )
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("V")
-    ax.set_title("Lyapunov function (32)")
+    ax.set_ylabel("V parts")
+    title = "Lyapunov function (32), by parts"
+    ax.set_title(title if d.V_dot_positive_count else title + "; V̇ ≤ 0 throughout")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper right")
     files.append(out / "lyapunov.png")
     _finish(fig, out / "lyapunov.png")
-    return files

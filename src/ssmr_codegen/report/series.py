@@ -133,7 +133,9 @@ LINES = (
     ("S_1", "signal", "S_1"),
     ("S_2", "signal", "S_2"),
 )
-PATH = ("X", "Y", "X_ref", "Y_ref")
+PATH = ("X", "Y", "X_ref", "Y_ref", "P_X", "P_Y")
+#: the parts of the Lyapunov functions drawn on a log scale
+PARTS = ("surface", "estimation", "kinematic")
 WINDOW_NAMES = ("mu_x", "mu_y", "x_icr", "tau_d")
 
 
@@ -145,21 +147,38 @@ class FigureData:
     V: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
     path: dict[str, np.ndarray] = field(default_factory=dict)
     windows: list[tuple[str, float, float]] = field(default_factory=list)
+    #: 1/2 S^T S, the estimation part of (32), V_k of the tracked point (decimated)
+    parts: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    #: times at which V_dot > 0 (at most MAX_POINTS of them) and how many there were
+    V_dot_positive_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    V_dot_positive_count: int = 0
+    tracked_point: str = "com"
 
 
 class FigureCollector:
-    """Feeds blocks (and V) of a run into a :class:`FigureData`."""
+    """Feeds blocks (and V, V_dot) of a run into a :class:`FigureData`.
 
-    def __init__(self, s: Scenario) -> None:
+    ``bounds`` = (b0, b1), each (2,), are the fitted bounds (22) of the second pass; the
+    Lyapunov parts are drawn only when they are given.
+    """
+
+    def __init__(self, s: Scenario, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.s = s
         n = s.n_steps + 1
         self.lines = Decimator(n, tuple(name for name, _, _ in LINES))
         self.V = Decimator(n, ("V",))
+        self.bounds = bounds
+        self.parts = Decimator(n, PARTS)
+        self.positive_t: list[np.ndarray] = []
+        self.positive_count = 0
+        self.offset = s.nominal.x_icr0 if s.controller.kinematics == "icr_point" else 0.0
         self.path_every = max(1, n // (4 * MAX_POINTS))  # a path has no spikes to preserve
         self.path: dict[str, list[np.ndarray]] = {k: [] for k in PATH}
         self.windows = _Windows(WINDOW_NAMES)
 
-    def update(self, b: Block, V: np.ndarray | None = None) -> None:
+    def update(
+        self, b: Block, V: np.ndarray | None = None, V_dot: np.ndarray | None = None
+    ) -> None:
         cols = []
         for _, kind, src in LINES:
             if kind == "state":
@@ -174,9 +193,20 @@ class FigureCollector:
         if V is not None:
             # a log axis: V is >= 0, clip so that exact zeros still plot
             self.V.update(b.t, np.maximum(V, 1e-12)[:, None])
+        if V_dot is not None:
+            pos = V_dot > 0
+            self.positive_count += int(pos.sum())
+            if sum(a.size for a in self.positive_t) < MAX_POINTS:
+                self.positive_t.append(b.t[pos][:MAX_POINTS].copy())
+        if self.bounds is not None:
+            self.parts.update(b.t, self._parts(b))
         sel = (np.arange(b.k0, b.k0 + b.t.size) % self.path_every) == 0
-        for k in PATH:
+        theta = b.state("theta")[sel]
+        for k in PATH[:4]:
             self.path[k].append(b.state(k)[sel].copy())
+        # the tracked point P (the centre of mass itself unless kinematics = icr_point)
+        self.path["P_X"].append(b.state("X")[sel] + self.offset * np.cos(theta))
+        self.path["P_Y"].append(b.state("Y")[sel] + self.offset * np.sin(theta))
         n = self.s.nominal
         active = np.column_stack(
             [
@@ -188,10 +218,31 @@ class FigureCollector:
         )
         self.windows.update(b.t, active)
 
+    def _parts(self, b: Block) -> np.ndarray:
+        assert self.bounds is not None
+        b0, b1 = self.bounds
+        g = self.s.gains
+        S = np.column_stack([b.signal("S_1"), b.signal("S_2")])
+        bb0 = np.column_stack([b.state("b0_hat1"), b.state("b0_hat2")]) - b0
+        bb1 = np.column_stack([b.state("b1_hat1"), b.state("b1_hat2")]) - b1
+        e_x, e_y, e_theta = b.signal("e_x"), b.signal("e_y"), b.signal("e_theta")
+        parts = np.column_stack(
+            [
+                0.5 * np.sum(S**2, axis=1),
+                0.5 * g.alpha0 * np.sum(bb0**2, axis=1) + 0.5 * g.alpha1 * np.sum(bb1**2, axis=1),
+                0.5 * (e_x**2 + e_y**2) + (1 - np.cos(e_theta)) / g.k_y,
+            ]
+        )
+        return np.maximum(parts, 1e-300)  # a log axis: exact zeros still plot
+
     def result(self) -> FigureData:
         return FigureData(
             lines=self.lines.result(),
             V=self.V.result()["V"] if self.V.seen else (np.zeros(0), np.zeros(0)),
             path={k: np.concatenate(v) for k, v in self.path.items()},
             windows=self.windows.result(),
+            parts=self.parts.result() if self.bounds is not None else {},
+            V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
+            V_dot_positive_count=self.positive_count,
+            tracked_point=self.s.controller.kinematics,
         )

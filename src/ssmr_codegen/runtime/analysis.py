@@ -80,6 +80,10 @@ class Metrics:
         self.energy = 0.0
         self.prev_tau: np.ndarray | None = None
         self.final: dict[str, float] = {}
+        # the centre of mass separately: with kinematics = icr_point the law tracks P
+        self.com_sum_sq = 0.0
+        self.com_max = 0.0
+        self.com_final = math.nan
         self.reach = _Reaching(2, sim.reaching_tolerance)
         self.n_total = s.n_steps + 1
         sig = layout.SIGNALS
@@ -104,6 +108,11 @@ class Metrics:
         last = b.k0 + b.t.size == self.n_total
         self.energy += float(np.sum(tau[:-1] ** 2 if last else tau**2)) * self.dt
         self.prev_tau = tau[-1:].copy()
+        com = np.hypot(b.state("X_ref") - b.state("X"), b.state("Y_ref") - b.state("Y"))
+        if after.any():
+            self.com_sum_sq += float(np.sum(com[after] ** 2))
+            self.com_max = max(self.com_max, float(com[after].max()))
+        self.com_final = float(com[-1])
         self.reach.update(b.k0, S)
         self.final = {
             "pos": float(pos_err[-1]),
@@ -112,7 +121,10 @@ class Metrics:
 
     def result(self) -> dict[str, Any]:
         sim = self.s.simulation
+        icr = self.s.controller.kinematics == "icr_point"
         return {
+            # e_x, e_y are the error of the point the law tracks
+            "tracked_point": "icr_point P at x = x_icr0" if icr else "centre of mass",
             "position_error_rms_after_transient_m": math.sqrt(self.sum_sq / self.count),
             "position_error_max_after_transient_m": self.pos_max,
             "final_position_error_m": self.final["pos"],
@@ -123,6 +135,9 @@ class Metrics:
             "control_energy_N2m2s": self.energy,
             "reaching_time_s": self.reach.times(self.dt),
             "max_abs_S_after_transient": [float(x) for x in self.S_max_after],
+            "com_position_error_rms_after_transient_m": math.sqrt(self.com_sum_sq / self.count),
+            "com_position_error_max_after_transient_m": self.com_max,
+            "com_final_position_error_m": self.com_final,
             "transient_s": sim.transient,
             "reaching_tolerance": sim.reaching_tolerance,
         }

@@ -1,0 +1,124 @@
+"""Whole-command benchmarks for ``make bench``: the simulate command, memory of a long run,
+and Monte Carlo throughput and scaling. Each runs the real CLI in a fresh process."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+#: a wrapper that runs a command and reports the peak RSS of its process tree (kB)
+_PEAK = (
+    "import resource, subprocess, sys;"
+    "r = subprocess.run(sys.argv[1:]);"
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss);"
+    "sys.exit(r.returncode)"
+)
+
+
+def _run(args: list[str], cwd: Path) -> tuple[float, int]:
+    """Wall seconds and peak RSS (kB) of ``python -m ARGS``."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", _PEAK, sys.executable, "-m", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} failed: {proc.stderr.strip()[-500:]}")
+    return wall, int(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_command(repeat: int) -> dict[str, Any]:
+    """``python -m ssmr_codegen.simulate`` on the paper scenario, with plots, wall time."""
+    with tempfile.TemporaryDirectory() as tmp:
+        walls = [_run(["ssmr_codegen.simulate", "--out", "r"], Path(tmp))[0] for _ in range(repeat)]
+    return {"simulate_command_s": statistics.median(walls)}
+
+
+def bench_memory() -> dict[str, Any]:
+    """A 3600 s run with the default output (CSV + HDF5 + figures): peak memory and bytes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        wall, peak = _run(
+            ["ssmr_codegen.simulate", "--set", "simulation.T=3600", "--out", "r"], Path(tmp)
+        )
+        written = sum(p.stat().st_size for p in (Path(tmp) / "r").iterdir())
+    return {
+        "long_run_T_s": 3600.0,
+        "long_run_peak_rss_mb": peak / 1024,
+        "long_run_written_mb": written / 2**20,
+        "long_run_wall_s": wall,
+    }
+
+
+def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
+    args = [
+        "ssmr_codegen.montecarlo",
+        "--config",
+        "paper_mc",
+        "--n",
+        str(n),
+        "--seed",
+        "1",
+        "--out",
+        tag,
+    ]
+    if workers is not None:
+        args += ["--workers", str(workers)]
+    wall, _ = _run(args, tmp)
+    summary = json.loads((tmp / tag / "summary.json").read_text())
+    return {"wall_s": wall, **summary["engine"]}
+
+
+def bench_montecarlo(n: int = 1000, n_scaling: int = 200) -> dict[str, Any]:
+    """1000 runs of the 50 s paper scenario on the default LocalCluster (start-up included),
+    and the same smaller study on 1 and on 2 workers."""
+    with tempfile.TemporaryDirectory() as tmp:
+        big = _study(Path(tmp), n, None, "big")
+        one = _study(Path(tmp), n_scaling, 1, "one")
+        two = _study(Path(tmp), n_scaling, 2, "two")
+    return {
+        "montecarlo_runs": n,
+        "montecarlo_s": big["wall_s"],
+        "montecarlo_runs_per_s": n / big["wall_s"],
+        "montecarlo_cluster_start_s": big.get("cluster_start_s"),
+        "montecarlo_overhead_share": big.get("engine_overhead_share"),
+        "montecarlo_workers": big.get("workers"),
+        "montecarlo_scaling_runs": n_scaling,
+        "montecarlo_1_worker_study_s": one["study_s"],
+        "montecarlo_2_workers_study_s": two["study_s"],
+        "montecarlo_parallel_speedup": one["study_s"] / two["study_s"],
+    }
+
+
+def table_lines(r: dict[str, Any]) -> list[str]:
+    out = []
+    if "simulate_command_s" in r:
+        out.append(
+            f"simulate command, paper scenario with plots: {r['simulate_command_s']:.2f} s"
+            " (target <= 1 s)"
+        )
+    if "long_run_peak_rss_mb" in r:
+        out.append(
+            f"T = 3600 s with the default output: peak RSS {r['long_run_peak_rss_mb']:.0f} MB "
+            f"(target <= 400 MB), {r['long_run_written_mb']:.0f} MB written in "
+            f"{r['long_run_wall_s']:.1f} s"
+        )
+    if "montecarlo_s" in r:
+        out.append(
+            f"Monte Carlo {r['montecarlo_runs']} runs x 50 s on {r['montecarlo_workers']} workers:"
+            f" {r['montecarlo_s']:.1f} s including {r['montecarlo_cluster_start_s']:.1f} s of"
+            f" cluster start (target <= 12 s), {r['montecarlo_runs_per_s']:.0f} runs/s; engine"
+            f" overhead {100 * r['montecarlo_overhead_share']:.1f}% of the workers' time"
+            f" (target < 10%); 2 workers {r['montecarlo_parallel_speedup']:.2f}x faster than 1"
+            f" on {r['montecarlo_scaling_runs']} runs (target >= 1.8x)"
+        )
+    return out
