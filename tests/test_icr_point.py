@@ -115,3 +115,22 @@ def test_side_by_side_applies_the_corrected_controller_to_any_scenario() -> None
     assert s.controller == config.load("corrected").controller
     assert s.uncertainty == config.load("paper_sin").uncertainty
     assert side_by_side._cell("|S_i|") == "\\|S_i\\|"
+
+
+def test_summary_reports_the_tracked_point_and_the_centre_of_mass(tmp_path) -> None:
+    import json
+
+    from ssmr_codegen.simulate import main
+
+    out = tmp_path / "c"
+    assert main(["--config", "corrected", "--no-plots", "--out", str(out)]) == 0
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["tracked_point"].startswith("icr_point")
+    assert m["final_position_error_m"] < 5e-5  # P itself: micrometres
+    # the centre of mass runs |X_ICR0| = 0.18 m from the reference point, by design
+    assert abs(m["com_final_position_error_m"] - 0.18) < 1e-3
+    out2 = tmp_path / "p"
+    assert main(["--no-plots", "--out", str(out2)]) == 0
+    m2 = json.loads((out2 / "summary.json").read_text())["metrics"]
+    assert m2["tracked_point"] == "centre of mass"
+    assert abs(m2["com_final_position_error_m"] - m2["final_position_error_m"]) < 1e-12
