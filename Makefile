@@ -12,7 +12,7 @@ ifneq ($(strip $(MARCH)),)
 export SSMR_MARCH := $(MARCH)
 endif
 
-.PHONY: setup generate build test lint typecheck pytest simulate bench fuzz clean
+.PHONY: setup generate build test lint typecheck pytest simulate bench fuzz compare montecarlo clean
 
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
@@ -46,6 +46,15 @@ simulate: setup
 # `.venv/bin/pip install -e '.[dev,bench]'` (rows are skipped without it).
 bench: setup
 	$(PY) -m ssmr_codegen.bench
+
+# Every controller on the paper scenario and its |sin| reading, side by side.
+compare: setup
+	$(PY) -m ssmr_codegen.compare --config paper
+	$(PY) -m ssmr_codegen.compare --config paper_sin
+
+# The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
+montecarlo: setup
+	$(PY) -m ssmr_codegen.montecarlo --config paper_mc --n 1000 --seed 1
 
 # Hostile-input fuzzing of the CLI with fresh random seeds (CI runs a derandomized share).
 FUZZ_EXAMPLES ?= 2000

@@ -55,6 +55,14 @@ def test_metrics_equal_whole_array_formulas() -> None:
     tv = np.abs(np.diff(tau, axis=0)).sum(axis=0) / s.simulation.T
     np.testing.assert_allclose(m["chattering_index_Nm_per_s"], tv, rtol=1e-13)
     assert m["control_energy_N2m2s"] == pytest.approx(np.sum(tau[:-1] ** 2) * dt, rel=1e-13)
+    assert m["iae_m_s"] == pytest.approx(np.sum(pos[:-1]) * dt, rel=1e-12)
+    assert m["ise_m2_s"] == pytest.approx(np.sum(pos[:-1] ** 2) * dt, rel=1e-12)
+    assert m["itae_m_s2"] == pytest.approx(np.sum(t[:-1] * pos[:-1]) * dt, rel=1e-12)
+    assert m["torque_rms_after_transient_Nm"] == pytest.approx(
+        np.sqrt(np.mean(tau[after] ** 2)), rel=1e-12
+    )
+    com = np.hypot(r.state("X_ref") - r.state("X"), r.state("Y_ref") - r.state("Y"))
+    assert m["com_final_position_error_m"] == com[-1]
     for i, k in enumerate(("S_1", "S_2")):
         assert m["reaching_time_s"][i] == analysis.reaching_time(t, r.signal(k), 0.05)
         assert m["max_abs_S_after_transient"][i] == np.abs(r.signal(k)[after]).max()

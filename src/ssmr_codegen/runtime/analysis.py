@@ -84,6 +84,11 @@ class Metrics:
         self.com_sum_sq = 0.0
         self.com_max = 0.0
         self.com_final = math.nan
+        # integral criteria of the tracked point's position error over the whole run (left
+        # Riemann sums, like the energy), and RMS heading error and torque after the transient
+        self.iae = self.ise = self.itae = 0.0
+        self.heading_sq = 0.0
+        self.tau_sq = 0.0
         self.reach = _Reaching(2, sim.reaching_tolerance)
         self.n_total = s.n_steps + 1
         sig = layout.SIGNALS
@@ -107,6 +112,13 @@ class Metrics:
         # the energy integral is a left Riemann sum: the sample at t_N has no interval
         last = b.k0 + b.t.size == self.n_total
         self.energy += float(np.sum(tau[:-1] ** 2 if last else tau**2)) * self.dt
+        e, tt = (pos_err[:-1], b.t[:-1]) if last else (pos_err, b.t)
+        self.iae += float(np.sum(e)) * self.dt
+        self.ise += float(np.sum(e**2)) * self.dt
+        self.itae += float(np.sum(tt * e)) * self.dt
+        if after.any():
+            self.heading_sq += float(np.sum(wrap(b.signal("e_theta")[after]) ** 2))
+            self.tau_sq += float(np.sum(tau[after] ** 2))
         self.prev_tau = tau[-1:].copy()
         com = np.hypot(b.state("X_ref") - b.state("X"), b.state("Y_ref") - b.state("Y"))
         if after.any():
@@ -135,6 +147,11 @@ class Metrics:
             "control_energy_N2m2s": self.energy,
             "reaching_time_s": self.reach.times(self.dt),
             "max_abs_S_after_transient": [float(x) for x in self.S_max_after],
+            "iae_m_s": self.iae,
+            "ise_m2_s": self.ise,
+            "itae_m_s2": self.itae,
+            "heading_error_rms_after_transient_rad": math.sqrt(self.heading_sq / self.count),
+            "torque_rms_after_transient_Nm": math.sqrt(self.tau_sq / (2 * self.count)),
             "com_position_error_rms_after_transient_m": math.sqrt(self.com_sum_sq / self.count),
             "com_position_error_max_after_transient_m": self.com_max,
             "com_final_position_error_m": self.com_final,

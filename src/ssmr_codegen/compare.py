@@ -1,0 +1,347 @@
+"""python -m ssmr_codegen.compare: one scenario through several controllers, side by side.
+
+Each controller runs as `simulate` would run it (its full results folder is kept under the
+comparison folder); comparison.md and comparison.csv hold one row per controller, and
+overlay figures show the position error (log scale), the torques and the paths. A
+controller that diverges gets a row that says so; the comparison still finishes.
+
+Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
+interrupted (nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, NoReturn
+
+from ssmr_codegen import fsutil, simulate
+from ssmr_codegen.runtime import config
+
+EXIT_CONFIG = 2
+TOOL, KIND, FORMAT_VERSION = "ssmr-codegen", "compare", 1
+MARKER = "comparison.json"
+
+
+def controller_presets() -> dict[str, list[str]]:
+    """Controller name -> the --set overrides that select it on any scenario.
+
+    ``ntsmc`` is the paper's law with the toolkit's defaults; ``ntsmc_corrected`` takes the
+    [controller] options of the shipped corrected.toml, so the two stay in step.
+    """
+    corrected = config.load("corrected").controller
+    return {
+        "ntsmc": [],
+        "ntsmc_corrected": [
+            f'controller.{k}="{getattr(corrected, k)}"'
+            for k in ("kinematics", "compensation", "adaptation", "nominal_model")
+        ],
+    }
+
+
+#: (column, unit, how it is read from a summary.json)
+COLUMNS = (
+    ("controller", "", None),
+    ("diverged", "", None),
+    ("tracked_point", "", "tracked_point"),
+    ("rms_position_error", "m", "position_error_rms_after_transient_m"),
+    ("max_position_error", "m", "position_error_max_after_transient_m"),
+    ("final_position_error", "m", "final_position_error_m"),
+    ("iae", "m s", "iae_m_s"),
+    ("ise", "m^2 s", "ise_m2_s"),
+    ("itae", "m s^2", "itae_m_s2"),
+    ("final_heading_error", "rad", "final_heading_error_rad"),
+    ("rms_heading_error", "rad", "heading_error_rms_after_transient_rad"),
+    ("peak_torque", "N m", "max_abs_torque_Nm"),
+    ("rms_torque", "N m", "torque_rms_after_transient_Nm"),
+    ("control_energy", "N^2 m^2 s", "control_energy_N2m2s"),
+    ("chattering_tv_per_t", "N m/s", None),
+    ("reaching_time", "s", None),
+    ("fault", "", None),
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {config.one_line(message)} (see --help)", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = _Parser(
+        prog="python -m ssmr_codegen.compare",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", default="paper", help="scenario name or TOML path (default paper)")
+    p.add_argument("--controllers", default="all", help="all, or a comma-separated list")
+    p.add_argument("--out", default=None, help="comparison folder; default results/compare-NAME")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value for every controller (repeatable)",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip all figures")
+    return p.parse_args(argv)
+
+
+def _error(message: str) -> None:
+    print("error: " + config.one_line(message), file=sys.stderr)
+
+
+def row_from(name: str, summary: dict[str, Any] | None, fault: str) -> dict[str, Any]:
+    """One row of the comparison from a controller's summary.json (None if it diverged)."""
+    row: dict[str, Any] = {"controller": name, "diverged": summary is None, "fault": fault}
+    if summary is None:
+        return row
+    m = summary["metrics"]
+    for col, _, key in COLUMNS:
+        if key is not None:
+            row[col] = m[key]
+    row["chattering_tv_per_t"] = sum(m["chattering_index_Nm_per_s"]) / 2
+    reach = m["reaching_time_s"]
+    row["reaching_time"] = None if any(x is None for x in reach) else max(reach)
+    return row
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}" if math.isfinite(v) else str(v)
+    return str(v)
+
+
+def write_tables(folder: Path, rows: list[dict[str, Any]], scenario: config.Scenario) -> None:
+    with (folder / "comparison.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([c + (f" [{u}]" if u else "") for c, u, _ in COLUMNS])
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else r.get(c) for c, _, _ in COLUMNS])
+    sim = scenario.simulation
+    lines = [
+        f"# Controller comparison: {scenario.name}",
+        "",
+        f"{scenario.description}. T = {sim.T:g} s, dt = {sim.dt:g} s; errors after the "
+        f"transient ({sim.transient:g} s) are of the point each law tracks; IAE, ISE, ITAE over "
+        "the whole run; chattering is TV(tau)/T averaged over the two sides; reaching time is "
+        f"when both |S_i| stay below {sim.reaching_tolerance:g}.",
+        "",
+        "| "
+        + " | ".join(c.replace("_", " ") + (f" [{u}]" if u else "") for c, u, _ in COLUMNS)
+        + " |",
+        "|" + "---|" * len(COLUMNS),
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c)) for c, _, _ in COLUMNS) + " |")
+    fsutil.atomic_write_text(folder / "comparison.md", "\n".join(lines) + "\n")
+
+
+def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) -> None:
+    """Position error (log), torques and paths of every controller that finished."""
+    import h5py
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ssmr_codegen.report.series import Decimator
+
+    fig_e, ax_e = plt.subplots(figsize=(7, 3.6))
+    fig_t, ax_t = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    fig_p, ax_p = plt.subplots(figsize=(5.5, 5.5))
+    ref_drawn = False
+    for name in names:
+        path = folder / name / "timeseries.h5"
+        if not path.exists():
+            continue
+        with h5py.File(path, "r") as f:
+            n = f["t"].shape[0]
+            cols = ("e", "tau_left", "tau_right")
+            d = Decimator(n, cols)
+            every = max(1, n // 8000)
+            px: list[np.ndarray] = []
+            py: list[np.ndarray] = []
+            rx: list[np.ndarray] = []
+            ry: list[np.ndarray] = []
+            for k in range(0, n, 65536):
+                sl = slice(k, k + 65536)
+                t = f["t"][sl]
+                e = np.maximum(np.hypot(f["e_x"][sl], f["e_y"][sl]), 1e-12)
+                d.update(t, np.column_stack([e, f["tau_left"][sl], f["tau_right"][sl]]))
+                pick = (np.arange(k, k + t.size) % every) == 0
+                for lst, col in ((px, "X"), (py, "Y"), (rx, "X_ref"), (ry, "Y_ref")):
+                    lst.append(f[col][sl][pick])
+        lines = d.result()
+        ax_e.semilogy(*lines["e"], lw=1.0, label=name)
+        ax_t[0].plot(*lines["tau_left"], lw=0.8, label=name)
+        ax_t[1].plot(*lines["tau_right"], lw=0.8, label=name)
+        if not ref_drawn:
+            ax_p.plot(np.concatenate(rx), np.concatenate(ry), "k--", lw=1.0, label="reference")
+            ref_drawn = True
+        ax_p.plot(np.concatenate(px), np.concatenate(py), lw=1.0, label=f"{name} (centre of mass)")
+    ax_e.set(
+        xlabel="t [s]",
+        ylabel="position error of the tracked point [m]",
+        title=f"{scenario.name}: position error",
+    )
+    ax_t[0].set(ylabel="τ_left [N m]", title=f"{scenario.name}: torques")
+    ax_t[1].set(xlabel="t [s]", ylabel="τ_right [N m]")
+    ax_p.set(xlabel="X [m]", ylabel="Y [m]", title=f"{scenario.name}: paths")
+    ax_p.set_aspect("equal", adjustable="datalim")
+    for ax in (ax_e, *ax_t, ax_p):
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="upper right")
+    for fig, fname in ((fig_e, "position_error.png"), (fig_t, "torque.png"), (fig_p, "path.png")):
+        fig.tight_layout()
+        fig.savefig(folder / fname, dpi=110)
+        plt.close(fig)
+
+
+def is_comparison_folder(folder: Path) -> tuple[bool, str]:
+    entries = sorted(p.name for p in folder.iterdir())
+    if not entries:
+        return True, "empty"
+    try:
+        marker = json.loads((folder / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, f"it has no {MARKER} written by {TOOL} compare"
+    if not (isinstance(marker, dict) and marker.get("tool") == TOOL and marker.get("kind") == KIND):
+        return False, f"its {MARKER} was not written by {TOOL} compare"
+    from ssmr_codegen.report.outputs import is_results_folder
+
+    known = {
+        MARKER,
+        "comparison.md",
+        "comparison.csv",
+        "position_error.png",
+        "torque.png",
+        "path.png",
+    }
+    for e in entries:
+        p = folder / e
+        if e in known or (p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]):
+            continue
+        return False, f"it also holds {e!r}, which is not part of a comparison"
+    return True, "comparison"
+
+
+def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
+    presets = controller_presets()
+    names = list(presets) if args.controllers == "all" else args.controllers.split(",")
+    try:
+        for n in names:
+            if n not in presets:
+                raise simulate._RefusedError(
+                    f"--controllers {n}: unknown; available: {', '.join(presets)}, all"
+                )
+        scenario = config.load(args.config, args.overrides)
+        for n in names:  # every controller's scenario must be valid before anything runs
+            config.load(args.config, [*presets[n], *args.overrides])
+        name = f"compare-{scenario.name}"
+        if args.overrides:
+            name += "-" + hashlib.sha256("\0".join(args.overrides).encode()).hexdigest()[:8]
+        out = Path(args.out) if args.out is not None else Path("results") / name
+        folder = simulate.check_out(args.out, out, is_comparison_folder)
+    except (config.ConfigError, simulate._RefusedError) as exc:
+        _error(str(exc))
+        return EXIT_CONFIG
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        lock = fsutil.FolderLock(folder)
+        lock.acquire()
+    except fsutil.FolderInUseError as exc:
+        _error(f"--out {out}: in use by another run (pid {exc}); wait for it or choose another")
+        return EXIT_CONFIG
+    except OSError as exc:
+        _error(f"--out {out}: cannot write there ({exc.strerror or exc})")
+        return EXIT_CONFIG
+    state["lock"] = lock
+    fsutil.remove_stale_staging(folder.parent)
+    staging = fsutil.make_staging(folder)
+    state["staging"] = staging
+    rows = []
+    t0 = time.perf_counter()
+    for n in names:
+        err = io.StringIO()
+        argv = [
+            "--config",
+            args.config,
+            "--out",
+            str(staging / n),
+            *[
+                x
+                for o in [*presets[n], *args.overrides, 'output.series="both"']
+                for x in ("--set", o)
+            ],
+            *(["--no-plots"] if args.no_plots else []),
+        ]
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            code = simulate.main(argv)
+        if code == 0:
+            summary = json.loads((staging / n / "summary.json").read_text())
+            rows.append(row_from(n, summary, ""))
+        elif code == simulate.EXIT_FAULT:
+            rows.append(row_from(n, None, err.getvalue().strip().removeprefix("error: ")))
+        else:
+            print(err.getvalue(), end="", file=sys.stderr)
+            return code
+        print(f"  {n}: " + ("diverged" if code else "done"), file=sys.stderr)
+    write_tables(staging, rows, scenario)
+    if not args.no_plots:
+        write_overlays(staging, names, scenario)
+    marker = {
+        "tool": TOOL,
+        "kind": KIND,
+        "format_version": FORMAT_VERSION,
+        "scenario": scenario.name,
+        "controllers": names,
+        "overrides": args.overrides,
+        "rows": rows,
+        "seconds": time.perf_counter() - t0,
+    }
+    fsutil.atomic_write_text(staging / MARKER, json.dumps(marker, indent=2, default=str) + "\n")
+    fsutil.swap_in(staging, folder)
+    state["staging"] = None
+    print(f"comparison of {', '.join(names)} on {scenario.name}: {out}/comparison.md")
+    print((folder / "comparison.md").read_text())
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    state: dict[str, Any] = {}
+    try:
+        return _run(args, state)
+    except KeyboardInterrupt:
+        print("\nerror: interrupted (SIGINT); no results were written", file=sys.stderr)
+        return simulate.EXIT_SIGINT
+    except BrokenPipeError:
+        return 0
+    finally:
+        if state.get("staging") is not None:
+            shutil.rmtree(state["staging"], ignore_errors=True)
+        if state.get("lock") is not None:
+            state["lock"].release()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""The comparison command: rows equal what simulate gives; divergence is a row; bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from ssmr_codegen import compare
+from ssmr_codegen.simulate import main as simulate
+
+SHORT = ["--set", "simulation.T=8"]
+
+
+def test_rows_equal_simulate_for_the_same_scenario_and_controller(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    assert compare.main(["--config", "paper", *SHORT, "--no-plots", "--out", str(out)]) == 0
+    rows = {r["controller"]: r for r in json.loads((out / "comparison.json").read_text())["rows"]}
+    assert set(rows) == {"ntsmc", "ntsmc_corrected"}
+    for name, sets in compare.controller_presets().items():
+        alone = tmp_path / name
+        args = [x for s in [*sets, *SHORT[1::2]] for x in ("--set", s)]
+        assert simulate(["--no-plots", "--out", str(alone), *args]) == 0
+        m = json.loads((alone / "summary.json").read_text())["metrics"]
+        want = compare.row_from(name, {"metrics": m}, "")
+        assert rows[name] == want, name
+    with (out / "comparison.csv").open() as fh:
+        table = list(csv.DictReader(fh))
+    assert [r["controller"] for r in table] == ["ntsmc", "ntsmc_corrected"]
+    # at 8 s the corrected design is at about 1 mm and still converging (micrometres by
+    # 50 s); the paper's law holds its structural 8.8 mm offset
+    assert float(table[1]["final_position_error [m]"]) < 2e-3
+    assert float(table[0]["final_position_error [m]"]) > 8e-3
+    assert (out / "ntsmc" / "summary.json").exists() and (out / "comparison.md").exists()
+
+
+def test_a_diverging_controller_gets_a_row(tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    args = ["--set", "reference.v_ref=3.16", "--set", "simulation.T=1", "--no-plots"]
+    assert compare.main([*args, "--out", str(out)]) == 0
+    rows = json.loads((out / "comparison.json").read_text())["rows"]
+    assert all(r["diverged"] and "|omega| > 100" in r["fault"] for r in rows)
+
+
+def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert compare.main(["--controllers", "pid", "--out", str(tmp_path / "x")]) == 2
+    assert "available: ntsmc" in capsys.readouterr().err
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    assert compare.main([*SHORT, "--no-plots", "--out", str(mine)]) == 2
+    assert "not replaced" in capsys.readouterr().err
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    assert not (tmp_path / "x").exists()
