@@ -54,3 +54,11 @@ fuzz: setup
 
 clean:
 	rm -rf build results bench.json .pytest_cache .mypy_cache .ruff_cache .hypothesis
+
+# The controller as a standalone C library in dist/firmware/ (git-ignored): general and
+# frozen builds, example, Makefile/CMakeLists, README. SCENARIO picks the defaults and the
+# frozen values, e.g. `make firmware SCENARIO=paper`.
+SCENARIO ?= paper
+.PHONY: firmware
+firmware: setup
+	$(PY) -m ssmr_codegen.firmware --scenario $(SCENARIO)
