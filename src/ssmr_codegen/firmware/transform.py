@@ -10,7 +10,7 @@ line) and refuses any statement it does not recognise, so a CasADi change cannot
 through half-transformed. In double every rewrite is an identity of IEEE semantics (the
 tests compare the result bit for bit with the original code):
 
-``arg[i]? arg[i][j] : 0``   -> ``arg[i][j]``            (the shell never passes NULL)
+``arg[i]? arg[i][j] : 0``   -> ``in_<name>[j]``         (the shell never passes NULL)
 ``(a?b:0)``                 -> ``((a!=Z)?b:Z)``
 ``(!a)``, ``(a<b)``, ...    -> ``((...)?O:Z)``          (0/1 as reals, no int->real)
 ``5.0e-01``                 -> ``SSMR_R(5.0e-01)``      (``f`` suffix in float mode)
@@ -141,23 +141,40 @@ def _rhs(rhs: str, frozen: Mapping[tuple[int, int], float]) -> str:
     return "".join(parts)
 
 
+def _names(signature: str) -> tuple[list[str], list[str]]:
+    """Input and output names of a signature ``(q[3],eta[2])->(tau[2])``."""
+    ins, outs = signature.split(")->(")
+    return [re.sub(r"\[.*", "", x) for x in ins.strip("()").split(",")], [
+        re.sub(r"\[.*", "", x) for x in outs.strip("()").split(",")
+    ]
+
+
+def prototype(fn: Function, new_name: str, bound: Sequence[str] = (), skip: int = 0) -> str:
+    """The C prototype: ``bound`` parameter declarations replace the first ``skip``
+    inputs, then one restrict pointer per remaining input and per output."""
+    ins, outs = _names(fn.signature)
+    params = [*bound, *(f"const ssmr_real *restrict in_{n}" for n in ins[skip:])]
+    params += [f"ssmr_real *restrict out_{n}" for n in outs]
+    return f"static void {new_name}(\n    " + ",\n    ".join(params) + ")"
+
+
 def transform(
     fn: Function,
     new_name: str,
     frozen: Mapping[tuple[int, int], float] | None = None,
-    n_args: int = 9,
-    n_res: int = 6,
+    bind: Sequence[Sequence[str]] = (),
+    bound: Sequence[str] = (),
 ) -> str:
-    """``static void new_name(const ssmr_real* const arg[], ssmr_real* const res[])``.
+    """``static void new_name(const ssmr_real *restrict in_q, ..., ssmr_real *restrict
+    out_tau, ...)``, arguments named as in the CasADi signature.
 
-    ``frozen`` maps (argument, entry) to a value compiled in as a literal.
+    ``frozen`` maps (argument, entry) to a value compiled in as a literal. ``bind`` gives,
+    for the first len(bind) inputs, the C expression of every entry (e.g. ``y->X``), read
+    in place instead of copied; ``bound`` declares what those expressions use.
     """
     frozen = frozen or {}
-    out = [
-        f"/* {fn.name}:{fn.signature} */",
-        f"static void {new_name}(const ssmr_real* const arg[{n_args}],"
-        f" ssmr_real* const res[{n_res}]) {{",
-    ]
+    ins, outs = _names(fn.signature)
+    out = [f"/* {fn.name}:{fn.signature} */", prototype(fn, new_name, bound, len(bind)) + " {"]
     used_args = set()
     for line in fn.lines:
         if _VOIDS.match(line) or line == "  return 0;":
@@ -166,7 +183,7 @@ def transform(
             out.append(f"  ssmr_real {m.group(1)};")
             continue
         if m := _RES.match(line):
-            out.append(f"  res[{m.group(1)}][{m.group(2)}]={m.group(3)};")
+            out.append(f"  out_{outs[int(m.group(1))]}[{m.group(2)}]={m.group(3)};")
             continue
         m = _ASSIGN.match(line)
         if m is None:
@@ -175,12 +192,23 @@ def transform(
         if not _ALLOWED.match(rhs) or re.search(r"(?<![\w.(])\d+(?![\w.(\[\]])", _strip(rhs)):
             raise TransformError(f"{fn.name}: cannot rewrite {line!r} (got {rhs!r})")
         used_args |= {int(i) for i in re.findall(r"arg\[(\d+)\]", rhs)}
+        rhs = re.sub(r"arg\[(\d+)\]\[(\d+)\]", lambda a: _read(a, ins, bind), rhs)
         out.append(f"  {m.group(1)}={rhs};")
-    unused = [i for i in range(n_args) if i not in used_args]
+    unused = [f"in_{ins[i]}" for i in range(len(bind), len(ins)) if i not in used_args]
+    text = "\n".join(out)
+    for decl in bound:
+        name = decl.split()[-1]
+        if not re.search(rf"\b{name}->|\b{name}\[", text):
+            unused.append(name)
     if unused:  # keep -Wunused quiet when folding removed every read of an argument
-        out.insert(2, "  " + " ".join(f"(void)arg[{i}];" for i in unused))
+        out.insert(2, "  " + " ".join(f"(void){n};" for n in unused))
     out.append("}")
     return "\n".join(out) + "\n"
+
+
+def _read(m: re.Match[str], ins: Sequence[str], bind: Sequence[Sequence[str]]) -> str:
+    i, j = int(m.group(1)), int(m.group(2))
+    return bind[i][j] if i < len(bind) else f"in_{ins[i]}[{j}]"
 
 
 def _strip(rhs: str) -> str:

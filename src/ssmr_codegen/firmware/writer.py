@@ -44,6 +44,23 @@ DEFAULT_T_C = 1e-3  # s: 1 kHz, the paper's step
 DEFAULT_TAU_MAX = 1e4  # N m: above the paper's 2021 N m peak, so the paper run is unsaturated
 
 
+#: the law reads its inputs in place (no copies): q, eta, q_ref, ref, xc, parameter arrays
+LAW_BIND = (
+    ("y->X", "y->Y", "y->theta"),
+    ("y->v", "y->omega"),
+    ("r->X", "r->Y", "r->theta"),
+    ("r->v", "r->omega", "r->v_dot", "r->omega_dot"),
+    *[tuple(f"xc[{k}]" for k in range(6))],
+    *[tuple(f"p->{a}[{j}]" for j in range(len(n))) for a, n in ARRAYS],
+)
+LAW_BOUND = (
+    "const ssmr_measurement *restrict y",
+    "const ssmr_reference *restrict r",
+    "const ssmr_real *restrict xc",
+    "const ssmr_params *restrict p",
+)
+
+
 @dataclass(frozen=True)
 class Firmware:
     """The rendered files (name -> text) and what they were made from."""
@@ -185,11 +202,11 @@ def _fast_applies(p: list[float]) -> bool:
 
 def _plant_source(model_c: str, head: str) -> str:
     funcs = [
-        ("plant_dynamics", "ex_plant_dynamics", 6),
-        ("kinematics", "ex_kinematics", 3),
-        ("reference", "ex_reference", 2),
+        ("plant_dynamics", "ex_plant_dynamics"),
+        ("kinematics", "ex_kinematics"),
+        ("reference", "ex_reference"),
     ]
-    body = [tr.transform(tr.extract(model_c, n), new, n_args=k, n_res=1) for n, new, k in funcs]
+    body = [tr.transform(tr.extract(model_c, n), new) for n, new in funcs]
     return _fill(
         (TEMPLATES / "example_plant.c.in").read_text(encoding="utf-8"),
         {"BANNER": head, "PLANT": "\n".join(body)},
@@ -206,7 +223,9 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
     fast_c = (generated / "ssmr_fast.c").read_text(encoding="utf-8")
     model_c = (generated / "ssmr_model.c").read_text(encoding="utf-8")
 
-    general_law = tr.transform(tr.extract(control_c, "controller"), "ssmr_law")
+    general_law = tr.transform(
+        tr.extract(control_c, "controller"), "ssmr_law", bind=LAW_BIND, bound=LAW_BOUND
+    )
     fast = _fast_applies(p)
     frozen_fn = (
         tr.extract(fast_c, "controller_fast") if fast else tr.extract(control_c, "controller")
@@ -216,7 +235,9 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
     for _, names in ARRAYS:
         values.append(p[off : off + len(names)])
         off += len(names)
-    frozen_law = tr.transform(frozen_fn, "ssmr_law", frozen=tr.frozen_map(values))
+    frozen_law = tr.transform(
+        frozen_fn, "ssmr_law", frozen=tr.frozen_map(values), bind=LAW_BIND, bound=LAW_BOUND
+    )
 
     def head(what: str, comment: str = "c") -> str:
         return banner(what, digest, scenario_name, comment)
