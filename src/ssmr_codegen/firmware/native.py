@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def compile_library(
 def _structs(real: str, scenario: str) -> dict[str, type[ctypes.Structure]]:
     """ctypes mirrors of the header's structs (same field lists as the writer's)."""
     R = REALS[real]
-    ct = {"real": R, "int": ctypes.c_int, "long": ctypes.c_long}
+    ct: dict[str, Any] = {"real": R, "int": ctypes.c_int, "long": ctypes.c_long}
     fields = writer.all_fields(config.load(scenario))
 
     class Config(ctypes.Structure):

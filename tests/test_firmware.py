@@ -1,0 +1,393 @@
+"""Firmware package (dist/firmware/): generation, strict builds, the discrete step, bad input.
+
+The firmware sources are rendered into build/firmware/ (native.source_dir), so these tests
+do not depend on a `make firmware` having run.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssmr_codegen import build, layout
+from ssmr_codegen.firmware import native as nt
+from ssmr_codegen.firmware import transform as tr
+from ssmr_codegen.firmware import writer
+from ssmr_codegen.runtime import config
+
+FILES = {
+    "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
+    "example_plant.h", "main.c", "Makefile", "CMakeLists.txt", "README.md",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def src() -> Path:
+    return nt.source_dir("paper")
+
+
+# --- generation ----------------------------------------------------------------------------
+def test_render_is_deterministic_and_headed(tmp_path: Path) -> None:
+    fw = writer.render("paper")
+    assert set(fw.files) == FILES
+    # a fresh interpreter with another hash seed writes the same bytes
+    code = (
+        "import sys; from pathlib import Path; from ssmr_codegen.firmware import writer;"
+        "writer.write(Path(sys.argv[1]), 'paper')"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, env=env)
+    for name, text in fw.files.items():
+        assert (tmp_path / name).read_text() == text, name
+        head = text[:600]
+        assert "do not edit" in head and fw.input_hash in head and "casadi 3.7.2" in head
+        assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", text), f"{name}: timestamp"
+    assert fw.frozen_source == "controller_fast"  # the paper scenario is the fast point
+
+
+def test_unknown_statement_is_refused() -> None:
+    fn = tr.Function("f", "(x[1])->(y[1])", ("  a00=arg[0]? arg[0][0] : 0;", "  a01=erf(a00);"))
+    with pytest.raises(tr.TransformError, match="erf"):
+        tr.transform(fn, "g")
+    fn = tr.Function("f", "(x[1])->(y[1])", ("  a00=arg[0]? arg[0][0] : 0;", "  a01=(a00%2);"))
+    with pytest.raises(tr.TransformError):
+        tr.transform(fn, "g")
+
+
+def test_literals() -> None:
+    assert tr.literal("9.9999999999999990e+299") == "SSMR_HUGE(9.9999999999999990e+299)"
+    assert tr.literal("1e-06") == "SSMR_R(1.e-06)"
+    assert tr.literal("1.") == "SSMR_R(1.)"
+
+
+# --- the transformed law equals the generated code bit for bit ----------------------------
+def _shim(tmp: Path) -> ctypes.CDLL:
+    """The transformed (unbound) laws and plant in double, with the template's macros."""
+    tpl = (writer.TEMPLATES / "ssmr_controller.c.in").read_text()
+    macros = tpl[tpl.index("#define SSMR_CAT_") : tpl.index("/* The control law")]
+    parts = ["#include <math.h>", "typedef double ssmr_real;", "#define SSMR_REAL double", macros]
+    gen = build.GENERATED_DIR
+    for file, name in (
+        ("ssmr_control.c", "controller"),
+        ("ssmr_fast.c", "controller_fast"),
+        ("ssmr_model.c", "plant_dynamics"),
+    ):
+        fn = tr.extract((gen / file).read_text(), name)
+        parts.append(tr.transform(fn, "law_" + name))
+        ins, outs = tr._names(fn.signature)
+        args = [f"in[{i}]" for i in range(len(ins))] + [f"out[{i}]" for i in range(len(outs))]
+        parts.append(
+            f"void t_{name}(const double *const in[], double *const out[]) "
+            f"{{ law_{name}({', '.join(args)}); }}"
+        )
+    (tmp / "shim.c").write_text("\n".join(parts) + "\n")
+    lib = tmp / "shim.so"
+    cmd = [*build.compiler_command(), *build.cflags(), *nt.STRICT[1:], "-fPIC", "-shared"]
+    subprocess.run([*cmd, "-o", str(lib), str(tmp / "shim.c"), "-lm"], check=True)
+    return ctypes.CDLL(str(lib))
+
+
+def _random_inputs(rng: np.random.Generator, f: build.CompiledFunction) -> list[np.ndarray]:
+    """Generic points: valid gains and options, random states (some at exact zeros)."""
+    vals = []
+    for name, (r, c) in zip(f.input_names, f.input_shapes, strict=True):
+        v = rng.normal(size=r * c)
+        if name == "robot":
+            v = np.array([0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81]) * rng.uniform(0.5, 2, 7)
+        elif name == "nominal":
+            v = np.array([rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(-0.3, 0.3)])
+        elif name == "gains":
+            v = rng.uniform(0.1, 30, 18)
+            v[[5, 6]] = rng.uniform(1.05, 1.95, 2)
+            v[[11, 12]] = rng.uniform(0.05, 0.95, 2)
+        elif name == "options":
+            v = np.array([rng.integers(2), rng.integers(3), rng.integers(3), rng.integers(2),
+                          rng.uniform(0.001, 0.1), rng.integers(2)], dtype=float)  # fmt: skip
+        elif name == "friction":
+            v = np.array([rng.integers(2), rng.uniform(0.001, 0.1)], dtype=float)
+        elif name == "world":
+            v = np.array([rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(-0.3, 0.3), 0.1])
+        if rng.random() < 0.1 and name in ("eta", "xc", "q"):
+            v[rng.integers(len(v))] = 0.0
+        vals.append(v)
+    return vals
+
+
+def test_transformed_double_equals_generated_bit_for_bit(tmp_path: Path) -> None:
+    shim = _shim(tmp_path)
+    lib = build.load()
+    rng = np.random.default_rng(16)
+    for name in ("controller", "controller_fast", "plant_dynamics"):
+        f = lib.function(name)
+        t = getattr(shim, "t_" + name)
+        for _ in range(400):
+            inputs = _random_inputs(rng, f)
+            ref = [o.copy() for o in f(*inputs)]
+            outs = [np.zeros_like(o) for o in ref]
+            arg = (ctypes.c_void_p * len(inputs))(*[a.ctypes.data for a in inputs])
+            res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
+            t(arg, res)
+            for a, b in zip(ref, outs, strict=True):
+                assert np.array_equal(a.view(np.uint64), b.view(np.uint64)), name
+
+
+# --- strict builds ---------------------------------------------------------------------------
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+def test_strict_builds(src: Path, cc: str, tmp_path: Path) -> None:
+    if not shutil.which(cc):
+        pytest.skip(f"{cc} not installed (.ci/run installs it)")
+    for real in ("double", "float"):
+        for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c", "example_plant.c"):
+            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(src / file)]
+            r = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+            assert r.returncode == 0 and not r.stderr, f"{cc} {real} {file}:\n{r.stderr}"
+
+
+def test_float_build_has_no_double_arithmetic(src: Path) -> None:
+    """No double libm call or double literal is left for the float build to promote."""
+    for file in ("ssmr_controller.c", "ssmr_controller_frozen.c"):
+        text = (src / file).read_text()
+        law = text[text.index("static void ssmr_law(") :]
+        law = law[: law.index("\n}\n")]
+        assert not re.search(r"\b(sqrt|pow|sin|cos|tanh|fabs|exp|log)\(", law)
+        bare = re.sub(r"SSMR_(R|HUGE)\([^)]*\)", "", law)
+        assert not re.search(r"(?<![\w\[])\d+\.\d*", bare)
+
+
+def test_makefile_and_cmake_examples(src: Path, tmp_path: Path) -> None:
+    work = tmp_path / "fw"
+    shutil.copytree(src, work)
+    out = {}
+    for real, variant in (("double", "general"), ("float", "frozen")):
+        subprocess.run(["make", "-s", "clean"], cwd=work, check=True)
+        subprocess.run(["make", "-s", f"REAL={real}", f"VARIANT={variant}"], cwd=work, check=True)
+        r = subprocess.run(["./ssmr_example", "10"], cwd=work, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert f"{variant} build, {real}" in r.stdout
+        out[real] = float(re.search(r"final position error = (\S+) m", r.stdout).group(1))
+    assert out["double"] < 0.02 and abs(out["float"] - out["double"]) < 1e-3
+    if shutil.which("cmake"):
+        b = tmp_path / "cm"
+        subprocess.run(
+            ["cmake", "-S", str(work), "-B", str(b), "-DSSMR_REAL=float", "-DSSMR_FROZEN=ON"],
+            check=True,
+            capture_output=True,
+        )
+        subprocess.run(["cmake", "--build", str(b)], check=True, capture_output=True)
+        r = subprocess.run([str(b / "ssmr_example"), "1"], capture_output=True, text=True)
+        assert r.returncode == 0 and "frozen build, float" in r.stdout
+
+
+def _example(src: Path, tmp: Path, real: str, extra: list[str]) -> Path:
+    exe = tmp / f"ex_{real}"
+    files = [str(src / f) for f in ("main.c", "example_plant.c", "ssmr_controller.c")]
+    cmd = ["gcc", *nt.STRICT, "-O1", "-g", f"-DSSMR_REAL={real}", *extra, "-o", str(exe)]
+    r = subprocess.run([*cmd, *files, "-lm"], capture_output=True, text=True)
+    if r.returncode != 0 and "asan" in r.stderr:
+        pytest.skip(f"sanitizer runtime missing: {r.stderr.strip()[:200]}")
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_asan_ubsan_clean(src: Path, tmp_path: Path, real: str) -> None:
+    if not shutil.which("gcc"):
+        pytest.skip("gcc not found")
+    exe = _example(src, tmp_path, real, ["-fsanitize=address,undefined", "-fno-sanitize-recover"])
+    r = subprocess.run([str(exe), "2"], capture_output=True, text=True)
+    assert r.returncode == 0 and "runtime error" not in r.stderr, r.stderr
+
+
+def test_valgrind_clean(src: Path, tmp_path: Path) -> None:
+    if not shutil.which("valgrind") or not shutil.which("gcc"):
+        pytest.skip("valgrind or gcc not found")
+    exe = _example(src, tmp_path, "float", [])
+    cmd = ["valgrind", "--error-exitcode=9", "--leak-check=full", "-q", str(exe), "0.5"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+# --- the discrete step --------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("variant", "settings"),
+    [
+        ("general", {}),
+        ("frozen", {}),
+        ("general", {"tau_max": 150.0, "tau_rate_max": 2e4}),
+        ("general", {"tau_max": 150.0, "anti_windup": 0}),
+    ],
+)
+def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -> None:
+    """The C step in double equals the same discrete rule in Python over the toolkit's
+    compiled controller, bit for bit, over the paper scenario's first 2 s."""
+    fw = nt.FirmwareController(variant, "double")
+    assert fw.init(**settings) == nt.OK
+    p = config.load("paper").params()
+    py = nt.PythonStep(
+        p,
+        tau_max=settings.get("tau_max", writer.DEFAULT_TAU_MAX),
+        tau_rate_max=settings.get("tau_rate_max", 0.0),
+        anti_windup=bool(settings.get("anti_windup", 1)),
+        variant="fast" if variant == "frozen" else "generic",
+    )
+    a = nt.closed_loop(fw.step, T=2.0)
+    b = nt.closed_loop(py.step, T=2.0)
+    assert (a["status"] == nt.OK).all()
+    assert np.array_equal(a["x"], b["x"]) and np.array_equal(a["tau"], b["tau"])
+    assert np.array_equal(fw.xc, py.xc)
+    if "tau_max" in settings:
+        assert np.abs(a["tau"]).max() <= settings["tau_max"]
+        assert (np.abs(a["tau"]) == settings["tau_max"]).any()  # the limit was reached
+
+
+def test_float_controller_within_1mm_of_double() -> None:
+    """Controller in float, plant in double: no NaN, tracked-point error within 1 mm of the
+    all-double run after 5 s (first 20 s of the paper scenario, across the mu_x step)."""
+    runs = {}
+    for real in ("double", "float"):
+        fw = nt.FirmwareController("general", real)
+        assert fw.init() == nt.OK
+        runs[real] = nt.closed_loop(fw.step, T=20.0)
+    d, f = runs["double"], runs["float"]
+    assert np.isfinite(f["x"]).all() and (f["status"] == nt.OK).all()
+    after = d["t"] >= 5.0
+    assert np.abs(f["e_pos"] - d["e_pos"])[after].max() < 1e-3
+
+
+def test_anti_windup_direction_matches_the_law() -> None:
+    """The sign table of the step: d tau_i / d x_c,k = TAU_SIGN[i][j] * dir_k * (positive),
+    with dir = 1 for e_z and for b_hat with the as-printed compensation, sign(S_j) else.
+    Central differences of the compiled controller at random points."""
+    f = build.load().controller
+    rng = np.random.default_rng(3)
+    p = config.load("paper").params()
+    nr, nn, ng = len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS)
+    tau_sign = ((1, -1), (1, 1))
+    for _ in range(60):
+        options = p[nr + nn + ng : nr + nn + ng + 6].copy()
+        options[1] = rng.integers(3)  # compensation
+        options[5] = rng.integers(2)  # kinematics
+        args = [rng.normal(size=3), rng.uniform(0.2, 1, 2), rng.normal(size=3),
+                np.array([0.5, 0.2, 0.0, 0.0]), np.concatenate([rng.normal(size=2) * 0.1,
+                rng.uniform(0, 3, 4)]), p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng],
+                options]  # fmt: skip
+        out = f(*args)
+        S = out[2].copy()
+        for k in range(6):
+            j = k % 2
+            hstep = 1e-6
+            plus, minus = [a.copy() for a in args], [a.copy() for a in args]
+            plus[4][k] += hstep
+            minus[4][k] -= hstep
+            d = (f(*plus)[0].copy() - f(*minus)[0].copy()) / (2 * hstep)
+            direction = 1.0 if (k < 2 or options[1] == 0) else float(np.sign(S[j]))
+            for i in range(2):
+                if abs(d[i]) > 1e-6:
+                    assert np.sign(d[i]) == tau_sign[i][j] * direction, (k, i, options, d)
+
+
+def test_anti_windup_limits_the_integral_state() -> None:
+    """Saturated at 150 N m: with conditional integration e_z and b_hat stay smaller than
+    with plain integration, and the torque never exceeds the limit."""
+    peak = {}
+    for aw in (1, 0):
+        fw = nt.FirmwareController("general", "double")
+        assert fw.init(tau_max=150.0, anti_windup=aw) == nt.OK
+        xcs = []
+
+        def step(
+            y: np.ndarray, r: np.ndarray, fw: nt.FirmwareController = fw, xcs: list = xcs
+        ) -> tuple[int, np.ndarray]:
+            out = fw.step(y, r)
+            xcs.append(fw.xc)
+            return out
+
+        run = nt.closed_loop(step, T=3.0)
+        assert np.abs(run["tau"]).max() <= 150.0 and np.isfinite(run["x"]).all()
+        peak[aw] = np.abs(np.array(xcs)).max(axis=0)
+    assert (peak[1] <= peak[0]).all() and (peak[1] < peak[0]).any()
+
+
+# --- bad input ------------------------------------------------------------------------------
+Y0 = np.array([2.0, 1.0, 0.78, 0.3, 0.1])
+R0 = np.array([2.01, 1.0, 0.8, 0.5, 0.2, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("variant", ["general", "frozen"])
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_bad_measurement_and_reference(variant: str, real: str) -> None:
+    fw = nt.FirmwareController(variant, real)
+    assert fw.init(hold_periods=3) == nt.OK
+    status, tau_good = fw.step(Y0, R0)
+    assert status == nt.OK and np.isfinite(tau_good).all()
+    xc = fw.xc
+    bad_cases = [
+        (np.array([np.nan, *Y0[1:]]), R0, nt.E_MEASUREMENT),
+        (np.array([*Y0[:3], np.inf, Y0[4]]), R0, nt.E_MEASUREMENT),
+        (np.array([*Y0[:4], 60.0]), R0, nt.E_MEASUREMENT),  # |omega| > meas_omega_max
+        (Y0, np.array([*R0[:3], 100.0, *R0[4:]]), nt.E_REFERENCE),  # |v_ref| > 50 m/s
+        (Y0, np.array([*R0[:6], np.nan]), nt.E_REFERENCE),
+    ]
+    for k, (y, r, code) in enumerate(bad_cases):
+        status, tau = fw.step(y, r)
+        assert status == code, fw.status_name(status)
+        # held for hold_periods = 3 consecutive rejections, then zero
+        expect = tau_good if k < 3 else np.zeros(2)
+        assert np.array_equal(tau, expect), (k, tau)
+        assert np.array_equal(fw.xc, xc)  # the state is unchanged
+    assert fw.status_name(nt.E_MEASUREMENT) == "measurement"
+    # the next good period continues from the last good state
+    status, tau = fw.step(Y0, R0)
+    assert status == nt.OK and np.isfinite(tau).all() and fw.state.held == 0
+
+
+def test_hold_zero_periods_gives_zero_torque() -> None:
+    fw = nt.FirmwareController("general", "double")
+    assert fw.init(hold_periods=0) == nt.OK
+    fw.step(Y0, R0)
+    status, tau = fw.step(np.full(5, np.nan), R0)
+    assert status == nt.E_MEASUREMENT and np.array_equal(tau, np.zeros(2))
+
+
+@pytest.mark.parametrize("variant", ["general", "frozen"])
+def test_bad_params_name_the_field(variant: str) -> None:
+    fw = nt.FirmwareController(variant, "double")
+    fields = writer.all_fields(config.load("paper"))
+    for idx, field in enumerate(fields):
+        fw.lib.ssmr_config_default(ctypes.byref(fw.config))
+        bad = math.nan if field.kind == "real" else int(field.hi) + 1
+        code = fw.init(**{field.name: bad})
+        assert code == nt.E_PARAM + idx, field.name
+        assert fw.lib.ssmr_param_name(code).decode() == field.name
+    fw.lib.ssmr_config_default(ctypes.byref(fw.config))
+    assert fw.init(x_icr0=0.5) == nt.E_PARAM + [f.name for f in fields].index("x_icr0")
+    fw.lib.ssmr_config_default(ctypes.byref(fw.config))
+    code = fw.init(k_x=1.6)  # in range: the general build takes it, the frozen one refuses
+    assert (code == nt.OK) == (variant == "general")
+    assert fw.lib.ssmr_param_name(nt.OK) is None
+
+
+# --- measurements ---------------------------------------------------------------------------
+def test_instruction_budget() -> None:
+    if not shutil.which("valgrind"):
+        pytest.skip("valgrind not found")
+    assert nt.instructions_per_step("frozen", "double") <= 900
+    # general: 1800 is met at -O3 (about 1790); -O2 is about 1820 (see the README)
+    assert nt.instructions_per_step("general", "double", opt="-O3") <= 1800
+
+
+def test_cortex_m4f_cross_build() -> None:
+    fp = nt.arm_footprint("frozen")
+    if fp is None:
+        pytest.skip("arm-none-eabi-gcc not installed")
+    assert fp["data"] == 0 and fp["bss"] == 0  # no mutable static state
+    assert 0 < fp["stack_max"] < 1024
