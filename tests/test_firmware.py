@@ -391,3 +391,5 @@ def test_cortex_m4f_cross_build() -> None:
         pytest.skip("arm-none-eabi-gcc not installed")
     assert fp["data"] == 0 and fp["bss"] == 0  # no mutable static state
     assert 0 < fp["stack_max"] < 1024
+    # truly single precision: only float libm calls, no soft-float double helpers
+    assert not [u for u in fp["undefined"] if u.startswith("__aeabi_d") or u in ("sin", "pow")]

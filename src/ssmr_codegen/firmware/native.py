@@ -266,18 +266,20 @@ def closed_loop(
 # --- measurements --------------------------------------------------------------------------
 _DRIVER = r"""
 #include "ssmr_controller.h"
+#define R(x) ((ssmr_real)(x))
 int main(void) {
   ssmr_config cfg; ssmr_params p; ssmr_state st; ssmr_real tau[2];
   ssmr_measurement y; ssmr_reference r;
   int k, bad = 0;
   ssmr_config_default(&cfg);
+  cfg.tau_max = R(TAU_MAX);
   if (ssmr_init(&cfg, &p, &st) != SSMR_OK) return 1;
   for (k = 0; k < N_CALLS; ++k) {
     /* near the paper's circle, away from the zero guards: a typical steady period */
-    y.X = (ssmr_real)(2.0 + 0.001 * (k % 7)); y.Y = (ssmr_real)1.0; y.theta = (ssmr_real)0.8;
-    y.v = (ssmr_real)0.48; y.omega = (ssmr_real)(0.19 + 0.0001 * (k % 5));
-    r.X = (ssmr_real)2.01; r.Y = (ssmr_real)1.005; r.theta = (ssmr_real)0.81;
-    r.v = (ssmr_real)0.5; r.omega = (ssmr_real)0.2; r.v_dot = 0; r.omega_dot = 0;
+    y.X = R(2) + R(k % 7) / R(1000); y.Y = R(1); y.theta = R(0.8);
+    y.v = R(0.48); y.omega = R(0.19) + R(k % 5) / R(10000);
+    r.X = R(2.01); r.Y = R(1.005); r.theta = R(0.81);
+    r.v = R(0.5); r.omega = R(0.2); r.v_dot = R(0); r.omega_dot = R(0);
     bad += ssmr_step(&p, &st, &y, &r, tau) != SSMR_OK;
   }
   return bad;
@@ -298,14 +300,17 @@ def instructions_per_step(
     scenario: str = "paper",
     calls: int = 200,
     opt: str = "-O2",
+    tau_max: float = writer.DEFAULT_TAU_MAX,
 ) -> float:
     """Callgrind instruction count of one ssmr_step (mean over ``calls``, libm included),
-    host build with ``opt``, unsaturated steady periods near the paper's circle."""
+    host build with ``opt``, steady periods near the paper's circle; unsaturated unless
+    ``tau_max`` is small (then the anti-windup path runs every period)."""
     src = source_dir(scenario)
     valgrind = _tool("valgrind")
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
-        (t / "driver.c").write_text(_DRIVER.replace("N_CALLS", str(calls)))
+        driver = _DRIVER.replace("N_CALLS", str(calls)).replace("TAU_MAX", repr(tau_max))
+        (t / "driver.c").write_text(driver)
         exe = t / "driver"
         cmd = [
             "cc", "-std=c99", opt, f"-DSSMR_REAL={real}", f"-I{src}", "-o", str(exe),
@@ -324,10 +329,11 @@ def instructions_per_step(
         return int(m.group(1)) / calls
 
 
-def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str, int] | None:
-    """Cortex-M4F float build: text/data/bss bytes and the worst stack frame (bytes) of the
-    controller object, or None without arm-none-eabi-gcc. Stack: -fstack-usage of the
-    library's own functions (libm calls such as powf add their own frames)."""
+def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str, Any] | None:
+    """Cortex-M4F float build, or None without arm-none-eabi-gcc: text/data/bss bytes and
+    the worst stack frame (bytes, -fstack-usage; libm calls such as powf add their own) of
+    the controller object, its undefined symbols (libm only, no soft double __aeabi_d*),
+    and the size of a linked image (newlib nosys, a 10-step driver, libm included)."""
     if shutil.which("arm-none-eabi-gcc") is None:
         return None
     src = source_dir(scenario)
@@ -346,6 +352,24 @@ def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str,
             .stdout.split("\n")[1]
             .split()
         )
+        undefined = subprocess.run(
+            ["arm-none-eabi-nm", "-u", str(obj)], check=True, capture_output=True, text=True
+        ).stdout.split()
+        (Path(tmp) / "driver.c").write_text(
+            _DRIVER.replace("N_CALLS", "10").replace("TAU_MAX", "150.0")
+        )
+        image = Path(tmp) / "image.elf"
+        link = [*cmd[:6], "-DSSMR_REAL=float", f"-I{src}", "--specs=nosys.specs",
+                "-Wl,--gc-sections", "-o", str(image), str(Path(tmp) / "driver.c"),
+                str(src / SOURCES[variant]), "-lm"]  # fmt: skip
+        subprocess.run(link, check=True, capture_output=True, text=True)
+        img = (
+            subprocess.run(
+                ["arm-none-eabi-size", str(image)], check=True, capture_output=True, text=True
+            )
+            .stdout.split("\n")[1]
+            .split()
+        )
         su = obj.with_suffix(".su").read_text()
         frames = {
             ln.split("\t")[0].split(":")[-1]: int(ln.split("\t")[1]) for ln in su.splitlines()
@@ -356,4 +380,27 @@ def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str,
         "bss": int(size[2]),
         "stack_step": frames.get("ssmr_step", -1),
         "stack_max": max(frames.values()),
+        "image_text": int(img[0]),
+        "image_data": int(img[1]),
+        "image_bss": int(img[2]),
+        "undefined": [u for u in undefined if u != "U"],
     }
+
+
+def measurements(scenario: str = "paper") -> dict[str, object]:
+    """Everything the firmware README reports, for ``make bench`` to print: callgrind
+    instructions per step (-O2; unsaturated and saturated), and the Cortex-M4F footprint.
+    Rows needing a missing tool are None."""
+    out: dict[str, object] = {}
+    have_valgrind = shutil.which("valgrind") is not None
+    for variant in SOURCES:
+        for real in REALS:
+            for label, tau_max in (("", writer.DEFAULT_TAU_MAX), ("_saturated", 1.0)):
+                key = f"instructions_{variant}_{real}{label}"
+                out[key] = (
+                    instructions_per_step(variant, real, scenario, tau_max=tau_max)
+                    if have_valgrind
+                    else None
+                )
+        out[f"arm_{variant}"] = arm_footprint(variant, scenario)
+    return out
