@@ -173,7 +173,7 @@ def test_makefile_and_cmake_examples(src: Path, tmp_path: Path) -> None:
         r = subprocess.run(["./ssmr_example", "10"], cwd=work, capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         assert f"{variant} build, {real}" in r.stdout
-        out[real] = float(re.search(r"final position error = (\S+) m", r.stdout).group(1))
+        out[real] = float(re.search(r"final tracked-point error = (\S+) m", r.stdout).group(1))
     assert out["double"] < 0.02 and abs(out["float"] - out["double"]) < 1e-3
     if shutil.which("cmake"):
         b = tmp_path / "cm"
@@ -393,3 +393,20 @@ def test_cortex_m4f_cross_build() -> None:
     assert 0 < fp["stack_max"] < 1024
     # truly single precision: only float libm calls, no soft-float double helpers
     assert not [u for u in fp["undefined"] if u.startswith("__aeabi_d") or u in ("sin", "pow")]
+
+
+def test_frozen_build_of_a_general_scenario(tmp_path: Path) -> None:
+    """A scenario outside the fast point (corrected: icr_point tracking) freezes the general
+    controller instead; it still builds strictly and tracks."""
+    fw = writer.write(tmp_path, "corrected")
+    assert fw.frozen_source == "controller"
+    cc = shutil.which("clang") or "gcc"
+    for real in ("double", "float"):
+        exe = tmp_path / f"ex_{real}"
+        files = [str(tmp_path / f) for f in ("main.c", "example_plant.c")]
+        files.append(str(tmp_path / "ssmr_controller_frozen.c"))
+        cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-o", str(exe), *files, "-lm"]
+        subprocess.run(cmd, check=True)
+        r = subprocess.run([str(exe), "10"], capture_output=True, text=True, check=True)
+        err = float(re.search(r"final tracked-point error = (\S+) m", r.stdout).group(1))
+        assert err < 0.005

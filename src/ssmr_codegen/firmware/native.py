@@ -220,7 +220,9 @@ def closed_loop(
     """Sampled-data closed loop: ``step`` every T_c on the exact state, torque held, plant
     RK4 (toolkit's compiled plant_dynamics, kinematics, reference) with ``substeps`` steps
     per period. Returns t (n+1,), x (n+1, 8) = [X, Y, theta, v, omega, X_ref, Y_ref,
-    theta_ref], tau (n, 2), status (n,), e_pos (n+1,) = |(X, Y) - (X_ref, Y_ref)| in m.
+    theta_ref], tau (n, 2), status (n,), e_pos (n+1,): the distance of the tracked point
+    (centre of mass, or the ICR point at x_icr0 with kinematics = icr_point) from the
+    reference position, m.
     """
     s = config.load(scenario)
     lib = build.load()
@@ -259,7 +261,11 @@ def closed_loop(
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         xs[k + 1] = x
     t = np.arange(n + 1) * T_c
-    e_pos = np.hypot(xs[:, 0] - xs[:, 5], xs[:, 1] - xs[:, 6])
+    icr = s.controller.kinematics == "icr_point"
+    off = s.nominal.x_icr0 if icr else 0.0
+    e_pos = np.hypot(
+        xs[:, 0] + off * np.cos(xs[:, 2]) - xs[:, 5], xs[:, 1] + off * np.sin(xs[:, 2]) - xs[:, 6]
+    )
     return {"t": t, "x": xs, "tau": taus, "status": status, "e_pos": e_pos}
 
 
