@@ -44,9 +44,9 @@ OPTION_CHOICES = {
 }
 
 DOCS = {
-    "a": "distance from the centre of mass forward to the front axle",
-    "b": "distance from the centre of mass back to the rear axle",
-    "c": "half track width (wheel contact to the centre line)",
+    "a": "distance from the centre of mass back to the rear axle (wheels 1, 4)",
+    "b": "distance from the centre of mass forward to the front axle (wheels 2, 3)",
+    "c": "half track width: wheel contacts at y = +c (left) and -c (right)",
     "r": "wheel radius",
     "m": "mass of the robot",
     "I": "yaw moment of inertia about the centre of mass",
