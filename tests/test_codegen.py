@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import hand
@@ -245,6 +245,10 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
         q, eta, q_ref, ref, GAINS, offset, (x_icr - offset) * eta[1]
     )
     w_z = zc - eta
+    # d/dw |w|^(gamma-1) is unbounded at w = 0: where w_z is a few ulps from 0, two correct
+    # evaluations that round w_z differently (0 vs 1e-16) differ by ~|1e-16|^0.5 = 1e-8 in
+    # S_dot. Such points say nothing about the code; w_z exactly 0 is still covered.
+    assume(not np.any((np.abs(w_z) > 0) & (np.abs(w_z) < 1e-9)))
     beta, gam = GAINS[3:5], GAINS[5:7]
     S_dot = beta * w_z + gam * np.abs(w_z) ** (gam - 1) * (zcdd - eta_dot)
     args = [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS, NOMINAL, options]
