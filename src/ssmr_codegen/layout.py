@@ -1,39 +1,173 @@
-"""Argument layout of the generated functions (standard library only).
+"""The one argument layout of the generated functions (standard library only).
 
-Shared by the code generator, which packs symbols in this order, and by the runtime, which
-packs numbers in the same order. Units: m, kg, s, rad, N, N m.
+Every argument block is declared here once, with names, units, ranges and the scenario key
+each value comes from; the control law adds its own blocks (:mod:`ssmr_codegen.controllers`).
+The code generator packs symbols by these names, the runtime packs numbers by them
+(:func:`pack_params`, :func:`pack_state`), results look columns up by them, and the generated
+headers export one index constant per entry (``SSMR_GAIN_K_X``, ``SSMR_STATE_E_Z1``, ...).
+
+Order is the C ABI: the shared entries first, then the law's (its gains after k_theta, its
+options after nominal_model, its states after eta); new entries are appended.
+Units: m, kg, s, rad, N, N m.
 """
 
 from __future__ import annotations
 
-ROBOT = ("a", "b", "c", "r", "m", "I", "g")
-NOMINAL = ("mu_x0", "mu_y0", "x_icr0")
-GAINS = (
-    "k_x", "k_y", "k_theta", "beta_1", "beta_2", "gamma_1", "gamma_2", "k_11", "k_12",
-    "k_21", "k_22", "sigma_1", "sigma_2", "alpha_0", "alpha_1", "phi", "kappa", "delta",
-)  # fmt: skip
-#: selector values are small integers stored as doubles; epsilon is the controller's tanh width.
-#: New options are appended, so the index of every existing one stays.
-OPTIONS = ("nominal_model", "compensation", "adaptation", "friction", "epsilon", "kinematics")
-PLANT_FRICTION = ("friction", "epsilon")
-PARAMS = ROBOT + NOMINAL + GAINS + OPTIONS + tuple(f"plant_{n}" for n in PLANT_FRICTION)
+from collections.abc import Mapping
+from typing import Any
 
-#: closed-loop state x
-STATE = (
-    "X", "Y", "theta", "X_ref", "Y_ref", "theta_ref", "v", "omega",
-    "e_z1", "e_z2", "b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2",
-)  # fmt: skip
-#: exogenous signals w(t): true plant parameters, disturbance, reference velocities
-EXOGENOUS = (
-    "mu_x", "mu_y", "x_icr", "x_icr_dot", "tau_d1", "tau_d2",
-    "v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot",
-)  # fmt: skip
-#: signals recorded at the start of each step
-SIGNALS = (
-    "tau_left", "tau_right", "S_1", "S_2", "rho_1", "rho_2", "v_c", "omega_c",
-    "e_x", "e_y", "e_theta", "S_1_dot", "S_2_dot", "v_dot", "omega_dot",
-    "b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot",
-)  # fmt: skip
+from ssmr_codegen.blocks import Block, Entry, Option
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+
+
+# --- options of the shared stages -----------------------------------------------------------
+class NominalModel(Option):
+    """The controller's nominal model (21)."""
+
+    DERIVED = 0
+    AS_PRINTED = 1  # the printed R~ (10)-(12) and error dynamics (16)
+
+
+class Friction(Option):
+    """Direction function of Coulomb friction (the plant's and the controller's model)."""
+
+    SIGN = 0
+    TANH = 1  # tanh(x / epsilon)
+
+
+class Kinematics(Option):
+    """The point the kinematic loop tracks."""
+
+    COM = 0  # centre of mass, as printed
+    ICR_POINT = 1  # the body point P at x = X_ICR0
+
+
+#: the law the generated C implements
+CONTROLLER = DECLARATIONS[DEFAULT]
+
+# --- parameter blocks -------------------------------------------------------------------------
+ROBOT_BLOCK = Block(
+    "robot",
+    (
+        Entry("a", "m", 1e-3, 10.0, "robot.a", doc="rear axle to centre of mass"),
+        Entry("b", "m", 1e-3, 10.0, "robot.b", doc="centre of mass to front axle"),
+        Entry("c", "m", 1e-3, 10.0, "robot.c", doc="half track width"),
+        Entry("r", "m", 1e-3, 5.0, "robot.r", doc="wheel radius"),
+        Entry("m", "kg", 1e-2, 1e5, "robot.m", doc="mass"),
+        Entry("I", "kg m^2", 1e-4, 1e6, "robot.I", doc="yaw inertia"),
+        Entry("g", "m/s^2", 0.1, 100.0, "robot.g", doc="gravity"),
+    ),
+)
+NOMINAL_BLOCK = Block(
+    "nominal",
+    (
+        Entry("mu_x0", "", 0.0, 5.0, "nominal.mu_x0", doc="nominal longitudinal friction"),
+        Entry("mu_y0", "", 0.0, 5.0, "nominal.mu_y0", doc="nominal lateral friction"),
+        # checked against (-a, b) by the config, which needs the robot
+        Entry("x_icr0", "m", source="nominal.x_icr0", doc="nominal ICR abscissa"),
+    ),
+)
+KINEMATIC_GAINS = (
+    Entry("k_x", "1/s", 1e-6, 1e6, "gains.k_x", default=1.5, doc="(17)"),
+    Entry("k_y", "1/m^2", 1e-6, 1e6, "gains.k_y", default=20.5, doc="(17)"),
+    Entry("k_theta", "1/s", 1e-6, 1e6, "gains.k_theta", default=2.5, doc="(17)"),
+)
+GAINS_BLOCK = Block("gains", (*KINEMATIC_GAINS, *CONTROLLER.gains))
+_EPSILON = Entry("epsilon", "m/s", 1e-9, 10.0, "controller.epsilon", doc="tanh width")
+OPTIONS_BLOCK = Block(
+    "options",
+    (
+        Entry("nominal_model", source="controller.nominal_model", option=NominalModel),
+        *CONTROLLER.options,
+        Entry("friction", source="controller.friction", option=Friction),
+        _EPSILON,
+        Entry("kinematics", source="controller.kinematics", option=Kinematics),
+    ),
+)
+#: the true plant's friction model (the trailing entries of p)
+PLANT_BLOCK = Block(
+    "plant",
+    (
+        Entry("plant_friction", source="plant.friction", option=Friction),
+        Entry("plant_epsilon", "m/s", 1e-9, 10.0, "plant.epsilon", doc="tanh width"),
+    ),
+)
+#: p, the parameter vector of closed_loop, rk4_step, sim_chunk, sim_loop
+PARAMS_BLOCK = Block(
+    "param",
+    (*ROBOT_BLOCK, *NOMINAL_BLOCK, *GAINS_BLOCK, *OPTIONS_BLOCK, *PLANT_BLOCK),
+)
+
+# --- state, exogenous signals, recorded signals ------------------------------------------------
+SHARED_STATES = (
+    Entry("X", "m", -1e3, 1e3, "initial.q[0]"),
+    Entry("Y", "m", -1e3, 1e3, "initial.q[1]"),
+    Entry("theta", "rad", -1e3, 1e3, "initial.q[2]"),
+    Entry("X_ref", "m", -1e3, 1e3, "reference.q_ref0[0]"),
+    Entry("Y_ref", "m", -1e3, 1e3, "reference.q_ref0[1]"),
+    Entry("theta_ref", "rad", -1e3, 1e3, "reference.q_ref0[2]"),
+    Entry("v", "m/s", -50.0, 50.0, "initial.eta[0]"),
+    Entry("omega", "rad/s", -50.0, 50.0, "initial.eta[1]"),
+)
+#: x, the closed-loop state
+STATE_BLOCK = Block("state", (*SHARED_STATES, *CONTROLLER.states))
+#: w(t): true plant parameters, disturbance, reference velocities (ranges: config checks)
+EXOGENOUS_BLOCK = Block(
+    "exogenous",
+    (
+        Entry("mu_x", "", 0.0, 5.0, "uncertainty.delta_mu_x"),
+        Entry("mu_y", "", 0.0, 5.0, "uncertainty.delta_mu_y"),
+        Entry("x_icr", "m", source="uncertainty.delta_x_icr"),
+        Entry("x_icr_dot", "m/s", source="uncertainty.delta_x_icr"),
+        Entry("tau_d1", "N m", -1e5, 1e5, "uncertainty.delta_tau_d"),
+        Entry("tau_d2", "N m", source="uncertainty.delta_tau_d"),
+        Entry("v_ref", "m/s", -50.0, 50.0, "reference.v_ref"),
+        Entry("omega_ref", "rad/s", -50.0, 50.0, "reference.omega_ref"),
+        Entry("v_ref_dot", "m/s^2", source="reference.v_ref"),
+        Entry("omega_ref_dot", "rad/s^2", source="reference.omega_ref"),
+    ),
+)
+#: signals every closed loop computes, whatever the law
+SHARED_SIGNALS = (
+    Entry("tau_left", "N m", doc="applied torque, left side"),
+    Entry("tau_right", "N m"),
+    Entry("rho_1", "N", doc="lumped uncertainty (22)"),
+    Entry("rho_2", "N m"),
+    Entry("v_c", "m/s", doc="backstepping command (17)"),
+    Entry("omega_c", "rad/s"),
+    Entry("e_x", "m", doc="tracking error (14)"),
+    Entry("e_y", "m"),
+    Entry("e_theta", "rad"),
+    Entry("v_dot", "m/s^2", doc="plant acceleration"),
+    Entry("omega_dot", "rad/s^2"),
+)
+_BY_NAME = {e.name: e for e in (*SHARED_SIGNALS, *CONTROLLER.signals)}
+assert sorted(CONTROLLER.record) == sorted(_BY_NAME), "record must list every signal once"
+#: y, the signals recorded at the start of each step
+SIGNALS_BLOCK = Block("signal", tuple(_BY_NAME[n] for n in CONTROLLER.record))
+
+# --- the name tuples (what most code needs) --------------------------------------------------
+ROBOT = ROBOT_BLOCK.names
+NOMINAL = NOMINAL_BLOCK.names
+GAINS = GAINS_BLOCK.names
+OPTIONS = OPTIONS_BLOCK.names
+PLANT_FRICTION = ("friction", "epsilon")
+PARAMS = PARAMS_BLOCK.names
+STATE = STATE_BLOCK.names
+EXOGENOUS = EXOGENOUS_BLOCK.names
+SIGNALS = SIGNALS_BLOCK.names
+
+#: every block, by the prefix of its C index constants (SSMR_<PREFIX>_<NAME>)
+C_BLOCKS: dict[str, Block] = {
+    "ROBOT": ROBOT_BLOCK,
+    "NOMINAL": NOMINAL_BLOCK,
+    "GAIN": GAINS_BLOCK,
+    "OPTION": OPTIONS_BLOCK,
+    "PARAM": PARAMS_BLOCK,
+    "STATE": STATE_BLOCK,
+    "EXOGENOUS": EXOGENOUS_BLOCK,
+    "SIGNAL": SIGNALS_BLOCK,
+}
 
 #: RK4 samples of w per step: at t, t + h/2 and t + h
 RK4_SAMPLES = 3
@@ -41,19 +175,77 @@ RK4_SAMPLES = 3
 CHUNK_STEPS = 1000
 
 #: the parameters the fast variant (generated/ssmr_fast.c) is specialised to; every other
-#: parameter stays a run-time input. Selector values are indices into the tuples below.
-FAST_FIXED = {
-    "nominal_model": 0.0, "compensation": 0.0, "adaptation": 0.0, "friction": 0.0,
-    "gamma_1": 1.5, "gamma_2": 1.5, "sigma_1": 0.5, "sigma_2": 0.5, "plant_friction": 0.0,
+#: parameter stays a run-time input. Selector values are the enums' numbers.
+_NTSMC_OPTION = {o.name: o.option for o in CONTROLLER.options}
+FAST_FIXED: dict[str, float] = {
+    "nominal_model": float(NominalModel.DERIVED.value),
+    "compensation": float(_NTSMC_OPTION["compensation"].AS_PRINTED.value),  # type: ignore[union-attr]
+    "adaptation": float(_NTSMC_OPTION["adaptation"].AS_PRINTED.value),  # type: ignore[union-attr]
+    "friction": float(Friction.SIGN.value),
+    "gamma_1": 1.5, "gamma_2": 1.5, "sigma_1": 0.5, "sigma_2": 0.5,
+    "plant_friction": float(Friction.SIGN.value),
 }  # fmt: skip
 
-NOMINAL_MODELS = ("derived", "as_printed")
-COMPENSATIONS = ("as_printed", "sign", "saturation")
-ADAPTATIONS = ("as_printed", "leakage", "dead_zone")
-FRICTIONS = ("sign", "tanh")
-#: the point the kinematic loop tracks: the centre of mass (as printed) or the ICR point P
-KINEMATICS = ("com", "icr_point")
+#: user-facing option names, in selector order (from the enums)
+NOMINAL_MODELS = NominalModel.labels()
+FRICTIONS = Friction.labels()
+KINEMATICS = Kinematics.labels()
+COMPENSATIONS = OPTIONS_BLOCK.entry("compensation").option.labels()  # type: ignore[union-attr]
+ADAPTATIONS = OPTIONS_BLOCK.entry("adaptation").option.labels()  # type: ignore[union-attr]
 
 
 def index(names: tuple[str, ...], name: str) -> int:
     return names.index(name)
+
+
+def _value(scenario: Any, e: Entry) -> float:
+    section, field, i = e.section_field
+    v = getattr(getattr(scenario, section), field)
+    if i is not None:
+        v = v[i]
+    if e.option is not None:
+        return float(e.option.from_label(v).value)
+    return float(v)
+
+
+def pack(block: Block, scenario: Any) -> list[float]:
+    """The values of ``block`` taken from ``scenario`` by each entry's source, in order."""
+    return [_value(scenario, e) for e in block]
+
+
+def pack_params(scenario: Any) -> list[float]:
+    """p (:data:`PARAMS`) from a scenario, each entry looked up by its source."""
+    return pack(PARAMS_BLOCK, scenario)
+
+
+def pack_state(scenario: Any) -> list[float]:
+    """x(0) (:data:`STATE`) from a scenario's initial values and reference start."""
+    return pack(STATE_BLOCK, scenario)
+
+
+def ranges() -> Mapping[tuple[str, str], list[Entry]]:
+    """Entries with a range, grouped by the scenario (section, field) they come from."""
+    out: dict[tuple[str, str], list[Entry]] = {}
+    for block in (PARAMS_BLOCK, STATE_BLOCK):
+        for e in block:
+            if e.source and e.lo is not None and e.option is None:
+                section, field, _ = e.section_field
+                out.setdefault((section, field), []).append(e)
+    return out
+
+
+def c_defines(prefix: str = "SSMR") -> str:
+    """``#define SSMR_<BLOCK>_<NAME> <index>`` for every entry, with sizes and units."""
+    lines = ["/* Index constants of the argument layout (src/ssmr_codegen/layout.py). */"]
+    for tag, block in C_BLOCKS.items():
+        lines.append(f"#define {prefix}_N_{tag} {len(block)}")
+        for i, e in enumerate(block):
+            unit = f"  /* {e.unit} */" if e.unit else ""
+            lines.append(f"#define {prefix}_{tag}_{e.c_name} {i}{unit}")
+    seen: set[type[Option]] = set()
+    for e in PARAMS_BLOCK:
+        if e.option is not None and e.option not in seen:
+            seen.add(e.option)
+            for m in e.option:
+                lines.append(f"#define {prefix}_{e.option.__name__.upper()}_{m.name} {m.value}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,316 @@
+"""Scenario schema: the typed sections, the allowed words and the range checks.
+
+The ranges of every packed number come from the layout (:mod:`ssmr_codegen.layout`, and
+the control law's declaration); this module adds the rules that involve several fields.
+Loading is :mod:`ssmr_codegen.runtime.loading`, signal sampling
+:mod:`ssmr_codegen.runtime.signals`; :mod:`ssmr_codegen.runtime.config` re-exports all three.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from ssmr_codegen import layout
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+
+#: the step cap; output is streamed, so nothing proportional to T stays in memory
+MAX_STEPS = 100_000_000
+#: steps per block when schedules are sampled (each costs about 2 kB per step while evaluated)
+SAMPLE_BLOCK_STEPS = 10_000
+#: a scenario name becomes a folder name: no separators, no leading dot
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
+NAME_RULE = (
+    "1-100 letters, digits, '_', '-' or '.', not starting with '.' (it names the output folder)"
+)
+SERIES_CHOICES = ("both", "csv", "hdf5", "none")
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters (newlines among them) escaped."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+class ConfigError(ValueError):
+    """A configuration mistake, worded for the user."""
+
+    def __init__(self, file: str, key: str, value: object, allowed: str) -> None:
+        self.file, self.key, self.value, self.allowed = file, key, value, allowed
+        shown = repr(value) if not isinstance(value, str) else json.dumps(value, ensure_ascii=False)
+        if len(shown) > 120:
+            shown = shown[:117] + "..."
+        # one line whatever the input holds: control characters are shown escaped
+        super().__init__(one_line(f"{file}: {one_line(key)} = {shown}: {allowed}"))
+
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Geometry (m), mass (kg), yaw inertia (kg m^2), gravity (m/s^2)."""
+
+    a: float
+    b: float
+    c: float
+    r: float
+    m: float
+    I: float
+    g: float
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """The controller's nominal friction coefficients and ICR abscissa (m)."""
+
+    mu_x0: float
+    mu_y0: float
+    x_icr0: float
+
+
+@dataclass(frozen=True)
+class Gains:
+    k_x: float
+    k_y: float
+    k_theta: float
+    alpha0: float
+    alpha1: float
+    beta: Vec2
+    gamma: Vec2
+    k1: Vec2
+    k2: Vec2
+    sigma: Vec2
+    phi: float  # boundary layer of the saturation compensation
+    kappa: float  # leakage gain of the sigma-modification
+    delta: float  # dead zone of the adaptation
+
+
+@dataclass(frozen=True)
+class Controller:
+    nominal_model: str
+    compensation: str
+    adaptation: str
+    friction: str
+    epsilon: float  # tanh width, m/s
+    kinematics: str = "com"  # tracked point; optional in TOML so older files still load
+    type: str = DEFAULT  # the control law (controllers/); optional, the paper's NTSMC
+
+
+@dataclass(frozen=True)
+class Plant:
+    friction: str
+    epsilon: float
+
+
+@dataclass(frozen=True)
+class Reference:
+    v_ref: str  # schedule of t, m/s
+    omega_ref: str  # schedule of t, rad/s
+    q_ref0: Vec3
+
+
+@dataclass(frozen=True)
+class Initial:
+    q: Vec3
+    eta: Vec2
+    e_z: Vec2
+    b0_hat: Vec2
+    b1_hat: Vec2
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Schedules of t added to the nominal values to give the true plant."""
+
+    delta_mu_x: str
+    delta_mu_y: str
+    delta_x_icr: str
+    delta_tau_d: str  # applied as tau_d~ = [delta_tau_d, delta_tau_d]
+
+
+@dataclass(frozen=True)
+class Simulation:
+    T: float  # s
+    dt: float  # s
+    transient: float  # s, metrics are taken after it (the whole run if it is >= T)
+    reaching_tolerance: float  # |S_i| below which the surface counts as reached
+
+
+@dataclass(frozen=True)
+class Output:
+    """What the time series output holds; metrics always use every step."""
+
+    every: int = 1  # record every k-th step (the final step is always recorded)
+    series: str = "both"  # csv | hdf5 | both | none
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    robot: Robot
+    nominal: Nominal
+    gains: Gains
+    controller: Controller
+    plant: Plant
+    reference: Reference
+    initial: Initial
+    uncertainty: Uncertainty
+    simulation: Simulation
+    output: Output = Output()
+    source: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.simulation.T / self.simulation.dt)
+
+    def params(self) -> np.ndarray:
+        """The packed parameter vector p of the generated functions (layout.PARAMS), every
+        entry taken by name from the section and field the layout declares for it."""
+        return np.array(layout.pack_params(self), dtype=float)
+
+    def initial_state(self) -> np.ndarray:
+        """x(0) (layout.STATE), by name from [initial] and reference.q_ref0."""
+        return np.array(layout.pack_state(self), dtype=float)
+
+
+SECTIONS: dict[str, type] = {
+    "robot": Robot,
+    "nominal": Nominal,
+    "gains": Gains,
+    "controller": Controller,
+    "plant": Plant,
+    "reference": Reference,
+    "initial": Initial,
+    "uncertainty": Uncertainty,
+    "simulation": Simulation,
+    "output": Output,
+}
+
+# The typed [gains] section must hold exactly the fields the layout's gain entries read.
+assert {f.name for f in fields(Gains)} == {e.section_field[1] for e in layout.GAINS_BLOCK}, (
+    "[gains] fields and the gain declarations of the layout disagree"
+)
+
+
+def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
+    """Allowed words of every option field, from the option enums of the layout."""
+    out: dict[tuple[str, str], tuple[str, ...]] = {}
+    for e in layout.PARAMS_BLOCK:
+        if e.option is not None:
+            section, field, _ = e.section_field
+            out[(section, field)] = e.option.labels()
+    out[("controller", "type")] = tuple(DECLARATIONS)
+    out[("output", "series")] = SERIES_CHOICES
+    return out
+
+
+CHOICES = _choices()
+
+
+def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
+    """[lo, hi] (or (lo, hi) if open), unit of every number: the layout's entries (params,
+    initial state) and the simulation and output settings."""
+    out: dict[tuple[str, str], tuple[float, float, str, bool]] = {}
+    for key, group in layout.ranges().items():
+        lo = {e.lo for e in group}
+        hi = {e.hi for e in group}
+        assert len(lo) == len(hi) == 1, f"{key}: entries of one field share a range"
+        unit_set = {e.unit for e in group}
+        units = ", ".join(e.unit for e in group) if len(unit_set) > 1 else unit_set.pop()
+        out[key] = (float(lo.pop()), float(hi.pop()), units, group[0].open_range)  # type: ignore[arg-type]
+    out |= {
+        ("simulation", "T"): (1e-6, 1e6, "s", False),
+        ("simulation", "dt"): (1e-6, 1.0, "s", False),
+        ("simulation", "transient"): (0.0, 1e6, "s", False),
+        ("simulation", "reaching_tolerance"): (1e-12, 1e6, "", False),
+        ("output", "every"): (1, 1e6, "steps", False),
+    }
+    return out
+
+
+#: physically meaningful ranges of every number (units of the field); values outside them
+#: either make no sense for a skid-steer robot or overflow the model's arithmetic
+RANGES = _ranges()
+#: admissible values of the exogenous signals the schedules produce (row of EXOGENOUS)
+SIGNAL_RANGES = {
+    e.name: (float(e.lo), float(e.hi))
+    for e in layout.EXOGENOUS_BLOCK
+    if e.lo is not None and e.hi is not None
+}
+#: fields that hold schedules of t
+SCHEDULES = {("reference", "v_ref"), ("reference", "omega_ref")} | {
+    ("uncertainty", f.name) for f in fields(Uncertainty)
+}
+
+
+def _fmt_range(lo: float, hi: float, unit: str) -> str:
+    return f"must lie in [{lo:g}, {hi:g}]" + (f" ({unit})" if unit else "")
+
+
+def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset()) -> None:
+    def need(cond: bool, key: str, value: object, allowed: str) -> None:
+        if not cond:
+            raise ConfigError(file, key, value, allowed)
+
+    for (section, name), (lo, hi, unit, is_open) in RANGES.items():
+        v = getattr(getattr(s, section), name)
+        shown = list(v) if isinstance(v, tuple) else v
+        values = v if isinstance(v, tuple) else (v,)
+        if is_open:
+            ok = all(lo < x < hi for x in values)
+            rule = f"must satisfy {lo:g} < {name} < {hi:g}"
+        else:
+            ok = all(lo <= x <= hi for x in values)
+            rule = _fmt_range(lo, hi, unit)
+        need(
+            ok,
+            f"{section}.{name}",
+            shown,
+            rule if not isinstance(v, tuple) else "each entry " + rule,
+        )
+    r, n = s.robot, s.nominal
+    need(
+        -r.a < n.x_icr0 < r.b,
+        "nominal.x_icr0",
+        n.x_icr0,
+        f"must lie in (-a, b) = ({-r.a:g}, {r.b:g})",
+    )
+    sim = s.simulation
+    need(sim.dt <= sim.T, "simulation.dt", sim.dt, f"must be <= T = {sim.T:g}")
+    steps = sim.T / sim.dt
+    # blame the one of T and dt that the user changed (T when both or neither)
+    by_dt = "simulation.dt" in overridden and "simulation.T" not in overridden
+    if not by_dt:
+        key, value = "simulation.T", sim.T
+        too_many = f"gives T/dt = {steps:.4g} steps with dt = {sim.dt:g} s"
+        not_whole = f"must be a whole number of steps dt = {sim.dt:g} s (for example " + (
+            f"{math.floor(steps) * sim.dt:.10g} or {math.ceil(steps) * sim.dt:.10g})"
+        )
+    else:
+        key, value = "simulation.dt", sim.dt
+        too_many = f"gives T/dt = {steps:.4g} steps with T = {sim.T:g} s"
+        not_whole = f"must divide T = {sim.T:g} s into a whole number of steps"
+    need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
+    need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
+
+
+def as_dict(s: Scenario) -> dict[str, Any]:
+    """The scenario as plain data (for summary.json)."""
+    out: dict[str, Any] = {"name": s.name, "description": s.description, "source": s.source}
+    for name in SECTIONS:
+        sec = getattr(s, name)
+        out[name] = {
+            f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v)
+            for f in fields(sec)
+        }
+    return out
