@@ -24,9 +24,13 @@ RTOL = 1e-10
 N_POINTS = 1000
 
 
+#: the SymPy side of every Function built from SymPy, filled by casadi_functions()
+SPECS: functions.Specs = {}
+
+
 @cache
 def casadi_functions() -> dict[str, ca.Function]:
-    return {f.name(): f for s in functions.all_sets() for f in s.functions}
+    return {f.name(): f for s in functions.all_sets(SPECS) for f in s.functions}
 
 
 @cache
@@ -37,7 +41,7 @@ def lib() -> build.Library:
 @cache
 def sympy_function(name: str):
     casadi_functions()
-    inputs, outputs = functions.SYMPY_SPECS[name]
+    inputs, outputs = SPECS[name]
     syms = [s for _, group in inputs for s in group]
     return sp.lambdify(syms, [expr for _, expr in outputs], modules="numpy")
 
@@ -174,17 +178,23 @@ def _vec(n: int, elem: st.SearchStrategy[float] = unit) -> st.SearchStrategy[np.
 ROBOT, NOMINAL, GAINS = hand.PAPER_ROBOT, hand.PAPER_NOMINAL, hand.PAPER_GAINS
 
 
-def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray]) -> None:
-    """Compiled C == hand formula, == CasADi interpreted, == SymPy (where it is built from it)."""
+def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray | None]) -> None:
+    """Compiled C == hand formula, == CasADi interpreted, == SymPy (where it is built from it).
+
+    ``want`` holds one expected value per output; None marks an output not compared here.
+    """
     got = [o.copy() for o in lib().function(name)(*args)]
-    for g, w, out in zip(got, want, range(len(want)), strict=False):
-        _close(g, w, f"{name} output {out}: C vs hand formula")
+    assert len(want) == len(got), f"{name}: {len(got)} outputs, {len(want)} expected values"
+    for out, (g, w) in enumerate(zip(got, want, strict=True)):
+        if w is not None:
+            _close(g, w, f"{name} output {out}: C vs hand formula")
     interp = casadi_functions()[name](*args)
     interp = interp if isinstance(interp, tuple | list) else [interp]
     for g, i in zip(got, interp, strict=True):
         _close(g, np.array(i).ravel(order="F"), f"{name}: C vs CasADi interpreted")
     flat = [float(v) for a in args for v in np.ravel(a, order="F")]
-    if name in functions.SYMPY_SPECS:
+    casadi_functions()
+    if name in SPECS:
         for g, s in zip(got, sympy_function(name)(*flat), strict=True):
             _close(g, np.asarray(s, dtype=float), f"{name}: C vs SymPy")
     elif name == "plant_dynamics":  # M~ and the forcing from SymPy, solved here

@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 import hand
 from conftest import numeric
 from ssmr_codegen import control as ctl
+from ssmr_codegen import layout
+from ssmr_codegen.controllers.ntsmc import law as nt
 from ssmr_codegen import model as mdl
 from ssmr_codegen.codegen import functions
 from ssmr_codegen.paper import control_checks
@@ -30,31 +32,26 @@ def _options(opts: tuple[int, ...], eps: float = 0.05) -> tuple[float, ...]:
 
 
 # every option selectable, exactly as the code generator assembles it
-CONTROLLER = functions.selectable_controller()
+CONTROLLER = nt.assemble(ctl.selectable_nominal())
 FIELDS = ("tau", "e_z_dot", "b0_hat_dot", "b1_hat_dot", "S", "z_c_dot", "z_c_ddot", "e")
 COMPILED = {f: numeric(getattr(CONTROLLER, f)) for f in FIELDS}
 
 
 def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -> dict:
-    robot = hand.PAPER_ROBOT
-    out = {mdl.a: robot[0], mdl.b: robot[1], mdl.c: robot[2], mdl.r: robot[3], mdl.m: robot[4],
-           mdl.I: robot[5], mdl.g: robot[6]}  # fmt: skip
-    out |= dict(zip(mdl.q, q, strict=True)) | dict(zip(mdl.eta, eta, strict=True))
-    out |= dict(zip(ctl.q_ref, q_ref, strict=True))
-    out |= dict(zip((ctl.v_ref, ctl.omega_ref, ctl.v_ref_dot, ctl.omega_ref_dot), ref, strict=True))
-    out |= dict(zip(ctl.e_z, e_z, strict=True)) | dict(zip(ctl.b0_hat, b0h, strict=True))
-    out |= dict(zip(ctl.b1_hat, b1h, strict=True))
-    out |= dict(zip((ctl.mu_x0, ctl.mu_y0, ctl.x_icr0), hand.PAPER_NOMINAL, strict=True))
-    g = gains
-    out |= {ctl.k_x: g[0], ctl.k_y: g[1], ctl.k_theta: g[2], ctl.beta[0]: g[3], ctl.beta[1]: g[4],
-            ctl.gamma[0]: g[5], ctl.gamma[1]: g[6], ctl.k1[0]: g[7], ctl.k1[1]: g[8],
-            ctl.k2[0]: g[9], ctl.k2[1]: g[10], ctl.sigma[0]: g[11], ctl.sigma[1]: g[12],
-            ctl.alpha0: g[13], ctl.alpha1: g[14], ctl.phi: g[15], ctl.leakage: g[16],
-            ctl.dead_zone: g[17]}  # fmt: skip
-    opt = options
-    out |= {ctl.opt_nominal: opt[0], ctl.opt_compensation: opt[1], ctl.opt_adaptation: opt[2],
-            ctl.opt_friction: opt[3], mdl.eps: opt[4],
-            ctl.opt_kinematics: opt[5] if len(opt) > 5 else 0.0}  # fmt: skip
+    """{symbol: value}, each symbol found by its layout name (functions.block_symbols)."""
+    options = (*options, 0.0) if len(options) == len(layout.OPTIONS) - 1 else options
+    blocks = {layout.ROBOT_BLOCK: hand.PAPER_ROBOT, layout.NOMINAL_BLOCK: hand.PAPER_NOMINAL,
+              layout.GAINS_BLOCK: gains, layout.OPTIONS_BLOCK: options}  # fmt: skip
+    out = {}
+    for block, vals in blocks.items():
+        out |= dict(zip(functions.block_symbols(block), vals, strict=True))
+    S = layout.STATE_BLOCK
+    state = {("X", "Y", "theta"): q, ("v", "omega"): eta, ("X_ref", "Y_ref", "theta_ref"): q_ref,
+             ("e_z1", "e_z2"): e_z, ("b0_hat1", "b0_hat2"): b0h, ("b1_hat1", "b1_hat2"): b1h}
+    for names, vals in state.items():
+        out |= dict(zip(functions.block_symbols(S, *names), vals, strict=True))
+    ref_names = ("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")
+    out |= dict(zip(functions.block_symbols(layout.EXOGENOUS_BLOCK, *ref_names), ref, strict=True))
     return out
 
 
@@ -79,10 +76,10 @@ def test_closed_loop_surface_rate_is_the_reaching_law() -> None:
     # With the law applied and rho = 0:
     # S_dot = gamma |e_z_dot|^(gamma-1) [-k1 S - k2 |S|^sigma sgn(S) - compensation]
     nominal = ctl.nominal_model("sign")
-    for name, comp in ctl.compensation(ctl.sliding_surface()).items():
-        law = ctl.torque_law(nominal, comp)
-        S_dot = ctl.closed_loop_surface_rate(nominal, law).xreplace({ctl.rho[0]: 0, ctl.rho[1]: 0})
-        diff = (S_dot - ctl.reaching_dynamics(comp)).applyfunc(simplify_nonsmooth)
+    for name, comp in nt.compensation(nt.sliding_surface()).items():
+        law = nt.torque_law(nominal, comp)
+        S_dot = nt.closed_loop_surface_rate(nominal, law).xreplace({ctl.rho[0]: 0, ctl.rho[1]: 0})
+        diff = (S_dot - nt.reaching_dynamics(comp)).applyfunc(simplify_nonsmooth)
         assert diff == sp.zeros(2, 1), name
 
 
@@ -100,12 +97,12 @@ def _fractional_powers_are_safe(expr: sp.Basic) -> bool:
 
 
 def test_law_has_no_singular_powers() -> None:
-    law = ctl.torque_law(ctl.nominal_model("sign"))
+    law = nt.torque_law(ctl.nominal_model("sign"))
     for expr in (*law.u_eq, *law.u_r):
         assert _fractional_powers_are_safe(expr)
     # the raw solution of S_dot = 0 does divide by |e_z_dot|^(gamma-1)
     assert any(
-        p.base == sp.Abs(ctl.e_z_dot_sym[0]) and (p.exp - (1 - ctl.gamma[0])) == 0
+        p.base == sp.Abs(ctl.e_z_dot_sym[0]) and (p.exp - (1 - nt.gamma[0])) == 0
         for p in law.u_eq_raw[0].atoms(sp.Pow)
     )
 
@@ -131,22 +128,22 @@ def test_torque_finite_where_the_surface_is_singular(opts) -> None:
 def _vdot_closed_loop(comp_name: str) -> tuple[sp.Expr, sp.Matrix]:
     """True V_dot along the closed loop with (38)-(41); M0^-1 rho written as theta*bound."""
     nominal = ctl.nominal_model("sign")
-    S = ctl.sliding_surface()
-    comp = ctl.compensation(S)[comp_name]
-    law = ctl.torque_law(nominal, comp)
-    S_dot = ctl.closed_loop_surface_rate(nominal, law)
-    d0, d1 = ctl.derived_adaptive_laws()
+    S = nt.sliding_surface()
+    comp = nt.compensation(S)[nt.Compensation.from_label(comp_name)]
+    law = nt.torque_law(nominal, comp)
+    S_dot = nt.closed_loop_surface_rate(nominal, law)
+    d0, d1 = nt.derived_adaptive_laws()
     theta = sp.Matrix(sp.symbols("theta_1 theta_2", real=True))
-    bound = sp.Matrix([ctl.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * ctl.b1[i] for i in range(2)])
+    bound = sp.Matrix([nt.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * nt.b1[i] for i in range(2)])
     m0_rho = sp.Matrix([theta[i] * bound[i] for i in range(2)])
     rho_of = nominal.M0 * m0_rho
     V_dot = (
-        ctl.lyapunov_rate()
+        nt.lyapunov_rate()
         .xreplace(
-            dict(zip(ctl.S_sym, S, strict=True))
-            | dict(zip(ctl.S_dot_sym, S_dot, strict=True))
-            | dict(zip(ctl.b0_hat_dot_sym, d0, strict=True))
-            | dict(zip(ctl.b1_hat_dot_sym, d1, strict=True))
+            dict(zip(nt.S_sym, S, strict=True))
+            | dict(zip(nt.S_dot_sym, S_dot, strict=True))
+            | dict(zip(nt.b0_hat_dot_sym, d0, strict=True))
+            | dict(zip(nt.b1_hat_dot_sym, d1, strict=True))
         )
         .xreplace(dict(zip(ctl.rho, rho_of, strict=True)))
     )
@@ -156,14 +153,14 @@ def _vdot_closed_loop(comp_name: str) -> tuple[sp.Expr, sp.Matrix]:
 def test_vdot_nonpositive_with_sign_compensation_identity() -> None:
     # V_dot = sum g_i [-k1 S^2 - k2 |S|^(1+sigma)] + sum g_i bound_i (S_i theta_i - |S_i|)
     V_dot, theta = _vdot_closed_loop("sign")
-    S = ctl.sliding_surface()
+    S = nt.sliding_surface()
     expected = sp.S.Zero
     for i in range(2):
-        g_i = ctl.gamma[i] * sp.Abs(ctl.e_z_dot_sym[i]) ** (ctl.gamma[i] - 1)
-        bound_i = ctl.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * ctl.b1[i]
+        g_i = nt.gamma[i] * sp.Abs(ctl.e_z_dot_sym[i]) ** (nt.gamma[i] - 1)
+        bound_i = nt.b0[i] + sp.Abs((mdl.v, mdl.omega)[i]) * nt.b1[i]
         expected += g_i * (
-            -ctl.k1[i] * S[i] ** 2
-            - ctl.k2[i] * S[i] * sp.Abs(S[i]) ** ctl.sigma[i] * sp.sign(S[i])
+            -nt.k1[i] * S[i] ** 2
+            - nt.k2[i] * S[i] * sp.Abs(S[i]) ** nt.sigma[i] * sp.sign(S[i])
             + bound_i * (S[i] * theta[i] - sp.Abs(S[i]))
         )
     f = numeric(V_dot - expected)
@@ -172,8 +169,8 @@ def test_vdot_nonpositive_with_sign_compensation_identity() -> None:
     for _ in range(200):
         vals = {s: rng.uniform(-2, 2) for s in (V_dot - expected).free_symbols}
         vals |= {s: rng.uniform(0.1, 2) for s in (V_dot - expected).free_symbols if s.is_positive}
-        vals |= {ctl.gamma[0]: rng.uniform(1.05, 1.95), ctl.gamma[1]: rng.uniform(1.05, 1.95)}
-        vals |= {ctl.sigma[0]: rng.uniform(0.05, 0.95), ctl.sigma[1]: rng.uniform(0.05, 0.95)}
+        vals |= {nt.gamma[0]: rng.uniform(1.05, 1.95), nt.gamma[1]: rng.uniform(1.05, 1.95)}
+        vals |= {nt.sigma[0]: rng.uniform(0.05, 0.95), nt.sigma[1]: rng.uniform(0.05, 0.95)}
         vals |= {theta[0]: rng.uniform(-1, 1), theta[1]: rng.uniform(-1, 1)}
         assert abs(float(f(vals))) < 1e-8 * (1 + abs(float(g(vals))))
         assert float(g(vals)) <= 1e-12  # the bound holds, so V_dot <= 0
@@ -188,7 +185,7 @@ def test_vdot_can_be_positive_with_printed_compensation() -> None:
                   (1.0, 0.0), (0, 0, 0, 0, 0.05))  # fmt: skip
     vals = {s: base.get(s, 0.0) for s in V_dot.free_symbols}
     vals |= {ctl.e_z_dot_sym[0]: 0.3, ctl.e_z_dot_sym[1]: 0.1, theta[0]: 0.0, theta[1]: 0.0}
-    vals |= {ctl.b0[0]: 0.5, ctl.b0[1]: 0.5, ctl.b1[0]: 0.1, ctl.b1[1]: 0.1}
+    vals |= {nt.b0[0]: 0.5, nt.b0[1]: 0.5, nt.b1[0]: 0.1, nt.b1[1]: 0.1}
     assert float(f(vals)) > 0
 
 

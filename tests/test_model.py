@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 import hand
 from conftest import numeric
 from ssmr_codegen import model as mdl
-from ssmr_codegen.paper import model_checks, printed_model
+from ssmr_codegen import printed_model
+from ssmr_codegen.paper import model_checks
 
 finite = st.floats(-3.0, 3.0, allow_nan=False, allow_subnormal=False)
 angle = st.floats(-np.pi, np.pi)

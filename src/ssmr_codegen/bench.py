@@ -105,7 +105,8 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
 
     from ssmr_codegen.codegen import functions  # heavy: SymPy derivation + CasADi
 
-    funcs = {fn.name(): fn for st in functions.all_sets() for fn in st.functions}
+    specs: functions.Specs = {}
+    funcs = {fn.name(): fn for st in functions.all_sets(specs) for fn in st.functions}
     interp = funcs["controller"]
     out["controller_casadi_us"] = 1e6 * median_time(lambda: interp(*args), repeat, 2000)
     hand = _hand()
@@ -125,7 +126,7 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
     out["controller_numpy_us"] = 1e6 * median_time(lambda: hand.controller(*ref), repeat, 500)
     import sympy as sp
 
-    inputs, outputs = functions.SYMPY_SPECS["controller"]
+    inputs, outputs = specs["controller"]
     syms = [x for _, group in inputs for x in group]
     lam = sp.lambdify(syms, [e for _, e in outputs], modules="numpy")
     flat = [float(v) for a in args for v in a]

@@ -19,18 +19,30 @@ from ssmr_codegen.fsutil import hash_files, write_if_changed
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parents[1]
 
-#: Source files whose content determines derivations/ and generated/.
-INPUT_GLOBS = ("model.py", "control.py", "layout.py", "paper/*.py", "codegen/*.py", "generate.py")
+#: Source files whose content determines generated/ (the C): the model, control and law
+#: stages, the layout and the code generator. paper/ is not among them.
+INPUT_GLOBS = (
+    "model.py", "printed_model.py", "control.py", "layout.py", "blocks.py",
+    "controllers/*.py", "controllers/*/*.py", "codegen/*.py",
+)  # fmt: skip
+#: ... and derivations/ (the reports), which also read paper/ and their renderer.
+DERIVATION_GLOBS = (*INPUT_GLOBS, "paper/*.py", "generate.py")
 
 
 def tool_versions() -> dict[str, str]:
     return {name: metadata.version(name) for name in ("sympy", "casadi")}
 
 
-def input_hash() -> str:
-    files = [p for pattern in INPUT_GLOBS for p in PACKAGE_DIR.glob(pattern)]
+def input_hash(globs: tuple[str, ...] = INPUT_GLOBS) -> str:
+    """sha256 of the source files matching ``globs`` and the tool versions (the C header's
+    hash by default; :data:`DERIVATION_GLOBS` for the reports)."""
+    files = sorted({p for pattern in globs for p in PACKAGE_DIR.glob(pattern)})
     versions = tool_versions()
     return hash_files(files, PACKAGE_DIR, [f"{k}={v}" for k, v in sorted(versions.items())])
+
+
+def derivation_hash() -> str:
+    return input_hash(DERIVATION_GLOBS)
 
 
 def derivation_outputs(root: Path) -> list[Path]:
@@ -89,14 +101,15 @@ def main(argv: list[str] | None = None) -> int:
     root: Path = args.out
     t0 = time.perf_counter()
     digest = input_hash()
+    report_digest = derivation_hash()
     outputs = derivation_outputs(root)
     # verdicts.json is JSON (no header); it is regenerated together with the reports.
     stale = (
         args.force
         or not all(p.exists() for p in outputs)
-        or not all(_stamped(p, digest) for p in outputs if p.suffix == ".md")
+        or not all(_stamped(p, report_digest) for p in outputs if p.suffix == ".md")
     )
-    written = write_derivations(root, digest) if stale else []
+    written = write_derivations(root, report_digest) if stale else []
     gen_stale = args.force or not all(_stamped(p, digest) for p in generated_outputs(root))
     if gen_stale:
         written += write_generated(root, digest)

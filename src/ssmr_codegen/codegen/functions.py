@@ -7,7 +7,8 @@ run time by selector inputs.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import importlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -17,60 +18,78 @@ import sympy as sp
 from ssmr_codegen import control as ctl
 from ssmr_codegen import layout
 from ssmr_codegen import model as mdl
+from ssmr_codegen.blocks import Block
 from ssmr_codegen.codegen.translate import Translator
-from ssmr_codegen.paper.printed_control import printed_nominal_model
+from ssmr_codegen.controllers.base import Law
 
-ROBOT_SYMS = (mdl.a, mdl.b, mdl.c, mdl.r, mdl.m, mdl.I, mdl.g)
-NOMINAL_SYMS = (ctl.mu_x0, ctl.mu_y0, ctl.x_icr0)
-GAIN_SYMS = (
-    ctl.k_x,
-    ctl.k_y,
-    ctl.k_theta,
-    *ctl.beta,
-    *ctl.gamma,
-    *ctl.k1,
-    *ctl.k2,
-    *ctl.sigma,
-    ctl.alpha0,
-    ctl.alpha1,
-    ctl.phi,
-    ctl.leakage,
-    ctl.dead_zone,
-)
-OPTION_SYMS = (
-    ctl.opt_nominal,
-    ctl.opt_compensation,
-    ctl.opt_adaptation,
-    ctl.opt_friction,
-    mdl.eps,
-    ctl.opt_kinematics,
-)
-REF_SYMS = (ctl.v_ref, ctl.omega_ref, ctl.v_ref_dot, ctl.omega_ref_dot)
-XC_SYMS = (*ctl.e_z, *ctl.b0_hat, *ctl.b1_hat)
-PLANT_WORLD_SYMS = (mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot)
+
+@cache
+def law() -> Law:
+    """The symbolic law of the layout's controller (its ``law`` module's ``build``)."""
+    module = importlib.import_module(layout.CONTROLLER.law)
+    built: Law = module.build(ctl.selectable_nominal())
+    return built
+
+
 plant_friction_sel = sp.Symbol("plant_friction", real=True)
 TAU_D_T = sp.Matrix(sp.symbols("tau_d_t1 tau_d_t2", real=True))
 
-#: every vector argument of the generated functions, by name, with the symbols it holds
-ARGS: dict[str, tuple[sp.Symbol, ...]] = {
-    "q": tuple(mdl.q), "eta": tuple(mdl.eta), "q_ref": tuple(ctl.q_ref), "ref": REF_SYMS,
-    "xc": XC_SYMS, "robot": ROBOT_SYMS, "nominal": NOMINAL_SYMS, "gains": GAIN_SYMS,
-    "options": OPTION_SYMS, "tau": tuple(mdl.tau), "tau_d": tuple(TAU_D_T),
-    "world": PLANT_WORLD_SYMS, "friction": (plant_friction_sel, mdl.eps),
-    "eta_dot": tuple(ctl.eta_dot_sym), "x_icr": (mdl.x_icr,), "S": tuple(ctl.S_sym),
-    "S_dot": tuple(ctl.S_dot_sym),
-    "xc_dot": (*ctl.e_z_dot_sym, *ctl.b0_hat_dot_sym, *ctl.b1_hat_dot_sym),
-    "bounds": (*ctl.b0, *ctl.b1), "alpha": (ctl.alpha0, ctl.alpha1),
-}  # fmt: skip
+
+@cache
+def symbols() -> dict[str, sp.Symbol]:
+    """Layout entry name -> the SymPy symbol the derivation uses for it."""
+    shared = (*mdl.q, *ctl.q_ref, *mdl.eta, mdl.a, mdl.b, mdl.c, mdl.r, mdl.m, mdl.I, mdl.g,
+              ctl.mu_x0, ctl.mu_y0, ctl.x_icr0, ctl.k_x, ctl.k_y, ctl.k_theta, mdl.eps,
+              mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot, ctl.v_ref, ctl.omega_ref,
+              ctl.v_ref_dot, ctl.omega_ref_dot)  # fmt: skip
+    out = {s.name: s for s in shared}
+    # option selectors whose symbol names differ from the entry names (names are kept: they
+    # order SymPy's canonical sums, and so the floating-point operations of the C)
+    out |= {"nominal_model": ctl.opt_nominal, "friction": ctl.opt_friction,
+            "kinematics": ctl.opt_kinematics, "plant_friction": plant_friction_sel,
+            # the plant's tanh width: the model's epsilon symbol, bound to the plant's own
+            # input in the plant functions (controller and plant never share a function)
+            "plant_epsilon": mdl.eps}  # fmt: skip
+    return out | law().symbols
+
+
+def block_symbols(block: Block, *names: str) -> tuple[sp.Symbol, ...]:
+    """The symbols of ``names`` (default: all) of a layout block, in block order."""
+    table = symbols()
+    return tuple(table[n] for n in (names or block.names))
+
+
+_S = layout.STATE_BLOCK
+_W = layout.EXOGENOUS_BLOCK
+#: names of the sub-vectors of x and w
+Q, Q_REF, ETA = ("X", "Y", "theta"), ("X_ref", "Y_ref", "theta_ref"), ("v", "omega")
+XC = tuple(e.name for e in layout.CONTROLLER.states)
+WORLD, TAU_D = ("mu_x", "mu_y", "x_icr", "x_icr_dot"), ("tau_d1", "tau_d2")
+REF = ("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")
+
+
+@cache
+def args() -> dict[str, tuple[sp.Symbol, ...]]:
+    """Every vector argument of the generated functions, by name, with the symbols it holds,
+    looked up by the layout's entry names."""
+    return {
+        "q": block_symbols(_S, *Q), "eta": block_symbols(_S, *ETA),
+        "q_ref": block_symbols(_S, *Q_REF), "ref": block_symbols(_W, *REF),
+        "xc": block_symbols(_S, *XC), "robot": block_symbols(layout.ROBOT_BLOCK),
+        "nominal": block_symbols(layout.NOMINAL_BLOCK),
+        "gains": block_symbols(layout.GAINS_BLOCK),
+        "options": block_symbols(layout.OPTIONS_BLOCK), "tau": tuple(mdl.tau),
+        "tau_d": tuple(TAU_D_T), "world": block_symbols(_W, *WORLD),
+        "friction": block_symbols(layout.PLANT_BLOCK), "eta_dot": tuple(ctl.eta_dot_sym),
+        "x_icr": (mdl.x_icr,), **law().args,
+    }  # fmt: skip
 
 
 def sig(*names: str) -> list[tuple[str, tuple[sp.Symbol, ...]]]:
-    """A signature from argument names of :data:`ARGS`."""
-    return [(n, ARGS[n]) for n in names]
+    """A signature from argument names of :func:`args`."""
+    table = args()
+    return [(n, table[n]) for n in names]
 
-
-assert len(ROBOT_SYMS) == len(layout.ROBOT) and len(GAIN_SYMS) == len(layout.GAINS)
-assert len(OPTION_SYMS) == len(layout.OPTIONS) and len(NOMINAL_SYMS) == len(layout.NOMINAL)
 
 Signature = Sequence[tuple[str, Sequence[sp.Symbol]]]
 
@@ -89,22 +108,24 @@ _HEADING_ERROR_TRIG = {
 _HEADING_ERROR_TRIG[sp.sin(-_e_theta)] = -_HEADING_ERROR_TRIG[sp.sin(_e_theta)]
 _HEADING_ERROR_TRIG[sp.cos(-_e_theta)] = _HEADING_ERROR_TRIG[sp.cos(_e_theta)]
 
-#: name -> (inputs, outputs) of every Function built from SymPy, for direct evaluation in tests
-SYMPY_SPECS: dict[str, tuple[Signature, Outputs]] = {}
-
-
 #: exponents that lie in (0, 1) for every accepted configuration (config checks 1 < gamma < 2)
-UNIT_EXPONENTS = tuple(g - 1 for g in ctl.gamma)
+def unit_exponents() -> tuple[sp.Expr, ...]:
+    """Exponents gamma_i - 1 of the law, in (0, 1) for every accepted configuration."""
+    table = symbols()
+    return tuple(table[n] - 1 for n in ("gamma_1", "gamma_2") if n in table)
 
-#: the fast variant: options and exponents fixed before code generation (layout.FAST_FIXED)
-FAST_FIXED: dict[sp.Symbol, sp.Expr] = {
-    **{s: sp.Integer(int(layout.FAST_FIXED[n])) for s, n in zip(
-        (ctl.opt_nominal, ctl.opt_compensation, ctl.opt_adaptation, ctl.opt_friction,
-         plant_friction_sel),
-        ("nominal_model", "compensation", "adaptation", "friction", "plant_friction"),
-        strict=True)},
-    **{s: sp.Rational(layout.FAST_FIXED[str(s)]) for s in (*ctl.gamma, *ctl.sigma)},
-}  # fmt: skip
+def fast_fixed() -> dict[sp.Symbol, sp.Expr]:
+    """The fast variant: options and exponents fixed before code generation
+    (layout.FAST_FIXED), by entry name."""
+    table = symbols()
+    return {
+        table[n]: sp.Integer(int(v)) if layout.PARAMS_BLOCK.entry(n).option else sp.Rational(v)
+        for n, v in layout.FAST_FIXED.items()
+    }
+
+
+#: name -> (inputs, outputs) of Functions built from SymPy; filled only when passed in
+Specs = dict[str, tuple["Signature", "Outputs"]]
 
 
 def sx_function(
@@ -112,22 +133,25 @@ def sx_function(
     inputs: Signature,
     outputs: Outputs,
     fixed: Mapping[sp.Symbol, sp.Expr] | None = None,
+    specs: Specs | None = None,
 ) -> ca.Function:
     """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order.
 
     ``fixed`` substitutes values for some symbols before translation (their inputs stay in
     the signature, unused), so the SymPy side can fold selectors and exact powers.
+    ``specs``, if given, receives (inputs, outputs) under ``name`` (tests evaluate them).
     """
     if fixed:
         outputs = [(n, expr.xreplace(fixed)) for n, expr in outputs]
-    SYMPY_SPECS[name] = (inputs, outputs)
+    if specs is not None:
+        specs[name] = (inputs, outputs)
     outputs = [(n, expr.xreplace(_HEADING_ERROR_TRIG)) for n, expr in outputs]
     sx_in = [ca.SX.sym(n, len(syms)) for n, syms in inputs]
     mapping = {
         s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)
     }
     tr = Translator(mapping)
-    tr.share_powers((expr for _, out in outputs for expr in out), UNIT_EXPONENTS)
+    tr.share_powers((expr for _, out in outputs for expr in out), unit_exponents())
     sx_out = ca.cse([tr.matrix(expr) for _, expr in outputs])
     return ca.Function(
         name,
@@ -137,43 +161,6 @@ def sx_function(
         [n for n, _ in outputs],
         {"cse": True},
     )
-
-
-def _stack(*ms: sp.MatrixBase) -> sp.Matrix:
-    return sp.Matrix.vstack(*[sp.Matrix(m) for m in ms])
-
-
-def friction_direction(selector: sp.Symbol) -> Callable[[sp.Expr], sp.Expr]:
-    """fsgn(x) -> sgn(x) or tanh(x/eps) by ``selector``.
-
-    The tanh branch divides by an epsilon that is 1e-300 while the sgn branch is selected:
-    the (unused) tanh then runs on a huge argument, which libm returns at once, instead of
-    costing a full evaluation. The selected value is exact either way.
-    """
-    eps_eff = ctl.select(selector, sp.Float(1e-300), mdl.eps)
-    return lambda x: ctl.select(selector, sp.sign(x), sp.tanh(x / eps_eff))
-
-
-def _decide_friction(m: sp.Matrix, selector: sp.Symbol) -> sp.Matrix:
-    return m.replace(mdl.fsgn, friction_direction(selector))
-
-
-@cache
-def selectable_nominal() -> ctl.NominalModel:
-    """The controller's nominal model, chosen by opt_nominal and opt_friction."""
-    models = (ctl.nominal_model("generic"), printed_nominal_model("generic"))
-
-    def pick(attr: str) -> sp.Matrix:
-        chosen = ctl.select_matrix(ctl.opt_nominal, *(getattr(m, attr) for m in models))
-        return _decide_friction(chosen, ctl.opt_friction)
-
-    return ctl.NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
-
-
-@cache
-def selectable_controller() -> ctl.Controller:
-    """The controller with every option selectable at run time."""
-    return ctl.assemble(selectable_nominal())
 
 
 @dataclass(frozen=True)
@@ -186,22 +173,22 @@ class GeneratedSet:
 
 
 def plant_functions(
-    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = ""
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = "", specs: Specs | None = None
 ) -> list[ca.Function]:
     """plant_mass_forcing, plant_dynamics, kinematics, reference (names + suffix)."""
     red = mdl.reduced_model("generic")
-    R_t = _decide_friction(red.R_t, plant_friction_sel)
+    R_t = ctl.decide_friction(red.R_t, plant_friction_sel)
     plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "friction")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
     mass_forcing = sx_function(
-        "plant_mass_forcing" + suffix, plant_in, [("M", red.M_t), ("f", forcing)], fixed
+        "plant_mass_forcing" + suffix, plant_in, [("M", red.M_t), ("f", forcing)], fixed, specs
     )
     # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
-    args = [ca.SX.sym(n, len(s)) for n, s in plant_in]
-    M, f = mass_forcing(*args)
+    args_ = [ca.SX.sym(n, len(s)) for n, s in plant_in]
+    M, f = mass_forcing(*args_)
     eta_dot = ca.solve(M, f)
     plant = ca.Function(
-        "plant_dynamics" + suffix, args, [eta_dot], [n for n, _ in plant_in], ["eta_dot"]
+        "plant_dynamics" + suffix, args_, [eta_dot], [n for n, _ in plant_in], ["eta_dot"]
     )
     if suffix:  # kinematics and reference have nothing to specialise
         return [mass_forcing, plant]
@@ -209,108 +196,125 @@ def plant_functions(
         "kinematics",
         sig("q", "eta", "x_icr"),
         [("q_dot", mdl.kinematics().S * mdl.eta)],
+        specs=specs,
     )
     ref = sx_function(
         "reference",
         [*sig("q_ref"), ("ref", (ctl.v_ref, ctl.omega_ref))],
         [("q_ref_dot", ctl.reference_rates())],
+        specs=specs,
     )
     return [mass_forcing, plant, kin, ref]
 
 
-CONTROLLER_IN = sig("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", "options")
+CONTROLLER_IN = ("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", "options")
 
 
 def control_functions(
-    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = ""
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = "", specs: Specs | None = None
 ) -> list[ca.Function]:
-    """controller, surface, lumped_uncertainty, surface_rate, lyapunov (names + suffix)."""
-    c = selectable_controller()
+    """controller, the law's own functions (NTSMC: surface, surface_rate, lyapunov) and the
+    shared lumped_uncertainty (names + suffix), in the order of the generated file."""
+    c = law()
+    loop = ctl.kinematic_outputs()
     controller = sx_function(
         "controller" + suffix,
-        CONTROLLER_IN,
+        sig(*CONTROLLER_IN),
         [
             ("tau", c.tau),
-            ("xc_dot", _stack(c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot)),
-            ("S", c.S),
-            ("z_c_dot", c.z_c_dot),
-            ("e", c.e),
-            ("z_c_ddot", c.z_c_ddot),
+            ("xc_dot", c.state_rates),
+            *c.outputs,
+            ("z_c_dot", loop.z_c_dot),
+            ("e", loop.e),
+            ("z_c_ddot", loop.z_c_ddot),
         ],
         fixed,
+        specs,
     )
-    surface = sx_function(
-        "surface" + suffix,
-        sig("q", "eta", "q_ref", "ref", "xc", "gains", "nominal", "options"),
-        [("S", c.S)],
-        fixed,
-    )
-    nominal = selectable_nominal()
+    own = [sx_function(f.name + suffix, sig(*f.inputs), list(f.outputs), fixed, specs)
+           for f in c.functions]  # fmt: skip
+    nominal = ctl.selectable_nominal()
     rho = nominal.B * mdl.tau - nominal.M0 * ctl.eta_dot_sym - nominal.C0 * mdl.eta - nominal.R0
     lumped = sx_function(
         "lumped_uncertainty" + suffix,
         sig("q", "eta", "tau", "eta_dot", "robot", "nominal", "options"),
         [("rho", rho)],
         fixed,
+        specs,
     )
-    # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr), (25), for
-    # the tracked point; its error and rates depend on x_icr0 and opt_kinematics.
-    e = ctl.selected_tracking_error()
-    true_rate = ctl.selected_error_rate(ctl.tracking_error_rate(), ctl.true_point_error_rate())
-    z_c_ddot_true = ctl.backstepping_rate(true_rate)
-    S_dot_true = ctl.sliding_surface_rate(z_c_ddot_true - ctl.eta_dot_sym)
-    S_dot_true = S_dot_true.xreplace(
-        dict(zip(ctl.e_z_dot_sym, ctl.velocity_error_rate(), strict=True))
-    )
-    S_dot_true = S_dot_true.xreplace(dict(zip(ctl.e_sym, e, strict=True)))
-    surface_rate = sx_function(
-        "surface_rate" + suffix,
-        sig("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains", "nominal", "options"),
-        [("S_dot", S_dot_true)],
-        fixed,
-    )
-    lyap = sx_function(
-        "lyapunov" + suffix,
-        sig("S", "S_dot", "xc", "xc_dot", "bounds", "alpha"),
-        [("V", sp.Matrix([ctl.lyapunov()])), ("V_dot", sp.Matrix([ctl.lyapunov_rate()]))],
-        fixed,
-    )
-    return [controller, surface, lumped, surface_rate, lyap]
+    # the file order of before the plug-in split: controller, surface, lumped, the rest
+    return [controller, *own[:1], lumped, *own[1:]]
 
 
-def _split(v: ca.SX, sizes: Sequence[int]) -> list[ca.SX]:
-    out, k = [], 0
-    for n in sizes:
-        out.append(v[k : k + n])
-        k += n
-    return out
+def actuator() -> ca.Function:
+    """The actuator stage: commanded -> applied torque. Identity (ideal actuators); an
+    actuator model replaces this function and nothing else."""
+    tau_cmd = ca.SX.sym("tau_cmd", 2)
+    return ca.Function("actuator", [tau_cmd], [tau_cmd], ["tau_cmd"], ["tau"])
+
+
+def sensor() -> ca.Function:
+    """The sensor stage: true -> measured (q, eta). Identity (perfect measurement); a
+    sensor model replaces this function and nothing else."""
+    q, eta = ca.SX.sym("q", 3), ca.SX.sym("eta", 2)
+    return ca.Function("sensor", [q, eta], [q, eta], ["q", "eta"], ["q_meas", "eta_meas"])
+
+
+def _at(v: ca.SX, block: Block, names: Sequence[str]) -> ca.SX:
+    """The entries ``names`` (contiguous, in order) of a vector laid out as ``block``."""
+    return v[block.slice(*names)]
 
 
 def simulation_functions(
     plant: Sequence[ca.Function], control: Sequence[ca.Function], suffix: str = ""
 ) -> list[ca.Function]:
     """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
-    the multi-step chunk and the Lyapunov map."""
+    the multi-step chunk and the Lyapunov map.
+
+    The closed loop wires sensor -> controller -> actuator -> plant by argument name; every
+    sub-vector of x, w and p is looked up by the layout's names.
+    """
     funcs = {f.name().removesuffix(suffix): f for f in (*plant, *control)}
     nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS)
     x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
-    q, q_ref, eta, xc = _split(x, (3, 3, 2, 6))
-    robot, nominal, gains, options, fric = _split(
-        p, (len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS), len(layout.OPTIONS), 2)
+    P = layout.PARAMS_BLOCK
+    env: dict[str, ca.SX] = {
+        "q": _at(x, _S, Q), "q_ref": _at(x, _S, Q_REF), "eta": _at(x, _S, ETA),
+        "xc": _at(x, _S, XC), "robot": _at(p, P, layout.ROBOT),
+        "nominal": _at(p, P, layout.NOMINAL), "gains": _at(p, P, layout.GAINS),
+        "options": _at(p, P, layout.OPTIONS), "friction": _at(p, P, layout.PLANT_BLOCK.names),
+        "world": _at(w, _W, WORLD), "tau_d": _at(w, _W, TAU_D), "ref": _at(w, _W, REF),
+        "x_icr": w[_W.index("x_icr")],
+    }  # fmt: skip
+    q_meas, eta_meas = sensor()(env["q"], env["eta"])
+    measured = env | {"q": q_meas, "eta": eta_meas}
+    ctrl = funcs["controller"]
+    outs = dict(
+        zip(ctrl.name_out(), ctrl.call([measured[n] for n in CONTROLLER_IN]), strict=True)
     )
-    world, tau_d, ref = w[0:4], w[4:6], w[6:10]
-    x_icr = w[2]
-    tau, xc_dot, S, z_c_dot, e, _ = funcs["controller"](
-        q, eta, q_ref, ref, xc, robot, nominal, gains, options
-    )
-    eta_dot = funcs["plant_dynamics"](eta, tau, tau_d, world, robot, fric)
-    q_dot = funcs["kinematics"](q, eta, x_icr)
-    q_ref_dot = funcs["reference"](q_ref, ref[0:2])
-    rho = funcs["lumped_uncertainty"](q, eta, tau, eta_dot, robot, nominal, options)
-    S_dot = funcs["surface_rate"](q, eta, q_ref, ref, eta_dot, x_icr, gains, nominal, options)
-    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, xc_dot)
-    y = ca.vertcat(tau, S, rho, z_c_dot, e, S_dot, eta_dot, xc_dot[2:6])
-    assert y.shape[0] == len(layout.SIGNALS)
+    env["tau"] = actuator()(outs["tau"])
+    plant_f = funcs["plant_dynamics"]
+    env["eta_dot"] = plant_f(*[env[n] for n in plant_f.name_in()])
+    q_dot = funcs["kinematics"](env["q"], env["eta"], env["x_icr"])
+    q_ref_dot = funcs["reference"](env["q_ref"], _at(w, _W, REF[:2]))
+
+    def call(name: str) -> dict[str, ca.SX]:
+        f = funcs[name]
+        return dict(zip(f.name_out(), f.call([env[n] for n in f.name_in()]), strict=True))
+
+    results = {"controller": outs}
+    for name in {src[0] for src in law().signals.values()} - {"controller"}:
+        results[name] = call(name)
+    rho = call("lumped_uncertainty")["rho"]
+    tau, z_c_dot, e, eta_dot = env["tau"], outs["z_c_dot"], outs["e"], env["eta_dot"]
+    value = {
+        "tau_left": tau[0], "tau_right": tau[1], "rho_1": rho[0], "rho_2": rho[1],
+        "v_c": z_c_dot[0], "omega_c": z_c_dot[1], "e_x": e[0], "e_y": e[1], "e_theta": e[2],
+        "v_dot": eta_dot[0], "omega_dot": eta_dot[1],
+    }  # fmt: skip
+    value |= {n: results[f][o][i] for n, (f, o, i) in law().signals.items()}
+    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"])
+    y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
     closed_loop = ca.Function(
         "closed_loop" + suffix,
         [x, w, p],
@@ -361,9 +365,10 @@ def fast_functions(plant: Sequence[ca.Function]) -> list[ca.Function]:
     With every selector fixed the code has no conditional left but sgn/|.|, which lets
     the C compiler merge each sin/cos pair of one angle into one sincos call.
     """
-    control = control_functions(FAST_FIXED, FAST_SUFFIX)
+    fixed = fast_fixed()
+    control = control_functions(fixed, FAST_SUFFIX)
     generic_kin = [f for f in plant if f.name() in ("kinematics", "reference")]
-    plant_fast = [*plant_functions(FAST_FIXED, FAST_SUFFIX), *generic_kin]
+    plant_fast = [*plant_functions(fixed, FAST_SUFFIX), *generic_kin]
     closed_loop, rk4 = simulation_functions(plant_fast, control, FAST_SUFFIX)
     return [control[0], closed_loop, rk4]
 
@@ -383,9 +388,10 @@ FAST_NOTE = (
 STEP_LOOPS = {"ssmr_sim": ("sim_loop", "rk4_step"), "ssmr_fast": ("sim_loop_fast", "rk4_step_fast")}
 
 
-def all_sets() -> list[GeneratedSet]:
-    plant = plant_functions()
-    control = control_functions()
+def all_sets(specs: Specs | None = None) -> list[GeneratedSet]:
+    """The four generated files' Functions; ``specs`` receives the SymPy side of each."""
+    plant = plant_functions(specs=specs)
+    control = control_functions(specs=specs)
     sim = simulation_functions(plant, control)
     return [
         GeneratedSet("ssmr_model", tuple(plant)),

@@ -9,6 +9,7 @@ import sympy as sp
 
 from ssmr_codegen import control as ctl
 from ssmr_codegen import model as mdl
+from ssmr_codegen.controllers.ntsmc import law as nt
 from ssmr_codegen.paper import printed_control as pc
 from ssmr_codegen.paper.compare import Comparison, compare, simplify_nonsmooth
 
@@ -26,13 +27,13 @@ def settling_time_bound() -> sp.Expr:
 def control_comparisons() -> list[Comparison]:
     """Compare every printed control equation with the derivation, in paper order."""
     nominal = ctl.nominal_model("sign")
-    law_printed_comp = ctl.torque_law(
-        nominal, ctl.compensation(ctl.sliding_surface())["as_printed"]
+    law_printed_comp = nt.torque_law(
+        nominal, nt.compensation(nt.sliding_surface())[nt.Compensation.AS_PRINTED]
     )
     w_dot = sp.Matrix(sp.symbols("w_dot_1 w_dot_2", real=True))
-    d0, d1 = ctl.derived_adaptive_laws()
+    d0, d1 = nt.derived_adaptive_laws()
     # simplified for display; the comparison itself does not depend on it
-    S_dot_cl = ctl.closed_loop_surface_rate(nominal, law_printed_comp).applyfunc(simplify_nonsmooth)
+    S_dot_cl = nt.closed_loop_surface_rate(nominal, law_printed_comp).applyfunc(simplify_nonsmooth)
     e16 = ctl.tracking_error_rate()
     agree_at_zero = all(sp.simplify(x) == 0 for x in (e16 - pc.eq16).xreplace({mdl.x_icr: 0}))
     out = [
@@ -78,7 +79,7 @@ def control_comparisons() -> list[Comparison]:
         compare(
             "24",
             "Nonsingular terminal sliding surface",
-            ctl.sliding_surface(),
+            nt.sliding_surface(),
             pc.eq24,
             "",
             "A definition; the toolkit's surface is the printed one.",
@@ -86,7 +87,7 @@ def control_comparisons() -> list[Comparison]:
         compare(
             "25",
             "Derivative of the sliding surface",
-            ctl.sliding_surface_rate(w_dot),
+            nt.sliding_surface_rate(w_dot),
             pc.eq25(w_dot),
             "(25) is not the time derivative of (24).",
             "Differentiating (24) gives (25): d/dt(|x|^gamma sgn x) = gamma |x|^(gamma-1) "
@@ -95,7 +96,7 @@ def control_comparisons() -> list[Comparison]:
         compare(
             "28",
             "Equivalent control (virtual input M0^-1 B tau_eq)",
-            ctl.torque_law(nominal).u_eq,
+            nt.torque_law(nominal).u_eq,
             pc.eq28_virtual(nominal.M0, nominal.C0, nominal.R0),
             "(28) is not the solution of S_dot = 0 at rho = 0.",
             "Solving S_dot = 0 at rho = 0 gives (28). The raw solution divides by "
@@ -134,7 +135,7 @@ def control_comparisons() -> list[Comparison]:
         compare(
             "33",
             "Lyapunov derivative",
-            ctl.lyapunov_rate(),
+            nt.lyapunov_rate(),
             pc.eq33,
             "d/dt (alpha/2 |b_hat - b|^2) = alpha (b_hat - b)^T b_hat_dot: the printed (33) has "
             "b_hat where its rate b_hat_dot belongs (probably a lost overdot). The rest of the "
@@ -193,9 +194,9 @@ def step_37_counterexample() -> dict[str, float]:
 def k2_term_nonnegative() -> bool:
     """(36) drops S^T G k2 |S|^sigma sgn(S): each term is g k2 |S|^(1+sigma) >= 0."""
     s = sp.Symbol("s", real=True)
-    term = s * sp.Abs(s) ** ctl.sigma[0] * sp.sign(s)
+    term = s * sp.Abs(s) ** nt.sigma[0] * sp.sign(s)
     xs = np.linspace(-3, 3, 61)
-    f = sp.lambdify((s, ctl.sigma[0]), term, "numpy")
+    f = sp.lambdify((s, nt.sigma[0]), term, "numpy")
     return bool(np.all(f(xs, 0.5) >= 0))
 
 
@@ -392,11 +393,11 @@ def icr_point_claims() -> list[Comparison]:
 def _error_acceleration_claim() -> Comparison:
     """e_z_ddot in closed loop: why e_z_dot = 0 is not an attractor while S != 0."""
     nominal = ctl.nominal_model("sign")
-    law = ctl.torque_law(nominal, ctl.compensation(ctl.sliding_surface())["sign"])
+    law = nt.torque_law(nominal, nt.compensation(nt.sliding_surface())[nt.Compensation.SIGN])
     w = ctl.e_z_dot_sym
     claimed = sp.Matrix(
         [
-            -(ctl.beta[i] / ctl.gamma[i]) * sp.Abs(w[i]) ** (2 - ctl.gamma[i]) * sp.sign(w[i])
+            -(nt.beta[i] / nt.gamma[i]) * sp.Abs(w[i]) ** (2 - nt.gamma[i]) * sp.sign(w[i])
             - law.u_r[i]
             for i in range(2)
         ]
@@ -404,7 +405,7 @@ def _error_acceleration_claim() -> Comparison:
     return compare(
         "ntsmc.error_acceleration",
         "Closed-loop e_z_ddot with the law (30), `sign` compensation",
-        ctl.error_dynamics(nominal, law.tau),
+        nt.error_dynamics(nominal, law.tau),
         claimed,
         "The closed-loop error acceleration is not the claimed form.",
         "Substituting (30) into (23): e_z_ddot = -(beta/gamma)|e_z_dot|^(2-gamma) sgn(e_z_dot) - "

@@ -6,7 +6,7 @@ import numpy as np
 import sympy as sp
 
 from ssmr_codegen import model
-from ssmr_codegen.paper import printed_model as pm
+from ssmr_codegen import printed_model as pm
 from ssmr_codegen.paper.compare import Comparison, compare
 
 

@@ -11,6 +11,19 @@ import sympy as sp
 from ssmr_codegen import control as ctl
 from ssmr_codegen import model as mdl
 from ssmr_codegen.control import (
+    e_theta,
+    e_x,
+    e_y,
+    e_z_dot_sym,
+    k_theta,
+    k_x,
+    k_y,
+    omega_ref,
+    v_ref,
+    z_c_ddot_sym,
+)
+from ssmr_codegen.controllers.ntsmc import law as nt
+from ssmr_codegen.controllers.ntsmc.law import (
     alpha0,
     alpha1,
     b0,
@@ -18,33 +31,20 @@ from ssmr_codegen.control import (
     b1,
     b1_hat,
     beta,
-    e_theta,
-    e_x,
-    e_y,
-    e_z_dot_sym,
     gamma,
     k1,
     k2,
-    k_theta,
-    k_x,
-    k_y,
-    omega_ref,
     sigma,
-    v_ref,
-    z_c_ddot_sym,
 )
 from ssmr_codegen.model import omega, theta, v
-from ssmr_codegen.paper import printed_model
 
 sgn = sp.sign
 
 # (13): note the printed matrix uses the robot heading theta, not theta_ref.
 eq13 = sp.Matrix([[sp.cos(theta), 0], [sp.sin(theta), 0], [0, 1]]) * sp.Matrix([v_ref, omega_ref])
 
-# (16)
-eq16 = sp.Matrix([v_ref * sp.cos(e_theta), v_ref * sp.sin(e_theta), omega_ref]) + sp.Matrix(
-    [[-1, e_y], [0, -e_x], [0, -1]]
-) * sp.Matrix([v, omega])
+# (16): kept with the control stage, which the ``as_printed`` nominal model uses
+eq16 = ctl.PRINTED_ERROR_RATE
 
 # (17)
 eq17 = sp.Matrix(
@@ -64,7 +64,7 @@ eq18 = sp.Matrix(
 )
 
 w = e_z_dot_sym  # e_z_dot
-e_z = ctl.e_z
+e_z = nt.e_z
 
 # (24)
 eq24 = sp.Matrix([beta[i] * e_z[i] + sp.Abs(w[i]) ** gamma[i] * sgn(w[i]) for i in range(2)])
@@ -122,7 +122,7 @@ eq31 = sp.Matrix(
 
 # (33), in the symbols of control.lyapunov_rate: b_hat (not its rate) multiplies bbar.
 eq33 = (
-    (ctl.S_sym.T * ctl.S_dot_sym)[0]
+    (nt.S_sym.T * nt.S_dot_sym)[0]
     + alpha0 * (b0_hat.T * (b0_hat - b0))[0]
     + alpha1 * (b1_hat.T * (b1_hat - b1))[0]
 )
@@ -138,10 +138,5 @@ eta_min, V0 = sp.symbols("eta_min V_0", positive=True)
 eq48 = sp.sqrt(2) / (2 * eta_min) * sp.sqrt(V0)
 
 
-def printed_nominal_model(friction: mdl.FrictionKind = "sign") -> ctl.NominalModel:
-    """The controller's nominal model with the printed R~ (10)-(12) and the printed (16)."""
-    pm = printed_model
-    R = pm.printed_R_tilde()
-    if friction != "sign":
-        R = R.replace(sp.sign, lambda x: mdl.friction_sign(x, friction))
-    return ctl.nominalize(pm.eq9_M, pm.eq9_C, R, pm.eq9_B, eq16)
+#: the printed nominal model lives with the control stage (the generated C uses it)
+printed_nominal_model = ctl.printed_nominal_model
