@@ -14,9 +14,9 @@ import hand
 from conftest import numeric
 from ssmr_codegen import control as ctl
 from ssmr_codegen import layout
-from ssmr_codegen.controllers.ntsmc import law as nt
 from ssmr_codegen import model as mdl
 from ssmr_codegen.codegen import functions
+from ssmr_codegen.controllers.ntsmc import law as nt
 from ssmr_codegen.paper import control_checks
 from ssmr_codegen.paper.compare import simplify_nonsmooth
 
@@ -46,8 +46,14 @@ def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -
     for block, vals in blocks.items():
         out |= dict(zip(functions.block_symbols(block), vals, strict=True))
     S = layout.STATE_BLOCK
-    state = {("X", "Y", "theta"): q, ("v", "omega"): eta, ("X_ref", "Y_ref", "theta_ref"): q_ref,
-             ("e_z1", "e_z2"): e_z, ("b0_hat1", "b0_hat2"): b0h, ("b1_hat1", "b1_hat2"): b1h}
+    state = {
+        ("X", "Y", "theta"): q,
+        ("v", "omega"): eta,
+        ("X_ref", "Y_ref", "theta_ref"): q_ref,
+        ("e_z1", "e_z2"): e_z,
+        ("b0_hat1", "b0_hat2"): b0h,
+        ("b1_hat1", "b1_hat2"): b1h,
+    }
     for names, vals in state.items():
         out |= dict(zip(functions.block_symbols(S, *names), vals, strict=True))
     ref_names = ("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")

@@ -64,7 +64,6 @@ opt_kinematics = sp.Symbol("opt_kinematics", real=True)
 point_offset = sp.Symbol("d_P", real=True)
 
 
-
 def select(selector: sp.Symbol, *choices: sp.Expr) -> sp.Expr:
     """Piecewise choice by an integer-valued selector symbol (0, 1, 2, ...)."""
     pieces = [(ch, selector < sp.Rational(2 * i + 1, 2)) for i, ch in enumerate(choices[:-1])]
@@ -307,7 +306,6 @@ def nominalize(
     return NominalModel(M.subs(sub), C.subs(sub), R.subs(sub), B, e_dot.subs(sub))
 
 
-
 # --- the printed alternatives the ``as_printed`` options select ------------------------------
 #: (16) as printed, in e: the unicycle error dynamics of the centre of mass (misses X_ICR omega)
 PRINTED_ERROR_RATE = sp.Matrix(
@@ -350,9 +348,7 @@ def selectable_nominal() -> NominalModel:
     }
 
     def pick(attr: str) -> sp.Matrix:
-        chosen = select_option_matrix(
-            opt_nominal, {k: getattr(m, attr) for k, m in models.items()}
-        )
+        chosen = select_option_matrix(opt_nominal, {k: getattr(m, attr) for k, m in models.items()})
         return decide_friction(chosen, opt_friction)
 
     return NominalModel(pick("M0"), pick("C0"), pick("R0"), pick("B"), pick("e_dot"))
@@ -396,5 +392,3 @@ def solve_linear(expr: sp.Expr, x: sp.Symbol) -> sp.Expr:
     if slope.has(x) or slope == 0:
         raise ValueError(f"expression is not affine in {x}")
     return -expr.xreplace({x: 0}) / slope
-
-

@@ -108,11 +108,13 @@ _HEADING_ERROR_TRIG = {
 _HEADING_ERROR_TRIG[sp.sin(-_e_theta)] = -_HEADING_ERROR_TRIG[sp.sin(_e_theta)]
 _HEADING_ERROR_TRIG[sp.cos(-_e_theta)] = _HEADING_ERROR_TRIG[sp.cos(_e_theta)]
 
+
 #: exponents that lie in (0, 1) for every accepted configuration (config checks 1 < gamma < 2)
 def unit_exponents() -> tuple[sp.Expr, ...]:
     """Exponents gamma_i - 1 of the law, in (0, 1) for every accepted configuration."""
     table = symbols()
     return tuple(table[n] - 1 for n in ("gamma_1", "gamma_2") if n in table)
+
 
 def fast_fixed() -> dict[sp.Symbol, sp.Expr]:
     """The fast variant: options and exponents fixed before code generation
@@ -289,9 +291,7 @@ def simulation_functions(
     q_meas, eta_meas = sensor()(env["q"], env["eta"])
     measured = env | {"q": q_meas, "eta": eta_meas}
     ctrl = funcs["controller"]
-    outs = dict(
-        zip(ctrl.name_out(), ctrl.call([measured[n] for n in CONTROLLER_IN]), strict=True)
-    )
+    outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in CONTROLLER_IN]), strict=True))
     env["tau"] = actuator()(outs["tau"])
     plant_f = funcs["plant_dynamics"]
     env["eta_dot"] = plant_f(*[env[n] for n in plant_f.name_in()])
