@@ -25,22 +25,42 @@
 #include "ssmr_fast.h"
 #include "ssmr_sim.h"
 
-#define NX 14
-#define NW 10
-#define NP 36
-#define NY 19
+#define NX SSMR_N_STATE
+#define NW SSMR_N_EXOGENOUS
+#define NP SSMR_N_PARAM
+#define NY SSMR_N_SIGNAL
 #define CHUNK 1000
 #define H 1e-3
+#define PARAM(name) SSMR_PARAM_##name
+#define STATE(name) SSMR_STATE_##name
+#define EXO(name) SSMR_EXOGENOUS_##name
 
-/* The paper scenario (src/ssmr_codegen/scenarios/paper.toml), packed as in layout.py. */
-static const double PARAMS[NP] = {
-    0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81,        /* robot a b c r m I g */
-    0.15, 0.35, -0.18,                                /* nominal mu_x0 mu_y0 x_icr0 */
-    1.5, 20.5, 2.5, 2.4, 2.4, 1.5, 1.5, 4.5, 4.5,     /* k_x k_y k_theta beta gamma k1 */
-    20.0, 20.0, 0.5, 0.5, 22.0, 22.0, 0.05, 0.01, 0.01, /* k2 sigma alpha0 alpha1 phi kappa delta */
-    0.0, 0.0, 0.0, 0.0, 0.01, 0.0,                    /* options: derived, as_printed x2, sgn, eps, com */
-    0.0, 0.01                                         /* plant friction: sgn, eps */
-};
+/* The paper scenario (src/ssmr_codegen/scenarios/paper.toml), every entry placed by its
+ * index constant from the generated headers (src/ssmr_codegen/layout.py). */
+static double PARAMS[NP];
+
+static void pack_params(double *p) {
+    int i;
+    for (i = 0; i < NP; ++i) p[i] = -1e300; /* a missed entry would show at once */
+    p[PARAM(A)] = 0.55; p[PARAM(B)] = 0.37; p[PARAM(C)] = 0.315; p[PARAM(R)] = 0.2;
+    p[PARAM(M)] = 116.0; p[PARAM(I)] = 20.0; p[PARAM(G)] = 9.81;
+    p[PARAM(MU_X0)] = 0.15; p[PARAM(MU_Y0)] = 0.35; p[PARAM(X_ICR0)] = -0.18;
+    p[PARAM(K_X)] = 1.5; p[PARAM(K_Y)] = 20.5; p[PARAM(K_THETA)] = 2.5;
+    p[PARAM(BETA_1)] = 2.4; p[PARAM(BETA_2)] = 2.4;
+    p[PARAM(GAMMA_1)] = 1.5; p[PARAM(GAMMA_2)] = 1.5;
+    p[PARAM(K_11)] = 4.5; p[PARAM(K_12)] = 4.5; p[PARAM(K_21)] = 20.0; p[PARAM(K_22)] = 20.0;
+    p[PARAM(SIGMA_1)] = 0.5; p[PARAM(SIGMA_2)] = 0.5;
+    p[PARAM(ALPHA_0)] = 22.0; p[PARAM(ALPHA_1)] = 22.0;
+    p[PARAM(PHI)] = 0.05; p[PARAM(KAPPA)] = 0.01; p[PARAM(DELTA)] = 0.01;
+    p[PARAM(NOMINAL_MODEL)] = SSMR_NOMINALMODEL_DERIVED;
+    p[PARAM(COMPENSATION)] = SSMR_COMPENSATION_AS_PRINTED;
+    p[PARAM(ADAPTATION)] = SSMR_ADAPTATION_AS_PRINTED;
+    p[PARAM(FRICTION)] = SSMR_FRICTION_SIGN;
+    p[PARAM(EPSILON)] = 0.01;
+    p[PARAM(KINEMATICS)] = SSMR_KINEMATICS_COM;
+    p[PARAM(PLANT_FRICTION)] = SSMR_FRICTION_SIGN;
+    p[PARAM(PLANT_EPSILON)] = 0.01;
+}
 
 /* w(t): the printed schedule, constant steps with amplitude |sin(pi/4)|. */
 static void exogenous(double t, double *w) {
@@ -49,16 +69,16 @@ static void exogenous(double t, double *w) {
     const double d_mu_y = (t >= 15.0 && t <= 20.0) ? 0.2 * s : 0.0;
     const double d_x_icr = (t >= 25.0 && t <= 30.0) ? -0.09 * s : 0.0;
     const double d_tau = (t >= 35.0 && t <= 45.0) ? 35.0 * s : 0.0;
-    w[0] = 0.15 + d_mu_x;
-    w[1] = 0.35 + d_mu_y;
-    w[2] = -0.18 + d_x_icr;
-    w[3] = 0.0;
-    w[4] = d_tau;
-    w[5] = d_tau;
-    w[6] = 0.5;
-    w[7] = 0.2;
-    w[8] = 0.0;
-    w[9] = 0.0;
+    w[EXO(MU_X)] = 0.15 + d_mu_x;
+    w[EXO(MU_Y)] = 0.35 + d_mu_y;
+    w[EXO(X_ICR)] = -0.18 + d_x_icr;
+    w[EXO(X_ICR_DOT)] = 0.0;
+    w[EXO(TAU_D1)] = d_tau;
+    w[EXO(TAU_D2)] = d_tau;
+    w[EXO(V_REF)] = 0.5;
+    w[EXO(OMEGA_REF)] = 0.2;
+    w[EXO(V_REF_DOT)] = 0.0;
+    w[EXO(OMEGA_REF_DOT)] = 0.0;
 }
 
 static double now(void) {
@@ -132,9 +152,10 @@ static int simulate(loop_fn loop, double *x, long k0, long n_steps, FILE *out) {
             if (out && step % 10 == 0) {
                 const double *xp = (j == 0) ? x : g_X + NX * (j - 1);
                 fprintf(out, "%.3f,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n", (double)step * h,
-                        xp[0], xp[1], xp[2], xp[6], xp[7], ys[0], ys[1]);
+                        xp[STATE(X)], xp[STATE(Y)], xp[STATE(THETA)], xp[STATE(V)],
+                        xp[STATE(OMEGA)], ys[SSMR_SIGNAL_TAU_LEFT], ys[SSMR_SIGNAL_TAU_RIGHT]);
             }
-            if (!isfinite(xs[0]) || !isfinite(xs[6])) {
+            if (!isfinite(xs[STATE(X)]) || !isfinite(xs[STATE(V)])) {
                 fprintf(stderr, "non-finite state at t = %g s\n", (double)(step + 1) * h);
                 return 1;
             }
@@ -147,9 +168,9 @@ static int simulate(loop_fn loop, double *x, long k0, long n_steps, FILE *out) {
 
 static void initial_state(double *x) {
     memset(x, 0, NX * sizeof(double));
-    x[0] = 2.0;
-    x[1] = 1.0;
-    x[2] = 3.14159265358979323846 / 4.0;
+    x[STATE(X)] = 2.0;
+    x[STATE(Y)] = 1.0;
+    x[STATE(THETA)] = 3.14159265358979323846 / 4.0;
 }
 
 static int run(loop_fn loop, double T) {
@@ -170,7 +191,8 @@ static int controller_loop(casadi_fn controller_f, long n_calls, double *mean_ta
     double acc = 0.0;
     long i;
     g_arg[0] = q; g_arg[1] = eta; g_arg[2] = q_ref; g_arg[3] = ref; g_arg[4] = xc;
-    g_arg[5] = PARAMS; g_arg[6] = PARAMS + 7; g_arg[7] = PARAMS + 10; g_arg[8] = PARAMS + 28;
+    g_arg[5] = PARAMS + PARAM(A); g_arg[6] = PARAMS + PARAM(MU_X0);
+    g_arg[7] = PARAMS + PARAM(K_X); g_arg[8] = PARAMS + PARAM(NOMINAL_MODEL);
     g_res[0] = tau; g_res[1] = xc_dot; g_res[2] = S; g_res[3] = z_c_dot; g_res[4] = e;
     g_res[5] = z_c_ddot;
     for (i = 0; i < n_calls; ++i) {
@@ -207,8 +229,15 @@ static int bench(long n_calls) {
 }
 
 int main(int argc, char **argv) {
-    int rc, fast;
+    int rc, fast, i;
     const char *mode = argc > 1 ? argv[1] : "";
+    pack_params(PARAMS);
+    for (i = 0; i < NP; ++i) {
+        if (PARAMS[i] == -1e300) {
+            fprintf(stderr, "parameter %d is not set (layout changed?)\n", i);
+            return 2;
+        }
+    }
     if (strcmp(mode, "run") != 0 && strcmp(mode, "bench") != 0 && strcmp(mode, "controller") != 0
         && strcmp(mode, "sim") != 0) {
         fprintf(stderr, "usage: %s run [T [fast]] | bench [N] | controller N [fast] | sim T [fast]\n",

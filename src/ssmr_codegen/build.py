@@ -18,6 +18,7 @@ MARCH=x86-64-v3``) adds ``-march=...``; the flags never include -ffast-math (exa
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import shlex
 import shutil
@@ -25,6 +26,7 @@ import subprocess
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -373,6 +375,15 @@ class Library:
         """The controller, same nine inputs and six outputs for both variants."""
         _check_variant(variant)
         return self.function("controller" + _SUFFIX[variant])
+
+    def provenance(self, file: str = "ssmr_sim") -> dict[str, Any]:
+        """{"inputs_sha256": ..., "tools": {"casadi": ..., "sympy": ...}} of one generated file,
+        as compiled into this library (its exported ``<file>_provenance()``)."""
+        fn = getattr(self._lib, f"{file}_provenance")
+        fn.restype = ctypes.c_char_p
+        fn.argtypes = []
+        out: dict[str, Any] = json.loads(fn().decode("utf-8"))
+        return out
 
     def __getattr__(self, name: str) -> CompiledFunction:
         if name.startswith("_"):

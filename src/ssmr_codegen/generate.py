@@ -61,10 +61,10 @@ def _stamped(path: Path, digest: str) -> bool:
 
 def write_derivations(root: Path, digest: str) -> list[Path]:
     """Run the derivations and comparisons; write the reports. Returns files written."""
-    from ssmr_codegen.paper import reports
+    from ssmr_codegen.paper import derivations
 
     written = []
-    for rel, text in reports.render_all(digest, tool_versions()).items():
+    for rel, text in derivations.render_all(digest, tool_versions()).items():
         path = root / rel
         if write_if_changed(path, text):
             written.append(path)

@@ -7,6 +7,7 @@ compiles with -Wall -Wextra -Werror, and checks that only <math.h> is included.
 
 from __future__ import annotations
 
+import json
 import re
 import tempfile
 from pathlib import Path
@@ -77,6 +78,13 @@ def header(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> str
     return "\n".join(lines) + "\n"
 
 
+def _insert_before_extern_end(code: str, text: str) -> str:
+    """``text`` inside the extern "C" block (before its closing #ifdef), like CasADi's own
+    definitions and declarations."""
+    cut = code.rindex("#ifdef __cplusplus")
+    return code[:cut] + text + "\n" + code[cut:]
+
+
 def _loop_prototype(loop: str) -> str:
     return (
         f"int {loop}(const casadi_real* x0, const casadi_real* W, const casadi_real* h,\n"
@@ -124,6 +132,24 @@ def step_loop(loop: str, step: ca.Function) -> tuple[str, str]:
     return body, doc + _loop_prototype(loop) + ";\n"
 
 
+def provenance_json(input_hash: str, versions: dict[str, str]) -> str:
+    """What ``<file>_provenance()`` returns: JSON with the input hash and the tool versions."""
+    return json.dumps({"inputs_sha256": input_hash, "tools": dict(sorted(versions.items()))},
+                      sort_keys=True)  # fmt: skip
+
+
+def provenance_function(file: str, input_hash: str, versions: dict[str, str]) -> tuple[str, str]:
+    """``const char* <file>_provenance(void)``: (definition, declaration). The runtime asks
+    the loaded library (build.Library.provenance) instead of reading header text."""
+    text = provenance_json(input_hash, versions).replace("\\", "\\\\").replace('"', '\\"')
+    proto = f"const char* {file}_provenance(void)"
+    doc = f"/* {file}_provenance: JSON {{inputs_sha256, tools}} of this generated file. */\n"
+    return (
+        doc + f'CASADI_SYMBOL_EXPORT {proto} {{\n  return "{text}";\n}}\n',
+        doc + proto + ";\n",
+    )
+
+
 def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> dict[str, str]:
     """C source and header text for one set: {'name.c': ..., 'name.h': ...}."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,14 +174,15 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
         )
     head = header(gset, input_hash, versions)
     c_code = mark_unused_parameters(c_code)
+    # index constants: a firmware user names positions instead of counting them
+    h_code = _insert_before_extern_end(h_code, layout.c_defines())
+    body, decl = provenance_function(gset.file, input_hash, versions)
+    c_code = _insert_before_extern_end(c_code, body)
+    h_code = _insert_before_extern_end(h_code, decl)
     if gset.file in STEP_LOOPS:
         loop, step = STEP_LOOPS[gset.file]
         body, decl = step_loop(loop, next(f for f in gset.functions if f.name() == step))
-        # inside the extern "C" block, like CasADi's own definitions
-        cut = c_code.rindex("#ifdef __cplusplus")
-        c_code = c_code[:cut] + body + "\n" + c_code[cut:]
-        # before the closing extern "C" block of the header
-        cut = h_code.rindex("#ifdef __cplusplus")
-        h_code = h_code[:cut] + decl + "\n" + h_code[cut:]
+        c_code = _insert_before_extern_end(c_code, body)
+        h_code = _insert_before_extern_end(h_code, decl)
         head = head.replace(" */\n", f" * {loop}: a C loop of {step} (see below)\n */\n")
     return {f"{gset.file}.c": head + c_code, f"{gset.file}.h": head + h_code}

@@ -265,11 +265,11 @@ def tool_versions() -> dict[str, str]:
 
 
 def generated_input_hash(generated: Path = build.GENERATED_DIR) -> str:
-    head = (generated / "ssmr_sim.h").read_text()[:2000]
-    for line in head.splitlines():
-        if "inputs sha256:" in line:
-            return line.split("inputs sha256:")[1].strip()
-    return "unknown"
+    """The input hash the loaded library was generated from (build.Library.provenance)."""
+    try:
+        return str(build.load(generated, rebuild=False).provenance()["inputs_sha256"])
+    except (build.BuildError, OSError, AttributeError, KeyError, ValueError):
+        return "unknown"
 
 
 def strict(value: Any) -> Any:

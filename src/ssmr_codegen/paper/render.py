@@ -1,4 +1,5 @@
-"""Derivation reports: Markdown with LaTeX that GitHub renders, and machine-readable verdicts."""
+"""Rendering of the derivation reports: Markdown with LaTeX that GitHub renders, and the
+machine-readable verdicts. The documents themselves are assembled in :mod:`.derivations`."""
 
 from __future__ import annotations
 

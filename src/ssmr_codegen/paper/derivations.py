@@ -6,7 +6,7 @@ import sympy as sp
 
 from ssmr_codegen import model as mdl
 from ssmr_codegen.paper import control_checks, model_checks
-from ssmr_codegen.paper.report import latex, markdown_report, verdict_entries, verdicts_json
+from ssmr_codegen.paper.render import latex, markdown_report, verdict_entries, verdicts_json
 
 MODEL_INTRO = """\
 The model of Sections 2-3, derived with SymPy from the wheel positions, the ICR constraint
