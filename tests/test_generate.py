@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import filecmp
+import difflib
 import os
 import subprocess
 import sys
@@ -11,7 +11,22 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-HINT = "generated files are stale: run `make generate` and commit derivations/ and generated/"
+HINT = (
+    "generated files are stale: run `make generate` and commit derivations/ and generated/ "
+    "(review the diff above: a change in the C that you did not intend is a regression)"
+)
+#: lines of unified diff shown per stale file
+DIFF_LINES = 60
+
+
+def _diff(fresh: Path, checked_in: Path, name: str) -> str:
+    """The unified diff checked-in -> regenerated of one file, cut to DIFF_LINES lines."""
+    old = checked_in.read_text(errors="replace").splitlines(keepends=True)
+    new = fresh.read_text(errors="replace").splitlines(keepends=True)
+    lines = list(difflib.unified_diff(old, new, f"{name} (checked in)", f"{name} (regenerated)"))
+    cut = lines[:DIFF_LINES] + ([f"... {len(lines) - DIFF_LINES} more lines\n"]
+                                if len(lines) > DIFF_LINES else [])  # fmt: skip
+    return "".join(cut)
 
 
 def _generate(out: Path, hash_seed: str) -> None:
@@ -40,8 +55,9 @@ def test_checked_in_files_are_up_to_date(regenerated: tuple[Path, Path], folder:
     fresh, _ = regenerated
     names = _tree(fresh, folder)
     assert names == _tree(ROOT, folder), HINT
-    for name in names:
-        assert filecmp.cmp(fresh / name, ROOT / name, shallow=False), f"{name}: {HINT}"
+    stale = [n for n in names if (fresh / n).read_bytes() != (ROOT / n).read_bytes()]
+    diffs = "".join(_diff(fresh / n, ROOT / n, n) for n in stale)
+    assert not stale, f"{', '.join(stale)}:\n{diffs}\n{HINT}"
 
 
 @pytest.mark.parametrize("folder", ["derivations", "generated"])
