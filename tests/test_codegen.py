@@ -150,9 +150,14 @@ def test_generated_file_header(path: Path) -> None:
     assert not re.search(r'#include\s*"', text)
 
 
-def test_loaded_library_is_current() -> None:
-    lib()  # builds build/libssmr.so from generated/ if it is missing or stale
-    assert build.is_current()
+def test_loaded_library_was_built_from_these_sources() -> None:
+    """The hash compiled into the loaded library is the hash of today's sources (asked from
+    the binary, not from the stamp the loader writes), for every generated file."""
+    from ssmr_codegen import generate
+
+    want = {"inputs_sha256": generate.input_hash(), "tools": generate.tool_versions()}
+    for file in generate.GENERATED_FILES:
+        assert lib().provenance(file) == want, file
 
 
 # --- compiled functions at random points ------------------------------------------------------

@@ -28,10 +28,12 @@ def test_paper_scenario_tracks() -> None:
     r = paper_run()
     after = r.t >= 10.0
     pos_err = np.hypot(r.signal("e_x"), r.signal("e_y"))
-    assert pos_err[after].max() < 0.02
-    S = r.y[:, 2:4]
-    assert np.all(np.isfinite(S))
-    assert np.abs(S[after]).max() < 0.5
+    # measured: 12.58 mm at most after 10 s, 8.80 mm at the end (the structural offset)
+    assert 0.012 < pos_err[after].max() < 0.013
+    assert pos_err[-1] == pytest.approx(8.80e-3, abs=0.02e-3)
+    S = np.stack([r.signal("S_1"), r.signal("S_2")], axis=1)
+    # measured: |S| <= [0.0037, 0.0229] after 10 s; the reaching tolerance is 0.05
+    assert np.all(np.abs(S[after]).max(axis=0) < [0.005, 0.03])
 
 
 def test_time_series_layout() -> None:
@@ -87,34 +89,74 @@ def test_two_runs_are_identical() -> None:
 
 def test_alternative_schedule_runs_and_differs() -> None:
     r = engine.simulate(config.load("paper_sin"))
-    assert np.all(np.isfinite(r.x))
     # the |sin(pi t / 4)| reading varies in time inside the windows
-    mu_x = r.w[:, 0]
+    mu_x = r.w[:, layout.EXOGENOUS.index("mu_x")]
     assert np.ptp(mu_x[r.t >= 10]) > 0.1
+    # ... and moves the robot: 2.36 mm apart from the paper run at most (measured)
+    dX = np.abs(r.x[:, layout.STATE.index("X")] - paper_run().x[:, layout.STATE.index("X")])
+    assert 1e-3 < dX.max() < 5e-3
 
 
-@pytest.mark.parametrize(
-    "nominal,comp,adapt,kin",
-    list(
-        itertools.product(
-            layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, layout.KINEMATICS
-        )
-    ),
+OPTION_RUNS = list(
+    itertools.product(
+        layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, layout.KINEMATICS
+    )
 )
-def test_each_controller_option_runs(nominal: str, comp: str, adapt: str, kin: str) -> None:
+
+
+@cache
+def option_run(nominal: str, comp: str, adapt: str, kin: str) -> engine.Result:
     s = config.load("paper", [f'controller.nominal_model="{nominal}"',
                               f'controller.compensation="{comp}"',
                               f'controller.adaptation="{adapt}"',
                               f'controller.kinematics="{kin}"', "simulation.T=12.0"])  # fmt: skip
-    r = engine.simulate(s)
-    assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.y))
+    return engine.simulate(s)
+
+
+#: final position error (m) after 12 s, measured, by (kinematics, nominal model): the tracked
+#: point and the nominal model decide it; compensation and adaptation move it < 0.01 mm
+FINAL_ERROR = {
+    ("com", "derived"): 8.791e-3,
+    ("com", "as_printed"): 8.895e-3,
+    ("icr_point", "derived"): 0.200e-3,
+    ("icr_point", "as_printed"): 1.049e-3,
+}
+
+
+@pytest.mark.parametrize("nominal,comp,adapt,kin", OPTION_RUNS)
+def test_each_controller_option_runs(nominal: str, comp: str, adapt: str, kin: str) -> None:
+    r = option_run(nominal, comp, adapt, kin)
     pos_err = np.hypot(r.signal("e_x"), r.signal("e_y"))
-    assert pos_err[-1] < 0.1, (nominal, comp, adapt, kin)
+    assert pos_err[-1] == pytest.approx(FINAL_ERROR[(kin, nominal)], abs=0.01e-3)
+    # every option word changes the run: it differs from the run with that word at default
+    default = {"nominal": "derived", "comp": "as_printed", "adapt": "as_printed", "kin": "com"}
+    chosen = {"nominal": nominal, "comp": comp, "adapt": adapt, "kin": kin}
+    for key, word in chosen.items():
+        if word != default[key]:
+            other = option_run(**(chosen | {key: default[key]}))
+            assert np.abs(r.y - other.y).max() > 1e-9, (key, word)
+
+
+def test_sign_compensation_raises_chattering_tenfold() -> None:
+    """TV(tau)/T (chattering index): 91.5, 95.7 N m/s as printed; 976, 980 with sgn(S)
+    (measured); the saturation boundary layer keeps the printed level."""
+
+    def chattering(comp: str) -> np.ndarray:
+        s = config.load("paper", [f'controller.compensation="{comp}"'])
+        return np.array(analysis.metrics(s, engine.simulate(s))["chattering_index_Nm_per_s"])
+
+    printed, sign, sat = chattering("as_printed"), chattering("sign"), chattering("saturation")
+    np.testing.assert_allclose(printed, [91.5, 95.7], rtol=0.01)
+    assert np.all((sign / printed > 9.0) & (sign / printed < 12.0))
+    np.testing.assert_allclose(sat, printed, rtol=0.01)
 
 
 def test_controller_friction_tanh_runs() -> None:
+    base = config.load("paper", ["simulation.T=5.0"])
     s = config.load("paper", ['controller.friction="tanh"', "simulation.T=5.0"])
-    assert np.all(np.isfinite(engine.simulate(s).x))
+    a, b = engine.simulate(base), engine.simulate(s)
+    assert s.params()[layout.PARAMS.index("friction")] == 1.0
+    assert np.abs(a.y - b.y).max() > 1e-6  # the controller's friction model changed
 
 
 def test_lyapunov_check_reports_consistent_numbers() -> None:
@@ -123,10 +165,12 @@ def test_lyapunov_check_reports_consistent_numbers() -> None:
     check = analysis.lyapunov_check(s, r)
     lyap = check.summary
     b0, b1 = np.array(lyap["bounds"]["b0"]), np.array(lyap["bounds"]["b1"])
-    rho, eta_abs = np.abs(r.y[:, 4:6]), np.abs(r.x[:, 6:8])
+    rho = np.abs(np.stack([r.signal("rho_1"), r.signal("rho_2")], axis=1))
+    eta_abs = np.abs(np.stack([r.state("v"), r.state("omega")], axis=1))
     assert np.all(rho <= b0 + eta_abs * b1 + 1e-9)  # the bounds satisfy (22) over the run
     V = check.V
-    S, bh = r.y[:, 2:4], r.x[:, 10:14]
+    S = np.stack([r.signal("S_1"), r.signal("S_2")], axis=1)
+    bh = np.stack([r.state(n) for n in ("b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2")], axis=1)
     bb = bh - np.concatenate([b0, b1])
     expected = (
         0.5 * (S**2).sum(1)
@@ -134,7 +178,8 @@ def test_lyapunov_check_reports_consistent_numbers() -> None:
         + 0.5 * 22 * (bb[:, 2:] ** 2).sum(1)
     )
     np.testing.assert_allclose(V, expected, rtol=1e-12)
-    assert 0.0 <= lyap["share_V_dot_nonpositive"] <= 1.0
+    # the share is the fraction of samples with V_dot <= 0; measured: all of them
+    assert lyap["share_V_dot_nonpositive"] == float(np.mean(check.V_dot <= 0)) == 1.0
 
 
 def test_command_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
