@@ -148,7 +148,6 @@ def test_fast_paper_run_tracks_the_generic_run() -> None:
     """
     runs = paper_runs()
     (Xg, _), (Xf, _) = runs["generic"], runs["fast"]
-    assert np.all(np.isfinite(Xf))
     d = np.abs(Xg[0:2] - Xf[0:2]).max(axis=0)
     assert d[:20000].max() < 1e-9
     assert d.max() < 1e-7

@@ -20,8 +20,18 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import analysis, config, engine, tracking
+
+# named column ranges of the state x (layout.STATE)
+_X = layout.STATE_BLOCK
+_Q, _Q_REF, _ETA = (
+    _X.slice("X", "Y", "theta"),
+    _X.slice("X_ref", "Y_ref", "theta_ref"),
+    _X.slice("v", "omega"),
+)
+_B_HAT = _X.slice("b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2")
+_B0_HAT, _B1_HAT = _X.slice("b0_hat1", "b0_hat2"), _X.slice("b1_hat1", "b1_hat2")
 
 SCENARIOS = ("paper", "paper_sin")
 #: an a priori bound on |M0^-1 rho| for the paper's uncertainty, m/s^2 and rad/s^2
@@ -96,11 +106,11 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
     lyap = check.summary
     t, x, sim = r.t, r.x, s.simulation
     after = t >= sim.transient
-    err = tracking.position_errors(x[:, 0:3], x[:, 3:6], _tracked_offset(s))
+    err = tracking.position_errors(x[:, _Q], x[:, _Q_REF], _tracked_offset(s))
     # bounds on M0^-1 rho, the quantity b_hat estimates (M~ is diagonal)
     m0 = np.array([s.robot.m, s.robot.m * s.nominal.x_icr0**2 + s.robot.I])
     u_rho = tracking.virtual_uncertainty(_signals(r, "rho_1", "rho_2"), m0)
-    b0, b1 = analysis.fit_bounds(u_rho, np.abs(x[:, 6:8]))
+    b0, b1 = analysis.fit_bounds(u_rho, np.abs(x[:, _ETA]))
     alpha = (s.gains.alpha0, s.gains.alpha1)
     _, V_dot = engine.lyapunov(r, b0, b1, alpha, lib)
     S = _signals(r, "S_1", "S_2")
@@ -108,8 +118,8 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
     t_reach = lyap["reaching_time_observed_s"]
     reached = t >= (t_reach if t_reach is not None else np.inf)
     e = _signals(r, "e_x", "e_y", "e_theta")  # the tracked point's error
-    parts = tracking.lyapunov_parts(S, x[:, 10:14], b0, b1, alpha, e, s.gains.k_y)
-    w_z = _signals(r, "v_c", "omega_c") - x[:, 6:8]  # e_z_dot
+    parts = tracking.lyapunov_parts(S, x[:, _B_HAT], b0, b1, alpha, e, s.gains.k_y)
+    w_z = _signals(r, "v_c", "omega_c") - x[:, _ETA]  # e_z_dot
     g = s.gains
     reach = [
         tracking.reaching_check(
@@ -133,13 +143,13 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
         "samples with V_dot > 0, b on M0^-1 rho": int(np.sum(V_dot > 0)),
         "share V_dot <= 0, b on rho (summary.json)": lyap["share_V_dot_nonpositive"],
         "samples with V_dot > 0, b on rho": int(np.sum(check.V_dot > 0)),
-        "b_hat <= b, b on M0^-1 rho": tracking.estimates_below(x[:, 10:14], b0, b1),
+        "b_hat <= b, b on M0^-1 rho": tracking.estimates_below(x[:, _B_HAT], b0, b1),
         "b_hat <= b, b on rho (summary.json)": lyap["b_hat_below_b_throughout"],
         "b_hat <= b for b0 = max|M0^-1 rho|, b1 = max b1_hat": tracking.estimates_below(
-            x[:, 10:14], np.abs(u_rho).max(axis=0), x[:, 12:14].max(axis=0)
+            x[:, _B_HAT], np.abs(u_rho).max(axis=0), x[:, _B1_HAT].max(axis=0)
         ),
         "fitted b0, b1 on M0^-1 rho": f"{_fmt_vec(b0)}, {_fmt_vec(b1)}",
-        "final b0_hat, b1_hat": f"{_fmt_vec(x[-1, 10:12])}, {_fmt_vec(x[-1, 12:14])}",
+        "final b0_hat, b1_hat": f"{_fmt_vec(x[-1, _B0_HAT])}, {_fmt_vec(x[-1, _B1_HAT])}",
         "TV(tau)/T (N m/s)": _fmt_vec(tracking.total_variation_rate(tau, sim.T)),
         "peak |tau| (N m)": float(np.abs(tau).max()),
         "peak |tau| after 5 s (N m)": float(np.abs(tau[after]).max()),
@@ -299,10 +309,10 @@ def path_figure(run: Run, title: str) -> Any:
     x = run.result.x
     offset = _tracked_offset(run.scenario)
     fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(x[:, 3], x[:, 4], "k--", lw=1, label="reference")
-    ax.plot(x[:, 0], x[:, 1], lw=1, label="centre of mass")
+    ax.plot(x[:, _X.index("X_ref")], x[:, _X.index("Y_ref")], "k--", lw=1, label="reference")
+    ax.plot(x[:, _X.index("X")], x[:, _X.index("Y")], lw=1, label="centre of mass")
     if offset:
-        p = tracking.body_point(x[:, 0:3], offset)
+        p = tracking.body_point(x[:, _Q], offset)
         ax.plot(p[:, 0], p[:, 1], lw=1, label="ICR point P (tracked)")
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
