@@ -93,3 +93,34 @@ def test_the_law_declares_what_the_layout_holds() -> None:
     assert layout.GAINS[3:] == tuple(e.name for e in d.gains)
     assert layout.STATE[8:] == tuple(e.name for e in d.states)
     assert set(layout.SIGNALS) == {e.name for e in (*layout.SHARED_SIGNALS, *d.signals)}
+
+
+def test_generated_c_does_not_depend_on_paper() -> None:
+    """Building every generated Function imports nothing from paper/, and the C hash does not
+    cover paper/ (the reports have their own hash, which does)."""
+    import subprocess
+    import sys
+
+    from ssmr_codegen import generate
+
+    code = (
+        "import sys; from ssmr_codegen.codegen import functions; functions.all_sets(); "
+        "print(sorted(m for m in sys.modules if m.startswith('ssmr_codegen.paper')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    assert not any(g.startswith("paper") for g in generate.INPUT_GLOBS)
+    assert "paper/*.py" in generate.DERIVATION_GLOBS
+    assert generate.input_hash() != generate.derivation_hash()
+
+
+def test_runtime_imports_neither_sympy_nor_casadi() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import ssmr_codegen.simulate, ssmr_codegen.runtime.config; "
+        "print('sympy' in sys.modules, 'casadi' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False False"

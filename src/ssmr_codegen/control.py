@@ -32,7 +32,7 @@ import sympy as sp
 from ssmr_codegen import model as mdl
 from ssmr_codegen import printed_model as pm
 from ssmr_codegen.blocks import Option
-from ssmr_codegen.layout import Friction
+from ssmr_codegen.layout import Friction, Kinematics
 from ssmr_codegen.layout import NominalModel as NominalOption
 from ssmr_codegen.model import eta, omega, q, theta, v
 
@@ -205,6 +205,8 @@ def selected_offset() -> sp.Expr:
     a Piecewise into ITE conditions that its printers (lambdify) rewrite unsafely
     (|x|^g sgn x as x^(g+1)/|x|). The rates are selected by Piecewise as usual.
     """
+    # the 0/1 weight is the selector itself only while COM = 0 and ICR_POINT = 1
+    assert (Kinematics.COM.value, Kinematics.ICR_POINT.value) == (0, 1)
     return x_icr0 * opt_kinematics
 
 
@@ -232,7 +234,9 @@ def selected_error_rate(com_rate: sp.Matrix, icr_rate: sp.Matrix | None = None) 
     """e_dot of the selected point: ``com_rate`` (``com``) or, by default, the nominal
     ICR-point rate (16) (``icr_point``), 3x1."""
     icr = nominal_point_error_rate() if icr_rate is None else icr_rate
-    return select_matrix(opt_kinematics, com_rate, icr)
+    return select_option_matrix(
+        opt_kinematics, {Kinematics.COM: com_rate, Kinematics.ICR_POINT: icr}
+    )
 
 
 # --- kinematic Lyapunov function ---------------------------------------------------------------
