@@ -10,11 +10,15 @@ entries (and each option word for another) and requiring a mismatch.
 from __future__ import annotations
 
 import itertools
+import os
+import tempfile
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import hand
 from ssmr_codegen import build, layout
@@ -224,6 +228,20 @@ def test_scenario_to_compiled_c_matches_hand_formulas(tmp_path: Path, seed: int,
     assert abs(got_y["S_1"]) < v["delta"] < abs(got_y["S_2"])
     bad = _mismatch(got_xd, want_xd) + _mismatch(got_y, want_y)
     assert not bad, f"{combo}:\n" + "\n".join(bad)
+
+
+@settings(max_examples=int(os.environ.get("SSMR_FUZZ_EXAMPLES", "10")))
+@given(seed=st.integers(0, 2**32 - 1), i=st.sampled_from(range(len(COMBOS))))
+def test_random_draws_match_hand_formulas(seed: int, i: int) -> None:
+    """The same check on freshly drawn values (``SSMR_FUZZ_EXAMPLES=2000`` explores more)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        s, v, combo = _case(Path(tmp), seed, i)
+    w = config.exogenous(s, np.array([T0]))[:, 0]
+    state = _state(v, combo)
+    got_xd, got_y = _compiled(state, s.params(), w)
+    want_xd, want_y = _expected(state, v, combo)
+    bad = _mismatch(got_xd, want_xd) + _mismatch(got_y, want_y)
+    assert not bad, f"seed {seed}, {combo}:\n" + "\n".join(bad)
 
 
 def _mutations(s: config.Scenario, combo: dict[str, str]) -> list[tuple[str, np.ndarray]]:
