@@ -104,8 +104,8 @@ def _gain_range(name: str) -> tuple[float, float, str, bool, bool]:
         key = name[:-2] if name.startswith("beta") else name.replace("_", "")
     else:
         key = name
-    lo, hi, unit = config.RANGES[("gains", key)]
-    return lo, hi, unit, False, False
+    lo, hi, unit, is_open = config.RANGES[("gains", key)]
+    return lo, hi, unit, is_open, is_open
 
 
 def _range(array: str, name: str) -> tuple[float, float, str, bool, bool]:
@@ -114,12 +114,12 @@ def _range(array: str, name: str) -> tuple[float, float, str, bool, bool]:
     if array == "options":
         if name in OPTION_CHOICES:
             return 0, len(OPTION_CHOICES[name]) - 1, "", False, False
-        lo, hi, unit = config.RANGES[("controller", name)]
-        return lo, hi, unit, False, False
+        lo, hi, unit, is_open = config.RANGES[("controller", name)]
+        return lo, hi, unit, is_open, is_open
     if array == "nominal" and name == "x_icr0":  # (-a, b); the cross check is in ssmr_init
         return -10.0, 10.0, "m", True, True
-    lo, hi, unit = config.RANGES[(array, name)]
-    return lo, hi, unit, False, False
+    lo, hi, unit, is_open = config.RANGES[(array, name)]
+    return lo, hi, unit, is_open, is_open
 
 
 def model_fields(p: list[float]) -> list[Field]:
@@ -174,7 +174,7 @@ def initial_fields(xc0: list[float]) -> list[Field]:
     out = []
     for k, name in enumerate(names):
         key = name.rstrip("12")
-        lo, hi, unit = config.RANGES[("initial", key)]
+        lo, hi, unit, _ = config.RANGES[("initial", key)]
         doc = f"initial {name}"
         out.append(Field(name + "_0", "real", lo, hi, unit, doc, xc0[k], "xc", k))
     return out
