@@ -22,12 +22,12 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-from ssmr_codegen import fsutil, simulate
+from ssmr_codegen import cli, fsutil, simulate
+from ssmr_codegen.cli import EXIT_CONFIG
 from ssmr_codegen.runtime import config
 
-EXIT_CONFIG = 2
 TOOL, KIND, FORMAT_VERSION = "ssmr-codegen", "compare", 1
 MARKER = "comparison.json"
 
@@ -70,14 +70,8 @@ COLUMNS = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {config.one_line(message)} (see --help)", file=sys.stderr)
-        raise SystemExit(EXIT_CONFIG)
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = _Parser(
+    p = cli.Parser(
         prog="python -m ssmr_codegen.compare",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -95,10 +89,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--no-plots", action="store_true", help="skip all figures")
     return p.parse_args(argv)
-
-
-def _error(message: str) -> None:
-    print("error: " + config.one_line(message), file=sys.stderr)
 
 
 def row_from(name: str, summary: dict[str, Any] | None, fault: str) -> dict[str, Any]:
@@ -247,7 +237,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     try:
         for n in names:
             if n not in presets:
-                raise simulate._RefusedError(
+                raise cli.RefusedError(
                     f"--controllers {n}: unknown; available: {', '.join(presets)}, all"
                 )
         scenario = config.load(args.config, args.overrides)
@@ -257,19 +247,19 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         if args.overrides:
             name += "-" + hashlib.sha256("\0".join(args.overrides).encode()).hexdigest()[:8]
         out = Path(args.out) if args.out is not None else Path("results") / name
-        folder = simulate.check_out(args.out, out, is_comparison_folder)
-    except (config.ConfigError, simulate._RefusedError) as exc:
-        _error(str(exc))
+        folder = cli.check_out(args.out, out, is_comparison_folder)
+    except (config.ConfigError, cli.RefusedError) as exc:
+        cli.error(str(exc))
         return EXIT_CONFIG
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         lock = fsutil.FolderLock(folder)
         lock.acquire()
     except fsutil.FolderInUseError as exc:
-        _error(f"--out {out}: in use by another run (pid {exc}); wait for it or choose another")
+        cli.error(f"--out {out}: in use by another run (pid {exc}); wait for it or choose another")
         return EXIT_CONFIG
     except OSError as exc:
-        _error(f"--out {out}: cannot write there ({exc.strerror or exc})")
+        cli.error(f"--out {out}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["lock"] = lock
     fsutil.remove_stale_staging(folder.parent)

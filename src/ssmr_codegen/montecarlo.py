@@ -24,33 +24,24 @@ import logging
 import math
 import os
 import shutil
-import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
-from typing import Any, NoReturn
+from typing import Any
 
-from ssmr_codegen import build, fsutil
+from ssmr_codegen import build, cli, fsutil
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.report import study as out_files
+from ssmr_codegen.report.outputs import strict
 from ssmr_codegen.runtime import batch, config, sampling
-from ssmr_codegen.simulate import _RefusedError, check_out
 
-EXIT_CONFIG, EXIT_BUILD, EXIT_SIGINT, EXIT_SIGTERM = 2, 4, 130, 143
 CONTROLLERS = ("ntsmc",)  # the controller plug-ins a study can run
 SCHEDULER_TIMEOUT_S = 5
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {config.one_line(message)} (see --help)", file=sys.stderr)
-        raise SystemExit(EXIT_CONFIG)
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = _Parser(
+    p = cli.Parser(
         prog="python -m ssmr_codegen.montecarlo",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -117,26 +108,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-class _Terminated(BaseException):
-    pass
-
-
-@contextmanager
-def _sigterm_as_exception() -> Iterator[None]:
-    def handler(signum: int, frame: FrameType | None) -> None:
-        raise _Terminated
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _error(message: str) -> None:
-    print("error: " + config.one_line(message), file=sys.stderr)
-
-
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """The settings that define a study (stored in study.json; --resume reuses them)."""
     if args.resume is not None:
@@ -144,25 +115,27 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         try:
             stored = json.loads((folder / out_files.STUDY).read_text(encoding="utf-8"))
         except (OSError, ValueError):
-            raise _RefusedError(
+            raise cli.RefusedError(
                 f"--resume {folder}: no {out_files.STUDY} of a study there"
             ) from None
         if stored.get("tool") != out_files.TOOL or stored.get("kind") != out_files.KIND:
-            raise _RefusedError(f"--resume {folder}: not a study of {out_files.TOOL}")
+            raise cli.RefusedError(f"--resume {folder}: not a study of {out_files.TOOL}")
         for flag in ("config", "n", "seed", "controllers", "out"):
             if getattr(args, flag) is not None:
-                raise _RefusedError(f"--resume takes the study's own settings; drop --{flag}")
+                raise cli.RefusedError(f"--resume takes the study's own settings; drop --{flag}")
         return dict(stored["settings"])
     n = 1000 if args.n is None else args.n
     if n < 1:
-        raise _RefusedError(f"--n {n}: must be at least 1")
+        raise cli.RefusedError(f"--n {n}: must be at least 1")
     seed = 1 if args.seed is None else args.seed
     if seed < 0:
-        raise _RefusedError(f"--seed {seed}: must be >= 0")
+        raise cli.RefusedError(f"--seed {seed}: must be >= 0")
     controllers = (args.controllers or "ntsmc").split(",")
     for c in controllers:
         if c not in CONTROLLERS:
-            raise _RefusedError(f"--controllers {c}: unknown; available: {', '.join(CONTROLLERS)}")
+            raise cli.RefusedError(
+                f"--controllers {c}: unknown; available: {', '.join(CONTROLLERS)}"
+            )
     return {
         "config": args.config or "paper_mc",
         "overrides": list(args.overrides),
@@ -320,7 +293,7 @@ def _connect(address: str) -> Any:
     try:
         return Client(address, timeout=SCHEDULER_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise _RefusedError(
+        raise cli.RefusedError(
             f"--scheduler {address}: cannot reach it within {SCHEDULER_TIMEOUT_S} s "
             f"({type(exc).__name__})"
         ) from None
@@ -386,7 +359,7 @@ def _finish(
     summ["kept_runs"] = kept
     fsutil.atomic_write_text(
         folder / out_files.SUMMARY,
-        json.dumps(out_files.strict(summ), indent=2, allow_nan=False) + "\n",
+        json.dumps(strict(summ), indent=2, allow_nan=False) + "\n",
     )
     return summ
 
@@ -412,18 +385,18 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         settings = _settings(args)
         scenario, spec, digest = _load(settings)
         if args.keep < 0:
-            raise _RefusedError(f"--keep {args.keep}: must be >= 0")
+            raise cli.RefusedError(f"--keep {args.keep}: must be >= 0")
         if args.keep_by not in batch.METRICS:
-            raise _RefusedError(f"--keep-by {args.keep_by}: one of {', '.join(batch.METRICS)}")
+            raise cli.RefusedError(f"--keep-by {args.keep_by}: one of {', '.join(batch.METRICS)}")
         if args.workers is not None and args.workers < 0:
-            raise _RefusedError(f"--workers {args.workers}: must be >= 0")
+            raise cli.RefusedError(f"--workers {args.workers}: must be >= 0")
         if args.batch_size is not None and args.batch_size < 1:
-            raise _RefusedError(f"--batch-size {args.batch_size}: must be >= 1")
+            raise cli.RefusedError(f"--batch-size {args.batch_size}: must be >= 1")
         if args.resume is not None:
             folder = Path(args.resume).resolve()
             stored = json.loads((folder / out_files.STUDY).read_text())
             if stored["scenario_sha256"] != digest:
-                raise _RefusedError(
+                raise cli.RefusedError(
                     f"--resume {args.resume}: the scenario changed since the "
                     "study started; start a new study instead"
                 )
@@ -434,28 +407,28 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                 tag = hashlib.sha256("\0".join(settings["overrides"]).encode()).hexdigest()[:8]
                 name += f"-{tag}"
             out = Path(raw) if raw is not None else Path("results") / name
-            folder = check_out(raw, out, out_files.is_study_folder)
+            folder = cli.check_out(raw, out, out_files.is_study_folder)
             settings["out"] = str(out)
         client = _connect(args.scheduler) if args.scheduler else None
-    except (config.ConfigError, _RefusedError) as exc:
-        _error(str(exc))
+    except (config.ConfigError, cli.RefusedError) as exc:
+        cli.error(str(exc))
         return EXIT_CONFIG
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        _error(f"--out {folder}: cannot create its parent folder ({exc.strerror or exc})")
+        cli.error(f"--out {folder}: cannot create its parent folder ({exc.strerror or exc})")
         return EXIT_CONFIG
     lock = fsutil.FolderLock(folder)
     try:
         lock.acquire()
     except fsutil.FolderInUseError as exc:
-        _error(f"{folder}: in use by another run (pid {exc}); wait for it or choose another")
+        cli.error(f"{folder}: in use by another run (pid {exc}); wait for it or choose another")
         return EXIT_CONFIG
     state["lock"] = lock
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
-        _error(str(exc).splitlines()[0])
+        cli.error(str(exc).splitlines()[0])
         return EXIT_BUILD
     log_path = folder / out_files.RUNS_LOG
     if args.resume is None:
@@ -527,14 +500,14 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
     try:
-        with _sigterm_as_exception():
+        with cli.sigterm_as_exception():
             try:
                 return _run(args, state)
             finally:
                 lock = state.get("lock")
                 if lock is not None:
                     lock.release()
-    except (KeyboardInterrupt, _Terminated) as exc:
+    except (KeyboardInterrupt, cli.Terminated) as exc:
         folder, done = state.get("folder"), state.get("done", {})
         if folder is not None and not state.get("complete"):
             _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
@@ -544,9 +517,9 @@ def main(argv: list[str] | None = None) -> int:
             )
         else:
             tail = "nothing was written"
-        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
         print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(exc, _Terminated) else EXIT_SIGINT
+        return EXIT_SIGTERM if isinstance(exc, cli.Terminated) else EXIT_SIGINT
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

@@ -15,32 +15,22 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
-import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
-from typing import Any, NoReturn
+from typing import Any
 
-from ssmr_codegen import build, fsutil
+from ssmr_codegen import build, cli, fsutil
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.runtime import analysis, config, engine
 
-EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
-EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 #: above this many bytes of output a run says how much it will write
 LARGE_OUTPUT_BYTES = 300 * 2**20
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, no usage dump, exit 2
-        _error(f"{message} (see --help)")
-        raise SystemExit(EXIT_CONFIG)
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = _Parser(
+    p = cli.Parser(
         prog="python -m ssmr_codegen.simulate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -70,18 +60,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-class _RefusedError(Exception):
-    """A one-line input error (exit 2)."""
-
-
-class _Terminated(BaseException):
-    """SIGTERM, raised where the process is, so that cleanup runs as for Ctrl-C."""
-
-
-def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    raise _Terminated
-
-
 def overrides_tag(overrides: list[str]) -> str:
     """A short hash naming a set of --set overrides (order kept: a later one wins)."""
     return hashlib.sha256("\0".join(overrides).encode()).hexdigest()[:8]
@@ -92,51 +70,11 @@ def default_out(scenario: config.Scenario, overrides: list[str]) -> Path:
     return Path("results") / name
 
 
-def check_out(
-    raw: str | None,
-    out: Path,
-    replaceable: Callable[[Path], tuple[bool, str]] | None = None,
-    flag: str = "--out",
-) -> Path:
-    """Resolve ``--out`` and refuse folders a run must never replace; returns it absolute.
+def check_out(raw: str | None, out: Path) -> Path:
+    """:func:`cli.check_out` for results of simulate."""
+    from ssmr_codegen.report.outputs import is_results_folder
 
-    ``replaceable(folder)`` says whether an existing folder may be replaced, and why not
-    (default: results of ``simulate``).
-    """
-    if raw is not None and raw.strip() in ("", ".", "./"):
-        raise _RefusedError(
-            f"{flag} {raw!r}: refusing to replace the current folder; name a new folder"
-        )
-    resolved = out.expanduser().resolve()
-    cwd = Path.cwd().resolve()
-    home = Path.home().resolve()
-    protected = {Path("/"), home, build.REPO_ROOT.resolve()}
-    if resolved in protected or resolved == cwd or resolved in cwd.parents:
-        raise _RefusedError(
-            f"{flag} {out}: refusing to replace {resolved} (the root, home, repository or "
-            "current folder, or one holding it); name a new folder"
-        )
-    if (resolved / ".git").exists():
-        raise _RefusedError(f"{flag} {out}: {resolved} is a git repository; name a new folder")
-    if resolved.exists() or resolved.is_symlink():
-        if not resolved.is_dir():
-            raise _RefusedError(f"{flag} {out}: exists and is not a folder; name a new folder")
-        if replaceable is None:
-            from ssmr_codegen.report.outputs import is_results_folder
-
-            replaceable = is_results_folder
-        ok, why = replaceable(resolved)
-        if not ok:
-            raise _RefusedError(
-                f"{flag} {out}: the folder exists and {why}; it is not replaced: "
-                "name a new or empty folder, or remove it yourself"
-            )
-    return resolved
-
-
-def _error(message: str) -> None:
-    """One line on stderr, whatever the message quotes from the input."""
-    print("error: " + config.one_line(message), file=sys.stderr)
+    return cli.check_out(raw, out, is_results_folder)
 
 
 def _fmt(v: Any) -> str:
@@ -218,15 +156,6 @@ def _progress(label: str, t0: float) -> Callable[[int, int], None] | None:
     return report
 
 
-@contextmanager
-def _sigterm_as_exception() -> Iterator[None]:
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _mib(n: float) -> str:
     return f"{n / 2**30:.1f} GB" if n >= 2**30 else f"{n / 2**20:.0f} MB"
 
@@ -235,40 +164,40 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     try:
         scenario = config.load(args.config, args.overrides)
     except config.ConfigError as exc:
-        _error(str(exc))
+        cli.error(str(exc))
         return EXIT_CONFIG
     out_arg = Path(args.out) if args.out is not None else default_out(scenario, args.overrides)
     try:
         out = check_out(args.out, out_arg)
-    except _RefusedError as exc:
-        _error(f"{exc}")
+    except cli.RefusedError as exc:
+        cli.error(f"{exc}")
         return EXIT_CONFIG
     # create the parent now, so that an unusable --out fails before the run, not after it
     created = [p for p in reversed(out.parents) if not p.exists()]
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        _error(f"--out {out_arg}: cannot create its parent folder ({exc.strerror or exc})")
+        cli.error(f"--out {out_arg}: cannot create its parent folder ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["created"] = created
     lock = fsutil.FolderLock(out)
     try:
         lock.acquire()
     except fsutil.FolderInUseError as exc:
-        _error(
+        cli.error(
             f"--out {out_arg}: in use by another run (pid {exc}); wait for it or "
             "choose another folder"
         )
         return EXIT_CONFIG
     except OSError as exc:
-        _error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
+        cli.error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["lock"] = lock
     fsutil.remove_stale_staging(out.parent)
     try:
         staging = fsutil.make_staging(out)
     except OSError as exc:
-        _error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
+        cli.error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = staging
     if not args.no_plots:
@@ -278,7 +207,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
-        _error(f"{str(exc).splitlines()[0]}")
+        cli.error(f"{str(exc).splitlines()[0]}")
         return EXIT_BUILD
 
     from ssmr_codegen.report import outputs
@@ -323,13 +252,13 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     except engine.SimulationFaultError as exc:
         if exc.at_start:
             where = scenario.source + (" with --set" if args.overrides else "")
-            _error(
+            cli.error(
                 f"{where}: the closed loop is not finite at the first step "
                 f"({exc.signal} = {exc.value:g} at t = {exc.t:.4g} s): the inputs are outside "
                 "what the model can evaluate; no results were written"
             )
             return EXIT_CONFIG
-        _error(f"{exc}; no results were written")
+        cli.error(f"{exc}; no results were written")
         return EXIT_FAULT
     if not (info1.final_state == info2.final_state).all():  # pragma: no cover
         raise AssertionError("the two passes of a deterministic run differ")
@@ -353,7 +282,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         outputs.write_summary(staging, summ)
         fsutil.swap_in(staging, out)
     except OSError as exc:
-        _error(f"--out {out_arg}: cannot write results ({exc.strerror or exc})")
+        cli.error(f"--out {out_arg}: cannot write results ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = None
     state["written"] = out
@@ -389,17 +318,17 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
     try:
-        with _sigterm_as_exception():
+        with cli.sigterm_as_exception():
             try:
                 return _run(args, t_start, state)
             finally:
                 _cleanup(state)
-    except (KeyboardInterrupt, _Terminated) as exc:
-        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+    except (KeyboardInterrupt, cli.Terminated) as exc:
+        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
         done = state.get("written")
         tail = f"results in {done} are complete" if done else "no results were written"
         print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(exc, _Terminated) else EXIT_SIGINT
+        return EXIT_SIGTERM if isinstance(exc, cli.Terminated) else EXIT_SIGINT
     except BrokenPipeError:
         # the reader went away (simulate | head): the results are written; stay quiet
         devnull = os.open(os.devnull, os.O_WRONLY)

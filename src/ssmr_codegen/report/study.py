@@ -230,17 +230,6 @@ def unstrict_row(row: dict[str, Any]) -> dict[str, Any]:
     return {k: (math.nan if v is None else v) for k, v in row.items()}
 
 
-def strict(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: strict(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [strict(v) for v in value]
-    return value
-
-
 def provenance() -> dict[str, Any]:
     from ssmr_codegen import build
     from ssmr_codegen.report.outputs import generated_input_hash, tool_versions

@@ -101,7 +101,8 @@ def _load_raw(path: Path, shown: str, chain: tuple[str, ...] = ()) -> dict[str, 
     return _merge(_load_raw(candidate, str(candidate) if is_path else base, seen), data)
 
 
-def _number(file: str, key: str, v: object) -> float:
+def number(file: str, key: str, v: object) -> float:
+    """``v`` as a finite float, or a ConfigError naming the file and key."""
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ConfigError(file, key, v, "must be a number")
     try:
@@ -125,14 +126,14 @@ def _convert(file: str, section: str, name: str, tp: object, v: object) -> objec
         if isinstance(v, bool) or not isinstance(v, str | int | float):
             raise ConfigError(file, key, v, "must be a number or an expression of t in quotes")
         if isinstance(v, int | float):
-            v = _number(file, key, v)
+            v = number(file, key, v)
         try:
             expr.parse(v)
         except expr.ExpressionError as exc:
             raise ConfigError(file, key, v, f"not a valid schedule: {exc}") from None
         return str(v) if isinstance(v, str) else repr(float(v))
     if tp is float:
-        return _number(file, key, v)
+        return number(file, key, v)
     if tp is int:
         return _integer(file, key, v)
     if tp is str:
@@ -151,7 +152,7 @@ def _convert(file: str, section: str, name: str, tp: object, v: object) -> objec
         n = len(get_args(tp))
         if not isinstance(v, list) or len(v) != n:
             raise ConfigError(file, key, v, f"must be a list of {n} numbers")
-        return tuple(_number(file, f"{key}[{i}]", x) for i, x in enumerate(v))
+        return tuple(number(file, f"{key}[{i}]", x) for i, x in enumerate(v))
     raise AssertionError(tp)  # pragma: no cover
 
 

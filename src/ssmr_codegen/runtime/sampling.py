@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen.runtime.config import ConfigError, Scenario
+from ssmr_codegen.runtime.loading import number
 
 
 @dataclass(frozen=True)
@@ -162,22 +163,10 @@ class StudySpec:
         return tuple(d.name for d in self.distributions)
 
 
-def _num(file: str, key: str, v: object) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ConfigError(file, key, v, "must be a number")
-    try:
-        x = float(v)
-    except OverflowError:
-        x = math.inf
-    if not math.isfinite(x):
-        raise ConfigError(file, key, v, "must be a finite number")
-    return x
-
-
 def _distribution(file: str, name: str, raw: object) -> Distribution:
     key = f"montecarlo.parameters.{name}"
     if isinstance(raw, int | float) and not isinstance(raw, bool):
-        return Distribution(name, "fixed", {"value": _num(file, key, raw)})
+        return Distribution(name, "fixed", {"value": number(file, key, raw)})
     if not isinstance(raw, dict):
         raise ConfigError(
             file,
@@ -205,11 +194,11 @@ def _distribution(file: str, name: str, raw: object) -> Distribution:
         values = raw["values"]
         if not isinstance(values, list) or not values:
             raise ConfigError(file, f"{key}.values", values, "must be a non-empty list of numbers")
-        args["values"] = [_num(file, f"{key}.values[{i}]", x) for i, x in enumerate(values)]
+        args["values"] = [number(file, f"{key}.values[{i}]", x) for i, x in enumerate(values)]
         return Distribution(name, kind, args)
     for k in allowed - {"dist"}:
         if k in raw:
-            args[k] = _num(file, f"{key}.{k}", raw[k])
+            args[k] = number(file, f"{key}.{k}", raw[k])
     if kind == "uniform" and not args["low"] < args["high"]:
         raise ConfigError(
             file,
@@ -285,7 +274,7 @@ def parse_spec(file: str, section: object) -> StudySpec:
             "disturbance.amplitude, .start and .duration go together: give all "
             "three (a plain number fixes one)",
         )
-    criterion = _num(
+    criterion = number(
         file, "montecarlo.final_error_criterion_m", section.get("final_error_criterion_m", 0.02)
     )
     if criterion <= 0:

@@ -1,0 +1,87 @@
+"""What every command shares: one-line errors, SIGTERM handled like Ctrl-C, and the rules
+for an output folder that a command may replace."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import NoReturn
+
+from ssmr_codegen import build
+from ssmr_codegen.runtime.config import one_line
+
+EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+
+
+def error(message: str) -> None:
+    """One line on stderr, whatever the message quotes from the input."""
+    print("error: " + one_line(message), file=sys.stderr)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        error(f"{message} (see --help)")
+        raise SystemExit(EXIT_CONFIG)
+
+
+class RefusedError(Exception):
+    """A one-line input error (exit 2)."""
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that cleanup runs as for Ctrl-C."""
+
+
+@contextmanager
+def sigterm_as_exception() -> Iterator[None]:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def check_out(
+    raw: str | None,
+    out: Path,
+    replaceable: Callable[[Path], tuple[bool, str]],
+    flag: str = "--out",
+) -> Path:
+    """Resolve an output folder and refuse one a command must never replace; returns it
+    absolute. ``replaceable(folder)`` says whether an existing folder may be replaced, and
+    why not."""
+    if raw is not None and raw.strip() in ("", ".", "./"):
+        raise RefusedError(
+            f"{flag} {raw!r}: refusing to replace the current folder; name a new folder"
+        )
+    resolved = out.expanduser().resolve()
+    cwd = Path.cwd().resolve()
+    protected = {Path("/"), Path.home().resolve(), build.REPO_ROOT.resolve()}
+    if resolved in protected or resolved == cwd or resolved in cwd.parents:
+        raise RefusedError(
+            f"{flag} {out}: refusing to replace {resolved} (the root, home, repository or "
+            "current folder, or one holding it); name a new folder"
+        )
+    if (resolved / ".git").exists():
+        raise RefusedError(f"{flag} {out}: {resolved} is a git repository; name a new folder")
+    if resolved.exists() or resolved.is_symlink():
+        if not resolved.is_dir():
+            raise RefusedError(f"{flag} {out}: exists and is not a folder; name a new folder")
+        ok, why = replaceable(resolved)
+        if not ok:
+            raise RefusedError(
+                f"{flag} {out}: the folder exists and {why}; it is not replaced: "
+                "name a new or empty folder, or remove it yourself"
+            )
+    return resolved
