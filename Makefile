@@ -71,3 +71,11 @@ SCENARIO ?= paper
 .PHONY: firmware
 firmware: setup
 	$(PY) -m ssmr_codegen.firmware --scenario $(SCENARIO)
+
+# FMI 2.0 FMUs in dist/fmu/ (git-ignored): ssmr_plant.fmu (model exchange + co-simulation)
+# and ssmr_controller.fmu (co-simulation, the firmware step). Needs the fmu extra (FMPy,
+# for the FMI headers); installed here on first use. SCENARIO picks the start values.
+.PHONY: fmu
+fmu: setup
+	@$(PY) -c "import fmpy" 2>/dev/null || $(PY) -m pip install --quiet -e '.[dev,fmu]'
+	$(PY) -m ssmr_codegen.fmu --config $(SCENARIO) --out dist/fmu
