@@ -1,0 +1,204 @@
+"""FMU export (issue 17): validation, determinism, bad parameters, and the three closed
+loops of the paper scenario against the toolkit's sampled-data run (about 30 s)."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ssmr_codegen.firmware import native
+from ssmr_codegen.fmu import cosim, writer
+from ssmr_codegen.runtime import config
+
+fmpy = pytest.importorskip("fmpy", reason="the fmu extra (FMPy) is not installed")
+
+T = 50.0  # the full paper scenario: the schedules switch at 10, 15, 20, 25, 30, 35, 45 s
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("fmu")
+    paths = writer.write(out, "paper")
+    return {p.stem: p for p in paths}
+
+
+@pytest.fixture(scope="module")
+def native_run() -> dict[str, np.ndarray]:
+    return native.closed_loop(_firmware_step(), "paper", T=T)
+
+
+def _firmware_step() -> native.StepFn:
+    fc = native.FirmwareController()
+    assert fc.init() == native.OK
+    return fc.step
+
+
+def _pos_diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> np.ndarray:
+    return np.hypot(a["x"][:, 0] - b["x"][:, 0], a["x"][:, 1] - b["x"][:, 1])
+
+
+def test_validate(fmus: dict[str, Path]) -> None:
+    from fmpy.validation import validate_fmu
+
+    for path in fmus.values():
+        assert validate_fmu(str(path)) == [], path.name
+
+
+def test_model_description(fmus: dict[str, Path]) -> None:
+    for name, path in fmus.items():
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            assert f"binaries/linux64/{name}.so" in names
+            xml = z.read("modelDescription.xml").decode()
+            for n in names:
+                if n.startswith("sources/") or n.endswith(".xml"):
+                    head = z.read(n).decode()[:600]
+                    assert "do not edit" in head and "inputs sha256" in head, n
+                    assert "tools: casadi" in head, n
+        root = ET.fromstring(xml)
+        assert "generationDateAndTime" not in root.attrib  # deterministic
+        units = {u.get("name") for u in root.iter("Unit")}
+        vs = {v.get("name"): v for v in root.iter("ScalarVariable")}
+        for v in vs.values():
+            assert v.get("description")
+            child = v[0]
+            if child.get("unit"):
+                assert child.get("unit") in units
+        if name == "ssmr_plant":
+            assert vs["m"].get("causality") == "parameter"
+            assert vs["m"].get("variability") == "fixed"
+            assert vs["m"][0].get("unit") == "kg"
+            assert vs["tau_left"].get("causality") == "input"
+            assert vs["X"].get("causality") == "output"
+            assert vs["der(theta)"][0].get("derivative") is not None
+            assert root.find("ModelExchange") is not None
+        else:
+            assert root.find("ModelExchange") is None
+            cs = root.find("CoSimulation")
+            assert cs is not None
+            assert cs.get("canHandleVariableCommunicationStepSize") == "false"
+            assert vs["k_x"].get("causality") == "parameter"
+            assert vs["tau_right"].get("causality") == "output"
+            assert vs["e_z1"].get("causality") == "local"
+            step = root.find("DefaultExperiment")
+            assert step is not None and float(step.get("stepSize", "0")) == 1e-3
+
+
+def test_deterministic(fmus: dict[str, Path], tmp_path: Path) -> None:
+    again = {p.stem: p for p in writer.write(tmp_path, "paper")}
+    for name, path in fmus.items():
+        assert again[name].read_bytes() == path.read_bytes(), name
+    a, b = writer.render("paper"), writer.render("paper")
+    assert [f.files for f in a] == [f.files for f in b]
+    assert a[0].files["modelDescription.xml"].count(writer.guid(a[0].input_hash)) == 1
+
+
+def _run_with_log(path: Path, start: dict[str, Any], **kw: Any) -> tuple[Exception | None, str]:
+    """simulate_fmu with a logger that collects the FMU's messages."""
+    msgs: list[str] = []
+
+    def logger(env: Any, name: Any, status: int, category: Any, message: bytes) -> None:
+        msgs.append(message.decode())
+
+    try:
+        fmpy.simulate_fmu(str(path), stop_time=0.01, start_values=start, logger=logger, **kw)
+    except Exception as exc:
+        return exc, "\n".join(msgs)
+    return None, "\n".join(msgs)
+
+
+@pytest.mark.parametrize(
+    ("fmu", "start", "text"),
+    [
+        ("ssmr_plant", {"m": -1.0}, "parameter m = -1 is out of its range [0.01, 100000]"),
+        ("ssmr_plant", {"X_ICR": 0.6}, "parameter X_ICR = 0.6 is out of its range (-a, b)"),
+        ("ssmr_plant", {"epsilon": float("nan")}, "parameter epsilon = nan"),
+        ("ssmr_plant", {"friction": 3}, "parameter friction = 3"),
+        ("ssmr_plant", {"dt": 0.0}, "parameter dt = 0"),
+        ("ssmr_controller", {"k_x": -1.0}, "parameter k_x = -1 is out of its range"),
+        ("ssmr_controller", {"gamma_1": 2.0}, "parameter gamma_1 = 2 is out of its range (1, 2)"),
+        ("ssmr_controller", {"compensation": 7}, "parameter compensation = 7"),
+        ("ssmr_controller", {"T_c": 0.0}, "parameter T_c = 0"),
+        ("ssmr_controller", {"x_icr0": 0.5}, "parameter x_icr0 = 0.5"),
+    ],
+)
+def test_bad_parameters_refused(
+    fmus: dict[str, Path], fmu: str, start: dict[str, Any], text: str
+) -> None:
+    for kind in ("CoSimulation", "ModelExchange") if fmu == "ssmr_plant" else ("CoSimulation",):
+        exc, log = _run_with_log(fmus[fmu], start, fmi_type=kind)
+        assert exc is not None and "fmi2ExitInitializationMode" in str(exc)
+        assert "status 3" in str(exc)  # fmi2Error, not a crash
+        assert text in log, log
+
+
+def test_wrong_step_and_bad_inputs(fmus: dict[str, Path]) -> None:
+    exc, log = _run_with_log(fmus["ssmr_controller"], {}, output_interval=2e-3)
+    assert exc is not None and "differs from the control period T_c = 0.001" in log
+    exc, log = _run_with_log(fmus["ssmr_plant"], {"tau_left": float("nan")})
+    assert exc is not None and "an input is not finite" in log
+    exc, log = _run_with_log(fmus["ssmr_plant"], {"delta_X_ICR": 1.0})
+    assert exc is not None and "leaves (-a, b)" in log
+    # a bad measurement is the firmware's business: safe torque, status, a warning
+    exc, log = _run_with_log(fmus["ssmr_controller"], {"v": float("inf")})
+    assert exc is None and "ssmr_step rejected the period (measurement)" in log
+
+
+def test_missing_fmpy_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "fmpy" else real(n, *a)
+    )
+    with pytest.raises(writer.FmuError, match=r"FMPy is not installed.*\[fmu\]"):
+        writer.fmi_headers()
+
+
+def test_plant_me_equals_native(fmus: dict[str, Path], native_run: dict) -> None:
+    # model exchange, inputs set at each RK4 stage as native.py samples them: same bits
+    r = cosim.plant_fmu_loop(fmus["ssmr_plant"], _firmware_step(), T=T, kind="me")
+    assert np.array_equal(r["x"], native_run["x"])
+    assert np.array_equal(r["tau"], native_run["tau"])
+
+
+def test_controller_fmu_equals_native(fmus: dict[str, Path], native_run: dict) -> None:
+    step, c = cosim.controller_fmu_step(fmus["ssmr_controller"])
+    try:
+        r = native.closed_loop(step, "paper", T=T)
+    finally:
+        c.close()
+    assert np.array_equal(r["x"], native_run["x"])
+    assert np.array_equal(r["tau"], native_run["tau"])
+    assert abs(r["e_pos"][-1] - 8.801e-3) < 1e-6
+
+
+def test_plant_cs_and_connected(fmus: dict[str, Path], native_run: dict) -> None:
+    # co-simulation holds the schedule inputs over each step, native.py samples them at
+    # t + h/2 and t + h: the runs differ only after the steps in which a schedule jumps
+    smp = cosim.samples(config.load("paper"), round(T / 1e-3), 1e-3)
+    start, mid, end = smp.D0, smp.Dm, smp.D1
+    jumps = np.flatnonzero(np.any((start != mid) | (start != end), axis=0))
+    plant = cosim.plant_fmu_loop(fmus["ssmr_plant"], _firmware_step(), T=T, kind="cs")
+    both = cosim.connected(fmus["ssmr_plant"], fmus["ssmr_controller"], T=T)
+    assert np.array_equal(both["x"], plant["x"])  # controller FMU = firmware step
+    first = int(np.argmax(np.any(plant["x"] != native_run["x"], axis=1)))
+    assert first == jumps[0] + 1
+    assert np.array_equal(plant["x"][:first], native_run["x"][:first])
+    d = _pos_diff(plant, native_run)
+    assert d[-1] < 1e-6
+    assert d.max() < 5e-5
+
+
+def test_cli(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "ssmr_codegen.fmu", "--config", "paper", "--out", str(tmp_path)]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    assert "ssmr_plant.fmu" in res.stdout and (tmp_path / "ssmr_controller.fmu").exists()
+    bad = subprocess.run([*cmd[:4], "no_such_scenario"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("error:")
