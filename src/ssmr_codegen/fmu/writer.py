@@ -129,7 +129,7 @@ def plant_variables(s: config.Scenario) -> list[Var]:
     p = [float(x) for x in s.params()]
     out: list[Var] = []
     for i, name in enumerate(layout.ROBOT):
-        lo, hi, unit = config.RANGES[("robot", name)]
+        lo, hi, unit = config.RANGES[("robot", name)][:3]
         out.append(_param(name, "Real", p[i], unit, f"{fl.DOCS[name]}, [{lo:g}, {hi:g}]"))
     n = s.nominal
     out += [
@@ -386,7 +386,8 @@ def _c_banner(what: str, digest: str) -> str:
 def _plant_checks(vs: list[Var]) -> str:
     """Range checks of the plant's real parameters, from config.RANGES (NaN fails)."""
     rng = {name: config.RANGES[("robot", name)][:2] for name in layout.ROBOT}
-    rng |= {"mu_x": (0.0, 5.0), "mu_y": (0.0, 5.0)}
+    rng["mu_x"] = config.RANGES[("nominal", "mu_x0")][:2]
+    rng["mu_y"] = config.RANGES[("nominal", "mu_y0")][:2]
     rng["epsilon"] = config.RANGES[("plant", "epsilon")][:2]
     rng["dt"] = config.RANGES[("simulation", "dt")][:2]
     lines = []
