@@ -3,6 +3,7 @@ loops of the paper scenario against the toolkit's sampled-data run (about 30 s).
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import subprocess
 import sys
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ssmr_codegen import build, layout
 from ssmr_codegen.firmware import native
 from ssmr_codegen.fmu import cosim, writer
 from ssmr_codegen.runtime import config
@@ -202,3 +204,48 @@ def test_cli(tmp_path: Path) -> None:
     assert "ssmr_plant.fmu" in res.stdout and (tmp_path / "ssmr_controller.fmu").exists()
     bad = subprocess.run([*cmd[:4], "no_such_scenario"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
+
+
+def test_plant_parameters_wired(fmus: dict[str, Path]) -> None:
+    # non-default parameters at instantiation reach the generated functions (no rebuild)
+    start = {"a": 0.5, "b": 0.4, "c": 0.3, "r": 0.15, "m": 90.0, "I": 15.0, "g": 9.8,
+             "mu_x": 0.2, "mu_y": 0.5, "X_ICR": -0.25, "friction": 1, "epsilon": 0.02}  # fmt: skip
+    p = cosim.open_fmu(fmus["ssmr_plant"], "me", "plant", start)
+    lib = build.load()
+    rng = np.random.default_rng(3)
+    robot = np.array([start[k] for k in layout.ROBOT])
+    try:
+        for _ in range(20):
+            x = rng.normal(size=5)
+            tau, d = rng.normal(scale=50, size=2), rng.normal(scale=0.05, size=6)
+            p.set(("tau_left", "tau_right", *cosim.SCHEDULE_INPUTS), np.concatenate([tau, d]))
+            p.fmu.setContinuousStates(x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 5)
+            dx = np.empty(5)
+            p.fmu.getDerivatives(dx.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 5)
+            world = np.array([0.2 + d[0], 0.5 + d[1], -0.25 + d[2], d[3]])
+            eta_dot = lib.plant_dynamics(x[3:5], tau, d[4:6], world, robot, [1.0, 0.02])[0]
+            q_dot = lib.kinematics(x[0:3], x[3:5], world[2])[0]
+            assert np.array_equal(dx, np.concatenate([q_dot, eta_dot]))
+    finally:
+        p.close()
+
+
+def test_controller_parameters_wired(fmus: dict[str, Path]) -> None:
+    # non-default gains, options and limits: the FMU's step equals the firmware step's
+    start = {"k_x": 2.0, "k_y": 15.0, "beta_2": 3.0, "gamma_1": 1.4, "k_12": 5.5,
+             "alpha_1": 10.0, "compensation": 2, "adaptation": 1, "kinematics": 1,
+             "tau_max": 60.0, "tau_rate_max": 5e4, "x_icr0": -0.1, "e_z1_0": 0.01}  # fmt: skip
+    step, c = cosim.controller_fmu_step(fmus["ssmr_controller"], start)
+    fc = native.FirmwareController()
+    assert fc.init(**start) == native.OK
+    rng = np.random.default_rng(4)
+    try:
+        for _ in range(200):
+            y = np.array([2.0, 1.0, 0.8, 0.3, 0.1]) + rng.normal(scale=0.05, size=5)
+            r = np.array([2.1, 1.0, 0.9, 0.5, 0.2, 0.0, 0.0]) + rng.normal(scale=0.05, size=7)
+            s1, tau1 = step(y, r)
+            s2, tau2 = fc.step(y, r)
+            assert s1 == s2 and np.array_equal(tau1, tau2)
+        assert np.array_equal(c.get(tuple(layout.STATE[8:14])), fc.xc)
+    finally:
+        c.close()

@@ -132,17 +132,20 @@ def plant_variables(s: config.Scenario) -> list[Var]:
         lo, hi, unit = config.RANGES[("robot", name)][:3]
         out.append(_param(name, "Real", p[i], unit, f"{fl.DOCS[name]}, [{lo:g}, {hi:g}]"))
     n = s.nominal
+    mu_x, mu_y = config.RANGES[("nominal", "mu_x0")][:2], config.RANGES[("nominal", "mu_y0")][:2]
+    eps = config.RANGES[("plant", "epsilon")][:2]
+    fric = p[layout.PARAMS.index("plant_friction")], p[layout.PARAMS.index("plant_epsilon")]
     out += [
         _param("mu_x", "Real", n.mu_x0, "", "longitudinal friction coefficient of the "
-               "true plant (without delta_mu_x), [0, 5]"),
+               f"true plant (without delta_mu_x), [{mu_x[0]:g}, {mu_x[1]:g}]"),
         _param("mu_y", "Real", n.mu_y0, "", "lateral friction coefficient of the true "
-               "plant (without delta_mu_y), [0, 5]"),
+               f"plant (without delta_mu_y), [{mu_y[0]:g}, {mu_y[1]:g}]"),
         _param("X_ICR", "Real", n.x_icr0, "m", "ICR offset along body x of the true plant "
                "(without delta_X_ICR), in (-a, b)"),
-        _param("friction", "Integer", p[-2], "", "plant friction model: 0 sign (exact sgn), "
-               "1 tanh(v/epsilon)"),
-        _param("epsilon", "Real", p[-1], "m/s", "tanh width of the plant friction "
-               "(friction = 1), [1e-09, 10]"),
+        _param("friction", "Integer", fric[0], "", "plant friction model: 0 sign (exact "
+               "sgn), 1 tanh(v/epsilon)"),
+        _param("epsilon", "Real", fric[1], "m/s", "tanh width of the plant friction "
+               f"(friction = 1), [{eps[0]:g}, {eps[1]:g}]"),
         _param("dt", "Real", s.simulation.dt, "s", "co-simulation: largest internal RK4 step; "
                "a communication step H takes ceil(H/dt) RK4 steps of equal length, "
                "[1e-06, 1]"),
