@@ -16,6 +16,7 @@ FMPy is imported lazily, so this module imports without it.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib
 from collections.abc import Callable
@@ -63,7 +64,10 @@ class Instance:
         return np.array(self.fmu.getReal([self.vr[n] for n in names]))
 
     def close(self) -> None:
-        self.fmu.terminate()
+        """fmi2Terminate (skipped by the FMU's rules after an error), fmi2FreeInstance."""
+        # an FMU in the error state refuses terminate; free it anyway
+        with contextlib.suppress(Exception):
+            self.fmu.terminate()
         self.fmu.freeInstance()
 
 
