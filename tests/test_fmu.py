@@ -249,3 +249,67 @@ def test_controller_parameters_wired(fmus: dict[str, Path]) -> None:
         assert np.array_equal(c.get(tuple(layout.STATE[8:14])), fc.xc)
     finally:
         c.close()
+
+
+_DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "fmi2Functions.h"
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c,
+                   fmi2String m, ...) {
+  (void)e; (void)n; (void)c;
+  printf("[%d] %s\n", (int)s, m);
+}
+int main(void) {
+  fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+  fmi2Component c;
+  fmi2ValueReference vr = 100000;
+  fmi2Real v = -1.0;
+  int k;
+  if (fmi2Instantiate("x", fmi2CoSimulation, "{wrong}", "", &cb, 0, 0) != NULL) return 1;
+  c = fmi2Instantiate("x", fmi2CoSimulation, GUID, "", &cb, 0, 1);
+  if (c == NULL) return 2;
+  if (fmi2GetReal(c, &vr, 1, &v) != fmi2Error) return 3;
+  if (fmi2DoStep(c, 0.0, 1e-3, fmi2True) != fmi2Error) return 4; /* not initialised */
+  if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK) return 5;
+  if (fmi2EnterInitializationMode(c) != fmi2OK) return 6;
+  if (fmi2ExitInitializationMode(c) != fmi2OK) return 7;
+  for (k = 0; k < 1000; ++k)
+    if (fmi2DoStep(c, k * 1e-3, 1e-3, fmi2True) > fmi2Warning) return 8;
+  if (fmi2Terminate(c) != fmi2OK) return 9;
+  fmi2FreeInstance(c);
+  c = fmi2Instantiate("y", fmi2CoSimulation, GUID, "", &cb, 0, 0);
+  vr = 0; /* a, the first real parameter of both FMUs */
+  v = -1.0;
+  if (c == NULL || fmi2SetReal(c, &vr, 1, &v) != fmi2OK) return 10;
+  fmi2EnterInitializationMode(c);
+  if (fmi2ExitInitializationMode(c) != fmi2Error) return 11;
+  if (fmi2DoStep(c, 0.0, 1e-3, fmi2True) != fmi2Error) return 12; /* error state */
+  fmi2FreeInstance(c);
+  return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("model", ["ssmr_plant", "ssmr_controller"])
+def test_sanitizers(tmp_path: Path, model: str) -> None:
+    # the wrapper under ASan + UBSan: life cycle, wrong GUID, bad reference, wrong state,
+    # a refused parameter and calls after it
+    f = next(x for x in writer.render("paper") if x.model == model)
+    for name, text in f.files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    (tmp_path / "driver.c").write_text(_DRIVER)
+    exe = tmp_path / "driver"
+    cc = build.compiler_command()
+    cmd = [*cc, "-std=c99", "-g", "-O1", "-fsanitize=address,undefined",
+           "-fno-sanitize-recover=all", f'-DGUID="{writer.guid(f.input_hash)}"',
+           f"-I{writer.fmi_headers()}", f"-I{tmp_path / 'sources'}", "-o", str(exe),
+           str(tmp_path / "driver.c"), *[str(tmp_path / "sources" / s) for s in f.sources],
+           "-lm"]  # fmt: skip
+    if subprocess.run(cmd, capture_output=True).returncode != 0:
+        pytest.skip("the compiler cannot build with -fsanitize=address,undefined")
+    res = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "parameter a = -1 is out of its range" in res.stdout
+    assert "GUID {wrong} does not match" in res.stdout
