@@ -67,6 +67,9 @@ def test_model_description(fmus: dict[str, Path]) -> None:
                     assert "tools: casadi" in head, n
         root = ET.fromstring(xml)
         assert "generationDateAndTime" not in root.attrib  # deterministic
+        outputs = root.find("ModelStructure/Outputs")
+        assert outputs is not None
+        assert all(u.get("dependencies") == "" for u in outputs)
         units = {u.get("name") for u in root.iter("Unit")}
         vs = {v.get("name"): v for v in root.iter("ScalarVariable")}
         for v in vs.values():

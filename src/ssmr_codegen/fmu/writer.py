@@ -318,7 +318,14 @@ def model_description(
     def unknowns(tag: str, lst: list[Var]) -> str:
         if not lst:
             return ""
-        rows = "\n".join(f'      <Unknown index="{index[v.name]}"/>' for v in lst)
+        # no direct feedthrough: the outputs are the plant's states, or the torque computed
+        # in the last doStep from the inputs of its start; derivatives depend on everything
+        rows = "\n".join(
+            f'      <Unknown index="{index[v.name]}"'
+            + (' dependencies=""' if v.causality == "output" else "")
+            + "/>"
+            for v in lst
+        )
         return f"    <{tag}>\n{rows}\n    </{tag}>\n"
 
     structure = unknowns("Outputs", outputs) + unknowns("Derivatives", ders)
