@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.util
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -207,6 +208,9 @@ def test_cli(tmp_path: Path) -> None:
     assert "ssmr_plant.fmu" in res.stdout and (tmp_path / "ssmr_controller.fmu").exists()
     bad = subprocess.run([*cmd[:4], "no_such_scenario"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
+    env = {**os.environ, "CC": "false"}
+    broken = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert broken.returncode == 4 and "building ssmr_plant.so failed" in broken.stderr
 
 
 def test_plant_parameters_wired(fmus: dict[str, Path]) -> None:

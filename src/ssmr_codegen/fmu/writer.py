@@ -44,7 +44,7 @@ ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 class FmuError(RuntimeError):
-    """FMPy (for the FMI headers) is missing, or the binary does not build."""
+    """FMPy, which provides the FMI headers, is missing."""
 
 
 def fmi_headers() -> Path:
@@ -541,7 +541,8 @@ def compile_binary(f: Fmu, src: Path, out: Path) -> None:
     cmd += [str(src / n) for n in f.sources] + ["-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        raise FmuError(f"building {f.model}.so failed:\n{' '.join(cmd)}\n{res.stderr}")
+        first = (res.stderr.strip().splitlines() or ["no compiler output"])[0]
+        raise build.BuildError(f"building {f.model}.so failed ({' '.join(cmd)}): {first}")
 
 
 def write(out: Path = DIST_DIR, scenario: str = "paper") -> list[Path]:
