@@ -266,3 +266,85 @@ def lyapunov(S, S_dot, xc, xc_dot, bounds, alpha):
     V = 0.5 * S @ S + 0.5 * alpha[0] * bb0 @ bb0 + 0.5 * alpha[1] * bb1 @ bb1
     V_dot = S @ S_dot + alpha[0] * bb0 @ xc_dot[2:4] + alpha[1] * bb1 @ xc_dot[4:6]
     return V, V_dot
+
+
+# --- the baselines (controllers/kanayama_pi, computed_torque, smc) -----------------------------
+#: their declared default gains, in declaration order (p_law = (p, these))
+BASELINE_GAINS = {
+    "kanayama_pi": np.array([2848.0, 583.2, 17480.0, 3579.0]),  # Kp (2), Ki (2)
+    "computed_torque": np.array([24.21, 24.21, 146.5, 146.5]),  # Kp (2), Ki (2)
+    "smc": np.array([23.79, 23.79, 1.505, 3.882, 0.06324, 0.1632]),  # lambda, K, phi
+}
+
+
+def _tracked(nominal, options, w):
+    """(offset, slip) of the tracked point, as in :func:`controller`."""
+    x0 = nominal[2]
+    if tracks_icr_point(options):
+        return x0, 0.0
+    return 0.0, (x0 * w if options[0] < 0.5 else 0.0)
+
+
+def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, options, lg):
+    """A baseline's torque from its equations, with eta_c = z_c_dot, eta_c_dot = z_c_ddot:
+
+    kanayama_pi: tau = B~^-1 [Kp (eta_c - eta) + Ki e_z];
+    computed_torque: tau = B~^-1 [M0 (eta_c_dot + Kp (eta_c - eta) + Ki e_z) + C0 eta + R0];
+    smc: S = (eta_c - eta) + lambda e_z,
+         tau = B~^-1 [M0 (eta_c_dot + lambda (eta_c - eta) + K sat(S / phi)) + C0 eta + R0].
+    S is the surface (smc) or the velocity error eta_c - eta (the others).
+    """
+    eta, e_z = np.asarray(eta, dtype=float), np.asarray(e_z, dtype=float)
+    offset, slip = _tracked(nominal, options, eta[1])
+    e, _, zc, zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, slip)
+    wz = zc - eta
+    B = B_tilde(robot)
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
+    if law == "kanayama_pi":
+        S = wz
+        tau = np.linalg.solve(B, lg[0:2] * wz + lg[2:4] * e_z)
+    elif law == "computed_torque":
+        S = wz
+        tau = np.linalg.solve(B, M0 @ (zcdd + lg[0:2] * wz + lg[2:4] * e_z) + C0 @ eta + R0)
+    elif law == "smc":
+        lam, k, phi = lg[0:2], lg[2:4], lg[4:6]
+        S = wz + lam * e_z
+        u = zcdd + lam * wz + k * np.clip(S / phi, -1.0, 1.0)
+        tau = np.linalg.solve(B, M0 @ u + C0 @ eta + R0)
+    else:
+        raise ValueError(law)
+    return {"tau": tau, "e_z_dot": wz, "S": S, "z_c_dot": zc, "z_c_ddot": zcdd, "e": e}
+
+
+def baseline_closed_loop(law, x, w, p):
+    """x_dot and y of a baseline's closed loop; p = (the default's 36 parameters, its gains).
+
+    Same x and y as :func:`closed_loop`: the b_hat states and their rates stay 0-rate.
+    """
+    robot, nominal, gains, options, fric = split_params(p[:36])
+    lg = p[36:]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
+    mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
+    ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
+    c = baseline_controller(law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg)
+    tau = c["tau"]
+    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y, robot, *fric)
+    qd = S_matrix(q[2], x_icr) @ eta
+    qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
+    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    offset = nominal[2] if tracks_icr_point(options) else 0.0
+    zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, (x_icr - offset) * eta[1])[3]
+    S_dot = zcdd - etad + (lg[0:2] * c["e_z_dot"] if law == "smc" else 0.0)
+    zero = np.zeros(4)
+    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero])
+    y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, zero])
+    return x_dot, y
+
+
+def baseline_rk4_step(law, x, W, h, p):
+    k1, y = baseline_closed_loop(law, x, W[:, 0], p)
+    k2, _ = baseline_closed_loop(law, x + h / 2 * k1, W[:, 1], p)
+    k3, _ = baseline_closed_loop(law, x + h / 2 * k2, W[:, 1], p)
+    k4, _ = baseline_closed_loop(law, x + h * k3, W[:, 2], p)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), y

@@ -56,7 +56,9 @@ def test_params_are_packed_by_source_name() -> None:
 
 def test_config_choices_and_ranges_come_from_the_layout() -> None:
     assert config.CHOICES[("controller", "compensation")] == ("as_printed", "sign", "saturation")
-    assert config.CHOICES[("controller", "type")] == tuple(DECLARATIONS) == ("ntsmc",)
+    assert config.CHOICES[("controller", "type")] == tuple(DECLARATIONS)
+    assert tuple(DECLARATIONS) == ("ntsmc", "kanayama_pi", "computed_torque", "smc")
+    assert config.RANGES[("gains", "smc_phi")] == (1e-9, 1e3, "m/s, rad/s", False)
     assert config.RANGES[("gains", "gamma")][:2] == (1.0, 2.0)
     assert config.RANGES[("gains", "gamma")][3]  # open: 1 < gamma < 2
     assert config.RANGES[("robot", "m")] == (1e-2, 1e5, "kg", False)

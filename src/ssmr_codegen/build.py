@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import layout
+from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -268,7 +269,14 @@ class StepLoop:
     independent runs may go in parallel threads.
     """
 
-    def __init__(self, lib: ctypes.CDLL, name: str, steps: int = layout.CHUNK_STEPS) -> None:
+    def __init__(
+        self,
+        lib: ctypes.CDLL,
+        name: str,
+        steps: int = layout.CHUNK_STEPS,
+        n_params: int = len(layout.PARAMS),  # a baseline's loop takes its longer p
+    ) -> None:
+        self.n_params = n_params
         self.name = name
         self.steps = steps
         self._fn = getattr(lib, name)
@@ -297,7 +305,7 @@ class StepLoop:
             raise ValueError(f"W must be ({nw}, 3n), got {W.shape}")
         n = W.shape[1] // layout.RK4_SAMPLES
         hh = np.array([float(np.ravel(h)[0])])
-        p = np.ascontiguousarray(p, dtype=float).reshape(len(layout.PARAMS))
+        p = np.ascontiguousarray(p, dtype=float).reshape(self.n_params)
         X = np.empty((nx, n), order="F")
         Y = np.empty((ny, n), order="F")
         self.call_steps(
@@ -308,10 +316,13 @@ class StepLoop:
         return [X, Y]
 
 
-#: the closed-loop variants compiled into the library
+#: the closed-loop variants of the default law compiled into the library
 VARIANTS = ("generic", "fast")
-_SUFFIX = {"generic": "", "fast": "_fast"}
-_LOOP = {"generic": "sim_loop", "fast": "sim_loop_fast"}
+#: ... and the closed loop of each baseline law, by its name (generated/ssmr_<law>.c; its p
+#: is layout.law_params(law), longer): the ``variant`` argument of the accessors below
+LAW_VARIANTS = BASELINES
+_SUFFIX = {"generic": "", "fast": "_fast"} | {n: f"_{n}" for n in BASELINES}
+_LOOP = {"generic": "sim_loop", "fast": "sim_loop_fast"} | {n: f"sim_loop_{n}" for n in BASELINES}
 _FAST_INDEX = np.array([layout.PARAMS.index(k) for k in layout.FAST_FIXED])
 _FAST_VALUE = np.array(list(layout.FAST_FIXED.values()))
 
@@ -330,8 +341,9 @@ def select_variant(p: np.ndarray) -> str:
 
 
 def _check_variant(variant: str) -> None:
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}: one of {', '.join(VARIANTS)}")
+    if variant not in VARIANTS + LAW_VARIANTS:
+        known = ", ".join(VARIANTS + LAW_VARIANTS)
+        raise ValueError(f"unknown variant {variant!r}: one of {known}")
 
 
 class Library:
@@ -358,7 +370,8 @@ class Library:
         """The C loop of RK4 steps: (x0, W, h, p) -> (X, Y), like ``sim_chunk``."""
         _check_variant(variant)
         if variant not in self._loops:
-            self._loops[variant] = StepLoop(self._lib, _LOOP[variant])
+            n_params = len(layout.law_params(variant if variant in BASELINES else DEFAULT))
+            self._loops[variant] = StepLoop(self._lib, _LOOP[variant], n_params=n_params)
         return self._loops[variant]
 
     def step_function(self, variant: str = "generic") -> CompiledFunction:

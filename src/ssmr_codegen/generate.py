@@ -71,7 +71,11 @@ def write_derivations(root: Path, digest: str) -> list[Path]:
     return written
 
 
-GENERATED_FILES = ("ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast")
+GENERATED_FILES = (
+    "ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast",
+    # one set per baseline law (codegen/baselines.py)
+    "ssmr_kanayama_pi", "ssmr_computed_torque", "ssmr_smc",
+)  # fmt: skip
 
 
 def generated_outputs(root: Path) -> list[Path]:
@@ -81,10 +85,10 @@ def generated_outputs(root: Path) -> list[Path]:
 
 def write_generated(root: Path, digest: str) -> list[Path]:
     """Build the CasADi Functions and write generated/*.c, *.h. Returns files written."""
-    from ssmr_codegen.codegen import emit, functions
+    from ssmr_codegen.codegen import baselines, emit, functions
 
     written = []
-    for gset in functions.all_sets():
+    for gset in [*functions.all_sets(), *baselines.baseline_sets()]:
         for name, text in emit.emit_set(gset, digest, tool_versions()).items():
             path = root / "generated" / name
             if write_if_changed(path, text):

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from ssmr_codegen.blocks import Block, Entry, Option
-from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
 
 
 # --- options of the shared stages -----------------------------------------------------------
@@ -169,6 +169,19 @@ C_BLOCKS: dict[str, Block] = {
     "SIGNAL": SIGNALS_BLOCK,
 }
 
+#: a baseline's own gains (controllers/baseline.py): appended to p, so its closed loop takes
+#: p_law = (PARAMS, law gains); the default law's gains in p are ignored by it
+LAW_GAINS_BLOCKS: dict[str, Block] = {
+    n: Block(f"{n}.law_gains", DECLARATIONS[n].gains) for n in BASELINES
+}
+
+
+def law_params(name: str) -> tuple[str, ...]:
+    """Names of the packed parameters of law ``name``: PARAMS, then its own gains if it is
+    a baseline."""
+    return PARAMS + (LAW_GAINS_BLOCKS[name].names if name in LAW_GAINS_BLOCKS else ())
+
+
 #: RK4 samples of w per step: at t, t + h/2 and t + h
 RK4_SAMPLES = 3
 #: steps per call of the generated multi-step function
@@ -218,6 +231,13 @@ def pack_params(scenario: Any) -> list[float]:
     return pack(PARAMS_BLOCK, scenario)
 
 
+def pack_law_params(scenario: Any) -> list[float]:
+    """p of the scenario's law (``[controller] type``): :func:`pack_params`, then the law's
+    own gains if it is a baseline (:data:`LAW_GAINS_BLOCKS`)."""
+    block = LAW_GAINS_BLOCKS.get(scenario.controller.type)
+    return pack_params(scenario) + (pack(block, scenario) if block else [])
+
+
 def pack_state(scenario: Any) -> list[float]:
     """x(0) (:data:`STATE`) from a scenario's initial values and reference start."""
     return pack(STATE_BLOCK, scenario)
@@ -226,7 +246,7 @@ def pack_state(scenario: Any) -> list[float]:
 def ranges() -> Mapping[tuple[str, str], list[Entry]]:
     """Entries with a range, grouped by the scenario (section, field) they come from."""
     out: dict[tuple[str, str], list[Entry]] = {}
-    for block in (PARAMS_BLOCK, STATE_BLOCK):
+    for block in (PARAMS_BLOCK, STATE_BLOCK, *LAW_GAINS_BLOCKS.values()):
         for e in block:
             if e.source and e.lo is not None and e.option is None:
                 section, field, _ = e.section_field

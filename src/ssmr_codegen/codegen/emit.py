@@ -101,7 +101,7 @@ def step_loop(loop: str, step: ca.Function) -> tuple[str, str]:
     nx, nw, ny = len(layout.STATE), len(layout.EXOGENOUS), len(layout.SIGNALS)
     doc = (
         f"/* {loop}: n steps of {step.name()} from x0[{nx}] with W[{nw}x{3}n] (the RK4 samples\n"
-        f" * of w per step, column-major), step h[1] and parameters p[{len(layout.PARAMS)}];"
+        f" * of w per step, column-major), step h[1] and parameters p[{step.size1_in(3)}];"
         f" writes X[{nx}xn]\n"
         f" * (state after each step) and Y[{ny}xn] (signals at the start of each step).\n"
         " * Returns 0, or 1 if a step failed. No allocation: the work arrays are on the stack. */\n"
@@ -175,7 +175,7 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
     head = header(gset, input_hash, versions)
     c_code = mark_unused_parameters(c_code)
     # index constants: a firmware user names positions instead of counting them
-    h_code = _insert_before_extern_end(h_code, layout.c_defines())
+    h_code = _insert_before_extern_end(h_code, layout.c_defines() + gset.defines)
     body, decl = provenance_function(gset.file, input_hash, versions)
     c_code = _insert_before_extern_end(c_code, body)
     h_code = _insert_before_extern_end(h_code, decl)

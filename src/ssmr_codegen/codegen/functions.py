@@ -20,6 +20,7 @@ from ssmr_codegen import layout
 from ssmr_codegen import model as mdl
 from ssmr_codegen.blocks import Block
 from ssmr_codegen.codegen.translate import Translator
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.controllers.base import Law
 
 
@@ -172,6 +173,7 @@ class GeneratedSet:
     file: str
     functions: tuple[ca.Function, ...]
     note: str = ""  # extra header lines
+    defines: str = ""  # extra index constants for the .h (a baseline's own gains)
 
 
 def plant_functions(
@@ -268,16 +270,22 @@ def _at(v: ca.SX, block: Block, names: Sequence[str]) -> ca.SX:
 
 
 def simulation_functions(
-    plant: Sequence[ca.Function], control: Sequence[ca.Function], suffix: str = ""
+    plant: Sequence[ca.Function],
+    control: Sequence[ca.Function],
+    suffix: str = "",
+    of_law: Law | None = None,
 ) -> list[ca.Function]:
     """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
     the multi-step chunk and the Lyapunov map.
 
     The closed loop wires sensor -> controller -> actuator -> plant by argument name; every
-    sub-vector of x, w and p is looked up by the layout's names.
+    sub-vector of x, w and p is looked up by the layout's names. ``of_law`` is a baseline
+    (its signals; its ``law_gains`` argument is appended to p), default the layout's law.
     """
+    the_law = of_law or law()
+    extra = len(the_law.args.get("law_gains", ())) if of_law is not None else 0
     funcs = {f.name().removesuffix(suffix): f for f in (*plant, *control)}
-    nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS)
+    nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS) + extra
     x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
     P = layout.PARAMS_BLOCK
     env: dict[str, ca.SX] = {
@@ -288,10 +296,12 @@ def simulation_functions(
         "world": _at(w, _W, WORLD), "tau_d": _at(w, _W, TAU_D), "ref": _at(w, _W, REF),
         "x_icr": w[_W.index("x_icr")],
     }  # fmt: skip
+    if extra:  # a baseline's own gains, after the default's p
+        env["law_gains"] = p[len(layout.PARAMS) :]
     q_meas, eta_meas = sensor()(env["q"], env["eta"])
     measured = env | {"q": q_meas, "eta": eta_meas}
     ctrl = funcs["controller"]
-    outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in CONTROLLER_IN]), strict=True))
+    outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in ctrl.name_in()]), strict=True))
     env["tau"] = actuator()(outs["tau"])
     plant_f = funcs["plant_dynamics"]
     env["eta_dot"] = plant_f(*[env[n] for n in plant_f.name_in()])
@@ -303,7 +313,7 @@ def simulation_functions(
         return dict(zip(f.name_out(), f.call([env[n] for n in f.name_in()]), strict=True))
 
     results = {"controller": outs}
-    for name in {src[0] for src in law().signals.values()} - {"controller"}:
+    for name in {src[0] for src in the_law.signals.values()} - {"controller"}:
         results[name] = call(name)
     rho = call("lumped_uncertainty")["rho"]
     tau, z_c_dot, e, eta_dot = env["tau"], outs["z_c_dot"], outs["e"], env["eta_dot"]
@@ -312,7 +322,7 @@ def simulation_functions(
         "v_c": z_c_dot[0], "omega_c": z_c_dot[1], "e_x": e[0], "e_y": e[1], "e_theta": e[2],
         "v_dot": eta_dot[0], "omega_dot": eta_dot[1],
     }  # fmt: skip
-    value |= {n: results[f][o][i] for n, (f, o, i) in law().signals.items()}
+    value |= {n: results[f][o][i] for n, (f, o, i) in the_law.signals.items()}
     x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"])
     y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
     closed_loop = ca.Function(
@@ -386,6 +396,8 @@ FAST_NOTE = (
 
 #: generated files with a plain C loop over their RK4 step: file -> (loop name, step name)
 STEP_LOOPS = {"ssmr_sim": ("sim_loop", "rk4_step"), "ssmr_fast": ("sim_loop_fast", "rk4_step_fast")}
+# ... and each baseline's generated set (codegen/baselines.py)
+STEP_LOOPS |= {f"ssmr_{n}": (f"sim_loop_{n}", f"rk4_step_{n}") for n in BASELINES}
 
 
 def all_sets(specs: Specs | None = None) -> list[GeneratedSet]:

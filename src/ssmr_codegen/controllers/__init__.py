@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ssmr_codegen.blocks import Block, Entry
-from ssmr_codegen.controllers import ntsmc
+from ssmr_codegen.controllers import computed_torque, kanayama_pi, ntsmc, smc
 
 
 @dataclass(frozen=True)
@@ -49,20 +49,30 @@ class Declaration:
         return Block(f"{self.name}.{what}", getattr(self, what))
 
 
+def _declare(module: object, law: str) -> Declaration:
+    return Declaration(
+        name=module.NAME,  # type: ignore[attr-defined]
+        gains=module.GAINS,  # type: ignore[attr-defined]
+        options=module.OPTIONS,  # type: ignore[attr-defined]
+        states=module.STATES,  # type: ignore[attr-defined]
+        signals=module.SIGNALS,  # type: ignore[attr-defined]
+        record=module.RECORD,  # type: ignore[attr-defined]
+        law=f"ssmr_codegen.controllers.{law}.law",
+        doc=module.__doc__ or "",
+    )
+
+
 DECLARATIONS: dict[str, Declaration] = {
     d.name: d
     for d in (
-        Declaration(
-            name=ntsmc.NAME,
-            gains=ntsmc.GAINS,
-            options=ntsmc.OPTIONS,
-            states=ntsmc.STATES,
-            signals=ntsmc.SIGNALS,
-            record=ntsmc.RECORD,
-            law="ssmr_codegen.controllers.ntsmc.law",
-            doc=ntsmc.__doc__ or "",
-        ),
+        _declare(ntsmc, "ntsmc"),
+        _declare(kanayama_pi, "kanayama_pi"),
+        _declare(computed_torque, "computed_torque"),
+        _declare(smc, "smc"),
     )
 }
-#: the law the generated C implements (one generated set per law; today the one)
+#: the law the generated C implements in ssmr_control/ssmr_sim/ssmr_fast (the paper's)
 DEFAULT = ntsmc.NAME
+#: the baselines: each has its own generated set generated/ssmr_<name>.c, in the default's
+#: state and signal layout, with its gains appended to p (see controllers/baseline.py)
+BASELINES = (kanayama_pi.NAME, computed_torque.NAME, smc.NAME)

@@ -189,13 +189,20 @@ def run(
     t_N (10, 1)); by default they are sampled from the scenario's schedules. ``variant``
     forces the "generic" or "fast" generated code; by default the fast variant runs whenever
     the scenario's options and exponents are those it is specialised to
-    (:func:`build.select_variant`). Raises SimulationFaultError if the run diverges.
+    (:func:`build.select_variant`). A baseline law (``[controller] type``) always runs its
+    own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     """
     h = scenario.simulation.dt
     n = scenario.n_steps
     nx, ny = len(layout.STATE), len(layout.SIGNALS)
-    p = scenario.params()
-    variant = variant or build.select_variant(p)
+    law = scenario.controller.type
+    if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own generated set and a longer p
+        if variant not in (None, law):
+            raise ValueError(f"variant {variant!r} does not implement the law {law!r}")
+        p, variant = scenario.law_params(), law
+    else:
+        p = scenario.params()
+        variant = variant or build.select_variant(p)
     loop, closed_loop = lib.chunk_function(variant), lib.closed_loop_function(variant)
     hh = np.array([h])
     if signals is None:

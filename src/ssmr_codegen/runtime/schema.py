@@ -77,8 +77,24 @@ class Nominal:
     x_icr0: float
 
 
+def _default(law: str, field: str) -> Vec2:
+    """The declared defaults of a baseline's two-channel gain ``field``."""
+    got = [e.default for e in DECLARATIONS[law].gains if e.section_field[1] == field]
+    return (float(got[0]), float(got[1]))  # type: ignore[arg-type]
+
+
+#: the baselines' declared defaults, by [gains] field
+_DEFAULTS = {f: _default(law, f) for law, f in (
+    ("kanayama_pi", "pi_kp"), ("kanayama_pi", "pi_ki"), ("computed_torque", "ct_kp"),
+    ("computed_torque", "ct_ki"), ("smc", "smc_lambda"), ("smc", "smc_k"), ("smc", "smc_phi"),
+)}  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Gains:
+    """[gains]: the kinematic gains (17), the NTSMC's, then each baseline's, law-prefixed
+    (optional: a file without them gets the declared defaults). Units: controllers/."""
+
     k_x: float
     k_y: float
     k_theta: float
@@ -92,6 +108,13 @@ class Gains:
     phi: float  # boundary layer of the saturation compensation
     kappa: float  # leakage gain of the sigma-modification
     delta: float  # dead zone of the adaptation
+    pi_kp: Vec2 = _DEFAULTS["pi_kp"]  # N s/m, N m s/rad
+    pi_ki: Vec2 = _DEFAULTS["pi_ki"]  # N/m, N m/rad
+    ct_kp: Vec2 = _DEFAULTS["ct_kp"]  # 1/s
+    ct_ki: Vec2 = _DEFAULTS["ct_ki"]  # 1/s^2
+    smc_lambda: Vec2 = _DEFAULTS["smc_lambda"]  # 1/s
+    smc_k: Vec2 = _DEFAULTS["smc_k"]  # m/s^2, rad/s^2
+    smc_phi: Vec2 = _DEFAULTS["smc_phi"]  # m/s, rad/s
 
 
 @dataclass(frozen=True)
@@ -178,6 +201,11 @@ class Scenario:
         entry taken by name from the section and field the layout declares for it."""
         return np.array(layout.pack_params(self), dtype=float)
 
+    def law_params(self) -> np.ndarray:
+        """p of the selected law (``[controller] type``): :meth:`params`, then a baseline's
+        own gains (layout.law_params names them)."""
+        return np.array(layout.pack_law_params(self), dtype=float)
+
     def initial_state(self) -> np.ndarray:
         """x(0) (layout.STATE), by name from [initial] and reference.q_ref0."""
         return np.array(layout.pack_state(self), dtype=float)
@@ -197,7 +225,8 @@ SECTIONS: dict[str, type] = {
 }
 
 # The typed [gains] section must hold exactly the fields the layout's gain entries read.
-assert {f.name for f in fields(Gains)} == {e.section_field[1] for e in layout.GAINS_BLOCK}, (
+_GAIN_BLOCKS = (layout.GAINS_BLOCK, *layout.LAW_GAINS_BLOCKS.values())
+assert {f.name for f in fields(Gains)} == {e.section_field[1] for b in _GAIN_BLOCKS for e in b}, (
     "[gains] fields and the gain declarations of the layout disagree"
 )
 
