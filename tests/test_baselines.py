@@ -1,0 +1,150 @@
+"""The baselines: compiled C against the NumPy hand formulas, the tuning criterion, the
+selection by [controller] type and its errors."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hand
+from ssmr_codegen import build, layout, tuning
+from ssmr_codegen.controllers import BASELINES, DECLARATIONS
+from ssmr_codegen.runtime import config, engine
+from ssmr_codegen.simulate import main as simulate
+
+RTOL = 1e-10
+N_POINTS = 300
+ROBOT, NOMINAL, GAINS = hand.PAPER_ROBOT, hand.PAPER_NOMINAL, hand.PAPER_GAINS
+
+unit = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
+frac = st.floats(0.05, 0.95)
+#: (nominal_model, friction, kinematics); the NTSMC's own options are irrelevant here
+options_st = st.tuples(st.sampled_from((0.0, 1.0)), st.sampled_from((0.0, 1.0)),
+                       st.sampled_from((0.0, 1.0)))  # fmt: skip
+#: each law's gains scaled per channel (asymmetric) around its defaults
+scale_st = st.lists(st.floats(0.2, 5.0), min_size=6, max_size=6).map(np.array)
+
+
+@cache
+def lib() -> build.Library:
+    return build.load()
+
+
+def _vec(n: int) -> st.SearchStrategy[np.ndarray]:
+    return st.lists(unit, min_size=n, max_size=n).map(np.array)
+
+
+def _options(o: tuple[float, float, float]) -> np.ndarray:
+    """layout.OPTIONS: nominal_model, compensation, adaptation, friction, epsilon, kinematics."""
+    return np.array([o[0], 0.0, 0.0, o[1], 0.05, o[2]])
+
+
+def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
+    got, want = np.ravel(got), np.ravel(want)
+    scale = max(1.0, float(np.max(np.abs(want))))
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * scale, err_msg=what)
+
+
+def test_declarations_match_the_hand_defaults() -> None:
+    for law in BASELINES:
+        got = [e.default for e in DECLARATIONS[law].gains]
+        assert got == list(hand.BASELINE_GAINS[law]), law
+        assert layout.law_params(law)[len(layout.PARAMS) :] == layout.LAW_GAINS_BLOCKS[law].names
+
+
+@pytest.mark.parametrize("law", BASELINES)
+@settings(max_examples=N_POINTS, deadline=None)
+@given(q=_vec(3), eta=_vec(2), q_ref=_vec(3), ref=_vec(4), xc=_vec(6), opts=options_st,
+       x0_frac=frac, scale=scale_st)  # fmt: skip
+def test_controller_matches_hand(law, q, eta, q_ref, ref, xc, opts, x0_frac, scale) -> None:
+    q[2] *= np.pi
+    options = _options(opts)
+    nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
+    lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]
+    h = hand.baseline_controller(law, q, eta, q_ref, ref, xc[0:2], ROBOT, nominal, GAINS,
+                                 options, lg)  # fmt: skip
+    got = lib().function(f"controller_{law}")(q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS,
+                                              options, lg)  # fmt: skip
+    want = [h["tau"], np.concatenate([h["e_z_dot"], np.zeros(4)]), h["S"], h["z_c_dot"],
+            h["e"], h["z_c_ddot"]]  # fmt: skip
+    for i, (g, w) in enumerate(zip(got, want, strict=True)):
+        _close(g, w, f"controller_{law} output {i}")
+
+
+@pytest.mark.parametrize("law", BASELINES)
+@settings(max_examples=N_POINTS, deadline=None)
+@given(x=_vec(14), w=_vec(10), opts=options_st, fric=st.sampled_from((0.0, 1.0)), s=frac,
+       scale=scale_st)  # fmt: skip
+def test_closed_loop_and_rk4_step_match_hand(law, x, w, opts, fric, s, scale) -> None:
+    w[0:2] = np.abs(w[0:2])
+    w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
+    lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]
+    p = np.concatenate([ROBOT, NOMINAL, GAINS, _options(opts), [fric, 0.05], lg])
+    x_dot, y = hand.baseline_closed_loop(law, x, w, p)
+    got = lib().function(f"closed_loop_{law}")(x, w, p)
+    _close(got[0], x_dot, f"closed_loop_{law} x_dot")
+    _close(got[1], y, f"closed_loop_{law} y")
+    # the step with smooth friction (a friction switch inside a step amplifies rounding)
+    p[len(layout.PARAMS) - 2] = 1.0
+    p[layout.PARAMS.index("friction")] = 1.0
+    W = np.column_stack([w, w, w])
+    x_next, y0 = hand.baseline_rk4_step(law, x, W, 1e-3, p)
+    got = lib().function(f"rk4_step_{law}")(x, W, np.array([1e-3]), p)
+    _close(got[0], x_next, f"rk4_step_{law} x_next")
+    _close(got[1], y0, f"rk4_step_{law} y")
+
+
+def test_run_is_the_c_loop_of_the_law() -> None:
+    """engine.run picks the law's own set, and its chunks equal repeated rk4_step_<law>."""
+    s = config.load("paper", ["simulation.T=0.05", 'controller.type="smc"'])
+    r = engine.simulate(s, lib())
+    p, x = s.law_params(), s.initial_state()
+    w = config.exogenous(s, np.array([0.0]))[:, 0]
+    step = lib().function("rk4_step_smc")
+    for k in range(r.t.size - 1):
+        x, y = (a.ravel() for a in step(x, np.column_stack([w, w, w]), np.array([1e-3]), p))
+        np.testing.assert_array_equal(x, r.x[k + 1])
+        np.testing.assert_array_equal(y, r.y[k])
+    with pytest.raises(ValueError, match="does not implement"):
+        engine.simulate(s, lib(), variant="generic")
+
+
+def test_defaults_meet_the_tuning_criterion() -> None:
+    """Every baseline's default gains give the NTSMC's peak torque on paper (0.5 %)."""
+    s = config.load("paper")
+    target = tuning.peak_torque(tuning.with_law(s, "ntsmc"), lib())
+    for law in BASELINES:
+        peak = tuning.peak_torque(tuning.with_law(s, law), lib())
+        assert abs(peak / target - 1) < 5e-3, (law, peak, target)
+
+
+def test_default_law_is_untouched_by_a_baselines_gains() -> None:
+    s = config.load("paper", ["simulation.T=1"])
+    other = dataclasses.replace(s, gains=dataclasses.replace(s.gains, smc_k=(9.0, 9.0)))
+    assert np.array_equal(s.law_params(), s.params())
+    a, b = engine.simulate(s, lib()), engine.simulate(other, lib())
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.y, b.y)
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        (
+            "gains.smc_phi=[0, 1]",
+            "gains.smc_phi = [0.0, 1.0]: each entry must lie in [1e-09, 1000] (m/s, rad/s)",
+        ),
+        ("gains.pi_kp=3", "gains.pi_kp = 3"),
+        ('controller.type="pid"', "controller.type"),
+    ],
+)
+def test_bad_gains_give_one_line(setting, message, tmp_path, capsys) -> None:
+    out = tmp_path / "x"
+    assert simulate(["--set", setting, "--no-plots", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not out.exists()
