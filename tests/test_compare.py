@@ -12,13 +12,15 @@ from ssmr_codegen import compare
 from ssmr_codegen.simulate import main as simulate
 
 SHORT = ["--set", "simulation.T=8"]
+#: --controllers all, in order
+ALL = ["kanayama_pi", "computed_torque", "smc", "ntsmc", "ntsmc_corrected"]
 
 
 def test_rows_equal_simulate_for_the_same_scenario_and_controller(tmp_path: Path) -> None:
     out = tmp_path / "cmp"
     assert compare.main(["--config", "paper", *SHORT, "--no-plots", "--out", str(out)]) == 0
     rows = {r["controller"]: r for r in json.loads((out / "comparison.json").read_text())["rows"]}
-    assert set(rows) == {"ntsmc", "ntsmc_corrected"}
+    assert list(rows) == ALL
     for name, sets in compare.controller_presets().items():
         alone = tmp_path / name
         args = [x for s in [*sets, *SHORT[1::2]] for x in ("--set", s)]
@@ -28,25 +30,48 @@ def test_rows_equal_simulate_for_the_same_scenario_and_controller(tmp_path: Path
         assert rows[name] == want, name
     with (out / "comparison.csv").open() as fh:
         table = list(csv.DictReader(fh))
-    assert [r["controller"] for r in table] == ["ntsmc", "ntsmc_corrected"]
+    assert [r["controller"] for r in table] == ALL
+    final = {r["controller"]: float(r["final_position_error [m]"]) for r in table}
     # at 8 s the corrected design is at about 1 mm and still converging (micrometres by
-    # 50 s); the paper's law holds its structural 8.8 mm offset
-    assert float(table[1]["final_position_error [m]"]) < 2e-3
-    assert float(table[0]["final_position_error [m]"]) > 8e-3
+    # 50 s); the paper's law holds its structural 8.8 mm offset, and so does every baseline
+    # on the same (centre-of-mass) kinematic loop: the offset is the kinematic loop's
+    assert final["ntsmc_corrected"] < 2e-3
+    assert all(final[n] > 8e-3 for n in ALL if n != "ntsmc_corrected")
+    # a law without a sliding surface has no reaching time
+    assert rows["computed_torque"]["reaching_time"] is None
+    assert rows["kanayama_pi"]["reaching_time"] is None
     assert (out / "ntsmc" / "summary.json").exists() and (out / "comparison.md").exists()
+    assert (out / "smc" / "summary.json").exists()
+
+
+def test_a_baselines_row_equals_simulate_with_its_type(tmp_path: Path) -> None:
+    """The comparison's numbers for a baseline are simulate's with [controller] type set."""
+    out = tmp_path / "cmp"
+    args = ["--config", "paper", *SHORT, "--no-plots", "--out", str(out)]
+    assert compare.main([*args, "--controllers", "smc"]) == 0
+    row = json.loads((out / "comparison.json").read_text())["rows"][0]
+    alone = tmp_path / "alone"
+    sets = ["--set", 'controller.type="smc"', *SHORT]
+    assert simulate(["--no-plots", "--out", str(alone), *sets]) == 0
+    summary = json.loads((alone / "summary.json").read_text())
+    assert summary["scenario"]["controller"]["type"] == "smc"
+    assert row == compare.row_from("smc", {"metrics": summary["metrics"]}, "")
 
 
 def test_a_diverging_controller_gets_a_row(tmp_path: Path) -> None:
     out = tmp_path / "cmp"
     args = ["--set", "reference.v_ref=3.16", "--set", "simulation.T=1", "--no-plots"]
     assert compare.main([*args, "--out", str(out)]) == 0
-    rows = json.loads((out / "comparison.json").read_text())["rows"]
-    assert all(r["diverged"] and "|omega| > 100" in r["fault"] for r in rows)
+    rows = {r["controller"]: r for r in json.loads((out / "comparison.json").read_text())["rows"]}
+    assert list(rows) == ALL
+    # every model-based law diverges here; the model-free PI does not (a row either way)
+    assert not rows.pop("kanayama_pi")["diverged"]
+    assert all(r["diverged"] and "|omega| > 100" in r["fault"] for r in rows.values())
 
 
 def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert compare.main(["--controllers", "pid", "--out", str(tmp_path / "x")]) == 2
-    assert "available: ntsmc" in capsys.readouterr().err
+    assert "available: " + ", ".join(ALL) in capsys.readouterr().err
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep")

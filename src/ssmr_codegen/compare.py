@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ssmr_codegen import fsutil, simulate
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.runtime import config
 
 EXIT_CONFIG = 2
@@ -35,11 +36,15 @@ MARKER = "comparison.json"
 def controller_presets() -> dict[str, list[str]]:
     """Controller name -> the --set overrides that select it on any scenario.
 
-    ``ntsmc`` is the paper's law with the toolkit's defaults; ``ntsmc_corrected`` takes the
-    [controller] options of the shipped corrected.toml, so the two stay in step.
+    ``kanayama_pi``, ``computed_torque``, ``smc`` are the baselines with their tuned default
+    gains; ``ntsmc`` is the paper's law with the toolkit's defaults; ``ntsmc_corrected`` takes
+    the [controller] options of the shipped corrected.toml, so the two stay in step.
     """
     corrected = config.load("corrected").controller
+    # the baselines (controllers/baseline.py), each with its declared, tuned default gains
+    # (ssmr_codegen.tuning) and the scenario's own kinematic-loop options
     return {
+        **{law: [f'controller.type="{law}"'] for law in BASELINES},
         "ntsmc": [],
         "ntsmc_corrected": [
             f'controller.{k}="{getattr(corrected, k)}"'
@@ -47,6 +52,9 @@ def controller_presets() -> dict[str, list[str]]:
         ],
     }
 
+
+#: controllers whose recorded S is the velocity error e_z_dot, not a sliding surface
+WITHOUT_SURFACE = frozenset({"kanayama_pi", "computed_torque"})
 
 #: (column, unit, how it is read from a summary.json)
 COLUMNS = (
@@ -112,7 +120,9 @@ def row_from(name: str, summary: dict[str, Any] | None, fault: str) -> dict[str,
             row[col] = m[key]
     row["chattering_tv_per_t"] = sum(m["chattering_index_Nm_per_s"]) / 2
     reach = m["reaching_time_s"]
-    row["reaching_time"] = None if any(x is None for x in reach) else max(reach)
+    # a law without a sliding surface records its velocity error as S: no reaching time
+    surface = name not in WITHOUT_SURFACE
+    row["reaching_time"] = None if not surface or any(x is None for x in reach) else max(reach)
     return row
 
 
