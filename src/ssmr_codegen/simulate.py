@@ -25,6 +25,7 @@ from types import FrameType
 from typing import Any, NoReturn
 
 from ssmr_codegen import build, fsutil
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.runtime import analysis, config, engine
 
 EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
@@ -193,6 +194,8 @@ def print_summary(
     print(f"scenario {name}: results in {out}")
     for k, v in rows:
         print(f"  {k:<{width}}  {_fmt(v)}")
+    if "note" in lyap:
+        print(f"  note: {lyap['note']}")
 
 
 def _progress(label: str, t0: float) -> Callable[[int, int], None] | None:
@@ -334,6 +337,11 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     if not (info1.final_state == info2.final_state).all():  # pragma: no cover
         raise AssertionError("the two passes of a deterministic run differ")
     lyap = second.result()
+    if scenario.controller.type != DEFAULT:  # a baseline: (32) is the NTSMC's function
+        lyap["note"] = (
+            f"V of (32) and the bound (48) are the NTSMC's, evaluated on the S of "
+            f"{scenario.controller.type} with b_hat held: they say nothing about that law"
+        )
     timings = dict(info1.timings)
     timings["steps_per_s"] = scenario.n_steps / info1.loop_seconds
     timings["second_pass_loop_s"] = info2.loop_seconds
