@@ -148,3 +148,53 @@ def test_bad_gains_give_one_line(setting, message, tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+# --- wiring: scenario file -> [gains] keys -> p_law -> compiled C, against the hand side ------
+#: each law's [gains] keys with asymmetric values, and the same numbers packed by meaning
+WIRING_GAINS = {
+    "kanayama_pi": {"pi_kp": [2100.0, 430.0], "pi_ki": [15000.0, 2900.0]},
+    "computed_torque": {"ct_kp": [19.0, 27.0], "ct_ki": [130.0, 170.0]},
+    "smc": {"smc_lambda": [21.0, 26.0], "smc_k": [1.7, 3.1], "smc_phi": [0.07, 0.15]},
+}
+
+
+@pytest.mark.parametrize("law", BASELINES)
+@pytest.mark.parametrize("combo", [0, 1, 2])
+def test_wiring_from_the_scenario_file(law, combo, tmp_path) -> None:
+    import test_wiring as tw
+
+    v, words = tw._draw(7), tw.COMBOS[combo]
+    keys = "\n".join(f"{k} = {val!r}" for k, val in WIRING_GAINS[law].items())
+    text = tw._toml(v, words).replace('type = "ntsmc"', f'type = "{law}"')
+    text = text.replace("[controller]", f"{keys}\n[controller]")
+    path = tmp_path / "w.toml"
+    path.write_text(text)
+    s = config.load(str(path))
+    lg = np.array([x for val in WIRING_GAINS[law].values() for x in val])
+    want_p = np.concatenate([tw._hand_params(v, words), lg])
+    np.testing.assert_array_equal(s.law_params(), want_p)
+    n0 = len(layout.PARAMS)
+    state = tw.BASE_STATE.copy()
+    w = tw._hand_w(v)
+    if law == "smc":  # e_z with both |S_i| inside the boundary layer, where phi matters
+        robot, nominal, gains, options, _ = hand.split_params(want_p[:n0])
+        q, q_ref = [state[n] for n in tw.HAND_X[0:3]], [state[n] for n in tw.HAND_X[3:6]]
+        eta = [state["v"], state["omega"]]
+        c = hand.baseline_controller(law, q, eta, q_ref, tuple(w[6:10]), (0.0, 0.0), robot,
+                                     nominal, gains, options, lg)  # fmt: skip
+        for i in range(2):
+            state[f"e_z{i + 1}"] = (0.3 * lg[4 + i] - c["S"][i]) / lg[i]
+    x = np.array([state[n] for n in tw.HAND_X])
+    x_dot, y = hand.baseline_closed_loop(law, x, w, want_p)
+    got = lib().function(f"closed_loop_{law}")(x, w, s.law_params())
+    _close(got[0], x_dot, f"{law} x_dot")
+    _close(got[1], y, f"{law} y")
+    # a swapped pair of the law's own gains changes the numbers
+    for i in range(len(lg)):
+        for j in range(i + 1, len(lg)):
+            p = want_p.copy()
+            p[n0 + i], p[n0 + j] = p[n0 + j], p[n0 + i]
+            swapped = lib().function(f"closed_loop_{law}")(x, w, p)
+            assert not np.allclose(np.concatenate([swapped[0], swapped[1]]).ravel(),
+                                   np.concatenate([x_dot, y])), (law, i, j)  # fmt: skip
