@@ -146,7 +146,9 @@ def test_generated_file_header(path: Path) -> None:
     assert "sympy 1.14.0" in head and "casadi 3.7.2" in head
     assert "SX instructions" in head or "MX nodes" in head
     assert not re.search(r"\b(19|20)\d\d-\d\d-\d\d\b|\d\d:\d\d:\d\d", text), "timestamp"
-    assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= {"math.h"}
+    # the sampled loop embeds the firmware step, which needs NULL (<stddef.h>)
+    allowed = {"math.h", "stddef.h"} if path.name == "ssmr_sampled.c" else {"math.h"}
+    assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= allowed
     assert not re.search(r'#include\s*"', text)
 
 

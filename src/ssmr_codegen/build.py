@@ -376,6 +376,10 @@ class Library:
         _check_variant(variant)
         return self.function("controller" + _SUFFIX[variant])
 
+    def c_function(self, name: str) -> Any:
+        """A raw exported C function (ctypes), e.g. ``ssmr_sampled_loop``; set its types."""
+        return getattr(self._lib, name)
+
     def provenance(self, file: str = "ssmr_sim") -> dict[str, Any]:
         """{"inputs_sha256": ..., "tools": {"casadi": ..., "sympy": ...}} of one generated file,
         as compiled into this library (its exported ``<file>_provenance()``)."""

@@ -92,6 +92,19 @@ def write_generated(root: Path, digest: str) -> list[Path]:
     return written
 
 
+def write_sampled(root: Path) -> list[Path]:
+    """generated/ssmr_sampled.c: the firmware step in the sampled-data loop (issue 13). It
+    is rendered from generated/ (cheap), so it is rewritten whenever its text changes."""
+    from ssmr_codegen.firmware import sampled
+
+    path = root / "generated" / f"{sampled.FILE}.c"
+    return (
+        [path]
+        if write_if_changed(path, sampled.render(root / "generated", tool_versions()))
+        else []
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ssmr_codegen.generate", description=__doc__)
     parser.add_argument("--out", type=Path, default=REPO_ROOT, help="root to write into")
@@ -113,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     gen_stale = args.force or not all(_stamped(p, digest) for p in generated_outputs(root))
     if gen_stale:
         written += write_generated(root, digest)
+    written += write_sampled(root)
     for p in written:
         print(f"wrote {p.relative_to(root)}")
     built = ""

@@ -10,13 +10,16 @@ convenience for short runs and tests.
 
 from __future__ import annotations
 
+import ctypes
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.firmware import sampled as sampled_c
 from ssmr_codegen.runtime.config import (
     SAMPLE_BLOCK_STEPS,
     Scenario,
@@ -63,15 +66,35 @@ class Block:
     x: np.ndarray
     y: np.ndarray
     w: np.ndarray
+    #: sampled mode: (m, len(EXTRA)) rows of :data:`EXTRA`; None in continuous mode,
+    #: where the command is the applied torque and the measurement the true state
+    z: np.ndarray | None = None
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
+        if name in EXTRA:
+            if self.z is not None:
+                return self.z[:, EXTRA.index(name)]
+            if name in _IDEAL:
+                src = _IDEAL[name]
+                return self.state(src) if src in layout.STATE else self.signal(src)
+            return np.zeros(self.t.size)
         return self.y[:, layout.SIGNALS.index(name)]
 
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
+
+
+#: the extra signals of sampled mode (firmware/sampled.py EXTRA)
+EXTRA = sampled_c.EXTRA
+#: what each extra signal equals in continuous mode (status and saturated are 0)
+_IDEAL = {
+    "tau_cmd_left": "tau_left", "tau_cmd_right": "tau_right",
+    "tau_held_left": "tau_left", "tau_held_right": "tau_right",
+    "X_meas": "X", "Y_meas": "Y", "theta_meas": "theta", "v_meas": "v", "omega_meas": "omega",
+}  # fmt: skip
 
 
 @dataclass
@@ -83,6 +106,8 @@ class RunInfo:
     loop_seconds: float
     timings: dict[str, float] = field(default_factory=dict)
     variant: str = "generic"  # the generated code that ran
+    #: sampled mode: control rate, counts of limited and rejected periods, seed
+    sampled: dict[str, Any] | None = None
 
 
 @dataclass
@@ -99,12 +124,14 @@ class Result:
     w: np.ndarray
     loop_seconds: float
     timings: dict[str, float] = field(default_factory=dict)
+    z: np.ndarray | None = None  # sampled mode: (N+1, len(EXTRA)) rows of EXTRA
+    sampled: dict[str, Any] | None = None  # sampled mode: RunInfo.sampled
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        return self.y[:, layout.SIGNALS.index(name)]
+        return Block(0, self.t, self.x, self.y, self.w, self.z).signal(name)
 
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
@@ -190,7 +217,10 @@ def run(
     forces the "generic" or "fast" generated code; by default the fast variant runs whenever
     the scenario's options and exponents are those it is specialised to
     (:func:`build.select_variant`). Raises SimulationFaultError if the run diverges.
+    ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
+    if scenario.simulation.control == "sampled":
+        return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
     n = scenario.n_steps
     nx, ny = len(layout.STATE), len(layout.SIGNALS)
@@ -251,6 +281,154 @@ def run(
     return RunInfo(n, final, looping, timings, variant)
 
 
+def period_steps(scenario: Scenario) -> int:
+    """Plant steps dt per control period (sampled mode; the config checked it is whole)."""
+    return max(1, round(1.0 / (scenario.simulation.control_rate * scenario.simulation.dt)))
+
+
+def sampled_settings(scenario: Scenario, variant: str) -> np.ndarray:
+    """The settings vector of ssmr_sampled_init (firmware/sampled.py SETTINGS)."""
+    act, sen = scenario.actuator, scenario.sensor
+    values = {
+        "period_steps": period_steps(scenario),
+        "dt": scenario.simulation.dt,
+        "tau_max": act.tau_max,
+        "tau_rate_max": act.tau_rate_max,
+        "anti_windup": act.anti_windup == "on",
+        "motor_lag": act.motor_lag,
+        "counts_per_rev": sen.counts_per_rev,
+        "pos_noise": sen.pos_noise,
+        "theta_noise": sen.theta_noise,
+        "v_noise": sen.v_noise,
+        "omega_noise": sen.omega_noise,
+        "delay": sen.delay,
+        "fast": variant == "fast",
+    }
+    return np.array([float(values[k]) for k in sampled_c.SETTINGS])
+
+
+def _bind_sampled(lib: build.Library) -> tuple[Any, Any, Any, Any]:
+    ptr = ctypes.c_void_p
+    init = lib.c_function("ssmr_sampled_init")
+    init.restype, init.argtypes = ctypes.c_int, [ptr] * 4
+    loop = lib.c_function("ssmr_sampled_loop")
+    loop.restype = ctypes.c_int
+    loop.argtypes = [ptr] * 5 + [ctypes.c_long] + [ptr] * 3
+    size = lib.c_function("ssmr_sampled_ctx_bytes")
+    size.restype, size.argtypes = ctypes.c_long, []
+    counters = lib.c_function("ssmr_sampled_counters")
+    counters.restype, counters.argtypes = None, [ptr, ptr]
+    return init, loop, size, counters
+
+
+def run_sampled(
+    scenario: Scenario,
+    lib: build.Library,
+    on_block: Callable[[Block], None],
+    on_progress: Callable[[int, int], None] | None = None,
+    signals: tuple[Iterable[np.ndarray], np.ndarray] | None = None,
+    variant: str | None = None,
+) -> RunInfo:
+    """The sampled-data run: :func:`run`'s interface, blocks with ``z`` (:data:`EXTRA`).
+
+    One C call per block (generated/ssmr_sampled.c): every control period the sensor model,
+    the delay and the firmware's ``ssmr_step``; the torque held (and lagged) over RK4 steps
+    of dt. The noise is drawn here with NumPy from ``[sensor] seed`` (5 standard normals
+    per control instant, in time order, so the sequence does not depend on the blocks).
+    """
+    h = scenario.simulation.dt
+    n = scenario.n_steps
+    m = period_steps(scenario)
+    nx, ny, nz = len(layout.STATE), len(layout.SIGNALS), len(EXTRA)
+    p = scenario.params()
+    variant = variant or build.select_variant(p)
+    init, loop, size, counters = _bind_sampled(lib)
+    closed_loop = lib.closed_loop_function(variant)
+    ctx = ctypes.create_string_buffer(int(size()))
+    settings = sampled_settings(scenario, variant)
+    x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
+    xc0 = x[8:14].copy()
+    if init(ctx, p.ctypes.data, settings.ctypes.data, xc0.ctypes.data) != 0:
+        raise ValueError("ssmr_sampled_init refused the settings")
+    rng = np.random.default_rng(scenario.sensor.seed)
+    if signals is None:
+        w_blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
+        w_end = exogenous(scenario, np.array([n * h]))
+    else:
+        w_blocks, w_end = signals
+    bs = min(SAMPLE_BLOCK_STEPS, n)
+    X = np.zeros((nx, bs + 1), order="F")
+    Y = np.zeros((ny, bs), order="F")
+    Z = np.zeros((nz, bs), order="F")
+    sampling = looping = 0.0
+    k = 0
+    t_start = time.perf_counter()
+    for W in w_blocks:
+        steps = W.shape[1] // 3
+        if not W.flags.f_contiguous:
+            raise ValueError("exogenous blocks must be Fortran-ordered")
+        # control instants k = 0, m, 2m, ... that fall in [k, k + steps)
+        count = -(-(k + steps) // m) - (-(-k // m))
+        noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), 5)))
+        t_loop = time.perf_counter()
+        sampling += t_loop - t_start
+        X[:, steps] = 0.0
+        loop(ctx, x.ctypes.data, W.ctypes.data, noise.ctypes.data, p.ctypes.data, steps,
+             X.ctypes.data, Y.ctypes.data, Z.ctypes.data)  # fmt: skip
+        X[:, steps] = x  # the state after the block, as run() keeps it
+        _check(X[:, 1 : 1 + steps], Y[:, 0:steps], k * h, h)
+        looping += time.perf_counter() - t_loop
+        on_block(Block(k, np.arange(k, k + steps) * h, X[:, 0:steps].T, Y[:, 0:steps].T,
+                       W[:, 0 : 3 * steps : 3].T, Z[:, 0:steps].T))  # fmt: skip
+        k += steps
+        t_start = time.perf_counter()
+        if on_progress is not None:
+            on_progress(k, n)
+    if k != n:
+        raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
+    # the final sample: signals at the final state, the last torque still applied
+    last_z = Z[:, (n - 1) % bs].copy() if n else np.zeros(nz)
+    tau_app = Y[[layout.SIGNALS.index("tau_left"), layout.SIGNALS.index("tau_right")],
+                (n - 1) % bs].copy()  # fmt: skip
+    x_dot_end = np.empty(nx)
+    w_end = np.ascontiguousarray(w_end, dtype=float)
+    X[:, 0] = x
+    closed_loop.call_pointers(
+        [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
+        [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
+    )
+    wv = w_end.ravel()
+    acc = lib.plant_dynamics(x[6:8], tau_app, wv[4:6], wv[0:4], p[: len(layout.ROBOT)], p[-2:])
+    Y[layout.SIGNALS.index("tau_left"), 0] = tau_app[0]
+    Y[layout.SIGNALS.index("tau_right"), 0] = tau_app[1]
+    Y[layout.SIGNALS.index("v_dot"), 0] = acc[0][0]
+    Y[layout.SIGNALS.index("omega_dot"), 0] = acc[0][1]
+    Z[:, 0] = last_z
+    _check(X[:, 0:1], Y[:, 0:1], n * h, h)
+    final = X[:, 0].copy()
+    on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1),
+                   Z[:, 0:1].T))  # fmt: skip
+    c = np.zeros(5, dtype=np.int_)
+    counters(ctx, c.ctypes.data)
+    periods = int(c[0])
+    duty = float(c[3]) / periods if periods else 0.0
+    info = {
+        "control": "sampled",
+        "control_rate_hz": scenario.simulation.control_rate,
+        "period_steps": m,
+        "control_periods": periods,
+        "saturation_duty": duty,
+        "saturation_duty_left": float(c[1]) / periods if periods else 0.0,
+        "saturation_duty_right": float(c[2]) / periods if periods else 0.0,
+        "saturated_all_the_time": periods > 0 and int(c[3]) == periods,
+        "rejected_periods": int(c[4]),
+        "seed": scenario.sensor.seed,
+        "anti_windup": scenario.actuator.anti_windup,
+    }
+    timings = {"sample_schedules_s": sampling, "loop_s": looping}
+    return RunInfo(n, final, looping, timings, variant, info)
+
+
 def simulate(
     scenario: Scenario, lib: build.Library | None = None, variant: str | None = None
 ) -> Result:
@@ -264,13 +442,17 @@ def simulate(
     y = np.empty((n + 1, len(layout.SIGNALS)))
     w = np.empty((n + 1, len(layout.EXOGENOUS)))
 
+    z = np.empty((n + 1, len(EXTRA))) if scenario.simulation.control == "sampled" else None
+
     def keep(b: Block) -> None:
         end = b.k0 + b.t.size
         x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
+        if z is not None and b.z is not None:
+            z[b.k0 : end] = b.z
 
     info = run(scenario, lib, keep, variant=variant)
     t = np.arange(n + 1) * scenario.simulation.dt
-    return Result(t, x, y, w, info.loop_seconds, dict(info.timings))
+    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled)
 
 
 def lyapunov_block(

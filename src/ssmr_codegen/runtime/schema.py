@@ -29,6 +29,12 @@ NAME_RULE = (
     "1-100 letters, digits, '_', '-' or '.', not starting with '.' (it names the output folder)"
 )
 SERIES_CHOICES = ("both", "csv", "hdf5", "none")
+#: [simulation] control: the law inside every RK4 stage, or once per period with ZOH
+CONTROL_CHOICES = ("continuous", "sampled")
+#: [actuator] tau_max when absent: no limit (far above the 1e7 N m divergence bound)
+NO_TAU_LIMIT = 1e9
+#: longest measurement delay, in control periods (the loop's ring buffer)
+MAX_DELAY_PERIODS = 1000
 
 
 def one_line(text: str) -> str:
@@ -143,6 +149,33 @@ class Simulation:
     dt: float  # s
     transient: float  # s, metrics are taken after it (the whole run if it is >= T)
     reaching_tolerance: float  # |S_i| below which the surface counts as reached
+    control: str = "continuous"  # continuous | sampled (optional: older files still load)
+    control_rate: float = 1000.0  # Hz, sampled mode; 1/control_rate a whole number of dt
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Sampled mode: per-side torque limit (N m), rate limit (N m/s, 0 = off), motor lag
+    time constant (s, 0 = off) and anti-windup of the firmware step (on | off)."""
+
+    tau_max: float = NO_TAU_LIMIT
+    tau_rate_max: float = 0.0
+    motor_lag: float = 0.0
+    anti_windup: str = "on"
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Sampled mode: Gaussian noise standard deviations (m, rad, m/s, rad/s), wheel encoder
+    counts per revolution (0 = absent: exact velocities), delay in control periods, seed."""
+
+    pos_noise: float = 0.0
+    theta_noise: float = 0.0
+    v_noise: float = 0.0
+    omega_noise: float = 0.0
+    counts_per_rev: int = 0
+    delay: int = 0
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -168,6 +201,8 @@ class Scenario:
     simulation: Simulation
     output: Output = Output()
     source: str = ""
+    actuator: Actuator = Actuator()
+    sensor: Sensor = Sensor()
 
     @property
     def n_steps(self) -> int:
@@ -194,6 +229,8 @@ SECTIONS: dict[str, type] = {
     "uncertainty": Uncertainty,
     "simulation": Simulation,
     "output": Output,
+    "actuator": Actuator,
+    "sensor": Sensor,
 }
 
 # The typed [gains] section must hold exactly the fields the layout's gain entries read.
@@ -211,6 +248,8 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
             out[(section, field)] = e.option.labels()
     out[("controller", "type")] = tuple(DECLARATIONS)
     out[("output", "series")] = SERIES_CHOICES
+    out[("simulation", "control")] = CONTROL_CHOICES
+    out[("actuator", "anti_windup")] = ("on", "off")
     return out
 
 
@@ -234,6 +273,16 @@ def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
         ("simulation", "transient"): (0.0, 1e6, "s", False),
         ("simulation", "reaching_tolerance"): (1e-12, 1e6, "", False),
         ("output", "every"): (1, 1e6, "steps", False),
+        ("simulation", "control_rate"): (1e-3, 1e6, "Hz", False),
+        ("actuator", "tau_rate_max"): (0.0, 1e9, "N m/s", False),
+        ("actuator", "motor_lag"): (0.0, 10.0, "s", False),
+        ("sensor", "pos_noise"): (0.0, 10.0, "m", False),
+        ("sensor", "theta_noise"): (0.0, 10.0, "rad", False),
+        ("sensor", "v_noise"): (0.0, 10.0, "m/s", False),
+        ("sensor", "omega_noise"): (0.0, 10.0, "rad/s", False),
+        ("sensor", "counts_per_rev"): (0, 1e9, "counts", False),
+        ("sensor", "delay"): (0, MAX_DELAY_PERIODS, "periods", False),
+        ("sensor", "seed"): (0, 2**63 - 1, "", False),
     }
     return out
 
@@ -302,6 +351,45 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
         not_whole = f"must divide T = {sim.T:g} s into a whole number of steps"
     need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
+    check_sampled(s, need)
+
+
+def check_sampled(s: Scenario, need: Any) -> None:
+    """The rules of sampled mode: the period a whole number of dt, a positive limit, the
+    motor lag 0 or at least dt (RK4 then keeps the lagged torque within the limit), a delay
+    shorter than the run; [actuator]/[sensor] only with control = "sampled"."""
+    sim, act, sen = s.simulation, s.actuator, s.sensor
+    need(
+        0 < act.tau_max <= NO_TAU_LIMIT,
+        "actuator.tau_max",
+        act.tau_max,
+        f"must satisfy 0 < tau_max <= {NO_TAU_LIMIT:g} (N m per side)",
+    )
+    if sim.control != "sampled":
+        for name, sec, default in (("actuator", act, Actuator()), ("sensor", sen, Sensor())):
+            need(sec == default, name, "(set)", 'needs simulation.control = "sampled"')
+        return
+    per = 1.0 / (sim.control_rate * sim.dt)
+    need(
+        per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
+        "simulation.control_rate",
+        sim.control_rate,
+        f"1/control_rate must be a whole number of steps dt = {sim.dt:g} s "
+        f"(here {per:.6g}; for example {1 / (max(1, round(per)) * sim.dt):.10g} Hz)",
+    )
+    need(
+        act.motor_lag == 0 or act.motor_lag >= sim.dt,
+        "actuator.motor_lag",
+        act.motor_lag,
+        f"must be 0 (off) or >= dt = {sim.dt:g} s",
+    )
+    periods = s.n_steps // max(1, round(per))
+    need(
+        sen.delay < periods,
+        "sensor.delay",
+        sen.delay,
+        f"must be shorter than the run ({periods} control periods)",
+    )
 
 
 def as_dict(s: Scenario) -> dict[str, Any]:
