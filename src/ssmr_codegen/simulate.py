@@ -345,6 +345,14 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         "series_files": writer.files(),
         "overrides": list(args.overrides),
     }
+    if info1.sampled is not None:
+        run_info["sampled"] = info1.sampled
+        if info1.sampled["saturated_all_the_time"]:
+            print(
+                f"note: {scenario.name}: the torque limit was active in every control period "
+                "(saturation duty 1.0); the run finished, see summary.json run.sampled",
+                file=sys.stderr,
+            )
     if figures is not None:
         state["renderer"].draw(figures.result(), staging)
     timings["total_s"] = time.perf_counter() - t_start
@@ -358,6 +366,14 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     state["staging"] = None
     state["written"] = out
     print_summary(scenario.name, m, lyap, timings, out_arg)
+    if info1.sampled is not None:
+        sm = info1.sampled
+        print(
+            f"  sampled control at {sm['control_rate_hz']:g} Hz: saturation duty "
+            f"{sm['saturation_duty']:.4f} (left {sm['saturation_duty_left']:.4f}, right "
+            f"{sm['saturation_duty_right']:.4f}), rejected periods {sm['rejected_periods']}, "
+            f"seed {sm['seed']}"
+        )
     return 0
 
 

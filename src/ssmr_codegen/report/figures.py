@@ -59,6 +59,8 @@ FIGURES = (
     "fig7_torque.png",
     "fig8_sliding_surface.png",
     "lyapunov.png",
+    "fig9_torque_commanded.png",  # sampled mode only
+    "fig10_measurement.png",  # sampled mode only
 )
 
 
@@ -116,6 +118,21 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
     )
     if wanted("lyapunov.png"):
         _lyapunov(d, out, files)
+    if d.sampled:  # where command and measurement differ from what the robot got and did
+        series(
+            "Commanded (law) vs applied torque",
+            "τ [N m]",
+            [("tau_cmd_left", "τ_cmd left", ":"), ("tau_cmd_right", "τ_cmd right", ":"),
+             ("tau_left", "τ left (applied)", "-"), ("tau_right", "τ right (applied)", "-")],
+            "fig9_torque_commanded.png",
+        )  # fmt: skip
+        series(
+            "Measurement vs truth",
+            "v [m/s], ω [rad/s]",
+            [("v_meas", "v measured", "."), ("v", "v", "-"),
+             ("omega_meas", "ω measured", "."), ("omega", "ω", "-")],
+            "fig10_measurement.png",
+        )  # fmt: skip
     return files
 
 

@@ -71,6 +71,15 @@ COLUMNS = (
     "rho_2",
     "V",
     "V_dot",
+    # issue 13: the law's command and what the controller measured (in continuous mode
+    # they equal tau and the true state)
+    "tau_cmd_left",
+    "tau_cmd_right",
+    "X_meas",
+    "Y_meas",
+    "theta_meas",
+    "v_meas",
+    "omega_meas",
 )
 UNITS = {
     "t": "s",
@@ -101,8 +110,15 @@ UNITS = {
     "rho_2": "",
     "V": "",
     "V_dot": "1/s",
+    "tau_cmd_left": "N m",
+    "tau_cmd_right": "N m",
+    "X_meas": "m",
+    "Y_meas": "m",
+    "theta_meas": "rad",
+    "v_meas": "m/s",
+    "omega_meas": "rad/s",
 }
-WRAPPED = ("theta", "theta_ref", "e_theta")
+WRAPPED = ("theta", "theta_ref", "e_theta", "theta_meas")
 #: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
 CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
 HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)

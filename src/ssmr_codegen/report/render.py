@@ -16,9 +16,15 @@ from ssmr_codegen.report.series import FigureData
 
 #: the figures of each worker, balanced by drawing time
 SPLIT = (
-    frozenset({"fig5_pose.png", "fig6_path.png", "fig3_velocity.png"}),
+    frozenset({"fig5_pose.png", "fig6_path.png", "fig3_velocity.png", "fig9_torque_commanded.png"}),
     frozenset(
-        {"fig4_angular_velocity.png", "fig7_torque.png", "fig8_sliding_surface.png", "lyapunov.png"}
+        {
+            "fig4_angular_velocity.png",
+            "fig7_torque.png",
+            "fig8_sliding_surface.png",
+            "lyapunov.png",
+            "fig10_measurement.png",
+        }
     ),
 )
 

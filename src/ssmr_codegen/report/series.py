@@ -132,6 +132,11 @@ LINES = (
     ("tau_right", "signal", "tau_right"),
     ("S_1", "signal", "S_1"),
     ("S_2", "signal", "S_2"),
+    # sampled mode (equal to the lines above in continuous mode): command, measurement
+    ("tau_cmd_left", "signal", "tau_cmd_left"),
+    ("tau_cmd_right", "signal", "tau_cmd_right"),
+    ("v_meas", "signal", "v_meas"),
+    ("omega_meas", "signal", "omega_meas"),
 )
 PATH = ("X", "Y", "X_ref", "Y_ref", "P_X", "P_Y")
 #: the parts of the Lyapunov functions drawn on a log scale
@@ -153,6 +158,8 @@ class FigureData:
     V_dot_positive_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     V_dot_positive_count: int = 0
     tracked_point: str = "com"
+    #: sampled mode: also draw commanded vs applied torque and measurement vs truth
+    sampled: bool = False
 
 
 class FigureCollector:
@@ -245,4 +252,5 @@ class FigureCollector:
             V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
             V_dot_positive_count=self.positive_count,
             tracked_point=self.s.controller.kinematics,
+            sampled=self.s.simulation.control == "sampled",
         )

@@ -173,7 +173,7 @@ class Sensor:
     theta_noise: float = 0.0
     v_noise: float = 0.0
     omega_noise: float = 0.0
-    counts_per_rev: int = 0
+    counts_per_rev: int = 0  # 0: no encoder; else >= 1 (the range check)
     delay: int = 0
     seed: int = 0
 
