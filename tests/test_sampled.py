@@ -170,3 +170,17 @@ def test_continuous_blocks_give_the_ideal_extra_signals(lib: build.Library) -> N
     np.testing.assert_array_equal(r.signal("tau_cmd_left"), r.signal("tau_left"))
     np.testing.assert_array_equal(r.signal("X_meas"), r.state("X"))
     assert set(sampled.EXTRA) >= {"tau_cmd_left", "tau_cmd_right", "X_meas", "v_meas"}
+
+
+def test_sampled_series_holds_command_and_measurement(tmp_path: Path) -> None:
+    from ssmr_codegen.report import outputs
+
+    out = tmp_path / "s"
+    args = ["--out", str(out), "--set", SAMPLED, "--set", "simulation.T=0.5",
+            "--set", "simulation.control_rate=200", "--set", "actuator.tau_max=150"]  # fmt: skip
+    assert main(args) == 0
+    series = outputs.load_timeseries(out)
+    assert set(outputs.SAMPLED_COLUMNS) <= set(series)
+    assert np.abs(series["tau_left"]).max() <= 150 < np.abs(series["tau_cmd_left"]).max()
+    for fig in ("fig9_torque_commanded.png", "fig10_measurement.png"):
+        assert (out / fig).is_file()

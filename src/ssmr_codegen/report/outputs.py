@@ -71,8 +71,10 @@ COLUMNS = (
     "rho_2",
     "V",
     "V_dot",
-    # issue 13: the law's command and what the controller measured (in continuous mode
-    # they equal tau and the true state)
+)
+#: sampled mode adds the law's command and what the controller measured (in continuous
+#: mode they would only repeat tau and the true state, so they are not written)
+SAMPLED_COLUMNS = (
     "tau_cmd_left",
     "tau_cmd_right",
     "X_meas",
@@ -124,10 +126,18 @@ CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
 HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 
-def table(b: Block, V: np.ndarray, V_dot: np.ndarray) -> np.ndarray:
-    """The rows of a block as an (m, len(COLUMNS)) array; headings wrapped to (-pi, pi]."""
+def columns(s: Scenario) -> tuple[str, ...]:
+    """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
+    sampled mode."""
+    return COLUMNS + (SAMPLED_COLUMNS if s.simulation.control == "sampled" else ())
+
+
+def table(
+    b: Block, V: np.ndarray, V_dot: np.ndarray, names: tuple[str, ...] = COLUMNS
+) -> np.ndarray:
+    """The rows of a block as an (m, len(names)) array; headings wrapped to (-pi, pi]."""
     cols = []
-    for c in COLUMNS:
+    for c in names:
         if c == "t":
             col = b.t
         elif c in ("V", "V_dot"):
@@ -149,11 +159,12 @@ def recorded_rows(s: Scenario) -> int:
 def estimate_bytes(s: Scenario) -> dict[str, int]:
     """Upper estimates of the files the series writes, in bytes."""
     rows = recorded_rows(s)
+    scale = len(columns(s)) / len(COLUMNS)
     out = {}
     if s.output.series in ("csv", "both"):
-        out[SERIES_CSV] = rows * CSV_BYTES_PER_ROW
+        out[SERIES_CSV] = round(rows * CSV_BYTES_PER_ROW * scale)
     if s.output.series in ("hdf5", "both"):
-        out[SERIES_HDF5] = rows * HDF5_BYTES_PER_ROW
+        out[SERIES_HDF5] = round(rows * HDF5_BYTES_PER_ROW * scale)
     return out
 
 
@@ -164,7 +175,8 @@ class SeriesWriter:
         self.every, self.n = s.output.every, s.n_steps
         self.rows = recorded_rows(s)
         self.written = 0
-        self.buffer = np.empty((min(BUFFER_ROWS, self.rows), len(COLUMNS)))
+        self.columns = columns(s)
+        self.buffer = np.empty((min(BUFFER_ROWS, self.rows), len(self.columns)))
         self.filled = 0
         self.csv = None
         self.h5: Any = None
@@ -172,8 +184,8 @@ class SeriesWriter:
         kind = s.output.series
         if kind in ("csv", "both"):
             self.csv = (folder / SERIES_CSV).open("w", encoding="ascii", newline="\n")
-            self.csv.write(",".join(COLUMNS) + "\n")
-            self.row_format = ",".join(["%.10g"] * len(COLUMNS)) + "\n"
+            self.csv.write(",".join(self.columns) + "\n")
+            self.row_format = ",".join(["%.10g"] * len(self.columns)) + "\n"
         if kind in ("hdf5", "both"):
             import h5py  # imported here: only runs that write HDF5 pay for it
 
@@ -188,11 +200,11 @@ class SeriesWriter:
                     "scenario": s.name,
                     "dt_s": s.simulation.dt,
                     "every": self.every,
-                    "columns": ",".join(COLUMNS),
+                    "columns": ",".join(self.columns),
                 }
             )
             chunk = (min(self.rows, BUFFER_ROWS),)
-            for c in COLUMNS:
+            for c in self.columns:
                 ds = self.h5.create_dataset(
                     c,
                     shape=(self.rows,),
@@ -212,7 +224,7 @@ class SeriesWriter:
         sel = (k % self.every == 0) | (k == self.n)
         if not sel.any():
             return
-        rows = table(b, V, V_dot)[sel]
+        rows = table(b, V, V_dot, self.columns)[sel]
         while rows.shape[0]:
             take = min(rows.shape[0], self.buffer.shape[0] - self.filled)
             self.buffer[self.filled : self.filled + take] = rows[:take]

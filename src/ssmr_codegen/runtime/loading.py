@@ -274,16 +274,6 @@ def _load(
         source=shown,
         **parts,  # type: ignore[arg-type]
     )
-    # 0 is the default "no encoder"; written out it must be a real encoder (>= 1 count)
-    counts = (
-        data.get("sensor", {}).get("counts_per_rev")
-        if isinstance(data.get("sensor"), dict)
-        else None
-    )
-    if isinstance(counts, int) and not isinstance(counts, bool) and counts < 1:
-        raise ConfigError(
-            shown, "sensor.counts_per_rev", counts, "must be >= 1 (counts per revolution)"
-        )
     check_ranges(scenario, shown, overridden)
     validate_schedules(scenario)
     return scenario
