@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -184,3 +186,25 @@ def test_sampled_series_holds_command_and_measurement(tmp_path: Path) -> None:
     assert np.abs(series["tau_left"]).max() <= 150 < np.abs(series["tau_cmd_left"]).max()
     for fig in ("fig9_torque_commanded.png", "fig10_measurement.png"):
         assert (out / fig).is_file()
+
+
+def test_generated_loop_builds_with_the_firmware_strict_flags(tmp_path: Path) -> None:
+    src = ROOT / "generated" / "ssmr_sampled.c"
+    for cc in ("gcc", "clang"):
+        if shutil.which(cc) is None:
+            continue
+        cmd = [cc, *native.STRICT, "-O2", "-c", str(src), "-o", str(tmp_path / f"{cc}.o")]
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+
+
+def test_rate_limit_and_anti_windup_option(lib: build.Library) -> None:
+    base = ["simulation.T=3.0", "simulation.control_rate=200", "actuator.tau_max=150"]
+    r = _run(lib, *base, "actuator.tau_rate_max=2000")
+    held = r.signal("tau_held_left")
+    assert np.abs(np.diff(held)).max() <= 2000 * 0.005 * (1 + 1e-12)
+    on = _run(lib, *base)
+    off = _run(lib, *base, 'actuator.anti_windup="off"')
+    # integrating through the saturated start stores more in the estimates
+    b_on = np.abs(on.state("b0_hat1")).max()
+    b_off = np.abs(off.state("b0_hat1")).max()
+    assert b_off > b_on

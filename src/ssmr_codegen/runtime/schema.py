@@ -367,7 +367,14 @@ def check_sampled(s: Scenario, need: Any) -> None:
     )
     if sim.control != "sampled":
         for name, sec, default in (("actuator", act, Actuator()), ("sensor", sen, Sensor())):
-            need(sec == default, name, "(set)", 'needs simulation.control = "sampled"')
+            for f in fields(sec):
+                value = getattr(sec, f.name)
+                need(
+                    value == getattr(default, f.name),
+                    f"{name}.{f.name}",
+                    value,
+                    'needs simulation.control = "sampled"',
+                )
         return
     per = 1.0 / (sim.control_rate * sim.dt)
     need(
