@@ -509,6 +509,12 @@ def table(results: dict[str, Any]) -> str:
             f"  into a reused chunk buffer (a streaming runtime): fast {nb / fs:.2f}x faster,"
             f" generic {gs / nb:.2f}x Numba's time"
         )
+    if "paper_realistic_vs_paper" in r:
+        lines.append(
+            f"paper_realistic (sampled, 200 Hz) {r['paper_realistic_command_no_plots_s']:.2f} s"
+            f" vs paper {r['paper_command_no_plots_s']:.2f} s (simulate --no-plots):"
+            f" {r['paper_realistic_vs_paper']:.2f}x (target <= 1.5x)"
+        )
     for key in ("numba", "jax"):
         if key + "_ms" in r:
             lines.append(
@@ -540,6 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         from ssmr_codegen import bench_system
 
         results |= bench_system.bench_command(3)
+        results |= bench_system.bench_sampled(3)
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
     results["runtime_loop_vs_harness"] = (

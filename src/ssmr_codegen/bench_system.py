@@ -44,6 +44,23 @@ def bench_command(repeat: int) -> dict[str, Any]:
     return {"simulate_command_s": statistics.median(walls)}
 
 
+def bench_sampled(repeat: int) -> dict[str, Any]:
+    """Issue 13: ``simulate --no-plots`` of paper and paper_realistic, interleaved in the
+    same bench run (target: paper_realistic within 1.5x of paper), wall-time medians."""
+    walls: dict[str, list[float]] = {"paper": [], "paper_realistic": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            for name, w in walls.items():
+                args = ["ssmr_codegen.simulate", "--config", name, "--no-plots", "--out", name]
+                w.append(_run(args, Path(tmp))[0])
+    paper, real = (statistics.median(w) for w in walls.values())
+    return {
+        "paper_command_no_plots_s": paper,
+        "paper_realistic_command_no_plots_s": real,
+        "paper_realistic_vs_paper": real / paper,
+    }
+
+
 def bench_memory() -> dict[str, Any]:
     """A 3600 s run with the default output (CSV + HDF5 + figures): peak memory and bytes."""
     with tempfile.TemporaryDirectory() as tmp:
