@@ -208,3 +208,66 @@ def test_rate_limit_and_anti_windup_option(lib: build.Library) -> None:
     b_on = np.abs(on.state("b0_hat1")).max()
     b_off = np.abs(off.state("b0_hat1")).max()
     assert b_off > b_on
+
+
+_DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+long ssmr_sampled_ctx_bytes(void);
+int ssmr_sampled_init(void *c, const double *p, const double *s, const double *xc0);
+int ssmr_sampled_loop(void *c, double *x, const double *W, const double *noise,
+                      const double *p, long n, double *X, double *Y, double *Z);
+static const double P[] = {@P@}, S[] = {@S@}, X0[] = {@X0@}, W0[] = {@W0@}, NOISE[] = {@NOISE@};
+int main(void) {
+  const long n = @N@;
+  void *c = malloc((size_t)ssmr_sampled_ctx_bytes());
+  const size_t d = sizeof(double) * (size_t)n;
+  double *W = malloc(30 * d), *X = malloc(14 * d), *Y = malloc(19 * d), *Z = malloc(@NZ@ * d);
+  double x[14];
+  long k;
+  int i;
+  memcpy(x, X0, sizeof x);
+  for (k = 0; k < n; ++k) memcpy(W + 30 * k, W0, sizeof(double) * 30);
+  if (ssmr_sampled_init(c, P, S, X0 + 8)) return 1;
+  if (ssmr_sampled_loop(c, x, W, NOISE, P, n, X, Y, Z)) return 1;
+  for (i = 0; i < 14; ++i) printf("%.17g\n", x[i]);
+  free(c); free(W); free(X); free(Y); free(Z);
+  return 0;
+}
+"""
+
+
+def test_loop_alone_in_c_is_clean_under_valgrind_and_equals_the_engine(
+    tmp_path: Path, lib: build.Library
+) -> None:
+    """The generated loop driven from a C main (no Python): memcheck-clean, and its final
+    state equals the engine's run of paper_realistic (2 s, constant schedules) bit for bit."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind not installed")
+    s = config.load("paper_realistic", ["simulation.T=2.0"])
+    n, m = s.n_steps, engine.period_steps(s)
+    info = engine.run(s, lib, lambda b: None)
+    W = config.rk4_exogenous(s, 0, 1)
+    assert np.array_equal(config.rk4_exogenous(s)[:, -3:], W)  # constant over these 2 s
+    noise = np.random.default_rng(s.sensor.seed).standard_normal((-(-n // m), 5))
+
+    def c_list(a: np.ndarray) -> str:
+        return ", ".join(repr(float(v)) for v in np.ravel(a, order="F"))
+
+    text = _DRIVER
+    for k, v in {"P": c_list(s.params()), "S": c_list(engine.sampled_settings(s, info.variant)),
+                 "X0": c_list(s.initial_state()), "W0": c_list(W), "NOISE": c_list(noise.ravel()),
+                 "N": str(n), "NZ": str(len(sampled.EXTRA))}.items():  # fmt: skip
+        text = text.replace(f"@{k}@", v)
+    (tmp_path / "driver.c").write_text(text)
+    exe = tmp_path / "driver"
+    srcs = [str(p) for p in sorted((ROOT / "generated").glob("*.c"))]
+    build_cmd = ["cc", "-std=c99", "-O1", "-g", "-o", str(exe), str(tmp_path / "driver.c"),
+                 *srcs, "-lm"]  # fmt: skip
+    subprocess.run(build_cmd, check=True, capture_output=True, text=True)
+    memcheck = [valgrind, "--tool=memcheck", "--error-exitcode=9", "--leak-check=full", "-q"]
+    out = subprocess.run([*memcheck, str(exe)], check=True, capture_output=True, text=True)
+    final = np.array([float(v) for v in out.stdout.split()])
+    np.testing.assert_array_equal(final, info.final_state)
