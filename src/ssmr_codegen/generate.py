@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"generate: {exc}", file=sys.stderr)
             return 1
         built = "" if was_current else f", built {build.LIB_NAME}"
-    state = "done" if (stale or gen_stale) else "up to date"
+    state = "done" if (stale or gen_stale or written) else "up to date"
     print(f"generate: {state}{built} in {time.perf_counter() - t0:.2f} s")
     return 0
 
