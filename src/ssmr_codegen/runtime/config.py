@@ -22,15 +22,19 @@ from ssmr_codegen.runtime.loading import (
 )
 from ssmr_codegen.runtime.schema import (
     CHOICES,
+    CONTROL_CHOICES,
+    MAX_DELAY_PERIODS,
     MAX_STEPS,
     NAME_PATTERN,
     NAME_RULE,
+    NO_TAU_LIMIT,
     RANGES,
     SAMPLE_BLOCK_STEPS,
     SCHEDULES,
     SECTIONS,
     SERIES_CHOICES,
     SIGNAL_RANGES,
+    Actuator,
     ConfigError,
     Controller,
     Gains,
@@ -41,6 +45,7 @@ from ssmr_codegen.runtime.schema import (
     Reference,
     Robot,
     Scenario,
+    Sensor,
     Simulation,
     Uncertainty,
     Vec2,
@@ -59,10 +64,12 @@ from ssmr_codegen.runtime.signals import (
 )
 
 __all__ = [
-    "CHOICES", "EXTRA_SECTIONS", "MAX_STEPS", "NAME_PATTERN", "NAME_RULE", "RANGES",
+    "CHOICES", "CONTROL_CHOICES", "EXTRA_SECTIONS", "MAX_DELAY_PERIODS", "MAX_STEPS",
+    "NAME_PATTERN", "NAME_RULE", "NO_TAU_LIMIT", "RANGES",
     "SAMPLE_BLOCK_STEPS", "SCHEDULES", "SECTIONS", "SERIES_CHOICES", "SIGNAL_RANGES",
-    "SOURCE_OF_ROW", "ConfigError", "Controller", "Gains", "Initial", "Nominal", "Output",
-    "Plant", "Reference", "Robot", "Scenario", "Simulation", "Uncertainty", "Vec2", "Vec3",
+    "SOURCE_OF_ROW", "Actuator", "ConfigError", "Controller", "Gains", "Initial", "Nominal",
+    "Output", "Plant", "Reference", "Robot", "Scenario", "Sensor", "Simulation", "Uncertainty",
+    "Vec2", "Vec3",
     "_scenario_path", "as_dict", "check_exogenous", "exogenous", "exogenous_blocks", "load",
     "load_with_extras", "one_line", "rk4_exogenous", "sample_times", "shipped_scenarios",
     "validate_schedules",
