@@ -47,10 +47,11 @@ simulate: setup
 bench: setup
 	$(PY) -m ssmr_codegen.bench
 
-# Every controller on the paper scenario and its |sin| reading, side by side.
+# Every controller on the paper scenario, its |sin| reading and the realistic robot.
 compare: setup
 	$(PY) -m ssmr_codegen.compare --config paper
 	$(PY) -m ssmr_codegen.compare --config paper_sin
+	$(PY) -m ssmr_codegen.compare --config paper_realistic
 
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup

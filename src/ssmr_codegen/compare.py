@@ -251,8 +251,17 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                     f"--controllers {n}: unknown; available: {', '.join(presets)}, all"
                 )
         scenario = config.load(args.config, args.overrides)
-        for n in names:  # every controller's scenario must be valid before anything runs
-            config.load(args.config, [*presets[n], *args.overrides])
+        # every controller's scenario must be valid before anything runs; with "all", a
+        # controller the scenario cannot run (e.g. a baseline in sampled mode, which runs
+        # the NTSMC firmware step) gets a row saying why instead
+        skipped: dict[str, str] = {}
+        for n in names:
+            try:
+                config.load(args.config, [*presets[n], *args.overrides])
+            except config.ConfigError as exc:
+                if args.controllers != "all":
+                    raise
+                skipped[n] = f"not applicable: {exc.key} {exc.allowed}"
         name = f"compare-{scenario.name}"
         if args.overrides:
             name += "-" + hashlib.sha256("\0".join(args.overrides).encode()).hexdigest()[:8]
@@ -278,6 +287,10 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     rows = []
     t0 = time.perf_counter()
     for n in names:
+        if n in skipped:
+            rows.append(row_from(n, None, skipped[n]) | {"diverged": None})
+            print(f"  {n}: {skipped[n]}", file=sys.stderr)
+            continue
         err = io.StringIO()
         argv = [
             "--config",
