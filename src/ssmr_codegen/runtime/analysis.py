@@ -96,39 +96,43 @@ class Metrics:
         self.i_S = [sig.index("S_1"), sig.index("S_2")]
 
     def update(self, b: Block) -> None:
-        after = b.t >= self.t_after
+        # samples are in time order: "after the transient" is a tail slice, not a mask
+        i0 = int(np.searchsorted(b.t, self.t_after))
+        after = slice(i0, None)
+        has_after = i0 < b.t.size
         pos_err = np.hypot(b.signal("e_x"), b.signal("e_y"))
+        pos_sq = pos_err**2
         tau = b.y[:, self.i_tau]
+        tau_sq = tau**2
         S = b.y[:, self.i_S]
-        if after.any():
-            self.sum_sq += float(np.sum(pos_err[after] ** 2))
-            self.count += int(after.sum())
+        e_theta = b.signal("e_theta")
+        com = np.hypot(b.state("X_ref") - b.state("X"), b.state("Y_ref") - b.state("Y"))
+        if has_after:
+            self.sum_sq += float(np.sum(pos_sq[after]))
+            self.count += b.t.size - i0
             self.pos_max = max(self.pos_max, float(pos_err[after].max()))
             self.tau_max_after = max(self.tau_max_after, float(np.abs(tau[after]).max()))
             self.S_max_after = np.maximum(self.S_max_after, np.abs(S[after]).max(axis=0))
+            self.heading_sq += float(np.sum(wrap(e_theta[after]) ** 2))
+            self.tau_sq += float(np.sum(tau_sq[after]))
+            self.com_sum_sq += float(np.sum(com[after] ** 2))
+            self.com_max = max(self.com_max, float(com[after].max()))
         self.tau_max = max(self.tau_max, float(np.abs(tau).max()))
         joined = tau if self.prev_tau is None else np.vstack([self.prev_tau, tau])
         self.tv += np.abs(np.diff(joined, axis=0)).sum(axis=0)
-        # the energy integral is a left Riemann sum: the sample at t_N has no interval
+        # the integrals are left Riemann sums: the sample at t_N has no interval
         last = b.k0 + b.t.size == self.n_total
-        self.energy += float(np.sum(tau[:-1] ** 2 if last else tau**2)) * self.dt
-        e, tt = (pos_err[:-1], b.t[:-1]) if last else (pos_err, b.t)
-        self.iae += float(np.sum(e)) * self.dt
-        self.ise += float(np.sum(e**2)) * self.dt
-        self.itae += float(np.sum(tt * e)) * self.dt
-        if after.any():
-            self.heading_sq += float(np.sum(wrap(b.signal("e_theta")[after]) ** 2))
-            self.tau_sq += float(np.sum(tau[after] ** 2))
+        k = b.t.size - 1 if last else b.t.size
+        self.energy += float(np.sum(tau_sq[:k])) * self.dt
+        self.iae += float(np.sum(pos_err[:k])) * self.dt
+        self.ise += float(np.sum(pos_sq[:k])) * self.dt
+        self.itae += float(np.sum(b.t[:k] * pos_err[:k])) * self.dt
         self.prev_tau = tau[-1:].copy()
-        com = np.hypot(b.state("X_ref") - b.state("X"), b.state("Y_ref") - b.state("Y"))
-        if after.any():
-            self.com_sum_sq += float(np.sum(com[after] ** 2))
-            self.com_max = max(self.com_max, float(com[after].max()))
         self.com_final = float(com[-1])
         self.reach.update(b.k0, S)
         self.final = {
             "pos": float(pos_err[-1]),
-            "heading": float(wrap(b.signal("e_theta")[-1:])[0]),
+            "heading": float(wrap(e_theta[-1:])[0]),
         }
 
     def result(self) -> dict[str, Any]:

@@ -112,7 +112,10 @@ class BaseSignals:
             name: [expr.parse(getattr(s.uncertainty, field))(t).val for t in self.times]
             for name, _, field in self.PLANT
         }
-        # what a sample hands to the run: the base with only the touched rows rewritten
+        # what a sample hands to the run: rows are rewritten in a row-major copy (contiguous,
+        # fast) and then transposed into the column-major block the C loop reads in one pass;
+        # rewriting rows of the column-major block in place is strided and 3-4x slower
+        self.rows = [np.ascontiguousarray(w) for w in [*self.blocks, self.end]]
         self.scratch = [w.copy(order="F") for w in [*self.blocks, self.end]]
 
     def extremes(self, row: str) -> tuple[float, float]:
@@ -124,27 +127,26 @@ class BaseSignals:
         """The signals of one sample: (blocks, w at t_N)."""
         s, r = self.s, self.ROWS
         out = []
-        for j, (base, w, t) in enumerate(
-            zip([*self.blocks, self.end], self.scratch, self.times, strict=True)
-        ):
+        for j, (rows, w, t) in enumerate(zip(self.rows, self.scratch, self.times, strict=True)):
             for name, nominal_key, _ in self.PLANT:
                 nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
                 d = self.deltas[name][j]
                 if f"plant.{name}" in values:
                     offset = values[f"plant.{name}"] - nominal
-                    w[r[name]] = nominal + (offset + d)
-                else:
-                    w[r[name]] = nominal + d
+                    rows[r[name]] = nominal + (offset + d)
+                elif f"nominal.{nominal_key}" in values:
+                    rows[r[name]] = nominal + d
             if "disturbance.amplitude" in values:
                 a, t0 = values["disturbance.amplitude"], values["disturbance.start"]
                 t1 = t0 + values["disturbance.duration"]
-                w[r["tau_d1"]] = w[r["tau_d2"]] = a * ((t0 <= t) & (t <= t1))
+                rows[r["tau_d1"]] = rows[r["tau_d2"]] = a * ((t0 <= t) & (t <= t1))
             for name in ("v_ref", "omega_ref"):
                 if f"reference.{name}" in values:
-                    w[r[name]] = values[f"reference.{name}"]
-                    w[r[f"{name}_dot"]] = 0.0
-                else:
-                    w[r[name]], w[r[f"{name}_dot"]] = base[r[name]], base[r[f"{name}_dot"]]
+                    rows[r[name]] = values[f"reference.{name}"]
+                    rows[r[f"{name}_dot"]] = 0.0
+            # a row that no parameter of the study touches keeps the base value: a study
+            # samples the same parameters in every run
+            np.copyto(w, rows)
             out.append(w)
         return out[:-1], out[-1]
 
