@@ -214,15 +214,8 @@ def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) ->
 
 
 def is_comparison_folder(folder: Path) -> tuple[bool, str]:
-    entries = sorted(p.name for p in folder.iterdir())
-    if not entries:
-        return True, "empty"
-    try:
-        marker = json.loads((folder / MARKER).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False, f"it has no {MARKER} written by {TOOL} compare"
-    if not (isinstance(marker, dict) and marker.get("tool") == TOOL and marker.get("kind") == KIND):
-        return False, f"its {MARKER} was not written by {TOOL} compare"
+    """Whether ``folder`` may be replaced: empty, or a comparison holding only its tables,
+    figures and the controllers' results folders."""
     from ssmr_codegen.report.outputs import is_results_folder
 
     known = {
@@ -233,12 +226,17 @@ def is_comparison_folder(folder: Path) -> tuple[bool, str]:
         "torque.png",
         "path.png",
     }
-    for e in entries:
-        p = folder / e
-        if e in known or (p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]):
-            continue
-        return False, f"it also holds {e!r}, which is not part of a comparison"
-    return True, "comparison"
+
+    def belongs(p: Path) -> bool:
+        return p.name in known or (p.is_dir() and not p.is_symlink() and is_results_folder(p)[0])
+
+    return fsutil.replaceable_folder(
+        folder,
+        MARKER,
+        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
+        belongs,
+        f"a {TOOL} comparison",
+    )
 
 
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:

@@ -8,7 +8,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 
@@ -182,3 +182,30 @@ class FolderLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def replaceable_folder(
+    folder: Path,
+    marker: str,
+    is_ours: Callable[[object], bool],
+    belongs: Callable[[Path], bool],
+    what: str,
+) -> tuple[bool, str]:
+    """Whether a tool may replace ``folder``: empty, or holding the tool's ``marker`` file
+    (a JSON object that ``is_ours`` accepts) and only entries that ``belongs`` accepts.
+    The reason says what was found otherwise; ``what`` names the tool's output."""
+    import json
+
+    entries = sorted(folder.iterdir())
+    if not entries:
+        return True, "empty"
+    try:
+        data = json.loads((folder / marker).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, f"it has no {marker} of {what}"
+    if not is_ours(data):
+        return False, f"its {marker} is not from {what}"
+    foreign = [e.name for e in entries if not belongs(e)]
+    if foreign:
+        return False, f"it also holds {foreign[0]!r}, which is not part of {what}"
+    return True, what

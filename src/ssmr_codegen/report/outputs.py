@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.fsutil import atomic_write_text
+from ssmr_codegen.fsutil import atomic_write_text, replaceable_folder
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -341,21 +341,14 @@ def write_summary(folder: Path, summ: dict[str, Any]) -> None:
 def is_results_folder(folder: Path) -> tuple[bool, str]:
     """Whether ``folder`` may be replaced: empty, or a results folder of this tool holding
     only result files. The reason says what was found otherwise."""
-    entries = sorted(p.name for p in folder.iterdir())
-    if not entries:
-        return True, "empty"
-    try:
-        marker = json.loads((folder / SUMMARY).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False, f"it has no {SUMMARY} written by {TOOL}"
-    ours = isinstance(marker, dict) and (
-        marker.get("tool") == TOOL
-        # format 1 had no marker keys; it is recognised by its provenance block
-        or (isinstance(marker.get("tool_versions"), dict) and TOOL in marker["tool_versions"])
+
+    def ours(m: object) -> bool:
+        return isinstance(m, dict) and (
+            m.get("tool") == TOOL
+            # format 1 had no marker keys; it is recognised by its provenance block
+            or (isinstance(m.get("tool_versions"), dict) and TOOL in m["tool_versions"])
+        )
+
+    return replaceable_folder(
+        folder, SUMMARY, ours, lambda p: bool(RESULT_FILES.match(p.name)), f"{TOOL} results"
     )
-    if not ours:
-        return False, f"its {SUMMARY} was not written by {TOOL}"
-    foreign = [e for e in entries if not RESULT_FILES.match(e)]
-    if foreign:
-        return False, f"it also holds {foreign[0]!r}, which is not a result file"
-    return True, "results"

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ssmr_codegen.fsutil import replaceable_folder
 from ssmr_codegen.runtime.batch import METRICS, OUTCOME
 from ssmr_codegen.runtime.config import SECTIONS, Scenario
 
@@ -206,19 +207,13 @@ def write_figures(
 def is_study_folder(folder: Path) -> tuple[bool, str]:
     """Whether ``folder`` may be replaced by a new study: empty, or a study of this tool
     holding only study files."""
-    entries = sorted(p.name for p in folder.iterdir())
-    if not entries:
-        return True, "empty"
-    try:
-        marker = json.loads((folder / STUDY).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False, f"it has no {STUDY} written by {TOOL}"
-    if not (isinstance(marker, dict) and marker.get("tool") == TOOL and marker.get("kind") == KIND):
-        return False, f"its {STUDY} was not written by {TOOL} montecarlo"
-    foreign = [e for e in entries if not STUDY_FILES.match(e)]
-    if foreign:
-        return False, f"it also holds {foreign[0]!r}, which is not a study file"
-    return True, "study"
+    return replaceable_folder(
+        folder,
+        STUDY,
+        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
+        lambda p: bool(STUDY_FILES.match(p.name)),
+        f"a {TOOL} study",
+    )
 
 
 def strict_row(row: dict[str, Any]) -> dict[str, Any]:
