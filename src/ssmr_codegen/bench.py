@@ -549,6 +549,7 @@ def main(argv: list[str] | None = None) -> int:
         results |= bench_system.bench_sampled(3)
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
+        results |= bench_system.bench_firmware()
     results["runtime_loop_vs_harness"] = (
         results["sim_loop_ms"] / results["harness_sim_50s_fast_ms"]
         if results.get("sim_variant_selected") == "fast"

@@ -117,7 +117,7 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 200) -> dict[str, Any]:
 
 
 def table_lines(r: dict[str, Any]) -> list[str]:
-    out = []
+    out = firmware_lines(r)
     if "simulate_command_s" in r:
         out.append(
             f"simulate command, paper scenario with plots: {r['simulate_command_s']:.2f} s"
@@ -139,3 +139,24 @@ def table_lines(r: dict[str, Any]) -> list[str]:
             f" on {r['montecarlo_scaling_runs']} runs (target >= 1.8x)"
         )
     return out
+
+
+def bench_firmware() -> dict[str, Any]:
+    """The firmware step: callgrind instructions per step (general and frozen, double and
+    float, -O2) and the Cortex-M4F footprint when arm-none-eabi-gcc is installed."""
+    from ssmr_codegen.firmware import native
+
+    return {f"firmware_{k}": v for k, v in native.measurements().items()}
+
+
+def firmware_lines(r: dict[str, Any]) -> list[str]:
+    keys = sorted(k for k in r if k.startswith("firmware_instructions_"))
+    if not keys:
+        return []
+    parts = [
+        f"{k.removeprefix('firmware_instructions_')} {r[k]:.0f}" for k in keys if r[k] is not None
+    ]
+    return [
+        "firmware step, instructions per call (-O2; targets frozen double <= 900, general "
+        "double <= 1800): " + ", ".join(parts)
+    ]
