@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 
 from ssmr_codegen import build, fsutil
+from ssmr_codegen.cli import overrides_tag
 from ssmr_codegen.report import outputs
-from ssmr_codegen.simulate import main, overrides_tag
+from ssmr_codegen.simulate import main
 
 SHORT = ["--no-plots", "--set", "simulation.T=0.05"]
 

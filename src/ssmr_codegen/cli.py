@@ -4,6 +4,7 @@ for an output folder that a command may replace."""
 from __future__ import annotations
 
 import argparse
+import hashlib
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -17,6 +18,18 @@ from ssmr_codegen.runtime.config import one_line
 
 EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+
+
+def add_overrides(p: argparse.ArgumentParser, help: str) -> None:
+    """The repeatable ``--set KEY=VALUE`` option, as ``args.overrides``."""
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help
+    )
+
+
+def overrides_tag(overrides: list[str]) -> str:
+    """A short hash naming a set of --set overrides (order kept: a later one wins)."""
+    return hashlib.sha256("\0".join(overrides).encode()).hexdigest()[:8]
 
 
 def error(message: str) -> None:

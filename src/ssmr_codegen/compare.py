@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import hashlib
 import io
 import json
 import math
@@ -87,14 +86,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--config", default="paper", help="scenario name or TOML path (default paper)")
     p.add_argument("--controllers", default="all", help="all, or a comma-separated list")
     p.add_argument("--out", default=None, help="comparison folder; default results/compare-NAME")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value for every controller (repeatable)",
-    )
+    cli.add_overrides(p, "override a scenario value for every controller (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="skip all figures")
     return p.parse_args(argv)
 
@@ -262,7 +254,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                 skipped[n] = f"not applicable: {exc.key} {exc.allowed}"
         name = f"compare-{scenario.name}"
         if args.overrides:
-            name += "-" + hashlib.sha256("\0".join(args.overrides).encode()).hexdigest()[:8]
+            name += "-" + cli.overrides_tag(args.overrides)
         out = Path(args.out) if args.out is not None else Path("results") / name
         folder = cli.check_out(args.out, out, is_comparison_folder)
     except (config.ConfigError, cli.RefusedError) as exc:

@@ -96,14 +96,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="DIR",
         help="complete an interrupted study in DIR (its settings are reused)",
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value, as for simulate (repeatable)",
-    )
+    cli.add_overrides(p, "override a scenario value, as for simulate (repeatable)")
     p.add_argument("--batch-size", type=int, default=None, help="runs per task (default: auto)")
     return p.parse_args(argv)
 
@@ -404,8 +397,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             raw = args.out
             name = f"{scenario.name}-mc-n{settings['n']}-s{settings['seed']}"
             if settings["overrides"]:
-                tag = hashlib.sha256("\0".join(settings["overrides"]).encode()).hexdigest()[:8]
-                name += f"-{tag}"
+                name += f"-{cli.overrides_tag(settings['overrides'])}"
             out = Path(raw) if raw is not None else Path("results") / name
             folder = cli.check_out(raw, out, out_files.is_study_folder)
             settings["out"] = str(out)

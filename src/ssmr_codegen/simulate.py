@@ -13,7 +13,6 @@ SIGINT/SIGTERM (nothing written).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import sys
 import time
@@ -49,25 +48,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="output folder; default results/NAME (results/NAME-HASH with --set). An "
         "existing folder is replaced only if it is empty or holds earlier results",
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value, e.g. --set gains.k_x=2 (repeatable)",
-    )
+    cli.add_overrides(p, "override a scenario value, e.g. --set gains.k_x=2 (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     return p.parse_args(argv)
 
 
-def overrides_tag(overrides: list[str]) -> str:
-    """A short hash naming a set of --set overrides (order kept: a later one wins)."""
-    return hashlib.sha256("\0".join(overrides).encode()).hexdigest()[:8]
-
-
 def default_out(scenario: config.Scenario, overrides: list[str]) -> Path:
-    name = scenario.name + (f"-{overrides_tag(overrides)}" if overrides else "")
+    name = scenario.name + (f"-{cli.overrides_tag(overrides)}" if overrides else "")
     return Path("results") / name
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -199,6 +199,25 @@ def _check(block_x: np.ndarray, block_y: np.ndarray, t0: float, h: float) -> Non
         raise SimulationFaultError(when, name, value, reason, at_start)
 
 
+def _exogenous(
+    scenario: Scenario, signals: tuple[Iterable[np.ndarray], np.ndarray] | None
+) -> tuple[Iterator[np.ndarray], np.ndarray]:
+    """The exogenous blocks of a run (given, or sampled from the schedules) and w at t_N."""
+    if signals is None:
+        blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
+        w_end = exogenous(scenario, np.array([scenario.n_steps * scenario.simulation.dt]))
+    else:
+        blocks, w_end = signals
+
+    def column_major() -> Iterator[np.ndarray]:
+        for W in blocks:
+            if not W.flags.f_contiguous:  # the C loops read each as one column-major array
+                raise ValueError("exogenous blocks must be Fortran-ordered")
+            yield W
+
+    return column_major(), np.ascontiguousarray(w_end, dtype=float)
+
+
 def run(
     scenario: Scenario,
     lib: build.Library,
@@ -235,11 +254,7 @@ def run(
         variant = variant or build.select_variant(p)
     loop, closed_loop = lib.chunk_function(variant), lib.closed_loop_function(variant)
     hh = np.array([h])
-    if signals is None:
-        w_blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
-        w_end = exogenous(scenario, np.array([n * h]))
-    else:
-        w_blocks, w_end = signals
+    w_blocks, w_end = _exogenous(scenario, signals)
     # reused buffers, one block long: column 0 of X is the state at the start of the block
     bs = min(SAMPLE_BLOCK_STEPS, n)
     X = np.zeros((nx, bs + 1), order="F")
@@ -252,8 +267,6 @@ def run(
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
         steps = W.shape[1] // 3
-        if not W.flags.f_contiguous:  # the C loop reads it as one column-major array
-            raise ValueError("exogenous blocks must be Fortran-ordered")
         # one C call per block: the generated loop runs all its steps
         loop.call_steps(
             [X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
@@ -275,7 +288,6 @@ def run(
         raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
     # signals at the final time, from the final state
     x_dot_end = np.empty(nx)  # kept referenced while C writes into it
-    w_end = np.ascontiguousarray(w_end, dtype=float)
     closed_loop.call_pointers(
         [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
         [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
@@ -358,11 +370,7 @@ def run_sampled(
     if init(ctx, p.ctypes.data, settings.ctypes.data, xc0.ctypes.data) != 0:
         raise ValueError("ssmr_sampled_init refused the settings")
     rng = np.random.default_rng(scenario.sensor.seed)
-    if signals is None:
-        w_blocks: Iterable[np.ndarray] = exogenous_blocks(scenario)
-        w_end = exogenous(scenario, np.array([n * h]))
-    else:
-        w_blocks, w_end = signals
+    w_blocks, w_end = _exogenous(scenario, signals)
     bs = min(SAMPLE_BLOCK_STEPS, n)
     X = np.zeros((nx, bs + 1), order="F")
     Y = np.zeros((ny, bs), order="F")
@@ -372,8 +380,6 @@ def run_sampled(
     t_start = time.perf_counter()
     for W in w_blocks:
         steps = W.shape[1] // 3
-        if not W.flags.f_contiguous:
-            raise ValueError("exogenous blocks must be Fortran-ordered")
         # control instants k = 0, m, 2m, ... that fall in [k, k + steps)
         count = -(-(k + steps) // m) - (-(-k // m))
         noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), 5)))
@@ -398,7 +404,6 @@ def run_sampled(
     tau_app = Y[[layout.SIGNALS.index("tau_left"), layout.SIGNALS.index("tau_right")],
                 (n - 1) % bs].copy()  # fmt: skip
     x_dot_end = np.empty(nx)
-    w_end = np.ascontiguousarray(w_end, dtype=float)
     X[:, 0] = x
     closed_loop.call_pointers(
         [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
