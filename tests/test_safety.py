@@ -218,8 +218,9 @@ def test_sigterm_cleans_up_and_exits_143(plots: bool, tmp_path: Path) -> None:
         text=True,
     )
     try:
-        _wait_for(lambda: any(".res.tmp-" in p.name for p in tmp_path.iterdir()))
-        time.sleep(0.5)
+        # mid-write: the second pass has started streaming the series into the staging folder
+        _wait_for(lambda: any((p / "timeseries.csv").exists() for p in tmp_path.glob(".res.tmp-*")))
+        time.sleep(0.2)
         children = _children(proc.pid)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)

@@ -333,10 +333,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
     try:
-        return _run(args, state)
-    except KeyboardInterrupt:
-        print("\nerror: interrupted (SIGINT); no results were written", file=sys.stderr)
-        return simulate.EXIT_SIGINT
+        with cli.sigterm_as_exception():
+            return _run(args, state)
+    except (KeyboardInterrupt, cli.Terminated) as exc:
+        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
+        print(f"\nerror: interrupted ({name}); no results were written", file=sys.stderr)
+        return cli.EXIT_SIGTERM if isinstance(exc, cli.Terminated) else cli.EXIT_SIGINT
     except BrokenPipeError:
         return 0
     finally:

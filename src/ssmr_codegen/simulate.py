@@ -237,8 +237,10 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         try:
             # pass 2: the same deterministic run again, now with V, the series and figures
             info2 = engine.run(scenario, lib, again, _progress("pass 2/2", time.perf_counter()))
-        finally:
-            writer.close()
+        except BaseException:
+            writer.close()  # a fault or an interrupt: the rows are short, by design
+            raise
+        writer.finish()
     except engine.SimulationFaultError as exc:
         if exc.at_start:
             where = scenario.source + (" with --set" if args.overrides else "")

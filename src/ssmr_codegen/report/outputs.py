@@ -247,16 +247,21 @@ class SeriesWriter:
         self.written += self.filled
         self.filled = 0
 
-    def close(self) -> None:
+    def finish(self) -> None:
+        """Flush, check that every recorded row was written, and close the files."""
         try:
             self.flush()
             if self.written != self.rows and (self.csv or self.h5):
                 raise AssertionError(f"wrote {self.written} of {self.rows} rows")
         finally:
-            if self.csv is not None:
-                self.csv.close()
-            if self.h5 is not None:
-                self.h5.close()
+            self.close()
+
+    def close(self) -> None:
+        """Close the files as they are (an interrupted run's staging folder is removed)."""
+        if self.csv is not None:
+            self.csv.close()
+        if self.h5 is not None:
+            self.h5.close()
 
     def files(self) -> list[str]:
         return [n for n, on in ((SERIES_CSV, self.csv), (SERIES_HDF5, self.h5)) if on]
