@@ -86,7 +86,7 @@ def test_bounds_fit_equals_the_whole_series_fit() -> None:
     s, r = run()
     rho = np.column_stack([r.signal("rho_1"), r.signal("rho_2")])
     eta = np.abs(np.column_stack([r.state("v"), r.state("omega")]))
-    fit = analysis.BoundsFit(s)
+    fit = analysis.BoundsFit(s.n_steps + 1)
     for b in r.blocks(777):  # block size unrelated to anything
         fit.update(b)
     got, want = fit.bounds(), _fit_reference(rho, eta)

@@ -213,7 +213,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         )
     # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run
     metrics = analysis.Metrics(scenario)
-    fit = analysis.BoundsFit(scenario)
+    fit = analysis.BoundsFit(scenario.n_steps + 1)
 
     def first(b: engine.Block) -> None:
         metrics.update(b)

@@ -19,15 +19,9 @@ from ssmr_codegen.runtime.engine import Block
 MAX_POINTS = 3000
 
 
-def decimate(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """At most ~2n points keeping each bucket's min and max, so spikes and chattering show."""
-    d = Decimator(t.size, ("y",), n)
-    d.update(t, y[:, None])
-    return d.result()["y"]
-
-
 class Decimator:
-    """Streaming :func:`decimate` of several series sampled at the same times.
+    """At most ~2n points per series, keeping each bucket's min and max (so spikes and
+    chattering show), for several series sampled at the same times, streamed.
 
     ``n_total`` samples arrive in order; buckets hold ``n_total // n`` samples, the samples
     past the last full bucket are kept as they are.

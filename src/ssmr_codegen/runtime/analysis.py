@@ -176,9 +176,9 @@ class BoundsFit:
     same as over the whole series, bit for bit.
     """
 
-    def __init__(self, s: Scenario) -> None:
-        n = s.n_steps + 1
-        self.stride = max(1, math.ceil(n / MAX_RATIO_SAMPLES))
+    def __init__(self, n_samples: int) -> None:
+        """``n_samples``: samples the whole run will hand in (N + 1), for the ratio stride."""
+        self.stride = max(1, math.ceil(n_samples / MAX_RATIO_SAMPLES))
         self.front = [np.zeros((0, 2)) for _ in range(2)]
         self.ratios: list[list[np.ndarray]] = [[], []]
         self.sum_eta = np.zeros(2)
@@ -198,12 +198,15 @@ class BoundsFit:
         return p[keep]
 
     def update(self, b: Block) -> None:
-        r_abs = np.abs(b.y[:, self.i_rho])
-        e_abs = np.abs(b.x[:, self.i_eta])
+        self.add(b.k0, np.abs(b.y[:, self.i_rho]), np.abs(b.x[:, self.i_eta]))
+
+    def add(self, k0: int, r_abs: np.ndarray, e_abs: np.ndarray) -> None:
+        """Samples k0, k0 + 1, ... of |rho| and |eta|, each (m, 2)."""
         self.max_rho = np.maximum(self.max_rho, r_abs.max(axis=0))
         self.sum_eta += e_abs.sum(axis=0)
-        self.n += b.t.size
-        sel = (np.arange(b.k0, b.k0 + b.t.size) % self.stride) == 0
+        m = r_abs.shape[0]
+        self.n += m
+        sel = (np.arange(k0, k0 + m) % self.stride) == 0
         for i in range(2):
             self.front[i] = self._pareto(
                 np.vstack([self.front[i], np.column_stack([e_abs[:, i], r_abs[:, i]])])
@@ -235,16 +238,8 @@ class BoundsFit:
 
 def fit_bounds(rho: np.ndarray, eta_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:class:`BoundsFit` over whole arrays rho (N, 2) and |eta| (N, 2)."""
-
-    class _S:  # the fit only needs the sample count
-        n_steps = rho.shape[0] - 1
-
-    fit = BoundsFit(_S)  # type: ignore[arg-type]
-    nx, ny = len(layout.STATE), len(layout.SIGNALS)
-    x, y = np.zeros((rho.shape[0], nx)), np.zeros((rho.shape[0], ny))
-    x[:, fit.i_eta], y[:, fit.i_rho] = eta_abs, rho
-    empty = np.zeros(rho.shape[0])
-    fit.update(Block(0, empty, x, y, np.zeros((rho.shape[0], len(layout.EXOGENOUS)))))
+    fit = BoundsFit(rho.shape[0])
+    fit.add(0, np.abs(rho), np.abs(eta_abs))
     return fit.bounds()
 
 
@@ -472,7 +467,7 @@ class LyapunovCheck:
 def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> LyapunovCheck:
     """rho, the bounds (22), V and V_dot along a kept run, and the reaching-time bound (48)."""
     lib = lib or build.load()
-    fit, reach = BoundsFit(s), _Reaching(2, s.simulation.reaching_tolerance)
+    fit, reach = BoundsFit(s.n_steps + 1), _Reaching(2, s.simulation.reaching_tolerance)
     blocks = r.blocks()
     for b in blocks:
         fit.update(b)
