@@ -483,20 +483,22 @@ def lyapunov_block(
     xc = b.x[:, layout.STATE.index("e_z1") : layout.STATE.index("b1_hat2") + 1]
     rates = [sig.index(k) for k in ("b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")]
     xc_dot = np.column_stack([np.zeros((n, 2)), b.y[:, rates]])
-    V = np.empty(m)
-    V_dot = np.empty(m)
-    outs = []
+    V, V_dot = np.empty(n), np.empty(n)
+    out = np.empty((2, m))
+    parts = (S, S_dot, xc, xc_dot)
+    # one chunk of m samples at a time (the map's width); the tail of the last one is zeros
+    ins = [np.zeros((a.shape[1], m), order="F") for a in parts]
     for j in range(0, n, m):
         q = min(m, n - j)
-        ins = [np.zeros((a.shape[1], m), order="F") for a in (S, S_dot, xc, xc_dot)]
-        for buf, a in zip(ins, (S, S_dot, xc, xc_dot), strict=True):
+        for buf, a in zip(ins, parts, strict=True):
             buf[:, :q] = a[j : j + q].T
+            buf[:, q:] = 0.0
         f.call_pointers(
             [a.ctypes.data for a in ins] + [bounds.ctypes.data, alpha.ctypes.data],
-            [V.ctypes.data, V_dot.ctypes.data],
+            [out[0].ctypes.data, out[1].ctypes.data],
         )
-        outs.append((V[:q].copy(), V_dot[:q].copy()))
-    return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
+        V[j : j + q], V_dot[j : j + q] = out[0, :q], out[1, :q]
+    return V, V_dot
 
 
 def lyapunov(
