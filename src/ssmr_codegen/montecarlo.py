@@ -18,7 +18,9 @@ interrupted (finished runs kept; resume with --resume).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
+import io
 import json
 import logging
 import math
@@ -326,7 +328,8 @@ def _finish(
     summ["settings"] = settings
     summ["provenance"] = out_files.provenance()
     out_files.write_figures(rows, summ, names, folder)
-    kept = []
+    kept: list[int] = []
+    kept_diverged: list[int] = []
     if args.keep:
         from ssmr_codegen import simulate
 
@@ -339,17 +342,16 @@ def _finish(
                     a.scenario, f"{scenario.name}_mc{r['index']}", f"run {r['index']} of the study"
                 )
             )
-            with open(os.devnull, "w") as sink:
-                old = sys.stdout
-                sys.stdout = sink
-                try:
-                    simulate.main(
-                        ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
-                    )
-                finally:
-                    sys.stdout = old
-            kept.append(r["index"])
+            argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
+            with (
+                contextlib.redirect_stdout(io.StringIO()),
+                contextlib.redirect_stderr(io.StringIO()),
+            ):
+                code = simulate.main(argv)
+            # a diverged run keeps its TOML only (simulate writes nothing for it)
+            (kept if code == 0 else kept_diverged).append(r["index"])
     summ["kept_runs"] = kept
+    summ["kept_runs_diverged"] = kept_diverged
     fsutil.atomic_write_text(
         folder / out_files.SUMMARY,
         json.dumps(strict(summ), indent=2, allow_nan=False) + "\n",
