@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from ssmr_codegen import build
 from ssmr_codegen.runtime.config import one_line
@@ -53,16 +53,41 @@ class Terminated(BaseException):
     """SIGTERM, raised where the process is, so that cleanup runs as for Ctrl-C."""
 
 
+_terminated = False
+
+
 @contextmanager
 def sigterm_as_exception() -> Iterator[None]:
+    """SIGTERM raises :class:`Terminated` where the process is. Python swallows an exception
+    raised inside a finaliser (h5py's weakref callbacks, for one), so the signal is also
+    remembered and :func:`raise_if_terminated` raises it again at the next safe point."""
+    global _terminated
+
     def handler(signum: int, frame: FrameType | None) -> None:
+        global _terminated
+        _terminated = True
         raise Terminated
 
+    def unraisable(u: Any) -> None:
+        # a Terminated swallowed in a finaliser is not an error to print: the flag keeps it
+        if not isinstance(u.exc_value, Terminated):
+            previous_hook(u)
+
+    _terminated = False
     previous = signal.signal(signal.SIGTERM, handler)
+    previous_hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        sys.unraisablehook = previous_hook
+        _terminated = False
+
+
+def raise_if_terminated() -> None:
+    """Raise :class:`Terminated` if a SIGTERM arrived and its exception was swallowed."""
+    if _terminated:
+        raise Terminated
 
 
 def check_out(

@@ -277,6 +277,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     rows = []
     t0 = time.perf_counter()
     for n in names:
+        cli.raise_if_terminated()
         if n in skipped:
             rows.append(row_from(n, None, skipped[n]) | {"diverged": None})
             print(f"  {n}: {skipped[n]}", file=sys.stderr)
@@ -319,6 +320,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         "seconds": time.perf_counter() - t0,
     }
     fsutil.atomic_write_text(staging / MARKER, json.dumps(marker, indent=2, default=str) + "\n")
+    cli.raise_if_terminated()
     fsutil.swap_in(staging, folder)
     state["staging"] = None
     print(f"comparison of {', '.join(names)} on {scenario.name}: {out}/comparison.md")

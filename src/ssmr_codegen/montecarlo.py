@@ -445,6 +445,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         run_seconds = [0.0]
 
         def on_rows(result: batch.BatchResult) -> None:
+            cli.raise_if_terminated()
             _append_rows(log, result.rows)
             for r in result.rows:
                 done[r["index"]] = r

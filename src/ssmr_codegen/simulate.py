@@ -216,6 +216,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     fit = analysis.BoundsFit(scenario.n_steps + 1)
 
     def first(b: engine.Block) -> None:
+        cli.raise_if_terminated()
         metrics.update(b)
         fit.update(b)
 
@@ -229,6 +230,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         writer = outputs.SeriesWriter(staging, scenario)
 
         def again(b: engine.Block) -> None:
+            cli.raise_if_terminated()
             V, V_dot = second.update(b)
             writer.write(b, V, V_dot)
             if figures is not None:
@@ -285,6 +287,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     summ = outputs.summary(scenario, m, lyap, timings, run_info)
     try:
         outputs.write_summary(staging, summ)
+        cli.raise_if_terminated()  # the last point at which nothing has been replaced yet
         fsutil.swap_in(staging, out)
     except OSError as exc:
         cli.error(f"--out {out_arg}: cannot write results ({exc.strerror or exc})")
