@@ -9,6 +9,7 @@
  *                                           generic and fast variants
  *   ssmr_harness controller N [fast]        only N controller calls, or only a T-second run,
  *   ssmr_harness sim T [fast]               with no output (for instruction counts)
+ *   ssmr_harness simtime R [fast]           time R 50 s runs; prints the median in ms
  *
  * Links against generated/ssmr_{sim,control,fast}.c only. C99, no allocation
  * beyond static buffers, so it runs unchanged on a microcontroller-class toolchain with
@@ -228,6 +229,28 @@ static int bench(long n_calls) {
     return 0;
 }
 
+static int cmp_double(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* R timed 50 s runs of loop; prints {"sim_50s_ms": median}. */
+static int simtime(loop_fn loop, long R) {
+    double times[64], x[NX], t0;
+    long r;
+    if (R < 1 || R > 64) R = 5;
+    for (r = 0; r < R; ++r) {
+        initial_state(x);
+        t0 = now();
+        if (simulate(loop, x, 0, 50000, NULL)) return 1;
+        times[r] = now() - t0;
+    }
+    qsort(times, (size_t)R, sizeof times[0], cmp_double);
+    printf("{\"sim_50s_ms\": %.4f}\n",
+           1e3 * (R % 2 ? times[R / 2] : 0.5 * (times[R / 2 - 1] + times[R / 2])));
+    return 0;
+}
+
 int main(int argc, char **argv) {
     int rc, fast, i;
     const char *mode = argc > 1 ? argv[1] : "";
@@ -239,8 +262,10 @@ int main(int argc, char **argv) {
         }
     }
     if (strcmp(mode, "run") != 0 && strcmp(mode, "bench") != 0 && strcmp(mode, "controller") != 0
-        && strcmp(mode, "sim") != 0) {
-        fprintf(stderr, "usage: %s run [T [fast]] | bench [N] | controller N [fast] | sim T [fast]\n",
+        && strcmp(mode, "sim") != 0 && strcmp(mode, "simtime") != 0) {
+        fprintf(stderr,
+                "usage: %s run [T [fast]] | bench [N] | controller N [fast] | sim T [fast] | "
+                "simtime R [fast]\n",
                 argv[0]);
         return 2;
     }
@@ -261,6 +286,8 @@ int main(int argc, char **argv) {
         initial_state(x);
         rc = simulate(fast ? sim_loop_fast : sim_loop, x, 0,
                       lround((argc > 2 ? atof(argv[2]) : 0.0) / H), NULL);
+    } else if (strcmp(mode, "simtime") == 0) {
+        rc = simtime(fast ? sim_loop_fast : sim_loop, argc > 2 ? atol(argv[2]) : 5);
     } else {
         long n = argc > 2 ? atol(argv[2]) : 2000000;
         rc = bench(n > 0 ? n : 2000000);

@@ -227,12 +227,40 @@ def streaming_demo(
     return x, time.perf_counter() - t0
 
 
+def runtime_vs_harness(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str, Any]:
+    """The engine's loop (engine.run: the checked C loop per block, the fault test included;
+    blocks handed to a no-op consumer) against the C harness loop of the same variant,
+    interleaved round by round so that load from other processes hits both alike.
+
+    The harness computes the schedules in C inside its timed loop; the engine's loop time
+    excludes its NumPy schedule sampling (reported by simulate as sample_schedules_s).
+    """
+    harness = build.build_harness()
+    variant = build.select_variant(s.params())
+    engine_s: list[float] = []
+    harness_ms: list[float] = []
+    for _ in range(max(repeat, 5)):
+        proc = subprocess.run(
+            [str(harness), "simtime", "3", variant], capture_output=True, text=True, check=True
+        )
+        harness_ms.append(json.loads(proc.stdout)["sim_50s_ms"])
+        engine_s += [engine.run(s, lib, lambda b: None).loop_seconds for _ in range(3)]
+    loop_ms, harness_med = 1e3 * statistics.median(engine_s), statistics.median(harness_ms)
+    return {
+        "runtime_loop_interleaved_ms": loop_ms,
+        "harness_loop_interleaved_ms": harness_med,
+        "runtime_loop_vs_harness": loop_ms / harness_med,
+        "runtime_loop_variant": variant,
+    }
+
+
 def bench_simulation(
     s: config.Scenario, lib: build.Library, repeat: int, horizon: float
 ) -> dict[str, Any]:
     out: dict[str, Any] = {}
     runs = [engine.simulate(s, lib) for _ in range(repeat)]
     out["sim_loop_ms"] = 1e3 * statistics.median(r.loop_seconds for r in runs)
+    out |= runtime_vs_harness(s, lib, repeat)
     out["sim_steps_per_s"] = s.n_steps / (out["sim_loop_ms"] / 1e3)
     out["sim_variant_selected"] = build.select_variant(s.params())
     out |= bench_loops(s, lib, repeat)
@@ -491,7 +519,9 @@ def table(results: dict[str, Any]) -> str:
     )
     if "runtime_loop_vs_harness" in r:
         lines.append(
-            "Python runtime loop / C harness loop, same variant:"
+            f"Python runtime loop / C harness loop, {r['runtime_loop_variant']} variant,"
+            f" interleaved: {r['runtime_loop_interleaved_ms']:.1f} /"
+            f" {r['harness_loop_interleaved_ms']:.1f} ms ="
             f" {r['runtime_loop_vs_harness']:.2f} (target <= 1.1)"
         )
     from ssmr_codegen.bench_system import table_lines
@@ -550,11 +580,6 @@ def main(argv: list[str] | None = None) -> int:
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
         results |= bench_system.bench_firmware()
-    results["runtime_loop_vs_harness"] = (
-        results["sim_loop_ms"] / results["harness_sim_50s_fast_ms"]
-        if results.get("sim_variant_selected") == "fast"
-        else results["sim_loop_ms"] / results["harness_sim_50s_ms"]
-    )
     results["targets"] = TARGETS
     print(table(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")

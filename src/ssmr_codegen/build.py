@@ -280,8 +280,13 @@ class StepLoop:
         self.name = name
         self.steps = steps
         self._fn = getattr(lib, name)
-        self._fn.restype = ctypes.c_int
-        self._fn.argtypes = [ctypes.c_void_p] * 4 + [_int] + [ctypes.c_void_p] * 2
+        self._checked = getattr(lib, name + "_checked")
+        for fn in (self._fn, self._checked):
+            fn.restype = ctypes.c_int
+            fn.argtypes = [ctypes.c_void_p] * 4 + [_int] + [ctypes.c_void_p] * 2
+        self._sane = getattr(lib, name + "_sane")
+        self._sane.restype = ctypes.c_int
+        self._sane.argtypes = [ctypes.c_void_p] * 2
 
     def call_steps(self, inputs: Sequence[int], outputs: Sequence[int], n: int) -> None:
         """n steps; inputs = addresses of x0, W, h, p; outputs = addresses of X, Y."""
@@ -289,6 +294,23 @@ class StepLoop:
         X, Y = outputs
         if self._fn(x0, W, h, p, n, X, Y) != 0:
             raise RuntimeError(f"{self.name} returned an error")
+
+    def call_checked(self, inputs: Sequence[int], outputs: Sequence[int], n: int) -> int:
+        """:meth:`call_steps` through ``<loop>_checked``: returns 0 when all n steps stayed
+        finite and within layout.DIVERGENCE_BOUNDS, else k + 1 for the first step k that did
+        not (columns 0..k of X and Y are written, the rest are not)."""
+        x0, W, h, p = inputs
+        X, Y = outputs
+        rc = int(self._checked(x0, W, h, p, n, X, Y))
+        if rc < 0:
+            raise RuntimeError(f"{self.name}_checked returned an error")
+        return rc
+
+    def sane(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """The per-step test of ``call_checked`` on one state x (14,) and signals y (19,)."""
+        xs = np.ascontiguousarray(x, dtype=float).reshape(len(layout.STATE))
+        ys = np.ascontiguousarray(y, dtype=float).reshape(len(layout.SIGNALS))
+        return bool(self._sane(xs.ctypes.data, ys.ctypes.data))
 
     def call_pointers(self, inputs: Sequence[int], outputs: Sequence[int]) -> None:
         """:attr:`steps` steps, like ``CompiledFunction.call_pointers`` of ``sim_chunk``."""

@@ -182,6 +182,15 @@ def law_params(name: str) -> tuple[str, ...]:
     return PARAMS + (LAW_GAINS_BLOCKS[name].names if name in LAW_GAINS_BLOCKS else ())
 
 
+#: |value| above which a run counts as diverged (units of the state or signal). The
+#: generated checked loops (``sim_loop_checked`` ...) test these, and every other state and
+#: signal for finiteness, after each step; runtime/engine.py words the fault.
+DIVERGENCE_BOUNDS: dict[str, float] = {
+    "X": 1e4, "Y": 1e4, "X_ref": 1e4, "Y_ref": 1e4,
+    "v": 100.0, "omega": 100.0,
+    "tau_left": 1e7, "tau_right": 1e7,
+}  # fmt: skip
+
 #: RK4 samples of w per step: at t, t + h/2 and t + h
 RK4_SAMPLES = 3
 #: steps per call of the generated multi-step function

@@ -132,6 +132,93 @@ def step_loop(loop: str, step: ca.Function) -> tuple[str, str]:
     return body, doc + _loop_prototype(loop) + ";\n"
 
 
+def _sane_test(nx: int, ny: int) -> str:
+    """C statements of ``<loop>_sane``: its return value is 1 while x[nx] (the state after a
+    step) and y[ny] (the signals at its start) are finite and within
+    layout.DIVERGENCE_BOUNDS."""
+    lines = []
+    for var, size in (("x", nx), ("y", ny)):
+        # v - v is 0 for a finite v and NaN otherwise, and a NaN stays in the sum; two
+        # accumulators let the compiler pair the subtractions (about 100 instructions per
+        # step in all, measured; and-ed comparisons per entry cost three times that)
+        lines.append(
+            f"  for (i = 0; i + 1 < {size}; i += 2) {{\n"
+            f"    a0 += {var}[i] - {var}[i];\n"
+            f"    a1 += {var}[i + 1] - {var}[i + 1];\n"
+            "  }\n"
+        )
+        if size % 2:
+            lines.append(f"  a0 += {var}[{size - 1}] - {var}[{size - 1}];\n")
+    bounds = [
+        f"(fabs({var}[{names.index(name)}]) <= {bound!r})"
+        for names, var in ((layout.STATE, "x"), (layout.SIGNALS, "y"))
+        for name, bound in layout.DIVERGENCE_BOUNDS.items()
+        if name in names
+    ]
+    # NaN fails every comparison: a bounded entry is tested for finiteness twice, harmlessly
+    lines.append("  return (a0 + a1 == 0.0)" + "".join(f"\n      & {b}" for b in bounds) + ";\n")
+    return "".join(lines)
+
+
+def checked_loop(loop: str, step: ca.Function) -> tuple[str, str]:
+    """``<loop>_checked``: :func:`step_loop` that stops at the first step that diverged.
+
+    Same arguments as the plain loop. After each step it tests the state after the step and
+    the signals at its start for finiteness and against layout.DIVERGENCE_BOUNDS, so the
+    runtime need not scan every block again; runtime/engine.py then words the fault from
+    the columns written. (definition, header declaration).
+    """
+    nx, nw, ny = len(layout.STATE), len(layout.EXOGENOUS), len(layout.SIGNALS)
+    name = f"{loop}_checked"
+    doc = (
+        f"/* {name}: {loop} that stops after the first step k whose state X[:, k] or\n"
+        " * signals Y[:, k] are not finite or exceed the divergence bounds:\n"
+        + "".join(f" *   |{k}| <= {v:g}\n" for k, v in layout.DIVERGENCE_BOUNDS.items())
+        + " * Returns 0 when all n steps passed, k + 1 when step k was the first to fail\n"
+        " * (X, Y are written up to column k), -1 if a step failed to evaluate or\n"
+        " * n > 2147483646. */\n"
+    )
+    proto = _loop_prototype(name)
+    sane = f"{loop}_sane"
+    body = (
+        f"/* {sane}: 1 if x[{nx}] and y[{ny}] are finite and within the bounds of {name}. */\n"
+        "CASADI_SYMBOL_EXPORT "
+        f"int {sane}(const casadi_real* x, const casadi_real* y) {{\n"
+        "  casadi_real a0 = 0.0, a1 = 0.0;\n"
+        "  int i;\n"
+        + _sane_test(nx, ny)
+        + "}\n\n"
+        + doc
+        + "CASADI_SYMBOL_EXPORT "
+        + proto
+        + " {\n"
+        + f"  const casadi_real* arg[{max(step.sz_arg(), 4)}];\n"
+        + f"  casadi_real* res[{max(step.sz_res(), 2)}];\n"
+        + f"  casadi_int iw[{max(step.sz_iw(), 1)}];\n"
+        + f"  casadi_real w[{max(step.sz_w(), 1)}];\n"
+        + "  casadi_int k;\n"
+        + "  arg[0] = x0;\n"
+        + "  arg[2] = h;\n"
+        + "  arg[3] = p;\n"
+        + "  if (n > 2147483646) return -1; /* k + 1 must fit the int returned */\n"
+        + "  for (k = 0; k < n; ++k) {\n"
+        + f"    arg[1] = W + {3 * nw} * k;\n"
+        + f"    res[0] = X + {nx} * k;\n"
+        + f"    res[1] = Y + {ny} * k;\n"
+        + f"    if ({step.name()}(arg, res, iw, w, 0)) return -1;\n"
+        + f"    if (!{sane}(res[0], res[1])) return (int)(k + 1);\n"
+        + "    arg[0] = res[0];\n"
+        + "  }\n"
+        + "  return 0;\n"
+        + "}\n"
+    )
+    sane_decl = (
+        f"/* {sane}: 1 if x[{nx}] and y[{ny}] pass the test of {name}, else 0. */\n"
+        f"int {sane}(const casadi_real* x, const casadi_real* y);\n"
+    )
+    return body, sane_decl + doc + proto + ";\n"
+
+
 def provenance_json(input_hash: str, versions: dict[str, str]) -> str:
     """What ``<file>_provenance()`` returns: JSON with the input hash and the tool versions."""
     return json.dumps({"inputs_sha256": input_hash, "tools": dict(sorted(versions.items()))},
@@ -181,8 +268,12 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
     h_code = _insert_before_extern_end(h_code, decl)
     if gset.file in STEP_LOOPS:
         loop, step = STEP_LOOPS[gset.file]
-        body, decl = step_loop(loop, next(f for f in gset.functions if f.name() == step))
-        c_code = _insert_before_extern_end(c_code, body)
-        h_code = _insert_before_extern_end(h_code, decl)
-        head = head.replace(" */\n", f" * {loop}: a C loop of {step} (see below)\n */\n")
+        step_fn = next(f for f in gset.functions if f.name() == step)
+        for make in (step_loop, checked_loop):
+            body, decl = make(loop, step_fn)
+            c_code = _insert_before_extern_end(c_code, body)
+            h_code = _insert_before_extern_end(h_code, decl)
+        head = head.replace(
+            " */\n", f" * {loop}, {loop}_checked: C loops of {step} (see below)\n */\n"
+        )
     return {f"{gset.file}.c": head + c_code, f"{gset.file}.h": head + h_code}

@@ -10,7 +10,9 @@ convenience for short runs and tests.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -28,16 +30,7 @@ from ssmr_codegen.runtime.config import (
 )
 
 #: |signal| above which a run is stopped as diverged (units of the signal)
-SANE_BOUNDS = {
-    "X": 1e4,
-    "Y": 1e4,
-    "X_ref": 1e4,
-    "Y_ref": 1e4,
-    "v": 100.0,
-    "omega": 100.0,
-    "tau_left": 1e7,
-    "tau_right": 1e7,
-}
+SANE_BOUNDS = layout.DIVERGENCE_BOUNDS
 
 
 class SimulationFaultError(RuntimeError):
@@ -218,6 +211,36 @@ def _exogenous(
     return column_major(), np.ascontiguousarray(w_end, dtype=float)
 
 
+_BUFFERS = threading.local()
+
+
+@contextlib.contextmanager
+def _buffers(steps: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """X (14, steps + 1) and Y (19, steps), column-major, for the blocks of one run.
+
+    Kept per thread and reused by the next run of the same block length: a batch of runs
+    then neither allocates nor takes page faults on fresh memory inside the timed C loop
+    (about 650 faults, 0.5 ms, per 50 s run otherwise). The blocks a run hands out are views
+    of them, valid until the next block, as documented. A run started from inside another
+    run's callback gets buffers of its own.
+    """
+    cached = getattr(_BUFFERS, "xy", None)
+    if getattr(_BUFFERS, "busy", False) or cached is None or cached[1].shape[1] != steps + 1:
+        X = np.empty((len(layout.STATE), steps + 1), order="F")
+        Y = np.empty((len(layout.SIGNALS), steps), order="F")
+        X.fill(0.0)  # touch every page now, outside the loop
+        Y.fill(0.0)
+        if getattr(_BUFFERS, "busy", False):
+            yield X, Y
+            return
+        cached = _BUFFERS.xy = (steps, X, Y)
+    _BUFFERS.busy = True
+    try:
+        yield cached[1], cached[2]
+    finally:
+        _BUFFERS.busy = False
+
+
 def run(
     scenario: Scenario,
     lib: build.Library,
@@ -243,7 +266,7 @@ def run(
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
     n = scenario.n_steps
-    nx, ny = len(layout.STATE), len(layout.SIGNALS)
+    nx = len(layout.STATE)
     law = scenario.controller.type
     if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own generated set and a longer p
         if variant not in (None, law):
@@ -256,48 +279,50 @@ def run(
     hh = np.array([h])
     w_blocks, w_end = _exogenous(scenario, signals)
     # reused buffers, one block long: column 0 of X is the state at the start of the block
-    bs = min(SAMPLE_BLOCK_STEPS, n)
-    X = np.zeros((nx, bs + 1), order="F")
-    Y = np.zeros((ny, bs), order="F")
-    X[:, 0] = scenario.initial_state()
-    sampling = looping = 0.0
-    k = 0
-    t_start = time.perf_counter()
-    for W in w_blocks:
-        t_loop = time.perf_counter()
-        sampling += t_loop - t_start
-        steps = W.shape[1] // 3
-        # one C call per block: the generated loop runs all its steps
-        loop.call_steps(
-            [X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
-            [X[:, 1 : 1 + steps].ctypes.data, Y[:, 0:steps].ctypes.data],
-            steps,
-        )
-        # checked once per block: a NaN only makes the rest of the block NaN, and the
-        # earliest violation is found wherever it is
-        _check(X[:, 1 : 1 + steps], Y[:, 0:steps], k * h, h)
-        looping += time.perf_counter() - t_loop
-        on_block(Block(k, np.arange(k, k + steps) * h, X[:, 0:steps].T, Y[:, 0:steps].T,
-                       W[:, 0 : 3 * steps : 3].T))  # fmt: skip
-        X[:, 0] = X[:, steps]
-        k += steps
+    with _buffers(min(SAMPLE_BLOCK_STEPS, n)) as (X, Y):
+        X[:, 0] = scenario.initial_state()
+        sampling = looping = 0.0
+        k = 0
         t_start = time.perf_counter()
-        if on_progress is not None:
-            on_progress(k, n)
-    if k != n:
-        raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
-    # signals at the final time, from the final state
-    x_dot_end = np.empty(nx)  # kept referenced while C writes into it
-    closed_loop.call_pointers(
-        [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
-        [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
-    )
-    # the state was checked with its block; the signals are those at t_N = n h
-    _check(X[:, 0:1], Y[:, 0:1], n * h, h)
-    final = X[:, 0].copy()
-    on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1)))
-    timings = {"sample_schedules_s": sampling, "loop_s": looping}
-    return RunInfo(n, final, looping, timings, variant)
+        for W in w_blocks:
+            t_loop = time.perf_counter()
+            sampling += t_loop - t_start
+            steps = W.shape[1] // 3
+            # one C call per block: the generated loop runs all its steps and tests each one
+            # against the divergence bounds as it goes, stopping at the first that fails
+            bad = loop.call_checked(
+                [X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
+                [X[:, 1 : 1 + steps].ctypes.data, Y[:, 0:steps].ctypes.data],
+                steps,
+            )
+            if bad:
+                # word the fault from the columns written: the earliest violation is among them
+                _check(X[:, 1 : 1 + bad], Y[:, 0:bad], k * h, h)
+                raise AssertionError(
+                    f"{loop.name}_checked flagged step {k + bad - 1}, _check did not"
+                )
+            looping += time.perf_counter() - t_loop
+            on_block(Block(k, np.arange(k, k + steps) * h, X[:, 0:steps].T, Y[:, 0:steps].T,
+                           W[:, 0 : 3 * steps : 3].T))  # fmt: skip
+            X[:, 0] = X[:, steps]
+            k += steps
+            t_start = time.perf_counter()
+            if on_progress is not None:
+                on_progress(k, n)
+        if k != n:
+            raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
+        # signals at the final time, from the final state
+        x_dot_end = np.empty(nx)  # kept referenced while C writes into it
+        closed_loop.call_pointers(
+            [X[:, 0].ctypes.data, w_end.ctypes.data, p.ctypes.data],
+            [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
+        )
+        # the state was checked with its block; the signals are those at t_N = n h
+        _check(X[:, 0:1], Y[:, 0:1], n * h, h)
+        final = X[:, 0].copy()
+        on_block(Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1)))
+        timings = {"sample_schedules_s": sampling, "loop_s": looping}
+        return RunInfo(n, final, looping, timings, variant)
 
 
 def period_steps(scenario: Scenario) -> int:
