@@ -3,7 +3,10 @@ their formulas, ported from tests/hand.py, agree with the compiled closed loop."
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +38,20 @@ def test_ported_rhs_equals_the_hand_formulas() -> None:
 @pytest.mark.parametrize("tool", ["numba", "jax"])
 def test_baseline_run_agrees_with_the_compiled_run(tool: str) -> None:
     pytest.importorskip(tool)
+    if tool == "numba":
+        check_baseline_run(tool)
+        return
+    # JAX starts threads; the figure workers of later tests fork this process, which can
+    # deadlock a process that has imported JAX, so JAX runs in a process of its own
+    here = Path(__file__).parent
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(here), str(here.parent / "src")]))
+    code = "import test_bench_baselines as t; t.check_baseline_run('jax')"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def check_baseline_run(tool: str) -> None:
+    """The baseline's run of the short paper scenario against the compiled one."""
     s = _short_paper()
     W, p, x0, h = config.rk4_exogenous(s), s.params(), s.initial_state(), s.simulation.dt
     make = bl.numba_runner if tool == "numba" else bl.jax_runner
