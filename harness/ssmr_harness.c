@@ -60,6 +60,7 @@ static void pack_params(double *p) {
     p[PARAM(KINEMATICS)] = SSMR_KINEMATICS_COM;
     p[PARAM(PLANT_FRICTION)] = SSMR_FRICTION_SIGN;
     p[PARAM(PLANT_EPSILON)] = 0.01;
+    p[PARAM(PLANT_M)] = 116.0; p[PARAM(PLANT_I)] = 20.0; /* the true plant: [robot] m, I */
 }
 
 /* w(t): the printed schedule, constant steps with amplitude |sin(pi/4)|. */

@@ -11,6 +11,11 @@ gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
            sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
 options = [nominal_model, compensation, adaptation, friction, epsilon, kinematics]
 (kinematics may be left off: 0, the centre of mass)
+plant   = [plant_friction, plant_epsilon, plant_m, plant_I]
+p       = [robot, nominal, gains, options, plant] (38)
+
+The controller's model uses robot's m and I; the plant moves with plant_m and plant_I (the
+true mass and yaw inertia), in its inertia and in its wheel loads alike.
 """
 
 from __future__ import annotations
@@ -222,19 +227,26 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
 
 
 def split_params(p):
-    """robot, nominal, gains, options, plant friction (mode, eps) from the packed vector."""
-    return p[0:7], p[7:10], p[10:28], p[28:34], p[34:36]
+    """robot, nominal, gains, options, plant (mode, eps, m, I) from the packed vector."""
+    return p[0:7], p[7:10], p[10:28], p[28:34], p[34:38]
+
+
+def true_robot(robot, plant):
+    """The robot the plant is: robot's geometry and gravity with the plant's m and I."""
+    a, b, c, r, _m, _I, g = robot
+    return np.array([a, b, c, r, plant[2], plant[3], g])
 
 
 def closed_loop(x, w, p):
     """Closed-loop right-hand side x_dot (14) and the recorded signals y (15)."""
-    robot, nominal, gains, options, fric = split_params(p)
+    robot, nominal, gains, options, plant = split_params(p)
     q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
     c = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options)
     tau = c["tau"]
-    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y, robot, *fric)
+    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
+                   true_robot(robot, plant), *plant[:2])  # fmt: skip
     qd = S_matrix(q[2], x_icr) @ eta
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
@@ -317,18 +329,19 @@ def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, opt
 
 
 def baseline_closed_loop(law, x, w, p):
-    """x_dot and y of a baseline's closed loop; p = (the default's 36 parameters, its gains).
+    """x_dot and y of a baseline's closed loop; p = (the default's 38 parameters, its gains).
 
     Same x and y as :func:`closed_loop`: the b_hat states and their rates stay 0-rate.
     """
-    robot, nominal, gains, options, fric = split_params(p[:36])
-    lg = p[36:]
+    robot, nominal, gains, options, plant = split_params(p[:38])
+    lg = p[38:]
     q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
     c = baseline_controller(law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg)
     tau = c["tau"]
-    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y, robot, *fric)
+    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
+                   true_robot(robot, plant), *plant[:2])  # fmt: skip
     qd = S_matrix(q[2], x_icr) @ eta
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)

@@ -84,13 +84,15 @@ def test_closed_loop_and_rk4_step_match_hand(law, x, w, opts, fric, s, scale) ->
     w[0:2] = np.abs(w[0:2])
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]
-    p = np.concatenate([ROBOT, NOMINAL, GAINS, _options(opts), [fric, 0.05], lg])
+    # the true plant 10 % heavier than the controller's model (hand.py: plant m, I)
+    plant = [fric, 0.05, 1.1 * ROBOT[4], 1.1 * ROBOT[5]]
+    p = np.concatenate([ROBOT, NOMINAL, GAINS, _options(opts), plant, lg])
     x_dot, y = hand.baseline_closed_loop(law, x, w, p)
     got = lib().function(f"closed_loop_{law}")(x, w, p)
     _close(got[0], x_dot, f"closed_loop_{law} x_dot")
     _close(got[1], y, f"closed_loop_{law} y")
     # the step with smooth friction (a friction switch inside a step amplifies rounding)
-    p[len(layout.PARAMS) - 2] = 1.0
+    p[layout.PARAMS.index("plant_friction")] = 1.0
     p[layout.PARAMS.index("friction")] = 1.0
     W = np.column_stack([w, w, w])
     x_next, y0 = hand.baseline_rk4_step(law, x, W, 1e-3, p)

@@ -18,9 +18,11 @@ def _short_paper() -> config.Scenario:
     return config.load("paper", ["simulation.T=0.5"])
 
 
-def test_ported_rhs_equals_the_hand_formulas() -> None:
-    """Plain Python evaluation of the ported right-hand side at generic states."""
-    p = config.load("paper").params()
+@pytest.mark.parametrize("sets", [[], ["plant.mass=139.2", "plant.inertia=26.0"]])
+def test_ported_rhs_equals_the_hand_formulas(sets: list[str]) -> None:
+    """Plain Python evaluation of the ported right-hand side at generic states (also with
+    a true plant heavier than the controller's model)."""
+    p = config.load("paper", sets).params()
     rhs = bl._make_rhs(np.sin, np.cos, np.sign, p)
     rng = np.random.default_rng(11)
     for _ in range(200):

@@ -18,6 +18,7 @@ import hand
 from ssmr_codegen import build, layout
 from ssmr_codegen.codegen import emit, functions
 from ssmr_codegen.codegen.translate import Translator, UnsupportedConstructError
+from ssmr_codegen.controllers import BASELINES
 
 ROOT = Path(__file__).resolve().parents[1]
 RTOL = 1e-10
@@ -183,6 +184,9 @@ def _vec(n: int, elem: st.SearchStrategy[float] = unit) -> st.SearchStrategy[np.
 
 
 ROBOT, NOMINAL, GAINS = hand.PAPER_ROBOT, hand.PAPER_NOMINAL, hand.PAPER_GAINS
+#: the true plant's mass (kg) and yaw inertia (kg m^2): not the robot's 116 kg, 20 kg m^2, so
+#: a plant that read the controller's m, I (or a controller that read the plant's) is seen
+PLANT_M, PLANT_I = 131.0, 23.5
 
 
 def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray | None]) -> None:
@@ -225,18 +229,25 @@ def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
     _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS, nominal, options], [h["S"]])
 
 
+mass = st.floats(20.0, 300.0)
+inertia = st.floats(2.0, 60.0)
+
+
 @settings(max_examples=N_POINTS)
-@given(_vec(2), _vec(2), _vec(2), frac, unit, pos, pos, st.sampled_from((0.0, 1.0)), angle)
-def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta) -> None:
+@given(_vec(2), _vec(2), _vec(2), frac, unit, pos, pos, st.sampled_from((0.0, 1.0)), angle,
+       mass, inertia)  # fmt: skip
+def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta, m_p, I_p) -> None:
     tau = 200 * tau
     x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     world = np.array([mu_x, mu_y, x_icr, x_icr_dot])
-    friction = np.array([fric, 0.05])
-    want = hand.eta_dot(eta, tau, tau_d, x_icr, x_icr_dot, mu_x, mu_y, ROBOT, fric, 0.05)
-    _three_ways("plant_dynamics", [eta, tau, tau_d, world, ROBOT, friction], [want])
-    M = hand.M_tilde(x_icr, ROBOT)
+    plant = np.array([fric, 0.05, m_p, I_p])
+    # the plant moves with its own m, I; robot gives it geometry and gravity only
+    true = hand.true_robot(ROBOT, plant)
+    want = hand.eta_dot(eta, tau, tau_d, x_icr, x_icr_dot, mu_x, mu_y, true, fric, 0.05)
+    _three_ways("plant_dynamics", [eta, tau, tau_d, world, ROBOT, plant], [want])
+    M = hand.M_tilde(x_icr, true)
     f = M @ want
-    _three_ways("plant_mass_forcing", [eta, tau, tau_d, world, ROBOT, friction], [M, f])
+    _three_ways("plant_mass_forcing", [eta, tau, tau_d, world, ROBOT, plant], [M, f])
     q = np.array([0.3, -0.2, theta])
     _three_ways("kinematics", [q, eta, np.array([x_icr])], [hand.S_matrix(theta, x_icr) @ eta])
     v_ref, w_ref = eta
@@ -282,7 +293,8 @@ def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
 
 
 def _params(options: np.ndarray, plant_friction: float) -> np.ndarray:
-    return np.concatenate([ROBOT, NOMINAL, GAINS, options, [plant_friction, 0.05]])
+    plant = [plant_friction, 0.05, PLANT_M, PLANT_I]
+    return np.concatenate([ROBOT, NOMINAL, GAINS, options, plant])
 
 
 #: generic values, bounded away from zero: an RK4 step near e_z_dot = 0 (where the law has
@@ -306,6 +318,60 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
     W = np.column_stack([w, w, w])
     x_next, y0 = hand.rk4_step(x, W, 1e-3, p)
     _three_ways("rk4_step", [x, W, np.array([1e-3]), p], [x_next, y0])
+
+
+#: a state and w away from every switch (velocities, errors and estimates all nonzero)
+_X = np.array([2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12, 0.03, -0.02, 0.4, 0.25, 0.15, 0.35])
+_W = np.array([0.18, 0.39, -0.15, 0.01, 3.0, 3.0, 0.45, 0.17, 0.05, 0.02])
+
+
+def _with(p: np.ndarray, **values: float) -> np.ndarray:
+    q = p.copy()
+    for name, v in values.items():
+        q[layout.PARAMS.index(name)] = v
+    return q
+
+
+@pytest.mark.parametrize("law", ["ntsmc", "fast", *BASELINES])
+def test_plant_moves_with_plant_mass_and_controller_uses_robot_mass(law: str) -> None:
+    """With plant m, I != robot m, I: the compiled closed loop equals the hand formulas, whose
+    plant uses plant_m, plant_I and whose controller uses robot m, I; the hand closed loop
+    with the two swapped (or with the plant given the robot's) differs, so a swapped or
+    missing wiring in any generated set fails here. And by name: the plant's mass moves
+    v_dot, never the torque; the robot's moves the torque."""
+    p = _params(_options((0.0, 0.0, 0.0, 0.0, 0.0)), 0.0)  # FAST_FIXED holds: fast applies
+    assert law != "fast" or build.select_variant(p) == "fast"
+    lg = hand.BASELINE_GAINS.get(law, np.zeros(0))
+    name = {"ntsmc": "closed_loop", "fast": "closed_loop_fast"}.get(law, f"closed_loop_{law}")
+
+    def compiled(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x_dot, y = lib().function(name)(_X, _W, np.concatenate([q, lg]))
+        return x_dot.copy(), y.copy()
+
+    def by_hand(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if law in BASELINES:
+            return hand.baseline_closed_loop(law, _X, _W, np.concatenate([q, lg]))
+        return hand.closed_loop(_X, _W, q)
+
+    m, I = ROBOT[4], ROBOT[5]
+    swapped = _with(p, m=PLANT_M, I=PLANT_I, plant_m=m, plant_I=I)
+    unwired = _with(p, plant_m=m, plant_I=I)  # what a plant reading robot's m, I would do
+    got, want = compiled(p), by_hand(p)
+    for g, w, what in zip(got, want, ("x_dot", "y"), strict=True):
+        _close(g, w, f"{name} {what}: C vs hand")
+    for other in (swapped, unwired):
+        wrong = np.concatenate(by_hand(other))
+        assert not np.allclose(wrong, np.concatenate(want), rtol=1e-6, atol=1e-6)
+    sig = {n: layout.SIGNALS.index(n) for n in ("tau_left", "tau_right", "v_dot", "omega_dot")}
+    heavier = compiled(_with(p, plant_m=1.3 * PLANT_M, plant_I=1.3 * PLANT_I))[1]
+    robot_heavier = compiled(_with(p, m=1.3 * m, I=1.3 * I))[1]
+    y = got[1]
+    for n in ("tau_left", "tau_right"):
+        assert heavier[sig[n]] == y[sig[n]], n  # the controller never reads the plant's m, I
+        # ... and a model-based one reads the robot's (the PI law has no model)
+        assert (robot_heavier[sig[n]] != y[sig[n]]) == (law != "kanayama_pi"), n
+    for n in ("v_dot", "omega_dot"):
+        assert heavier[sig[n]] != y[sig[n]], n
 
 
 def _paper_w(t: float) -> np.ndarray:

@@ -230,11 +230,24 @@ def test_plant_parameters_wired(fmus: dict[str, Path]) -> None:
             dx = np.empty(5)
             p.fmu.getDerivatives(dx.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 5)
             world = np.array([0.2 + d[0], 0.5 + d[1], -0.25 + d[2], d[3]])
-            eta_dot = lib.plant_dynamics(x[3:5], tau, d[4:6], world, robot, [1.0, 0.02])[0]
+            # the FMU is the true plant: its m and I are the plant's mass and inertia
+            plant = [1.0, 0.02, start["m"], start["I"]]
+            eta_dot = lib.plant_dynamics(x[3:5], tau, d[4:6], world, robot, plant)[0]
             q_dot = lib.kinematics(x[0:3], x[3:5], world[2])[0]
             assert np.array_equal(dx, np.concatenate([q_dot, eta_dot]))
     finally:
         p.close()
+
+
+def test_plant_fmu_mass_and_inertia_are_the_true_plants() -> None:
+    """The plant FMU's m and I start at [plant] mass and inertia (default [robot] m, I)."""
+    start = {v.name: v for v in writer.plant_variables(config.load("paper"))}
+    assert (start["m"].start, start["I"].start) == (116.0, 20.0)
+    s = config.load("paper", ["plant.mass=130.5", "plant.inertia=24.25"])
+    start = {v.name: v for v in writer.plant_variables(s)}
+    assert (start["m"].start, start["I"].start) == (130.5, 24.25)
+    assert "plant.mass" in start["m"].description and "plant.inertia" in start["I"].description
+    assert s.robot.m == 116.0  # the controller FMU keeps the robot's
 
 
 def test_controller_parameters_wired(fmus: dict[str, Path]) -> None:

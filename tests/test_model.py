@@ -36,6 +36,23 @@ def test_S_maps_eta_to_admissible_velocities() -> None:
     assert sp.simplify(body_v - mdl.v) == 0
 
 
+def test_plant_model_is_the_reduced_model_in_the_plants_mass_and_inertia() -> None:
+    """The true plant substitutes m_plant, I_plant for m, I everywhere (inertia, Coriolis,
+    wheel loads) and is otherwise the derived model; the orders of its sums and products
+    are those of the model in m, I (so the generated operations are too)."""
+    for kind in ("sign", "generic"):
+        red, plant = mdl.reduced_model(kind), mdl.plant_model(kind)
+        back = {mdl.m_plant: mdl.m, mdl.I_plant: mdl.I}
+        for name in ("M_t", "C_t", "R_t", "B_t", "tau_d_t"):
+            got, want = getattr(plant, name), getattr(red, name)
+            assert not got.free_symbols & {mdl.m, mdl.I}, name
+            assert got.xreplace(back) == want, name
+            # the same tree, argument for argument: the renamed symbols sort where m, I do
+            renamed = sp.srepr(got).replace("'m_plant'", "'m'").replace("'I_plant'", "'I'")
+            assert renamed == sp.srepr(want), name
+    assert mdl.plant_model().R_t.has(mdl.m_plant)  # the wheel loads carry the true mass
+
+
 def test_reduced_inertia_symmetric_positive_definite_symbolically() -> None:
     M = mdl.reduced_model().M_t
     assert M == M.T

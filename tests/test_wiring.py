@@ -63,6 +63,9 @@ def _draw(seed: int) -> dict[str, float | list[float]]:
         "gamma": u(1.3, 1.7, 2), "k1": u(3.5, 5.5, 2), "k2": u(15, 25, 2),
         "sigma": u(0.3, 0.7, 2), "phi": u(0.03, 0.07), "kappa": u(0.005, 0.02),
         "delta": u(0.001, 0.004), "epsilon": u(0.005, 0.05), "plant_epsilon": u(0.06, 0.1),
+        # the true plant heavier than the controller's model: its own ranges, so every draw
+        # tells plant_m from m and plant_I from I
+        "plant_m": u(135, 160), "plant_I": u(26, 32),
     }  # fmt: skip
 
 
@@ -109,6 +112,8 @@ kinematics = "{combo["kinematics"]}"
 [plant]
 friction = "{combo["plant_friction"]}"
 epsilon = {f(v["plant_epsilon"])}
+mass = {f(v["plant_m"])}
+inertia = {f(v["plant_I"])}
 [reference]
 v_ref = "0.4 + 0.05*t"
 omega_ref = "0.15 + 0.02*t"
@@ -139,6 +144,7 @@ def _hand_params(v: dict, combo: dict[str, str]) -> np.ndarray:
         *v["sigma"], v["alpha0"], v["alpha1"], v["phi"], v["kappa"], v["delta"],
         num["nominal_model"], num["compensation"], num["adaptation"], num["friction"],
         v["epsilon"], num["kinematics"], num["plant_friction"], v["plant_epsilon"],
+        v["plant_m"], v["plant_I"],
     ])  # fmt: skip
 
 
@@ -278,5 +284,7 @@ def test_every_swap_is_caught(tmp_path: Path) -> None:
             key = what if what.startswith("swap") else f"{what} ({i})"
             caught[key] = caught.get(key, False) or hit
     missed = sorted(k for k, hit in caught.items() if not hit)
-    assert len(caught) > 600
+    assert len(caught) > 700
+    # the true plant's mass and inertia against the controller's, and against each other
+    assert {"swap m <-> plant_m", "swap I <-> plant_I", "swap plant_m <-> plant_I"} <= set(caught)
     assert not missed, f"{len(missed)} wiring mutations pass unnoticed: {missed}"

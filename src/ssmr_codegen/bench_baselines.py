@@ -32,7 +32,7 @@ def _make_rhs(
     p: np.ndarray,
     jit: Callable[[Any], Any] = lambda f: f,
 ) -> Callable[[Any, Any], tuple[Any, ...]]:
-    """x_dot(x[14], w[10]) as a tuple of 14 scalars, parameters p (35,) frozen.
+    """x_dot(x[14], w[10]) as a tuple of 14 scalars, parameters p (layout.PARAMS) frozen.
 
     ``jit`` compiles the inner helper (numba.njit: a Numba function may only call compiled
     functions); JAX traces plain Python.
@@ -45,12 +45,17 @@ def _make_rhs(
     be1, be2, ga1, ga2 = P["beta_1"], P["beta_2"], P["gamma_1"], P["gamma_2"]
     k11, k12, k21, k22 = P["k_11"], P["k_12"], P["k_21"], P["k_22"]
     si1, si2, al0, al1 = P["sigma_1"], P["sigma_2"], P["alpha_0"], P["alpha_1"]
-    n_front = m * g * a / (a + b) / 2  # normal load per wheel, N
+    n_front = m * g * a / (a + b) / 2  # normal load per wheel, N (the nominal model's)
     n_rear = m * g * b / (a + b) / 2
     I0 = m * x0 * x0 + I  # nominal M0 = diag(m, I0)
+    mp, Ip = P["plant_m"], P["plant_I"]  # the true plant's mass and inertia
+    np_front, np_rear = mp * g * a / (a + b) / 2, mp * g * b / (a + b) / 2
 
-    def friction(v: Any, w: Any, xi: Any, mux: Any, muy: Any) -> tuple[Any, Any]:
-        """R~ = (F_x, -x_icr F_y + M_r) with sgn friction at the four wheels."""
+    def friction(
+        v: Any, w: Any, xi: Any, mux: Any, muy: Any, n_front: Any, n_rear: Any
+    ) -> tuple[Any, Any]:
+        """R~ = (F_x, -x_icr F_y + M_r) with sgn friction at the four wheels, axle loads
+        n_front, n_rear per wheel."""
         vy = -xi * w
         # wheels 1 (-a, c), 2 (b, c), 3 (b, -c), 4 (-a, -c)
         r1x, r1y = mux * n_rear * sgn(v - w * c), muy * n_rear * sgn(vy - w * a)
@@ -85,7 +90,7 @@ def _make_rhs(
         a1, a2 = abs(wz1), abs(wz2)
         s1 = be1 * ez1 + a1**ga1 * sgn(wz1)
         s2 = be2 * ez2 + a2**ga2 * sgn(wz2)
-        R01, R02 = friction(v, w, x0, mu_x0, mu_y0)
+        R01, R02 = friction(v, w, x0, mu_x0, mu_y0, n_front, n_rear)
         # u_eq = beta/gamma |wz|^(2-gamma) sgn(wz) + z_c_ddot + M0^-1 (C0 eta + R0)
         ueq1 = be1 / ga1 * a1 ** (2 - ga1) * sgn(wz1) + zcdd1 + (m * x0 * w * w + R01) / m
         ueq2 = be2 / ga2 * a2 ** (2 - ga2) * sgn(wz2) + zcdd2 + (-m * x0 * w * v + R02) / I0
@@ -97,10 +102,11 @@ def _make_rhs(
         g1 = ga1 * a1 ** (ga1 - 1) * abs(s1)
         g2 = ga2 * a2 ** (ga2 - 1) * abs(s2)
         # the plant: M~ eta_dot = B~ tau - C~ eta - R~ - tau_d, M~ = diag(m, m x_icr^2 + I)
-        R1, R2 = friction(v, w, xi, mux, muy)
-        f1 = (tauL + tauR) / r - m * xi * w * w - R1 - td1
-        f2 = c * (tauR - tauL) / r - m * xi * (-w * v + xid * w) - R2 - td2
-        vd, wd = f1 / m, f2 / (m * xi * xi + I)
+        # with the true plant's m, I
+        R1, R2 = friction(v, w, xi, mux, muy, np_front, np_rear)
+        f1 = (tauL + tauR) / r - mp * xi * w * w - R1 - td1
+        f2 = c * (tauR - tauL) / r - mp * xi * (-w * v + xid * w) - R2 - td2
+        vd, wd = f1 / mp, f2 / (mp * xi * xi + Ip)
         return (
             ct * v + xi * st * w, st * v - xi * ct * w, w,
             vr * ctr, vr * str_, wr,

@@ -84,12 +84,16 @@ OPTIONS_BLOCK = Block(
         Entry("kinematics", source="controller.kinematics", option=Kinematics),
     ),
 )
-#: the true plant's friction model (the trailing entries of p)
+#: the true plant where it may differ from the robot block the controller's nominal model
+#: uses: its friction model, mass and yaw inertia (the trailing entries of p). The loader
+#: fills plant.mass and plant.inertia with robot.m and robot.I when a file leaves them out.
 PLANT_BLOCK = Block(
     "plant",
     (
         Entry("plant_friction", source="plant.friction", option=Friction),
         Entry("plant_epsilon", "m/s", 1e-9, 10.0, "plant.epsilon", doc="tanh width"),
+        Entry("plant_m", "kg", 1e-2, 1e5, "plant.mass", doc="true mass"),
+        Entry("plant_I", "kg m^2", 1e-4, 1e6, "plant.inertia", doc="true yaw inertia"),
     ),
 )
 #: p, the parameter vector of closed_loop, rk4_step, sim_chunk, sim_loop
@@ -151,7 +155,6 @@ ROBOT = ROBOT_BLOCK.names
 NOMINAL = NOMINAL_BLOCK.names
 GAINS = GAINS_BLOCK.names
 OPTIONS = OPTIONS_BLOCK.names
-PLANT_FRICTION = ("friction", "epsilon")
 PARAMS = PARAMS_BLOCK.names
 STATE = STATE_BLOCK.names
 EXOGENOUS = EXOGENOUS_BLOCK.names
@@ -214,6 +217,8 @@ def index(names: tuple[str, ...], name: str) -> int:
 def _value(scenario: Any, e: Entry) -> float:
     section, field, i = e.section_field
     v = getattr(getattr(scenario, section), field)
+    if v is None:  # an optional field nobody resolved: never pack a made-up number
+        raise ValueError(f"{e.name}: {e.source} is unset")
     if i is not None:
         v = v[i]
     if e.option is not None:

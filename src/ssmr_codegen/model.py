@@ -35,6 +35,11 @@ a, b, c, r = sp.symbols("a b c r", positive=True)
 m, I, g = sp.symbols("m I g", positive=True)
 mu_x, mu_y = sp.symbols("mu_x mu_y", positive=True)
 eps = sp.Symbol("epsilon", positive=True)  # friction smoothing width (m/s), tanh option
+#: the true plant's mass and yaw inertia where they differ from the m, I the controller's
+#: nominal model assumes (:func:`plant_model`). Named to sort where m and I sort among the
+#: plant's symbols, so SymPy's canonical order of sums and products, and with it the order
+#: of the generated floating-point operations, is that of the model in m, I.
+m_plant, I_plant = sp.symbols("m_plant I_plant", positive=True)
 
 # Plain symbols used by the code generator and by numerical checks.
 X, Y, theta = sp.symbols("X Y theta", real=True)
@@ -274,3 +279,14 @@ def forcing(model: ReducedModel, tau_d_tilde: sp.Matrix) -> sp.Matrix:
 def resistive_power(model: ReducedModel) -> sp.Expr:
     """eta^T R_t, W: the power the friction forces take out of the robot."""
     return sp.expand((eta.T * model.R_t)[0, 0])
+
+
+@cache
+def plant_model(friction: FrictionKind = "sign") -> ReducedModel:
+    """The true plant: :func:`reduced_model` with the plant's mass and inertia
+    (``m_plant``, ``I_plant``) substituted for m and I, in the inertia terms and in the
+    normal loads of the friction alike. Geometry, gravity and wheel radius are shared."""
+    swap = {m: m_plant, I: I_plant}
+    red = reduced_model(friction)
+    return ReducedModel(*(mat.xreplace(swap) for mat in (
+        red.M_t, red.C_t, red.R_t, red.B_t, red.tau_d_t)))  # fmt: skip

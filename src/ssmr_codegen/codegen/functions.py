@@ -50,7 +50,9 @@ def symbols() -> dict[str, sp.Symbol]:
             "kinematics": ctl.opt_kinematics, "plant_friction": plant_friction_sel,
             # the plant's tanh width: the model's epsilon symbol, bound to the plant's own
             # input in the plant functions (controller and plant never share a function)
-            "plant_epsilon": mdl.eps}  # fmt: skip
+            "plant_epsilon": mdl.eps,
+            # the true mass and inertia: the plant model's own symbols (model.plant_model)
+            "plant_m": mdl.m_plant, "plant_I": mdl.I_plant}  # fmt: skip
     return out | law().symbols
 
 
@@ -81,7 +83,7 @@ def args() -> dict[str, tuple[sp.Symbol, ...]]:
         "gains": block_symbols(layout.GAINS_BLOCK),
         "options": block_symbols(layout.OPTIONS_BLOCK), "tau": tuple(mdl.tau),
         "tau_d": tuple(TAU_D_T), "world": block_symbols(_W, *WORLD),
-        "friction": block_symbols(layout.PLANT_BLOCK), "eta_dot": tuple(ctl.eta_dot_sym),
+        "plant": block_symbols(layout.PLANT_BLOCK), "eta_dot": tuple(ctl.eta_dot_sym),
         "x_icr": (mdl.x_icr,), **law().args,
     }  # fmt: skip
 
@@ -179,10 +181,15 @@ class GeneratedSet:
 def plant_functions(
     fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = "", specs: Specs | None = None
 ) -> list[ca.Function]:
-    """plant_mass_forcing, plant_dynamics, kinematics, reference (names + suffix)."""
-    red = mdl.reduced_model("generic")
+    """plant_mass_forcing, plant_dynamics, kinematics, reference (names + suffix).
+
+    The plant is the true one (model.plant_model): its mass and inertia come from the
+    ``plant`` argument (layout.PLANT_BLOCK), the ``robot`` argument gives only the geometry,
+    wheel radius and gravity (its m, I are the controller's and are not read here).
+    """
+    red = mdl.plant_model("generic")
     R_t = ctl.decide_friction(red.R_t, plant_friction_sel)
-    plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "friction")
+    plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "plant")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
     mass_forcing = sx_function(
         "plant_mass_forcing" + suffix, plant_in, [("M", red.M_t), ("f", forcing)], fixed, specs
@@ -292,7 +299,7 @@ def simulation_functions(
         "q": _at(x, _S, Q), "q_ref": _at(x, _S, Q_REF), "eta": _at(x, _S, ETA),
         "xc": _at(x, _S, XC), "robot": _at(p, P, layout.ROBOT),
         "nominal": _at(p, P, layout.NOMINAL), "gains": _at(p, P, layout.GAINS),
-        "options": _at(p, P, layout.OPTIONS), "friction": _at(p, P, layout.PLANT_BLOCK.names),
+        "options": _at(p, P, layout.OPTIONS), "plant": _at(p, P, layout.PLANT_BLOCK.names),
         "world": _at(w, _W, WORLD), "tau_d": _at(w, _W, TAU_D), "ref": _at(w, _W, REF),
         "x_icr": w[_W.index("x_icr")],
     }  # fmt: skip

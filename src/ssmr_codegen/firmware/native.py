@@ -229,7 +229,7 @@ def closed_loop(
     plant, kin, refn = lib.plant_dynamics, lib.kinematics, lib.reference
     p = s.params()
     robot = p[: len(layout.ROBOT)]
-    fric = p[-2:]
+    plant_p = p[layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names)]  # true friction, m, I
     n = round(T / T_c)
     h = T_c / substeps
     steps = n * substeps
@@ -240,7 +240,7 @@ def closed_loop(
     x = np.array([*x0[0:3], *x0[6:8], *x0[3:6]])
 
     def rhs(x: np.ndarray, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
-        eta_dot = plant(x[3:5], tau, w[4:6], w[0:4], robot, fric)[0].copy()
+        eta_dot = plant(x[3:5], tau, w[4:6], w[0:4], robot, plant_p)[0].copy()
         q_dot = kin(x[0:3], x[3:5], w[2])[0].copy()
         r_dot = refn(x[5:8], w[6:8])[0].copy()
         return np.concatenate([q_dot, eta_dot, r_dot])

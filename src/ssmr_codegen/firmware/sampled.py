@@ -75,6 +75,7 @@ _TEMPLATE = r"""
 #define SSMR_SAMPLED_OMEGA_DOT @OMEGA_DOT@
 #define SSMR_SAMPLED_N_ROBOT @N_ROBOT@
 #define SSMR_SAMPLED_N_PARAM @N_PARAM@
+#define SSMR_SAMPLED_PLANT @PLANT@ /* offset in p of the true plant's block (layout.PLANT_BLOCK) */
 #define SSMR_SAMPLED_PI 3.14159265358979323846
 
 /* The generated plant and closed loop (generated/ssmr_model.c, ssmr_sim.c, ssmr_fast.c);
@@ -158,11 +159,12 @@ static void ssmr_sampled_rhs(const ssmr_sampled_ctx *c, const double *x, const d
                              double *dx, double *dz) {
   const double *arg[6];
   double *res[1];
-  const double *robot = p, *friction = p + SSMR_SAMPLED_N_PARAM - 2;
+  /* the plant's friction, mass and inertia are the true plant's; robot gives its geometry */
+  const double *robot = p, *plant = p + SSMR_SAMPLED_PLANT;
   const double *tau = c->motor_lag > 0.0 ? z : tau_hold;
   double q_dot[3], r_dot[3], eta_dot[2];
   const double rw = robot[SSMR_ROBOT_R], cw = robot[SSMR_ROBOT_C];
-  arg[0] = x + 6; arg[1] = tau; arg[2] = w + 4; arg[3] = w; arg[4] = robot; arg[5] = friction;
+  arg[0] = x + 6; arg[1] = tau; arg[2] = w + 4; arg[3] = w; arg[4] = robot; arg[5] = plant;
   res[0] = eta_dot;
   plant_dynamics(arg, res, NULL, NULL, 0);
   arg[0] = x; arg[1] = x + 6; arg[2] = w + 2;
@@ -357,6 +359,7 @@ def render(generated: Path, versions: dict[str, str]) -> str:
             "OMEGA_DOT": str(sig.index("omega_dot")),
             "N_ROBOT": str(len(layout.ROBOT)),
             "N_PARAM": str(len(layout.PARAMS)),
+            "PLANT": str(layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names).start),
             "PROVENANCE": '{\\"inputs_sha256\\": \\"' + h + '\\"}',
         },
     )

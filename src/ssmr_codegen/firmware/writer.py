@@ -275,7 +275,9 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
         "TAU_D": ", ".join(repr(float(x)) for x in w0[4:6]),
         "REF": ", ".join(repr(float(x)) for x in w0[6:10]),
         "ROBOT": ", ".join(repr(x) for x in p[0 : len(layout.ROBOT)]),
-        "FRICTION": ", ".join(repr(x) for x in p[-2:]),
+        "PLANT": ", ".join(
+            repr(x) for x in p[layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names)]
+        ),
         "T_END": repr(float(s.simulation.T)),
         "SCENARIO": scenario_name,
     }

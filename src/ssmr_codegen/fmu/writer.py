@@ -124,13 +124,23 @@ def _param(name: str, kind: str, start: float, unit: str, doc: str) -> Var:
     return Var(name, kind, "parameter", "fixed", doc, start, unit, "exact")
 
 
+#: plant FMU variables that hold the true plant's value, not the robot's (layout.PLANT_BLOCK)
+TRUE_PLANT = {"m": "plant_m", "I": "plant_I"}
+
+
 def plant_variables(s: config.Scenario) -> list[Var]:
     """The plant FMU's variables, start values from the scenario (SI units)."""
     p = [float(x) for x in s.params()]
     out: list[Var] = []
     for i, name in enumerate(layout.ROBOT):
         lo, hi, unit = config.RANGES[("robot", name)][:3]
-        out.append(_param(name, "Real", p[i], unit, f"{fl.DOCS[name]}, [{lo:g}, {hi:g}]"))
+        doc, start = fl.DOCS[name], p[i]
+        if name in TRUE_PLANT:  # the plant FMU is the true plant: its mass and inertia
+            entry = layout.PLANT_BLOCK.entry(TRUE_PLANT[name])
+            lo, hi, unit = config.RANGES[entry.section_field[:2]][:3]
+            start = p[layout.PARAMS.index(entry.name)]
+            doc = f"{doc}, the true plant's ({entry.source}, default robot.{name})"
+        out.append(_param(name, "Real", start, unit, f"{doc}, [{lo:g}, {hi:g}]"))
     n = s.nominal
     mu_x, mu_y = config.RANGES[("nominal", "mu_x0")][:2], config.RANGES[("nominal", "mu_y0")][:2]
     eps = config.RANGES[("plant", "epsilon")][:2]
@@ -396,6 +406,8 @@ def _c_banner(what: str, digest: str) -> str:
 def _plant_checks(vs: list[Var]) -> str:
     """Range checks of the plant's real parameters, from config.RANGES (NaN fails)."""
     rng = {name: config.RANGES[("robot", name)][:2] for name in layout.ROBOT}
+    for name, entry in TRUE_PLANT.items():
+        rng[name] = config.RANGES[layout.PLANT_BLOCK.entry(entry).section_field[:2]][:2]
     rng["mu_x"] = config.RANGES[("nominal", "mu_x0")][:2]
     rng["mu_y"] = config.RANGES[("nominal", "mu_y0")][:2]
     rng["epsilon"] = config.RANGES[("plant", "epsilon")][:2]

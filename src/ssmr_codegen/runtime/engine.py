@@ -410,7 +410,8 @@ def run_sampled(
         [x_dot_end.ctypes.data, Y[:, 0].ctypes.data],
     )
     wv = w_end.ravel()
-    acc = lib.plant_dynamics(x[6:8], tau_app, wv[4:6], wv[0:4], p[: len(layout.ROBOT)], p[-2:])
+    plant = p[layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names)]
+    acc = lib.plant_dynamics(x[6:8], tau_app, wv[4:6], wv[0:4], p[: len(layout.ROBOT)], plant)
     Y[layout.SIGNALS.index("tau_left"), 0] = tau_app[0]
     Y[layout.SIGNALS.index("tau_right"), 0] = tau_app[1]
     Y[layout.SIGNALS.index("v_dot"), 0] = acc[0][0]

@@ -25,6 +25,7 @@ from ssmr_codegen.runtime.schema import (
     Vec2,
     Vec3,
     check_ranges,
+    resolve_plant,
 )
 from ssmr_codegen.runtime.signals import validate_schedules
 
@@ -166,7 +167,9 @@ def _section(file: str, name: str, cls: type, table: object) -> object:
                 file, f"{name}.{k}", table[k], f"unknown key; [{name}] takes {', '.join(names)}"
             )
     kwargs = {}
-    resolved = {"float": float, "int": int, "str": str, "Vec2": Vec2, "Vec3": Vec3}
+    # an optional number (float | None) is a float when given; absent, the default stands
+    resolved = {"float": float, "float | None": float, "int": int, "str": str, "Vec2": Vec2,
+                "Vec3": Vec3}  # fmt: skip
     for f in fields(cls):
         if f.name not in table:
             if f.default is not MISSING:
@@ -275,6 +278,7 @@ def _load(
         source=shown,
         **parts,  # type: ignore[arg-type]
     )
+    scenario = resolve_plant(scenario)
     check_ranges(scenario, shown, overridden)
     validate_schedules(scenario)
     return scenario

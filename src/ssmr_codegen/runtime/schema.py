@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -136,8 +136,14 @@ class Controller:
 
 @dataclass(frozen=True)
 class Plant:
+    """The true plant where it differs from [robot] and [nominal]: friction model, tanh width
+    (m/s), mass (kg) and yaw inertia (kg m^2). mass and inertia are optional in a file and
+    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers."""
+
     friction: str
     epsilon: float
+    mass: float | None = None
+    inertia: float | None = None
 
 
 @dataclass(frozen=True)
@@ -244,6 +250,15 @@ class Scenario:
     def initial_state(self) -> np.ndarray:
         """x(0) (layout.STATE), by name from [initial] and reference.q_ref0."""
         return np.array(layout.pack_state(self), dtype=float)
+
+
+def resolve_plant(s: Scenario) -> Scenario:
+    """``s`` with an absent plant.mass / plant.inertia set to robot.m / robot.I, so the
+    plant is the robot the controller assumes unless a file says otherwise."""
+    p = s.plant
+    mass = s.robot.m if p.mass is None else p.mass
+    inertia = s.robot.I if p.inertia is None else p.inertia
+    return replace(s, plant=replace(p, mass=mass, inertia=inertia))
 
 
 SECTIONS: dict[str, type] = {
