@@ -9,11 +9,13 @@ import signal
 import subprocess
 import sys
 import time
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ssmr_codegen import layout
 from ssmr_codegen.montecarlo import main
 from ssmr_codegen.runtime import analysis, batch, config, engine, sampling
 
@@ -95,6 +97,16 @@ BAD_SPECS = [
         '"plant.x_icr" = { dist = "uniform", low = -0.5, high = 0.0 }',
         "montecarlo.parameters.plant.x_icr",
         "schedule on top",
+    ),
+    (
+        '"plant.mass" = { dist = "normal", mean = 116.0, std = 20.0, high = 150.0 }',
+        "montecarlo.parameters.plant.mass",
+        "can give -inf; plant.mass must lie in [0.01, 100000] kg",
+    ),
+    (
+        '"plant.inertia" = { dist = "uniform", low = 0.0, high = 25.0 }',
+        "montecarlo.parameters.plant.inertia",
+        "can give 0; plant.inertia must lie in [0.0001, 1e+06] kg m^2",
     ),
     (
         '"plant.mu_x" = { dist = "beta", a = 1 }',
@@ -198,6 +210,30 @@ def test_worst_run_toml_reruns_exactly(tmp_path: Path) -> None:
     row = next(r for r in rows(out) if int(r["index"]) == summary["worst_run"]["index"])
     for k, v in m.items():
         assert (np.isnan(v) and row[k] == "") or v == float(row[k]), k
+    # paper_mc samples the true mass and inertia: the file holds the drawn ones, the
+    # controller keeps the robot's (so the exact re-run above covers the plant's m, I)
+    drawn = float(row["plant.mass"]), float(row["plant.inertia"])
+    assert (s.plant.mass, s.plant.inertia) == drawn
+    assert (s.robot.m, s.robot.I) == (116.0, 20.0)
+    assert s.plant.mass != s.robot.m and s.plant.inertia != s.robot.I
+
+
+def test_sampled_plant_mass_and_inertia_reach_the_plant_only() -> None:
+    """sampling.apply sets plant.mass, plant.inertia (packed as plant_m, plant_I); robot.m,
+    robot.I, which the controller uses, stay."""
+    base = config.load("paper")
+    applied = sampling.apply(base, {"plant.mass": 131.5, "plant.inertia": 22.75})
+    p = dict(zip(layout.PARAMS, applied.scenario.params(), strict=True))
+    assert (p["plant_m"], p["plant_I"], p["m"], p["I"]) == (131.5, 22.75, 116.0, 20.0)
+    assert applied.offsets == {} and applied.scenario.uncertainty == base.uncertainty
+    shipped = resources.files("ssmr_codegen") / "scenarios" / "paper_mc.toml"
+    spec = spec_of(shipped.read_text(encoding="utf-8"))
+    sampling.check_support("paper_mc.toml", spec, base)
+    draws = [sampling.draw(spec, 1, i) for i in range(500)]
+    mass = np.array([d["plant.mass"] for d in draws])
+    inertia = np.array([d["plant.inertia"] for d in draws])
+    assert mass.min() >= 92.8 and mass.max() <= 139.2 and abs(np.median(mass) - 116.0) < 3.0
+    assert inertia.min() >= 16.0 and inertia.max() <= 24.0
 
 
 def test_keep_writes_the_worst_runs_in_full(tmp_path: Path) -> None:

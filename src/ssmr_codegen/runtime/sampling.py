@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ssmr_codegen import layout
 from ssmr_codegen.runtime.config import ConfigError, Scenario
 from ssmr_codegen.runtime.loading import number
 
@@ -50,6 +51,13 @@ def _icr(s: Scenario, v: float) -> str | None:
     return None if -a < v < b else f"must lie in (-a, b) = ({-a:g}, {b:g}) m"
 
 
+def _entry_range(name: str) -> Callable[[Scenario, float], str | None]:
+    """The physical range the layout declares for parameter entry ``name``."""
+    e = layout.PARAMS_BLOCK.entry(name)
+    assert e.lo is not None and e.hi is not None, name
+    return _between(e.lo, e.hi, e.unit)
+
+
 PARAMETERS = {
     p.name: p
     for p in (
@@ -66,6 +74,15 @@ PARAMETERS = {
             _between(0.0, 5.0, ""),
         ),
         Parameter("plant.x_icr", "m", "true X_ICR, before the schedule", _icr),
+        Parameter(
+            "plant.mass", "kg", "true mass (the controller keeps robot.m)", _entry_range("plant_m")
+        ),
+        Parameter(
+            "plant.inertia",
+            "kg m^2",
+            "true yaw inertia (the controller keeps robot.I)",
+            _entry_range("plant_I"),
+        ),
         Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _between(0.0, 5.0, "")),
         Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _between(0.0, 5.0, "")),
         Parameter("nominal.x_icr0", "m", "the controller's nominal X_ICR", _icr),
@@ -317,8 +334,16 @@ class Applied:
 
 def apply(base: Scenario, values: dict[str, float]) -> Applied:
     """The scenario of one sample. True-plant values become constant offsets added to the
-    exogenous rows (the scenario's own schedule still applies on top of them)."""
+    exogenous rows (the scenario's own schedule still applies on top of them); the true mass
+    and inertia replace plant.mass and plant.inertia (the controller keeps robot.m, robot.I)."""
     s = base
+    plant = s.plant
+    if "plant.mass" in values:
+        plant = replace(plant, mass=values["plant.mass"])
+    if "plant.inertia" in values:
+        plant = replace(plant, inertia=values["plant.inertia"])
+    if plant is not s.plant:
+        s = replace(s, plant=plant)
     nominal = {k.split(".")[1]: v for k, v in values.items() if k.startswith("nominal.")}
     if nominal:
         s = replace(s, nominal=replace(s.nominal, **nominal))
