@@ -249,7 +249,9 @@ def test_divergence_is_a_result(tmp_path: Path) -> None:
     cfg = tmp_path / "mc.toml"
     cfg.write_text(
         'base = "paper_mc"\nname = "mc"\n[montecarlo.parameters]\n'
-        '"reference.v_ref" = { dist = "choice", values = [0.5, 3.5] }\n'
+        # 5 m/s diverges within 2 s from every start pose and plant paper_mc draws (3.5 m/s
+        # survives some of them)
+        '"reference.v_ref" = { dist = "choice", values = [0.5, 5.0] }\n'
     )
     assert (
         main(
@@ -257,7 +259,7 @@ def test_divergence_is_a_result(tmp_path: Path) -> None:
                 "--config",
                 str(cfg),
                 "--n",
-                "8",
+                "16",
                 "--workers",
                 "0",
                 "--set",
@@ -269,9 +271,11 @@ def test_divergence_is_a_result(tmp_path: Path) -> None:
         == 0
     )
     got = rows(out)
-    fast = [r for r in got if float(r["reference.v_ref"]) == 3.5]
-    assert fast and all(r["diverged"] == "true" and r["fault_signal"] for r in fast)
-    assert all(r["diverged"] == "false" for r in got if float(r["reference.v_ref"]) == 0.5)
+    fast = [r for r in got if float(r["reference.v_ref"]) == 5.0]
+    slow = [r for r in got if float(r["reference.v_ref"]) == 0.5]
+    assert fast and slow  # both outcomes occur in these draws
+    assert all(r["diverged"] == "true" and r["fault_signal"] for r in fast)
+    assert all(r["diverged"] == "false" for r in slow)
     assert json.loads((out / "summary.json").read_text())["diverged"] == len(fast)
 
 
