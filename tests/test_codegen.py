@@ -124,6 +124,25 @@ def test_complementary_powers_share_one_pow_and_are_exact_at_zero() -> None:
     assert _pow_calls(h) == 2
 
 
+def test_piecewise_has_one_select_per_branch_and_picks_exactly() -> None:
+    """A three-way option choice: three if_else_zero (the nested fold had four), the first
+    true condition wins, and the value is the chosen branch's, bit for bit."""
+    x, y, s = sp.symbols("x y s", real=True)
+    choice = sp.Piecewise((sp.sin(x) * y, s < 0.5), (x / y, s < 1.5), (sp.tanh(x - y), True))
+    overlapping = sp.Piecewise((x, s < 0.5), (y, s < 1.5), (-x, True))
+    X, Y, S = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("s")
+    tr = Translator({x: X, y: Y, s: S})
+    f = ca.Function("f", [X, Y, S], [tr(choice), tr(overlapping)])
+    ops = [f.instruction_id(k) for k in range(f.n_instructions())]
+    assert ops.count(ca.OP_IF_ELSE_ZERO) == 6  # three per choice
+    branches = [lambda a, b: np.sin(a) * b, lambda a, b: a / b, lambda a, b: np.tanh(a - b)]
+    for sv, k in ((-3.0, 0), (0.0, 0), (0.4, 0), (0.5, 1), (1.0, 1), (1.5, 2), (2.0, 2)):
+        for xv, yv in ((0.3, -1.7), (-2.0, 0.25), (1e-300, 3.0)):
+            got, first = (float(v) for v in f(xv, yv, sv))
+            assert got == branches[k](xv, yv), (sv, xv, yv)
+            assert first == (xv, yv, -xv)[k]
+
+
 def test_translator_names_an_unknown_construct() -> None:
     x = sp.Symbol("x")
     tr = Translator({x: ca.SX.sym("x")})

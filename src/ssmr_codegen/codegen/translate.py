@@ -64,16 +64,36 @@ def _pow(t: Translator, e: sp.Basic) -> SX:
 
 
 def _piecewise(t: Translator, e: sp.Basic) -> SX:
-    # fold from the last (default) branch backwards into nested if_else
+    """A sum of one ``c_k ? e_k : 0`` per branch, on exclusive conditions (c_k and no
+    earlier condition), left to right.
+
+    The value is the chosen e_k plus exact zeros, as with if_else folded from the default
+    backwards, but with one select per branch: the nested form has two per extra branch,
+    and its nesting costs the C compiler far more than the selects themselves (the option
+    choices of the closed loop, ~300 instructions per RK4 step). The exclusive conditions
+    depend only on the Piecewise's conditions, so every choice by one selector shares them.
+    """
     pieces = list(e.args)
-    expr, cond = pieces[-1]
-    if cond is not sp.true:
+    if pieces[-1][1] is not sp.true:
         raise UnsupportedConstructError(
             f"Piecewise without a default (True) branch cannot be translated: {e}"
         )
-    out = t(expr)
-    for expr, cond in reversed(pieces[:-1]):
-        out = ca.if_else(t(cond), t(expr), out)
+    if len(pieces) == 2:  # the same two selects either way
+        (expr, cond), (default, _) = pieces
+        return ca.if_else(t(cond), t(expr), t(default))
+    out = None
+    none_before = None  # no earlier condition holds
+    for expr, cond in pieces:
+        if cond is sp.true:
+            guard = none_before
+        else:
+            c = t(cond)
+            guard = c if none_before is None else ca.logic_and(none_before, c)
+        term = ca.if_else(guard, t(expr), 0)
+        out = term if out is None else out + term
+        if cond is not sp.true:
+            not_c = ca.logic_not(c)
+            none_before = not_c if none_before is None else ca.logic_and(none_before, not_c)
     return out
 
 
