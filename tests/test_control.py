@@ -248,3 +248,15 @@ def test_kinematic_lyapunov_rate_signs() -> None:
         assert float(icr(vals)) <= 1e-12  # negative semi-definite for v_ref >= 0
         positive += float(com(vals)) > 0
     assert positive > 0  # the centre of mass' e_y X_ICR omega has no sign
+
+
+def test_selectable_adaptation_is_each_options_law() -> None:
+    """The combined d * m - l b_hat form gives every adaptation option's rates (38)-(41)."""
+    d0, d1 = nt.selectable_adaptive_laws()
+    for option, (want0, want1) in nt.adaptive_laws().items():
+        at = {nt.opt_adaptation: option.value}
+        for got, want in ((d0, want0), (d1, want1)):
+            diff = (got.xreplace(at) - want).applyfunc(lambda x: sp.expand(sp.piecewise_fold(x)))
+            assert diff == sp.zeros(2, 1), option
+    # computed once: the law's rates appear outside every option choice
+    assert not any(isinstance(a, sp.Piecewise) and a.has(nt.alpha0) for a in d0.atoms(sp.Piecewise))

@@ -26,6 +26,7 @@ from ssmr_codegen.control import (
     e_z_dot_sym,
     eta_dot_sym,
     rho,
+    select_option,
     select_option_matrix,
     selected_error_rate,
     selected_tracking_error,
@@ -233,6 +234,35 @@ def adaptive_laws() -> dict[Adaptation, tuple[sp.Matrix, sp.Matrix]]:
     }
 
 
+def selectable_adaptive_laws() -> tuple[sp.Matrix, sp.Matrix]:
+    """b0_hat_dot, b1_hat_dot (2x1 each) chosen by ``opt_adaptation``: the rates of
+    :func:`adaptive_laws` as one expression, d * m - l b_hat.
+
+    m is 1, 1 or the dead zone's 0/1 and l is 0, kappa or 0 (as_printed, leakage,
+    dead_zone), so the law's rates are computed once rather than once per option and the
+    value is each option's exactly: multiplying by 1 or 0 and subtracting 0 round nothing.
+    """
+    d0, d1 = derived_adaptive_laws()
+    laws = adaptive_laws()
+    S = sliding_surface()
+    active = [sp.Piecewise((1, sp.Abs(S[i]) >= dead_zone), (0, True)) for i in range(2)]
+    # the dead zone's rates are the law's times the 0/1 weight, as the combined form assumes
+    for i in range(2):
+        dz0, dz1 = laws[Adaptation.DEAD_ZONE][0][i], laws[Adaptation.DEAD_ZONE][1][i]
+        assert sp.expand(dz0 - d0[i] * active[i]) == 0 and sp.expand(dz1 - d1[i] * active[i]) == 0
+    lk = select_option(opt_adaptation, {Adaptation.AS_PRINTED: sp.S.Zero,
+                                        Adaptation.LEAKAGE: leakage,
+                                        Adaptation.DEAD_ZONE: sp.S.Zero})  # fmt: skip
+    m = [select_option(opt_adaptation, {Adaptation.AS_PRINTED: sp.S.One,
+                                        Adaptation.LEAKAGE: sp.S.One,
+                                        Adaptation.DEAD_ZONE: active[i]})
+         for i in range(2)]  # fmt: skip
+    return (
+        sp.Matrix([d0[i] * m[i] - lk * b0_hat[i] for i in range(2)]),
+        sp.Matrix([d1[i] * m[i] - lk * b1_hat[i] for i in range(2)]),
+    )
+
+
 # --- Lyapunov function (32) and its derivative ---------------------------------------------------
 S_sym = sp.Matrix(sp.symbols("S_1 S_2", real=True))
 S_dot_sym = sp.Matrix(sp.symbols("S_1_dot S_2_dot", real=True))
@@ -295,9 +325,7 @@ def assemble(
     e_z_dot = velocity_error_rate()
     z_c_ddot = backstepping_rate(selected_error_rate(nominal.e_dot))
     if adaptation is None:
-        laws = adaptive_laws()
-        d0 = select_option_matrix(opt_adaptation, {k: o[0] for k, o in laws.items()})
-        d1 = select_option_matrix(opt_adaptation, {k: o[1] for k, o in laws.items()})
+        d0, d1 = selectable_adaptive_laws()
     else:
         d0, d1 = adaptation
     chain = {**dict(zip(z_c_ddot_sym, z_c_ddot, strict=True))}
