@@ -3,6 +3,7 @@ points against the NumPy hand formulas, CasADi's interpreted Function and SymPy.
 
 from __future__ import annotations
 
+import itertools
 import re
 from functools import cache
 from pathlib import Path
@@ -141,6 +142,33 @@ def test_piecewise_has_one_select_per_branch_and_picks_exactly() -> None:
             got, first = (float(v) for v in f(xv, yv, sv))
             assert got == branches[k](xv, yv), (sv, xv, yv)
             assert first == (xv, yv, -xv)[k]
+
+
+def test_chosen_option_translates_only_its_branch() -> None:
+    """With the selector's value given, a choice by it is its branch alone (no select);
+    a choice that also depends on another symbol, or whose branch is an inverse (CasADi
+    would fold the product around it into a division), is still decided at run time."""
+    x, y, s = sp.symbols("x y s", real=True)
+    X, Y, S = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("s")
+    by_s = sp.Piecewise((sp.sin(x), s < 0.5), (sp.cos(x) * y, s < 1.5), (x - y, True))
+    mixed = sp.Piecewise((x, (s < 0.5) & (y > 0)), (y, True))
+    inverse = x * sp.Piecewise((sp.Float(1e300), s < 0.5), (1 / y, True))
+
+    def selects(tr: Translator, e: sp.Expr) -> int:
+        f = ca.Function("f", [X, Y, S], [tr(e)])
+        return [f.instruction_id(k) for k in range(f.n_instructions())].count(ca.OP_IF_ELSE_ZERO)
+
+    for v, want in ((0, sp.sin(x)), (1, sp.cos(x) * y), (2, x - y)):
+        tr = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(v)})
+        assert selects(tr, by_s) == 0
+        assert ca.is_equal(tr(by_s), Translator({x: X, y: Y})(want), 10)
+        assert selects(tr, mixed) == 2
+    assert selects(Translator({x: X, y: Y, s: S}), by_s) == 3
+    runtime = Translator({x: X, y: Y, s: S})(inverse)
+    at_1 = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(1)})(inverse)
+    assert ca.is_equal(at_1, runtime, 10)  # x * inv(y), not x / y
+    at_0 = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(0)})(inverse)
+    assert ca.is_equal(at_0, X * 1e300, 10)
 
 
 def test_translator_names_an_unknown_construct() -> None:
@@ -329,6 +357,36 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
 
 def _paper_w(t: float) -> np.ndarray:
     return np.array([0.15, 0.35, -0.18, 0.0, 0.0, 0.0, 0.5, 0.2, 0.0, 0.0])
+
+
+def test_dispatched_step_is_the_generic_step_bit_for_bit() -> None:
+    """rk4_step runs the variant its dispatched options select; each variant (compiled, and
+    interpreted by CasADi) gives the one-function generic step's result exactly, for every
+    choice of the dispatched options and some of the others."""
+    plant = functions.plant_functions()
+    whole = functions.simulation_functions(plant, functions.control_functions())[1]
+    rng = np.random.default_rng(11)
+    names = functions.DISPATCHED_OPTIONS
+    others = (("compensation", 0.0), ("adaptation", 2.0), ("kinematics", 1.0))
+    for combo in itertools.product(*(range(functions._choice_count(n)) for n in names)):
+        for other, value in ((None, 0.0), *others):
+            x = rng.uniform(-1, 1, 14)
+            x[10:] = np.abs(x[10:])
+            W = np.abs(rng.uniform(0.05, 1, (10, 3)))
+            W[2] = -0.1
+            p = _params(_options((0.0, 0.0, 0.0, 0.0, 0.0)), 0.0)
+            for n, v in zip(names, combo, strict=True):
+                p[layout.PARAMS.index(n)] = float(v)
+            if other is not None:
+                p[layout.PARAMS.index(other)] = value
+            args = [x, W, np.array([1e-3]), p]
+            want = [np.array(v) for v in whole.call([ca.DM(a) for a in args])]
+            got_vm = [np.array(v) for v in casadi_functions()["rk4_step"].call(
+                [ca.DM(a) for a in args])]  # fmt: skip
+            got_c = [o.copy() for o in lib().function("rk4_step")(*args)]
+            for g_vm, g_c, w in zip(got_vm, got_c, want, strict=True):
+                assert np.array_equal(g_vm, w), (combo, other)
+                assert np.array_equal(np.ravel(g_c), np.ravel(w)), (combo, other)
 
 
 def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:

@@ -8,6 +8,7 @@ run time by selector inputs.
 from __future__ import annotations
 
 import importlib
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -137,6 +138,7 @@ def sx_function(
     outputs: Outputs,
     fixed: Mapping[sp.Symbol, sp.Expr] | None = None,
     specs: Specs | None = None,
+    chosen: Mapping[sp.Symbol, sp.Expr] | None = None,
 ) -> ca.Function:
     """A CasADi SX Function whose vector inputs hold the given SymPy symbols, in order.
 
@@ -153,7 +155,7 @@ def sx_function(
     mapping = {
         s: sx[i] for (_, syms), sx in zip(inputs, sx_in, strict=True) for i, s in enumerate(syms)
     }
-    tr = Translator(mapping)
+    tr = Translator(mapping, chosen)
     tr.share_powers((expr for _, out in outputs for expr in out), unit_exponents())
     sx_out = ca.cse([tr.matrix(expr) for _, expr in outputs])
     return ca.Function(
@@ -177,7 +179,10 @@ class GeneratedSet:
 
 
 def plant_functions(
-    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = "", specs: Specs | None = None
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None,
+    suffix: str = "",
+    specs: Specs | None = None,
+    chosen: Mapping[sp.Symbol, sp.Expr] | None = None,
 ) -> list[ca.Function]:
     """plant_mass_forcing, plant_dynamics, kinematics, reference (names + suffix)."""
     red = mdl.reduced_model("generic")
@@ -185,7 +190,12 @@ def plant_functions(
     plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "friction")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
     mass_forcing = sx_function(
-        "plant_mass_forcing" + suffix, plant_in, [("M", red.M_t), ("f", forcing)], fixed, specs
+        "plant_mass_forcing" + suffix,
+        plant_in,
+        [("M", red.M_t), ("f", forcing)],
+        fixed,
+        specs,
+        chosen,
     )
     # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
     args_ = [ca.SX.sym(n, len(s)) for n, s in plant_in]
@@ -215,7 +225,10 @@ CONTROLLER_IN = ("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", 
 
 
 def control_functions(
-    fixed: Mapping[sp.Symbol, sp.Expr] | None = None, suffix: str = "", specs: Specs | None = None
+    fixed: Mapping[sp.Symbol, sp.Expr] | None = None,
+    suffix: str = "",
+    specs: Specs | None = None,
+    chosen: Mapping[sp.Symbol, sp.Expr] | None = None,
 ) -> list[ca.Function]:
     """controller, the law's own functions (NTSMC: surface, surface_rate, lyapunov) and the
     shared lumped_uncertainty (names + suffix), in the order of the generated file."""
@@ -234,8 +247,9 @@ def control_functions(
         ],
         fixed,
         specs,
+        chosen,
     )
-    own = [sx_function(f.name + suffix, sig(*f.inputs), list(f.outputs), fixed, specs)
+    own = [sx_function(f.name + suffix, sig(*f.inputs), list(f.outputs), fixed, specs, chosen)
            for f in c.functions]  # fmt: skip
     nominal = ctl.selectable_nominal()
     rho = nominal.B * mdl.tau - nominal.M0 * ctl.eta_dot_sym - nominal.C0 * mdl.eta - nominal.R0
@@ -245,6 +259,7 @@ def control_functions(
         [("rho", rho)],
         fixed,
         specs,
+        chosen,
     )
     # the file order of before the plug-in split: controller, surface, lumped, the rest
     return [controller, *own[:1], lumped, *own[1:]]
@@ -274,6 +289,7 @@ def simulation_functions(
     control: Sequence[ca.Function],
     suffix: str = "",
     of_law: Law | None = None,
+    step: ca.Function | None = None,
 ) -> list[ca.Function]:
     """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
     the multi-step chunk and the Lyapunov map.
@@ -281,6 +297,7 @@ def simulation_functions(
     The closed loop wires sensor -> controller -> actuator -> plant by argument name; every
     sub-vector of x, w and p is looked up by the layout's names. ``of_law`` is a baseline
     (its signals; its ``law_gains`` argument is appended to p), default the layout's law.
+    ``step`` replaces the RK4 step of this closed loop (same signature; the chunk maps it).
     """
     the_law = of_law or law()
     extra = len(the_law.args.get("law_gains", ())) if of_law is not None else 0
@@ -341,7 +358,7 @@ def simulation_functions(
     k3, _ = closed_loop(x + h / 2 * k2, W[:, 1], p)
     k4, _ = closed_loop(x + h * k3, W[:, 2], p)
     x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    rk4 = ca.Function(
+    rk4 = step or ca.Function(
         "rk4_step" + suffix,
         [x, W, h, p],
         [x_next, y0],
@@ -363,6 +380,56 @@ def simulation_functions(
     # V and V_dot over a chunk of recorded samples; bounds and alpha shared by all samples.
     lyap_map = funcs["lyapunov"].map("lyapunov_map", "serial", n, [4, 5], [])
     return [closed_loop, rk4, chunk, lyap_map]
+
+
+#: options the generic RK4 step dispatches on: one compiled step per combination, in which
+#: their choices are decided at generation time (translate.Translator ``chosen``); the other
+#: options stay run-time choices inside every step. Evaluating all branches of these three
+#: cost the most (callgrind: ~900 of 7400 instructions per step); each further option would
+#: multiply the code by its number of choices for ~100 instructions.
+DISPATCHED_OPTIONS = ("nominal_model", "friction", "plant_friction")
+
+
+def _choice_count(name: str) -> int:
+    option = layout.PARAMS_BLOCK.entry(name).option
+    assert option is not None, f"{name} is not an option"
+    return len(option)
+
+
+def option_choice(selector: ca.SX, n: int) -> ca.SX:
+    """The branch index 0..n-1 that control.select's Piecewise takes for ``selector``:
+    the first i with selector < i + 1/2, else the last (NaN included)."""
+    return (n - 1) - sum(selector < i + 0.5 for i in range(n - 1))
+
+
+def dispatched_step(plant: Sequence[ca.Function]) -> ca.Function:
+    """rk4_step: the RK4 step of the variant the options in p select (DISPATCHED_OPTIONS).
+
+    Every variant is the generic step with those choices decided, computed by the same
+    operations as the choice taken at run time, so the result is the generic step's; the
+    step is a conditional call of the variant (CasADi Switch), chosen per call from p.
+    """
+    table = symbols()
+    kin_ref = [f for f in plant if f.name() in ("kinematics", "reference")]
+    counts = [_choice_count(n) for n in DISPATCHED_OPTIONS]
+    variants = []
+    for combo in itertools.product(*(range(n) for n in counts)):
+        chosen = {table[n]: sp.Integer(v) for n, v in zip(DISPATCHED_OPTIONS, combo, strict=True)}
+        tag = "_" + "_".join(f"{n}{v}" for n, v in zip(DISPATCHED_OPTIONS, combo, strict=True))
+        control = control_functions(suffix=tag, chosen=chosen)
+        plant_v = [*plant_functions(suffix=tag, chosen=chosen), *kin_ref]
+        variants.append(simulation_functions(plant_v, control, tag)[1])
+    P = layout.PARAMS_BLOCK
+    p = ca.SX.sym("p", len(layout.PARAMS))
+    index: ca.SX = ca.SX(0)
+    for name, n in zip(DISPATCHED_OPTIONS, counts, strict=True):
+        index = index * n + option_choice(p[P.index(name)], n)
+    which = ca.Function("rk4_step_variant", [p], [index], ["p"], ["variant"])
+    switch = ca.Function.conditional("rk4_step_switch", variants[:-1], variants[-1])
+    ins = [ca.MX.sym(variants[0].name_in(i), variants[0].sparsity_in(i)) for i in range(4)]
+    return ca.Function(
+        "rk4_step", ins, switch(which(ins[3]), *ins), variants[0].name_in(), variants[0].name_out()
+    )
 
 
 FAST_SUFFIX = "_fast"
@@ -404,7 +471,7 @@ def all_sets(specs: Specs | None = None) -> list[GeneratedSet]:
     """The four generated files' Functions; ``specs`` receives the SymPy side of each."""
     plant = plant_functions(specs=specs)
     control = control_functions(specs=specs)
-    sim = simulation_functions(plant, control)
+    sim = simulation_functions(plant, control, step=dispatched_step(plant))
     return [
         GeneratedSet("ssmr_model", tuple(plant)),
         GeneratedSet("ssmr_control", tuple(control)),

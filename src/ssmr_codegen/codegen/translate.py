@@ -8,7 +8,7 @@ into the generated code. A construct the translator does not know raises
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import reduce
 from typing import Any
 
@@ -63,6 +63,21 @@ def _pow(t: Translator, e: sp.Basic) -> SX:
     return ca.power(b, t(exp))
 
 
+def _guards(t: Translator, pieces: Sequence[tuple[sp.Expr, sp.Basic]]) -> list[SX]:
+    """Per branch: its condition holds and no earlier one does (the default: none holds)."""
+    guards: list[SX] = []
+    none_before = None
+    for _, cond in pieces:
+        if cond is sp.true:
+            guards.append(none_before)
+            break
+        c = t(cond)
+        guards.append(c if none_before is None else ca.logic_and(none_before, c))
+        not_c = ca.logic_not(c)
+        none_before = not_c if none_before is None else ca.logic_and(none_before, not_c)
+    return guards
+
+
 def _piecewise(t: Translator, e: sp.Basic) -> SX:
     """A sum of one ``c_k ? e_k : 0`` per branch, on exclusive conditions (c_k and no
     earlier condition), left to right.
@@ -72,29 +87,26 @@ def _piecewise(t: Translator, e: sp.Basic) -> SX:
     and its nesting costs the C compiler far more than the selects themselves (the option
     choices of the closed loop, ~300 instructions per RK4 step). The exclusive conditions
     depend only on the Piecewise's conditions, so every choice by one selector shares them.
+    A choice decided by :attr:`Translator.chosen` is its branch alone.
     """
     pieces = list(e.args)
     if pieces[-1][1] is not sp.true:
         raise UnsupportedConstructError(
             f"Piecewise without a default (True) branch cannot be translated: {e}"
         )
+    k = t.chosen_branch(pieces)
+    if k is not None:
+        value = t(pieces[k][0])
+        # CasADi folds a product x * inv(y) into x / y (also through a select), which rounds
+        # differently from the x * inv(y) of the run-time choice: an inverse stays one
+        if not value.is_op(ca.OP_INV):
+            return value
     if len(pieces) == 2:  # the same two selects either way
         (expr, cond), (default, _) = pieces
         return ca.if_else(t(cond), t(expr), t(default))
-    out = None
-    none_before = None  # no earlier condition holds
-    for expr, cond in pieces:
-        if cond is sp.true:
-            guard = none_before
-        else:
-            c = t(cond)
-            guard = c if none_before is None else ca.logic_and(none_before, c)
-        term = ca.if_else(guard, t(expr), 0)
-        out = term if out is None else out + term
-        if cond is not sp.true:
-            not_c = ca.logic_not(c)
-            none_before = not_c if none_before is None else ca.logic_and(none_before, not_c)
-    return out
+    guards = _guards(t, pieces)
+    terms = [ca.if_else(g, t(expr), 0) for g, (expr, _) in zip(guards, pieces, strict=True)]
+    return reduce(lambda acc, x: acc + x, terms)
 
 
 def _heaviside(t: Translator, e: sp.Basic) -> SX:
@@ -154,10 +166,33 @@ HANDLERS: dict[type, _Handler] = {
 class Translator:
     """Translate SymPy expressions whose free symbols are keys of ``symbols``."""
 
-    def __init__(self, symbols: Mapping[sp.Symbol, SX]) -> None:
+    def __init__(
+        self, symbols: Mapping[sp.Symbol, SX], chosen: Mapping[sp.Symbol, sp.Expr] | None = None
+    ) -> None:
+        """``chosen`` gives values of some inputs (option selectors) for which every
+        Piecewise whose conditions depend on them alone is decided here: only the chosen
+        branch is translated, by the same operations as at run time."""
         self._memo: dict[sp.Basic, SX] = dict(symbols)
         self.lower_power: dict[sp.Basic, sp.Basic] = {}
         self.complement_power: dict[sp.Basic, sp.Basic] = {}
+        self.chosen: dict[sp.Symbol, sp.Expr] = dict(chosen or {})
+
+    def chosen_branch(self, pieces: Sequence[tuple[sp.Expr, sp.Basic]]) -> int | None:
+        """The index of the branch a Piecewise takes under :attr:`chosen`, or None if a
+        condition depends on anything else."""
+        if not self.chosen:
+            return None
+        for k, (_, cond) in enumerate(pieces):
+            if cond is sp.true:
+                return k
+            if not cond.free_symbols <= self.chosen.keys():
+                return None
+            holds = cond.xreplace(self.chosen)
+            if holds is sp.true:
+                return k
+            if holds is not sp.false:
+                return None
+        return None
 
     def share_powers(
         self, exprs: Iterable[sp.Basic], unit_exponents: Iterable[sp.Expr] = ()
