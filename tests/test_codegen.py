@@ -359,6 +359,21 @@ def _paper_w(t: float) -> np.ndarray:
     return np.array([0.15, 0.35, -0.18, 0.0, 0.0, 0.0, 0.5, 0.2, 0.0, 0.0])
 
 
+def test_dispatch_index_is_the_choice_select_makes() -> None:
+    """The variant index of a selector value is the branch control.select's Piecewise
+    takes, also between and beyond the enum values and for NaN."""
+    from ssmr_codegen import control as ctl
+
+    sel = sp.Symbol("sel", real=True)
+    S = ca.SX.sym("s")
+    for n in (2, 3):
+        picked = ctl.select(sel, *[sp.Integer(10 + i) for i in range(n)])
+        index = ca.Function("index", [S], [functions.option_choice(S, n)])
+        for v in (-1.0, 0.0, 0.49, 0.5, 0.7, 1.0, 1.49, 1.5, 2.0, 7.0, float("nan")):
+            want = int(picked.subs(sel, v)) - 10 if v == v else n - 1  # NaN: the default
+            assert float(index(v)) == want, (n, v)
+
+
 def test_dispatched_step_is_the_generic_step_bit_for_bit() -> None:
     """rk4_step runs the variant its dispatched options select; each variant (compiled, and
     interpreted by CasADi) gives the one-function generic step's result exactly, for every
