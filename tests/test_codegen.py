@@ -3,6 +3,7 @@ points against the NumPy hand formulas, CasADi's interpreted Function and SymPy.
 
 from __future__ import annotations
 
+import itertools
 import re
 from functools import cache
 from pathlib import Path
@@ -123,6 +124,52 @@ def test_complementary_powers_share_one_pow_and_are_exact_at_zero() -> None:
     undeclared.share_powers(exprs)  # without the range, b^(2-g) keeps its own pow()
     h = ca.Function("h", [X, G], [ca.vertcat(*[undeclared(e) for e in exprs])])
     assert _pow_calls(h) == 2
+
+
+def test_piecewise_has_one_select_per_branch_and_picks_exactly() -> None:
+    """A three-way option choice: three if_else_zero (the nested fold had four), the first
+    true condition wins, and the value is the chosen branch's, bit for bit."""
+    x, y, s = sp.symbols("x y s", real=True)
+    choice = sp.Piecewise((sp.sin(x) * y, s < 0.5), (x / y, s < 1.5), (sp.tanh(x - y), True))
+    overlapping = sp.Piecewise((x, s < 0.5), (y, s < 1.5), (-x, True))
+    X, Y, S = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("s")
+    tr = Translator({x: X, y: Y, s: S})
+    f = ca.Function("f", [X, Y, S], [tr(choice), tr(overlapping)])
+    ops = [f.instruction_id(k) for k in range(f.n_instructions())]
+    assert ops.count(ca.OP_IF_ELSE_ZERO) == 6  # three per choice
+    branches = [lambda a, b: np.sin(a) * b, lambda a, b: a / b, lambda a, b: np.tanh(a - b)]
+    for sv, k in ((-3.0, 0), (0.0, 0), (0.4, 0), (0.5, 1), (1.0, 1), (1.5, 2), (2.0, 2)):
+        for xv, yv in ((0.3, -1.7), (-2.0, 0.25), (1e-300, 3.0)):
+            got, first = (float(v) for v in f(xv, yv, sv))
+            assert got == branches[k](xv, yv), (sv, xv, yv)
+            assert first == (xv, yv, -xv)[k]
+
+
+def test_chosen_option_translates_only_its_branch() -> None:
+    """With the selector's value given, a choice by it is its branch alone (no select);
+    a choice that also depends on another symbol, or whose branch is an inverse (CasADi
+    would fold the product around it into a division), is still decided at run time."""
+    x, y, s = sp.symbols("x y s", real=True)
+    X, Y, S = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("s")
+    by_s = sp.Piecewise((sp.sin(x), s < 0.5), (sp.cos(x) * y, s < 1.5), (x - y, True))
+    mixed = sp.Piecewise((x, (s < 0.5) & (y > 0)), (y, True))
+    inverse = x * sp.Piecewise((sp.Float(1e300), s < 0.5), (1 / y, True))
+
+    def selects(tr: Translator, e: sp.Expr) -> int:
+        f = ca.Function("f", [X, Y, S], [tr(e)])
+        return [f.instruction_id(k) for k in range(f.n_instructions())].count(ca.OP_IF_ELSE_ZERO)
+
+    for v, want in ((0, sp.sin(x)), (1, sp.cos(x) * y), (2, x - y)):
+        tr = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(v)})
+        assert selects(tr, by_s) == 0
+        assert ca.is_equal(tr(by_s), Translator({x: X, y: Y})(want), 10)
+        assert selects(tr, mixed) == 2
+    assert selects(Translator({x: X, y: Y, s: S}), by_s) == 3
+    runtime = Translator({x: X, y: Y, s: S})(inverse)
+    at_1 = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(1)})(inverse)
+    assert ca.is_equal(at_1, runtime, 10)  # x * inv(y), not x / y
+    at_0 = Translator({x: X, y: Y, s: S}, chosen={s: sp.Integer(0)})(inverse)
+    assert ca.is_equal(at_0, X * 1e300, 10)
 
 
 def test_translator_names_an_unknown_construct() -> None:
@@ -376,6 +423,51 @@ def test_plant_moves_with_plant_mass_and_controller_uses_robot_mass(law: str) ->
 
 def _paper_w(t: float) -> np.ndarray:
     return np.array([0.15, 0.35, -0.18, 0.0, 0.0, 0.0, 0.5, 0.2, 0.0, 0.0])
+
+
+def test_dispatch_index_is_the_choice_select_makes() -> None:
+    """The variant index of a selector value is the branch control.select's Piecewise
+    takes, also between and beyond the enum values and for NaN."""
+    from ssmr_codegen import control as ctl
+
+    sel = sp.Symbol("sel", real=True)
+    S = ca.SX.sym("s")
+    for n in (2, 3):
+        picked = ctl.select(sel, *[sp.Integer(10 + i) for i in range(n)])
+        index = ca.Function("index", [S], [functions.option_choice(S, n)])
+        for v in (-1.0, 0.0, 0.49, 0.5, 0.7, 1.0, 1.49, 1.5, 2.0, 7.0, float("nan")):
+            want = int(picked.subs(sel, v)) - 10 if v == v else n - 1  # NaN: the default
+            assert float(index(v)) == want, (n, v)
+
+
+def test_dispatched_step_is_the_generic_step_bit_for_bit() -> None:
+    """rk4_step runs the variant its dispatched options select; each variant (compiled, and
+    interpreted by CasADi) gives the one-function generic step's result exactly, for every
+    choice of the dispatched options and some of the others."""
+    plant = functions.plant_functions()
+    whole = functions.simulation_functions(plant, functions.control_functions())[1]
+    rng = np.random.default_rng(11)
+    names = functions.DISPATCHED_OPTIONS
+    others = (("compensation", 0.0), ("adaptation", 2.0), ("kinematics", 1.0))
+    for combo in itertools.product(*(range(functions._choice_count(n)) for n in names)):
+        for other, value in ((None, 0.0), *others):
+            x = rng.uniform(-1, 1, 14)
+            x[10:] = np.abs(x[10:])
+            W = np.abs(rng.uniform(0.05, 1, (10, 3)))
+            W[2] = -0.1
+            p = _params(_options((0.0, 0.0, 0.0, 0.0, 0.0)), 0.0)
+            for n, v in zip(names, combo, strict=True):
+                p[layout.PARAMS.index(n)] = float(v)
+            if other is not None:
+                p[layout.PARAMS.index(other)] = value
+            args = [x, W, np.array([1e-3]), p]
+            want = [np.array(v) for v in whole.call([ca.DM(a) for a in args])]
+            got_vm = [np.array(v) for v in casadi_functions()["rk4_step"].call(
+                [ca.DM(a) for a in args])]  # fmt: skip
+            got_c = [o.copy() for o in lib().function("rk4_step")(*args)]
+            for g_vm, g_c, w in zip(got_vm, got_c, want, strict=True):
+                assert np.array_equal(g_vm, w), (combo, other)
+                assert np.array_equal(np.ravel(g_c), np.ravel(w)), (combo, other)
 
 
 def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
