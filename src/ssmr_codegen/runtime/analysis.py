@@ -62,10 +62,16 @@ class _Reaching:
 
 
 class Metrics:
-    """Tracking, torque and surface metrics of a run, fed block by block."""
+    """Tracking, torque and surface metrics of a run, fed block by block.
 
-    def __init__(self, s: Scenario) -> None:
+    ``full=False`` keeps only what a Monte Carlo row needs (batch.METRICS): no IAE, ISE,
+    ITAE, heading or torque RMS and no centre-of-mass errors, which :meth:`result` then
+    leaves out. Every metric it keeps has the same bits as with ``full=True``.
+    """
+
+    def __init__(self, s: Scenario, full: bool = True) -> None:
         self.s = s
+        self.full = full
         sim = s.simulation
         # a transient longer than the run: use all of it
         self.t_after = sim.transient if sim.transient <= s.n_steps * sim.dt else -math.inf
@@ -92,10 +98,14 @@ class Metrics:
         self.reach = _Reaching(2, sim.reaching_tolerance)
         self.n_total = s.n_steps + 1
         sig = layout.SIGNALS
+        self.i_ex, self.i_ey, self.i_theta = (sig.index(k) for k in ("e_x", "e_y", "e_theta"))
         self.i_tau = [sig.index("tau_left"), sig.index("tau_right")]
         self.i_S = [sig.index("S_1"), sig.index("S_2")]
 
     def update(self, b: Block) -> None:
+        if not self.full:
+            self._update_reduced(b)
+            return
         # samples are in time order: "after the transient" is a tail slice, not a mask
         i0 = int(np.searchsorted(b.t, self.t_after))
         after = slice(i0, None)
@@ -135,10 +145,44 @@ class Metrics:
             "heading": float(wrap(e_theta[-1:])[0]),
         }
 
+    def _update_reduced(self, b: Block) -> None:
+        """:meth:`update` for ``full=False``: the same operations on arrays of the same
+        layout (so the same bits), minus the metrics it drops, with no |x| temporaries
+        (|x|.max() as max(x.max(), -x.min())) and the position error only where it is used."""
+        m = b.t.size
+        i0 = int(np.searchsorted(b.t, self.t_after))
+        y = b.y
+        tau = y[:, self.i_tau]  # (m, 2) copies, column-major: as in update
+        S = y[:, self.i_S]
+        if i0 < m:
+            pos_err = np.hypot(y[i0:, self.i_ex], y[i0:, self.i_ey])
+            self.sum_sq += float(np.sum(np.square(pos_err)))
+            self.count += m - i0
+            self.pos_max = max(self.pos_max, float(pos_err.max()))
+            after = tau[i0:]
+            self.tau_max_after = max(self.tau_max_after, float(after.max()), -float(after.min()))
+            S_after = S[i0:]
+            self.S_max_after = np.maximum(
+                self.S_max_after, np.maximum(S_after.max(axis=0), -S_after.min(axis=0))
+            )
+            final_pos = float(pos_err[-1])
+        else:
+            final_pos = float(np.hypot(y[-1:, self.i_ex], y[-1:, self.i_ey])[0])
+        self.tau_max = max(self.tau_max, float(tau.max()), -float(tau.min()))
+        joined = tau if self.prev_tau is None else np.vstack([self.prev_tau, tau])
+        steps = np.diff(joined, axis=0)
+        self.tv += np.abs(steps, out=steps).sum(axis=0)
+        last = b.k0 + m == self.n_total
+        k = m - 1 if last else m
+        self.energy += float(np.sum(np.square(tau)[:k])) * self.dt
+        self.prev_tau = tau[-1:].copy()
+        self.reach.update(b.k0, S)
+        self.final = {"pos": final_pos, "heading": float(wrap(y[-1:, self.i_theta])[0])}
+
     def result(self) -> dict[str, Any]:
         sim = self.s.simulation
         icr = self.s.controller.kinematics == "icr_point"
-        return {
+        out = {
             # e_x, e_y are the error of the point the law tracks
             "tracked_point": "icr_point P at x = x_icr0" if icr else "centre of mass",
             "position_error_rms_after_transient_m": math.sqrt(self.sum_sq / self.count),
@@ -151,14 +195,19 @@ class Metrics:
             "control_energy_N2m2s": self.energy,
             "reaching_time_s": self.reach.times(self.dt),
             "max_abs_S_after_transient": [float(x) for x in self.S_max_after],
-            "iae_m_s": self.iae,
-            "ise_m2_s": self.ise,
-            "itae_m_s2": self.itae,
-            "heading_error_rms_after_transient_rad": math.sqrt(self.heading_sq / self.count),
-            "torque_rms_after_transient_Nm": math.sqrt(self.tau_sq / (2 * self.count)),
-            "com_position_error_rms_after_transient_m": math.sqrt(self.com_sum_sq / self.count),
-            "com_position_error_max_after_transient_m": self.com_max,
-            "com_final_position_error_m": self.com_final,
+        }
+        if self.full:
+            out |= {
+                "iae_m_s": self.iae,
+                "ise_m2_s": self.ise,
+                "itae_m_s2": self.itae,
+                "heading_error_rms_after_transient_rad": math.sqrt(self.heading_sq / self.count),
+                "torque_rms_after_transient_Nm": math.sqrt(self.tau_sq / (2 * self.count)),
+                "com_position_error_rms_after_transient_m": math.sqrt(self.com_sum_sq / self.count),
+                "com_position_error_max_after_transient_m": self.com_max,
+                "com_final_position_error_m": self.com_final,
+            }
+        return out | {
             "transient_s": sim.transient,
             "reaching_tolerance": sim.reaching_tolerance,
         }
