@@ -34,12 +34,18 @@ from typing import Any
 
 from ssmr_codegen import build, cli, fsutil
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_SIGINT, EXIT_SIGTERM
+from ssmr_codegen.compare import WITHOUT_SURFACE
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.report import study as out_files
 from ssmr_codegen.report.outputs import strict
 from ssmr_codegen.runtime import batch, config, sampling
 
-CONTROLLERS = ("ntsmc",)  # the controller plug-ins a study can run
+#: the controllers a study can run (those of compare; ntsmc alone by default)
+CONTROLLERS = ("ntsmc", *BASELINES, "ntsmc_corrected")
 SCHEDULER_TIMEOUT_S = 5
+Run = tuple[int, str]  # (sample index, controller): one run of a study
+#: runs per task at most (tasks shrink towards the end of a study)
+BATCH_SIZE = 25
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -71,7 +77,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--controllers",
         default=None,
-        help=f"comma-separated controllers to run ({', '.join(CONTROLLERS)})",
+        help="comma-separated controllers to run, each on every sample "
+        f"({', '.join(CONTROLLERS)}; default ntsmc)",
     )
     p.add_argument(
         "--out",
@@ -99,7 +106,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="complete an interrupted study in DIR (its settings are reused)",
     )
     cli.add_overrides(p, "override a scenario value, as for simulate (repeatable)")
-    p.add_argument("--batch-size", type=int, default=None, help="runs per task (default: auto)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help=f"runs per task at most; tasks shrink towards the end (default {BATCH_SIZE})",
+    )
     return p.parse_args(argv)
 
 
@@ -131,6 +143,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             raise cli.RefusedError(
                 f"--controllers {c}: unknown; available: {', '.join(CONTROLLERS)}"
             )
+        if controllers.count(c) > 1:
+            raise cli.RefusedError(f"--controllers {args.controllers}: {c} is named twice")
     return {
         "config": args.config or "paper_mc",
         "overrides": list(args.overrides),
@@ -140,17 +154,46 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _load(settings: dict[str, Any]) -> tuple[config.Scenario, sampling.StudySpec, str]:
+def _presets(controllers: list[str]) -> dict[str, list[str]]:
+    """Each controller's --set overrides, as compare selects it (loading corrected.toml for
+    ntsmc_corrected only when asked for)."""
+    if controllers == ["ntsmc"]:
+        return {"ntsmc": []}
+    from ssmr_codegen.compare import controller_presets
+
+    return controller_presets()
+
+
+def _load(
+    settings: dict[str, Any],
+) -> tuple[dict[str, config.Scenario], sampling.StudySpec, str]:
+    """Each controller's base scenario (in the study's order), the spec and the digest."""
+    controllers = settings["controllers"]
+    presets = _presets(controllers)
     scenario, extras = config.load_with_extras(settings["config"], settings["overrides"])
     spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
     sampling.check_support(scenario.source, spec, scenario)
     _check_combined(scenario, spec)
+    bases = {}
+    for c in controllers:
+        try:
+            bases[c] = (
+                config.load(settings["config"], [*presets[c], *settings["overrides"]])
+                if presets[c]
+                else scenario
+            )
+        except config.ConfigError as exc:
+            # as in compare: a baseline in sampled mode (the loop runs the NTSMC firmware)
+            raise cli.RefusedError(
+                f"--controllers {c}: not applicable to {scenario.name}: {exc.allowed}"
+            ) from None
+    shown = [config.as_dict(s) for s in bases.values()]
+    # a one-controller study hashes as before, so older study folders still resume
+    what = shown[0] if len(shown) == 1 else shown
     digest = hashlib.sha256(
-        json.dumps(
-            [config.as_dict(scenario), extras.get("montecarlo")], sort_keys=True, default=str
-        ).encode()
+        json.dumps([what, extras.get("montecarlo")], sort_keys=True, default=str).encode()
     ).hexdigest()
-    return scenario, spec, digest
+    return bases, spec, digest
 
 
 def _check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
@@ -206,8 +249,16 @@ def _progress(total: int, t0: float, done0: int) -> Callable[[int], None]:
     return report
 
 
-def _batches(indices: list[int], size: int) -> list[list[int]]:
-    return [indices[i : i + size] for i in range(0, len(indices), size)]
+def _batches(runs: list[Run], size: int, workers: int) -> list[list[Run]]:
+    """Tasks of at most ``size`` runs, shrinking towards the end (guided scheduling): the
+    last tasks are short, so no worker idles long while another finishes a big one."""
+    out, k = [], 0
+    while k < len(runs):
+        left = len(runs) - k
+        n = max(1, min(size, -(-left // (4 * workers))))
+        out.append(runs[k : k + n])
+        k += n
+    return out
 
 
 def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
@@ -217,8 +268,8 @@ def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
     os.fsync(log.fileno())
 
 
-def _read_log(path: Path) -> dict[int, dict[str, Any]]:
-    done: dict[int, dict[str, Any]] = {}
+def _read_log(path: Path) -> dict[Run, dict[str, Any]]:
+    done: dict[Run, dict[str, Any]] = {}
     if not path.exists():
         return done
     for line in path.read_text(encoding="utf-8").splitlines():
@@ -226,13 +277,15 @@ def _read_log(path: Path) -> dict[int, dict[str, Any]]:
             row = json.loads(line)
         except ValueError:  # a line cut short by a kill: that run is redone
             continue
-        done[int(row["index"])] = out_files.unstrict_row(row)
+        # rows of studies older than --controllers have no controller: they ran ntsmc
+        row = {"index": row["index"], "controller": row.get("controller", "ntsmc"), **row}
+        done[(int(row["index"]), row["controller"])] = out_files.unstrict_row(row)
     return done
 
 
 def _run_dask(
     study: batch.Study,
-    todo: list[list[int]],
+    todo: list[list[Run]],
     lib: build.Library,
     args: argparse.Namespace,
     on_rows: Callable[[batch.BatchResult], None],
@@ -294,69 +347,97 @@ def _connect(address: str) -> Any:
         ) from None
 
 
+def _keep(
+    folder: Path,
+    base: config.Scenario,
+    spec: sampling.StudySpec,
+    seed: int,
+    worst: list[dict[str, Any]],
+    tag: str,
+) -> tuple[list[int], list[int]]:
+    """Full results of the runs ``worst`` of one controller in kept/; (kept, diverged)."""
+    from ssmr_codegen import simulate
+
+    kept: list[int] = []
+    kept_diverged: list[int] = []
+    for r in worst:
+        a = sampling.apply(base, sampling.draw(spec, seed, r["index"]))
+        toml = folder / out_files.KEPT / f"run_{r['index']}{tag}.toml"
+        toml.parent.mkdir(exist_ok=True)
+        toml.write_text(
+            out_files.scenario_toml(
+                a.scenario, f"{base.name}_mc{r['index']}{tag}", f"run {r['index']} of the study"
+            )
+        )
+        argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
+        with (
+            contextlib.redirect_stdout(io.StringIO()),
+            contextlib.redirect_stderr(io.StringIO()),
+        ):
+            code = simulate.main(argv)
+        # a diverged run keeps its TOML only (simulate writes nothing for it)
+        (kept if code == 0 else kept_diverged).append(r["index"])
+    return kept, kept_diverged
+
+
 def _finish(
     folder: Path,
     settings: dict[str, Any],
     spec: sampling.StudySpec,
-    scenario: config.Scenario,
+    bases: dict[str, config.Scenario],
     rows: list[dict[str, Any]],
     info: dict[str, Any],
     args: argparse.Namespace,
 ) -> dict[str, Any]:
     names = spec.names
+    seed = settings["seed"]
+    controllers = list(bases)
     out_files.write_runs_csv(folder / out_files.RUNS_CSV, rows, names)
-    summ = out_files.summarise(rows, names, spec.final_error_criterion_m)
-    worst = out_files.worst(rows, args.keep_by, max(1, args.keep))
-    w = worst[0]
-    applied = sampling.apply(scenario, sampling.draw(spec, settings["seed"], w["index"]))
-    fsutil.atomic_write_text(
-        folder / out_files.WORST_TOML,
-        out_files.scenario_toml(
-            applied.scenario,
-            f"{scenario.name}_mc{w['index']}",
-            f"run {w['index']} of the study (seed {settings['seed']}), worst by {args.keep_by}",
-        ),
-    )
-    summ["worst_run"] = {
-        "index": w["index"],
-        "by": args.keep_by,
-        "value": w[args.keep_by],
-        "diverged": w["diverged"],
-        "toml": out_files.WORST_TOML,
+    by_controller: dict[str, dict[str, Any]] = {}
+    for c, base in bases.items():
+        mine = [r for r in rows if r["controller"] == c]
+        summ = out_files.summarise(mine, names, spec.final_error_criterion_m)
+        worst = out_files.worst(mine, args.keep_by, max(1, args.keep))
+        w = worst[0]
+        # one controller: the file names of a study without --controllers
+        tag = "" if len(controllers) == 1 else f"_{c}"
+        applied = sampling.apply(base, sampling.draw(spec, seed, w["index"]))
+        toml = out_files.worst_toml(tag)
+        fsutil.atomic_write_text(
+            folder / toml,
+            out_files.scenario_toml(
+                applied.scenario,
+                f"{base.name}_mc{w['index']}{tag}",
+                f"run {w['index']} of the study (seed {seed}), worst by {args.keep_by}"
+                + (f" under {c}" if tag else ""),
+            ),
+        )
+        summ["worst_run"] = {
+            "index": w["index"],
+            "by": args.keep_by,
+            "value": w[args.keep_by],
+            "diverged": w["diverged"],
+            "toml": toml,
+        }
+        kept, kept_diverged = _keep(folder, base, spec, seed, worst, tag) if args.keep else ([], [])
+        summ["kept_runs"] = kept
+        summ["kept_runs_diverged"] = kept_diverged
+        by_controller[c] = summ
+    # the first controller's results at the top, as in a study of one controller
+    summary = {
+        "controllers": controllers,
+        **by_controller[controllers[0]],
+        "by_controller": by_controller,
+        "engine": info,
+        "settings": settings,
+        "provenance": out_files.provenance(),
     }
-    summ["engine"] = info
-    summ["settings"] = settings
-    summ["provenance"] = out_files.provenance()
-    out_files.write_figures(rows, summ, names, folder)
-    kept: list[int] = []
-    kept_diverged: list[int] = []
-    if args.keep:
-        from ssmr_codegen import simulate
-
-        for r in worst:
-            a = sampling.apply(scenario, sampling.draw(spec, settings["seed"], r["index"]))
-            toml = folder / out_files.KEPT / f"run_{r['index']}.toml"
-            toml.parent.mkdir(exist_ok=True)
-            toml.write_text(
-                out_files.scenario_toml(
-                    a.scenario, f"{scenario.name}_mc{r['index']}", f"run {r['index']} of the study"
-                )
-            )
-            argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
-            with (
-                contextlib.redirect_stdout(io.StringIO()),
-                contextlib.redirect_stderr(io.StringIO()),
-            ):
-                code = simulate.main(argv)
-            # a diverged run keeps its TOML only (simulate writes nothing for it)
-            (kept if code == 0 else kept_diverged).append(r["index"])
-    summ["kept_runs"] = kept
-    summ["kept_runs_diverged"] = kept_diverged
+    out_files.write_figures(rows, by_controller, names, folder)
     fsutil.atomic_write_text(
         folder / out_files.SUMMARY,
-        json.dumps(strict(summ), indent=2, allow_nan=False) + "\n",
+        json.dumps(strict(summary), indent=2, allow_nan=False) + "\n",
     )
-    return summ
+    return summary
 
 
 def _write_marker(
@@ -378,7 +459,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     t_start = time.perf_counter()
     try:
         settings = _settings(args)
-        scenario, spec, digest = _load(settings)
+        bases, spec, digest = _load(settings)
+        scenario = bases[settings["controllers"][0]]
         if args.keep < 0:
             raise cli.RefusedError(f"--keep {args.keep}: must be >= 0")
         if args.keep_by not in batch.METRICS:
@@ -430,16 +512,21 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             shutil.rmtree(folder)  # checked above: empty, or an earlier study's files only
         folder.mkdir(mode=fsutil.umask_mode(0o777))
     done = _read_log(log_path)
-    done = {i: r for i, r in done.items() if i < settings["n"]}
+    controllers = settings["controllers"]
+    done = {k: r for k, r in done.items() if k[0] < settings["n"] and k[1] in controllers}
     _write_marker(folder, settings, digest, "running", len(done))
     state.update(folder=folder, settings=settings, digest=digest, done=done)
-    todo_idx = [i for i in range(settings["n"]) if i not in done]
+    # every controller runs sample i right after the others: its signals are reused
+    todo_runs = [(i, c) for i in range(settings["n"]) for c in controllers if (i, c) not in done]
+    total = settings["n"] * len(controllers)
     workers = 1 if args.workers == 0 else (args.workers or os.cpu_count() or 1)
-    size = args.batch_size or max(1, min(25, len(todo_idx) // (8 * workers) or 1))
-    todo = _batches(todo_idx, size)
-    study = batch.Study(digest, scenario, spec, settings["seed"], settings["controllers"][0])
+    size = args.batch_size or BATCH_SIZE
+    todo = _batches(todo_runs, size, workers)
+    study = batch.Study(
+        digest, tuple(bases.items()), spec, settings["seed"], frozenset(WITHOUT_SURFACE)
+    )
     t0 = time.perf_counter()
-    report = _progress(settings["n"], t0, len(done))
+    report = _progress(total, t0, len(done))
     info: dict[str, Any] = {"batch_size": size}
     with log_path.open("a", encoding="utf-8") as log:
         run_seconds = [0.0]
@@ -448,7 +535,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             cli.raise_if_terminated()
             _append_rows(log, result.rows)
             for r in result.rows:
-                done[r["index"]] = r
+                done[(r["index"], r["controller"])] = r
             run_seconds[0] += result.run_seconds
             report(len(done))
 
@@ -463,7 +550,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         else:
             _run_dask(study, todo, lib, args, on_rows, info, client)
     study_s = time.perf_counter() - t0
-    ran = len(todo_idx)
+    ran = len(todo_runs)
     slots = info.get("workers", 1)
     info.update(
         study_s=study_s,
@@ -474,16 +561,26 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         # each worker's cache, and workers idle at the end
         engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
     )
-    rows = [done[i] for i in range(settings["n"])]
-    summ = _finish(folder, settings, spec, scenario, rows, info, args)
+    rows = [done[(i, c)] for i in range(settings["n"]) for c in controllers]
+    summ = _finish(folder, settings, spec, bases, rows, info, args)
     _write_marker(folder, settings, digest, "complete", len(rows))
     state["complete"] = True
-    total = time.perf_counter() - t_start
+    wall = time.perf_counter() - t_start
+    per = summ["by_controller"]
+    if len(controllers) == 1:
+        outcome = (
+            f"{100 * summ['share_meeting_criterion']:.1f}% meet '{summ['criterion']}', "
+            f"{summ['diverged']} diverged"
+        )
+    else:
+        outcome = f"share meeting '{summ['criterion']}' (diverged): " + ", ".join(
+            f"{c} {100 * r['share_meeting_criterion']:.1f}% ({r['diverged']})"
+            for c, r in per.items()
+        )
+    each = "" if len(controllers) == 1 else f" x {len(controllers)} controllers"
     print(
-        f"study {scenario.name}: {settings['n']} runs in {folder} ({total:.1f} s, "
-        f"{ran} run now at {info['runs_per_s'] or 0:.1f} runs/s); "
-        f"{100 * summ['share_meeting_criterion']:.1f}% meet '{summ['criterion']}', "
-        f"{summ['diverged']} diverged"
+        f"study {scenario.name}: {settings['n']} runs{each} in {folder} ({wall:.1f} s, "
+        f"{ran} run now at {info['runs_per_s'] or 0:.1f} runs/s); {outcome}"
     )
     return 0
 
@@ -507,7 +604,8 @@ def main(argv: list[str] | None = None) -> int:
         if folder is not None and not state.get("complete"):
             _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
             tail = (
-                f"{len(done)} of {state['settings']['n']} runs are saved in {folder}; "
+                f"{len(done)} of {state['settings']['n'] * len(state['settings']['controllers'])}"
+                f" runs are saved in {folder}; "
                 f"resume with --resume {folder}"
             )
         else:

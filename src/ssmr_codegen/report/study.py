@@ -34,15 +34,22 @@ MAIN_METRICS = (
     "chattering_index_left_Nm_per_s",
 )
 STUDY_FILES = re.compile(
-    r"^(study\.json|runs\.(jsonl|csv)|summary\.json|worst_run\.toml|kept|[a-z0-9_]+\.png)$"
+    r"^(study\.json|runs\.(jsonl|csv)|summary\.json|worst_run(_[a-z0-9_]+)?\.toml|kept"
+    r"|[a-z0-9_]+\.png)$"
 )
 
 
+def worst_toml(tag: str = "") -> str:
+    """worst_run.toml, or worst_run_CONTROLLER.toml in a study of several controllers."""
+    return WORST_TOML.replace(".toml", f"{tag}.toml")
+
+
 def columns(param_names: tuple[str, ...]) -> list[str]:
-    return ["index", *param_names, *METRICS, *OUTCOME]
+    return ["index", "controller", *param_names, *METRICS, *OUTCOME]
 
 
 def write_runs_csv(path: Path, rows: list[dict[str, Any]], param_names: tuple[str, ...]) -> None:
+    """One line per run; by sample index, the controllers of a sample in the given order."""
     cols = columns(param_names)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -151,51 +158,82 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
 
 
 def write_figures(
-    rows: list[dict[str, Any]], summary: dict[str, Any], param_names: tuple[str, ...], out: Path
+    rows: list[dict[str, Any]],
+    by_controller: dict[str, dict[str, Any]],
+    param_names: tuple[str, ...],
+    out: Path,
 ) -> list[Path]:
-    """ECDFs and histograms of the main metrics; scatter of the final error against the
-    most influential parameters (largest |rank correlation|)."""
+    """ECDFs and histograms of the main metrics, one curve per controller; scatter of the
+    final error against the parameters of largest |rank correlation| (for the first
+    controller), one colour per controller. ``by_controller``: controller -> its summary."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = [r for r in rows if not r["diverged"]]
+    controllers = list(by_controller)
+    ok = {c: [r for r in rows if r["controller"] == c and not r["diverged"]] for c in controllers}
+    several = len(controllers) > 1
+    label = {c: f"{c} ({by_controller[c]['diverged']} diverged)" for c in controllers}
+    # several controllers: the same bins for all, so the histograms compare
+    bins = {}
+    for m in MAIN_METRICS:
+        v = np.array([r[m] for c in controllers for r in ok[c]], dtype=float)
+        v = v[np.isfinite(v)]
+        bins[m] = np.histogram_bin_edges(v, bins=min(50, max(5, v.size // (20 * len(ok)))))
     files = []
     for kind in ("ecdf", "histogram"):
         fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
         for ax, m in zip(axes.ravel(), MAIN_METRICS, strict=True):
-            v = np.sort(np.array([r[m] for r in ok], dtype=float))
-            v = v[np.isfinite(v)]
-            if kind == "ecdf":
-                ax.step(v, np.arange(1, v.size + 1) / max(v.size, 1), where="post")
-                ax.set_ylabel("share of runs")
-            else:
-                ax.hist(v, bins=min(50, max(5, v.size // 20)))
-                ax.set_ylabel("runs")
+            for c in controllers:
+                v = np.sort(np.array([r[m] for r in ok[c]], dtype=float))
+                v = v[np.isfinite(v)]
+                if kind == "ecdf":
+                    ax.step(
+                        v, np.arange(1, v.size + 1) / max(v.size, 1), where="post", label=label[c]
+                    )
+                else:
+                    ax.hist(
+                        v,
+                        bins=bins[m] if several else min(50, max(5, v.size // 20)),
+                        histtype="step" if several else "bar",
+                        label=label[c],
+                    )
+            ax.set_ylabel("share of runs" if kind == "ecdf" else "runs")
             ax.set_xlabel(m)
             ax.grid(alpha=0.3)
-        fig.suptitle(
-            f"{kind.upper() if kind == 'ecdf' else 'Histograms'} over {len(ok)} runs "
-            f"({len(rows) - len(ok)} diverged)"
-        )
+            if several:
+                ax.legend(fontsize=7)
+        title = "ECDF" if kind == "ecdf" else "Histograms"
+        if several:
+            fig.suptitle(f"{title} over {len(rows) // len(controllers)} samples per controller")
+        else:
+            c = controllers[0]
+            fig.suptitle(
+                f"{title} over {len(ok[c])} runs ({by_controller[c]['diverged']} diverged)"
+            )
         fig.tight_layout()
         path = out / f"{kind}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
         files.append(path)
-    corr = summary["rank_correlation"]["final_position_error_m"]
+    corr = by_controller[controllers[0]]["rank_correlation"]["final_position_error_m"]
     ranked = sorted((p for p in param_names if corr[p] is not None), key=lambda p: -abs(corr[p]))
     top = ranked[:3]
     if top:
         fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 3.8), squeeze=False)
-        y = np.array([r["final_position_error_m"] for r in ok], dtype=float)
         for ax, p in zip(axes[0], top, strict=True):
-            ax.scatter([r[p] for r in ok], y, s=6, alpha=0.6)
+            for c in controllers:
+                y = np.array([r["final_position_error_m"] for r in ok[c]], dtype=float)
+                ax.scatter([r[p] for r in ok[c]], y, s=6, alpha=0.6, label=c)
             ax.set_xlabel(p)
             ax.set_ylabel("final position error [m]")
-            ax.set_title(f"Spearman ρ = {corr[p]:.2f}")
+            ax.set_title(
+                f"Spearman ρ = {corr[p]:.2f}" + (f" ({controllers[0]})" if several else "")
+            )
             ax.grid(alpha=0.3)
+            if several:
+                ax.legend(fontsize=7)
         fig.tight_layout()
         path = out / "scatter_final_error.png"
         fig.savefig(path, dpi=100)

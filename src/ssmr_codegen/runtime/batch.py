@@ -40,17 +40,37 @@ METRICS = (
     "max_abs_S_2_after_transient",
 )
 OUTCOME = ("diverged", "fault_t_s", "fault_signal", "meets_criterion")
+#: the metrics of the sliding surface S (empty for a law without one)
+SURFACE_METRICS = (
+    "reaching_time_1_s",
+    "reaching_time_2_s",
+    "max_abs_S_1_after_transient",
+    "max_abs_S_2_after_transient",
+)
 
 
 @dataclass(frozen=True)
 class Study:
-    """Everything a worker needs to run samples of one study (picklable)."""
+    """Everything a worker needs to run samples of one study (picklable).
+
+    ``bases`` holds each controller's base scenario, in the study's order; they differ in
+    their ``[controller]`` section only, so a sample is the same plant, disturbance and
+    start pose under every controller. Laws in ``without_surface`` record a velocity error
+    as S, so their rows leave the reaching times and max |S| empty.
+    """
 
     key: str  # identifies the study in a worker's cache
-    base: Scenario
+    bases: tuple[tuple[str, Scenario], ...]
     spec: sampling.StudySpec
     seed: int
-    controller: str = "ntsmc"
+    without_surface: frozenset[str] = frozenset()
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return tuple(c for c, _ in self.bases)
+
+    def base(self, controller: str) -> Scenario:
+        return dict(self.bases)[controller]
 
 
 def _flatten(m: dict[str, Any]) -> dict[str, float]:
@@ -86,6 +106,11 @@ class BaseSignals:
     of the sample's own scenario (``sampling.apply``): mu_x0 + (offset + delta(t)), and
     A * (t0 <= t <= t1) for the disturbance, so a study run and ``simulate`` on the written
     scenario give the same bits.
+
+    The blocks handed out are rewritten in place from one sample to the next, and only
+    where the sample changes them: the rows of the parameters a study samples (a study
+    samples the same parameters in every run, so every other row keeps the base value),
+    and the disturbance rows only in the blocks that the old or the new window reaches.
     """
 
     ROWS: ClassVar[dict[str, int]] = {name: i for i, name in enumerate(layout.EXOGENOUS)}
@@ -94,9 +119,18 @@ class BaseSignals:
         ("mu_y", "mu_y0", "delta_mu_y"),
         ("x_icr", "x_icr0", "delta_x_icr"),
     )
+    #: the rows of PLANT with x_icr_dot, and the two disturbance rows, are neighbours in w:
+    #: each group is written in one strided pass over the column-major block
+    PLANT_ROWS = slice(ROWS["mu_x"], ROWS["x_icr_dot"] + 1)
+    TAU_ROWS = slice(ROWS["tau_d1"], ROWS["tau_d2"] + 1)
 
     def __init__(self, s: Scenario) -> None:
+        assert [self.ROWS[p[0]] for p in self.PLANT] == list(range(3)) == [0, 1, 2]
+        assert self.ROWS["x_icr_dot"] == 3
+        assert self.TAU_ROWS.stop - self.TAU_ROWS.start == 2
         self.s = s
+        self.inputs = self.inputs_of(s)
+        self.last: tuple[tuple[str, str], ...] | None = None  # the sample ``out`` holds
         self.blocks = list(config.exogenous_blocks(s))
         t_end = np.array([s.n_steps * s.simulation.dt])
         self.end = config.exogenous(s, t_end)
@@ -108,50 +142,91 @@ class BaseSignals:
             k0 = k1
         self.times.append(t_end)
         # the schedules' own values, before the nominal value is added
-        self.deltas = {
-            name: [expr.parse(getattr(s.uncertainty, field))(t).val for t in self.times]
+        duals = {
+            name: [expr.parse(getattr(s.uncertainty, field))(t) for t in self.times]
             for name, _, field in self.PLANT
         }
-        # what a sample hands to the run: rows are rewritten in a row-major copy (contiguous,
-        # fast) and then transposed into the column-major block the C loop reads in one pass;
-        # rewriting rows of the column-major block in place is strided and 3-4x slower
-        self.rows = [np.ascontiguousarray(w) for w in [*self.blocks, self.end]]
-        self.scratch = [w.copy(order="F") for w in [*self.blocks, self.end]]
+        self.deltas = {name: [d.val for d in ds] for name, ds in duals.items()}
+        self.x_icr_rate = [d.der for d in duals["x_icr"]]
+        # the column-major blocks the C loop reads (w at t_N last), rewritten per sample
+        self.out = [np.asfortranarray(w).copy(order="F") for w in [*self.blocks, self.end]]
+        # the plant rows of each, row-major: computed there (contiguous, fast), then copied
+        # into ``out`` in one pass; rewriting single rows of ``out`` is strided and slower
+        self.plant = [np.ascontiguousarray(w[self.PLANT_ROWS]) for w in self.out]
+        # what the disturbance rows of each block of ``out`` hold: None for the base
+        # schedule, else the key of :meth:`_window_key`
+        self.held: list[tuple[Any, ...] | None] = [None] * len(self.out)
+        self.held_ref: list[dict[str, str]] = [{} for _ in self.out]
+
+    @staticmethod
+    def inputs_of(s: Scenario) -> tuple[Any, ...]:
+        """What the exogenous signals of ``s`` depend on (not the controller, for one)."""
+        return (s.source, s.robot, s.nominal, s.reference, s.uncertainty, s.simulation)
 
     def extremes(self, row: str) -> tuple[float, float]:
         i = self.ROWS[row]
         blocks = [*self.blocks, self.end]
         return min(float(w[i].min()) for w in blocks), max(float(w[i].max()) for w in blocks)
 
+    @staticmethod
+    def _window_key(t: np.ndarray, a: float, t0: float, t1: float) -> tuple[Any, ...]:
+        """Equal keys, equal rows A * (t0 <= t <= t1): a window that misses the block's times
+        gives a row of A * 0.0 (its sign is that of A)."""
+        if t1 < t[0] or t0 > t[-1]:
+            return ("zero", math.copysign(1.0, a * 0.0))
+        return ("window", float(a).hex(), float(t0).hex(), float(t1).hex())
+
     def for_sample(self, values: dict[str, float]) -> tuple[list[np.ndarray], np.ndarray]:
-        """The signals of one sample: (blocks, w at t_N)."""
+        """The signals of one sample: (blocks, w at t_N). The arrays are reused: they are
+        valid until the next call."""
+        key = tuple((k, float(v).hex()) for k, v in values.items())
+        if key != self.last:  # the same sample under the next controller: nothing to do
+            self.last = None  # a call stopped halfway leaves a mix of two samples
+            for j in range(len(self.out)):
+                self._write(j, values)
+            self.last = key
+        return self.out[:-1], self.out[-1]
+
+    def _write(self, j: int, values: dict[str, float]) -> None:
+        """Rewrite the rows of block j (or w at t_N) that differ between samples."""
         s, r = self.s, self.ROWS
-        out = []
-        for j, (rows, w, t) in enumerate(zip(self.rows, self.scratch, self.times, strict=True)):
-            for name, nominal_key, _ in self.PLANT:
-                nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
-                d = self.deltas[name][j]
-                if f"plant.{name}" in values:
-                    offset = values[f"plant.{name}"] - nominal
-                    rows[r[name]] = nominal + (offset + d)
-                elif f"nominal.{nominal_key}" in values:
-                    rows[r[name]] = nominal + d
-            if "disturbance.amplitude" in values:
-                a, t0 = values["disturbance.amplitude"], values["disturbance.start"]
-                t1 = t0 + values["disturbance.duration"]
-                rows[r["tau_d1"]] = rows[r["tau_d2"]] = a * ((t0 <= t) & (t <= t1))
-            for name in ("v_ref", "omega_ref"):
-                if f"reference.{name}" in values:
-                    rows[r[name]] = values[f"reference.{name}"]
-                    rows[r[f"{name}_dot"]] = 0.0
-            # a row that no parameter of the study touches keeps the base value: a study
-            # samples the same parameters in every run
-            np.copyto(w, rows)
-            out.append(w)
-        return out[:-1], out[-1]
+        w, plant, t = self.out[j], self.plant[j], self.times[j]
+        changed = False
+        for i, (name, nominal_key, _) in enumerate(self.PLANT):
+            nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
+            d = self.deltas[name][j]
+            if f"plant.{name}" in values:
+                offset = values[f"plant.{name}"] - nominal
+                np.add(nominal, np.add(offset, d, out=plant[i]), out=plant[i])
+                changed = True
+                if name == "x_icr":
+                    # the derivative of "OFFSET + (schedule)": the written constant's zero,
+                    # signed like its text ("-0.01" is -(0.01)), plus the schedule's rate
+                    zero = -0.0 if repr(offset).startswith("-") else 0.0
+                    np.add(zero, self.x_icr_rate[j], out=plant[3])
+            elif f"nominal.{nominal_key}" in values:
+                np.add(nominal, d, out=plant[i])
+                changed = True
+        if changed:
+            w[self.PLANT_ROWS] = plant
+        if "disturbance.amplitude" in values:
+            a, t0 = values["disturbance.amplitude"], values["disturbance.start"]
+            t1 = t0 + values["disturbance.duration"]
+            key = self._window_key(t, a, t0, t1)
+            if key != self.held[j]:
+                w[self.TAU_ROWS] = a * ((t0 <= t) & (t <= t1))
+                self.held[j] = key
+        for name in ("v_ref", "omega_ref"):
+            if f"reference.{name}" in values:
+                v = float(values[f"reference.{name}"])
+                if self.held_ref[j].get(name) != v.hex():
+                    w[r[name]] = v
+                    w[r[f"{name}_dot"]] = 0.0
+                    self.held_ref[j][name] = v.hex()
 
 
-_WORKER_CACHE: dict[str, tuple[build.Library, BaseSignals]] = {}
+#: per worker: the study's key, its library and its signals (one per distinct exogenous input)
+_WORKER_CACHE: dict[str, tuple[build.Library, list[BaseSignals]]] = {}
 
 
 def library_from_bytes(data: bytes, digest: str) -> build.Library:
@@ -166,12 +241,24 @@ def library_from_bytes(data: bytes, digest: str) -> build.Library:
     return build.Library(path)
 
 
-def run_one(study: Study, index: int, lib: build.Library, signals: BaseSignals) -> dict[str, Any]:
-    """One sample of the study: its parameters, metrics and outcome, as a row."""
+def _signals(cache: list[BaseSignals], s: Scenario) -> BaseSignals:
+    """The base signals of ``s``: shared by the controllers of a study, whose scenarios
+    differ in what no exogenous input depends on."""
+    for signals in cache:
+        if signals.inputs == BaseSignals.inputs_of(s):
+            return signals
+    cache.append(BaseSignals(s))
+    return cache[-1]
+
+
+def run_one(
+    study: Study, index: int, controller: str, lib: build.Library, signals: BaseSignals
+) -> dict[str, Any]:
+    """One sample of the study under one controller: parameters, metrics, outcome, as a row."""
     values = sampling.draw(study.spec, study.seed, index)
-    applied = sampling.apply(study.base, values)
-    row: dict[str, Any] = {"index": index, **values}
-    metrics = analysis.Metrics(applied.scenario)
+    applied = sampling.apply(study.base(controller), values)
+    row: dict[str, Any] = {"index": index, "controller": controller, **values}
+    metrics = analysis.Metrics(applied.scenario, full=False)  # only what a row keeps
     try:
         engine.run(applied.scenario, lib, metrics.update, signals=signals.for_sample(values))
     except engine.SimulationFaultError as exc:
@@ -179,6 +266,8 @@ def run_one(study: Study, index: int, lib: build.Library, signals: BaseSignals) 
         row.update(diverged=True, fault_t_s=exc.t, fault_signal=exc.signal, meets_criterion=False)
         return row
     row.update(_flatten(metrics.result()))
+    if controller in study.without_surface:
+        row.update(dict.fromkeys(SURFACE_METRICS, math.nan))
     row.update(diverged=False, fault_t_s=math.nan, fault_signal="")
     row["meets_criterion"] = bool(
         row["final_position_error_m"] < study.spec.final_error_criterion_m
@@ -195,16 +284,20 @@ class BatchResult:
 
 
 def run_batch(
-    study: Study, indices: list[int], lib_bytes: bytes | None = None, lib_digest: str = ""
+    study: Study,
+    runs: list[tuple[int, str]],
+    lib_bytes: bytes | None = None,
+    lib_digest: str = "",
 ) -> BatchResult:
-    """Run samples ``indices`` of a study (in a worker, or in-process without lib_bytes)."""
+    """Run ``runs``, (sample index, controller) pairs of a study (in a worker, or in-process
+    without lib_bytes)."""
     cached = _WORKER_CACHE.get(study.key)
     if cached is None:
         lib = library_from_bytes(lib_bytes, lib_digest) if lib_bytes else build.load()
-        cached = (lib, BaseSignals(study.base))
+        cached = (lib, [])
         _WORKER_CACHE.clear()  # one study at a time per worker: bounded memory
         _WORKER_CACHE[study.key] = cached
     lib, signals = cached
     t0 = time.perf_counter()
-    rows = [run_one(study, i, lib, signals) for i in indices]
+    rows = [run_one(study, i, c, lib, _signals(signals, study.base(c))) for i, c in runs]
     return BatchResult(rows, time.perf_counter() - t0)
