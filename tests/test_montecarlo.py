@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ssmr_codegen import build
 from ssmr_codegen.montecarlo import main
 from ssmr_codegen.runtime import analysis, batch, config, engine, sampling
 
@@ -331,3 +332,155 @@ def test_killed_worker_loses_nothing_and_interrupt_resumes(tmp_path: Path) -> No
     assert rows(stopped) == rows(reference)
     summary = json.loads((stopped / "summary.json").read_text())
     assert summary["engine"]["runs_run"] == 120 - saved
+
+
+def test_signals_of_successive_samples_equal_each_samples_own_schedules() -> None:
+    # BaseSignals rewrites only what changes from one sample to the next; every sample must
+    # still get, bit for bit, what its own scenario's schedules give (simulate re-runs it)
+    s, extras = config.load_with_extras("paper_mc", ["simulation.T=24"])
+    spec = sampling.parse_spec(s.source, extras["montecarlo"])
+    # windows inside one block, across two, outside the run; a negative amplitude (-0.0)
+    windows = [(20.0, 5.0, 2.0), (-3.0, 8.0, 4.0), (7.0, 30.0, 1.0), (0.0, 12.0, 9.0)]
+    signals = batch.BaseSignals(s)
+    for i, (amplitude, start, duration) in enumerate(windows * 2):
+        values = sampling.draw(spec, 4, i) | {
+            "disturbance.amplitude": amplitude,
+            "disturbance.start": start,
+            "disturbance.duration": duration,
+            # both signs of the X_ICR offset: its zero rate is signed like its text
+            "plant.x_icr": -0.18 + (0.01 if i % 2 else -0.01),
+        }
+        blocks, end = signals.for_sample(values)
+        own = sampling.apply(s, values).scenario
+        want = list(config.exogenous_blocks(own))
+        assert len(blocks) == len(want) == 3
+        for got, expected in zip(blocks, want, strict=True):
+            assert got.flags.f_contiguous
+            assert got.tobytes() == expected.tobytes(), i
+        t_end = np.array([own.n_steps * own.simulation.dt])
+        assert end.tobytes() == config.exogenous(own, t_end).tobytes()
+
+
+def test_row_metrics_equal_the_full_metrics_bit_for_bit() -> None:
+    # Metrics(full=False) computes the row's metrics its own way; the values must not move.
+    # A transient inside the first block, and one past the first block
+    for overrides in (["simulation.T=23.456"], ["simulation.T=23.456", "simulation.transient=12"]):
+        s = config.load("paper_sin", overrides)
+        full, row = analysis.Metrics(s), analysis.Metrics(s, full=False)
+
+        def both(
+            b: engine.Block, full: analysis.Metrics = full, row: analysis.Metrics = row
+        ) -> None:
+            full.update(b)
+            row.update(b)
+
+        engine.run(s, build.load(), both)
+        a, b = full.result(), row.result()
+        assert repr(batch._flatten(a)) == repr(batch._flatten(b))
+        assert {k: repr(v) for k, v in b.items()} == {k: repr(a[k]) for k in b}
+        assert "iae_m_s" in a and "iae_m_s" not in b
+
+
+MULTI = ["--controllers", "ntsmc,smc,kanayama_pi"]
+
+
+def test_several_controllers_one_row_per_sample_and_controller(tmp_path: Path) -> None:
+    one, multi, two = tmp_path / "one", tmp_path / "multi", tmp_path / "two"
+    base = ["--n", "7", "--seed", "3", *FAST]
+    assert main([*base, "--workers", "0", "--out", str(one)]) == 0
+    assert main([*base, *MULTI, "--workers", "0", "--out", str(multi)]) == 0
+    assert main([*base, *MULTI, "--workers", "2", "--batch-size", "2", "--out", str(two)]) == 0
+    got = rows(multi)
+    assert rows(two) == got  # 1 process or 2 workers: the same rows
+    assert [(r["index"], r["controller"]) for r in got] == [
+        (str(i), c) for i in range(7) for c in ("ntsmc", "smc", "kanayama_pi")
+    ]
+    # ntsmc's rows are those of the study of ntsmc alone; every controller sees the same
+    # sample (plant, disturbance, start pose)
+    assert [r for r in got if r["controller"] == "ntsmc"] == rows(one)
+    params = [k for k in got[0] if k.startswith(("plant.", "disturbance.", "initial."))]
+    for i in range(7):
+        same = {tuple(r[p] for p in params) for r in got if r["index"] == str(i)}
+        assert len(same) == 1
+    # kanayama_pi has no sliding surface: no reaching time, no max |S|
+    ks = [r for r in got if r["controller"] == "kanayama_pi"]
+    assert all(r["reaching_time_1_s"] == "" and r["max_abs_S_2_after_transient"] == "" for r in ks)
+    assert all(r["reaching_time_1_s"] != "" for r in got if r["controller"] == "smc")
+    summary = json.loads((multi / "summary.json").read_text())
+    assert summary["controllers"] == ["ntsmc", "smc", "kanayama_pi"]
+    assert set(summary["by_controller"]) == set(summary["controllers"])
+    single = json.loads((one / "summary.json").read_text())
+    for key in ("metrics", "share_meeting_criterion", "rank_correlation", "diverged"):
+        assert summary["by_controller"]["ntsmc"][key] == single[key] == summary[key]
+    smc = summary["by_controller"]["smc"]
+    assert smc["metrics"] != single["metrics"] and smc["runs"] == 7
+    for c in summary["controllers"]:
+        worst = summary["by_controller"][c]["worst_run"]
+        assert worst["toml"] == f"worst_run_{c}.toml" and (multi / worst["toml"]).exists()
+        assert f'type = "{c}"' in (multi / worst["toml"]).read_text()
+    assert not (multi / "worst_run.toml").exists() and (one / "worst_run.toml").exists()
+
+
+def test_worst_run_of_a_baseline_reruns_exactly(tmp_path: Path) -> None:
+    out = tmp_path / "s"
+    args = ["--n", "4", "--workers", "0", "--set", "simulation.T=6", "--out", str(out)]
+    assert main([*args, "--controllers", "ntsmc,computed_torque", "--keep", "1"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    worst = summary["by_controller"]["computed_torque"]["worst_run"]
+    s = config.load(str(out / worst["toml"]))
+    assert s.controller.type == "computed_torque"
+    m = batch._flatten(analysis.metrics(s, engine.simulate(s)))
+    row = next(
+        r
+        for r in rows(out)
+        if int(r["index"]) == worst["index"] and r["controller"] == "computed_torque"
+    )
+    for k in ("final_position_error_m", "max_abs_torque_Nm", "control_energy_N2m2s"):
+        assert m[k] == float(row[k]), k
+    kept = sorted(p.name for p in (out / "kept").iterdir() if p.is_dir())
+    assert kept == sorted(
+        f"run_{summary['by_controller'][c]['worst_run']['index']}_{c}"
+        for c in ("ntsmc", "computed_torque")
+    )
+
+
+def test_resume_completes_every_controller(tmp_path: Path) -> None:
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    args = ["--n", "5", "--seed", "2", *FAST, "--workers", "0", *MULTI]
+    assert main([*args, "--out", str(ref)]) == 0
+    assert main([*args, "--out", str(cut)]) == 0
+    log = (cut / "runs.jsonl").read_text().splitlines()
+    # keep 7 of the 15 runs: sample 2 is cut between its controllers
+    (cut / "runs.jsonl").write_text("\n".join(log[:7]) + "\n")
+    marker = json.loads((cut / "study.json").read_text())
+    marker["status"] = "interrupted"
+    (cut / "study.json").write_text(json.dumps(marker))
+    assert main(["--resume", str(cut), "--workers", "0"]) == 0
+    assert rows(cut) == rows(ref)
+    assert json.loads((cut / "summary.json").read_text())["engine"]["runs_run"] == 8
+
+
+def test_baselines_in_sampled_mode_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "s"
+    code, err = cli(
+        [
+            "--n",
+            "2",
+            "--workers",
+            "0",
+            *FAST,
+            "--set",
+            'simulation.control="sampled"',
+            "--controllers",
+            "ntsmc,smc",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 2 and err.count("\n") == 1 and "--controllers smc: not applicable" in err, err
+    assert not out.exists()
+    code, err = cli(["--n", "2", *FAST, "--controllers", "ntsmc,ntsmc"], capsys)
+    assert code == 2 and "named twice" in err and err.count("\n") == 1

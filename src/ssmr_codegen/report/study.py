@@ -183,7 +183,9 @@ def write_figures(
         bins[m] = np.histogram_bin_edges(v, bins=min(50, max(5, v.size // (20 * len(ok)))))
     files = []
     for kind in ("ecdf", "histogram"):
+        # fixed margins: tight_layout measures every label and costs a third of the figure
         fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
+        fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.93, wspace=0.22, hspace=0.3)
         for ax, m in zip(axes.ravel(), MAIN_METRICS, strict=True):
             for c in controllers:
                 v = np.sort(np.array([r[m] for r in ok[c]], dtype=float))
@@ -212,7 +214,6 @@ def write_figures(
             fig.suptitle(
                 f"{title} over {len(ok[c])} runs ({by_controller[c]['diverged']} diverged)"
             )
-        fig.tight_layout()
         path = out / f"{kind}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
@@ -222,6 +223,7 @@ def write_figures(
     top = ranked[:3]
     if top:
         fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 3.8), squeeze=False)
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.13, top=0.92, wspace=0.3)
         for ax, p in zip(axes[0], top, strict=True):
             for c in controllers:
                 y = np.array([r["final_position_error_m"] for r in ok[c]], dtype=float)
@@ -234,7 +236,6 @@ def write_figures(
             ax.grid(alpha=0.3)
             if several:
                 ax.legend(fontsize=7)
-        fig.tight_layout()
         path = out / "scatter_final_error.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
