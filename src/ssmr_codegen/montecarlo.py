@@ -44,6 +44,8 @@ from ssmr_codegen.runtime import batch, config, sampling
 CONTROLLERS = ("ntsmc", *BASELINES, "ntsmc_corrected")
 SCHEDULER_TIMEOUT_S = 5
 Run = tuple[int, str]  # (sample index, controller): one run of a study
+#: glibc malloc settings of the local workers (see _run_dask), bytes
+MALLOC = {"MALLOC_TRIM_THRESHOLD_": 64 << 20, "MALLOC_MMAP_THRESHOLD_": 16 << 20}
 #: runs per task at most (tasks shrink towards the end of a study)
 BATCH_SIZE = 25
 
@@ -300,13 +302,23 @@ def _run_dask(
     cluster = None
     if client is None:
         workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=logging.CRITICAL,
-        )
+        import dask
+
+        # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's
+        # mmap threshold at 128 kB: every block-sized NumPy temporary is then mmap'ed,
+        # page-faulted and unmapped again (4-5 ms of system time a run). A run's
+        # temporaries stay on the heap with these; the memory a worker keeps is bounded
+        # (one study's signals, one block of buffers)
+        with dask.config.set(
+            {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in MALLOC.items()}
+        ):
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.CRITICAL,
+            )
         client = Client(cluster)
         info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
     else:
