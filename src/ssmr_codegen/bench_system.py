@@ -76,7 +76,18 @@ def bench_memory() -> dict[str, Any]:
     }
 
 
+#: as _PEAK, also printing the user + system CPU seconds of the process tree
+_CPU = (
+    "import resource, subprocess, sys;"
+    "r = subprocess.run(sys.argv[1:]);"
+    "u = resource.getrusage(resource.RUSAGE_CHILDREN);"
+    "print(u.ru_maxrss, u.ru_utime + u.ru_stime);"
+    "sys.exit(r.returncode)"
+)
+
+
 def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
+    """One study by the CLI: its wall and CPU seconds and the engine part of its summary."""
     args = [
         "ssmr_codegen.montecarlo",
         "--config",
@@ -90,14 +101,39 @@ def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
     ]
     if workers is not None:
         args += ["--workers", str(workers)]
-    wall, _ = _run(args, tmp)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", _CPU, sys.executable, "-m", *args],
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} failed: {proc.stderr.strip()[-500:]}")
+    cpu = float(proc.stdout.strip().splitlines()[-1].split()[1])
     summary = json.loads((tmp / tag / "summary.json").read_text())
-    return {"wall_s": wall, **summary["engine"]}
+    engine = summary["engine"]
+    # the run phase: from the cluster being up to the last result (start-up excluded)
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "run_phase_s": engine["study_s"] - engine.get("cluster_start_s", 0.0),
+        **engine,
+    }
 
 
-def bench_montecarlo(n: int = 1000, n_scaling: int = 200) -> dict[str, Any]:
+def bench_montecarlo(n: int = 1000, n_scaling: int = 300) -> dict[str, Any]:
     """1000 runs of the 50 s paper scenario on the default LocalCluster (start-up included),
-    and the same smaller study on 1 and on 2 workers."""
+    and the same smaller study on 1 and on 2 workers, back to back.
+
+    The speedup compares the run phases (cluster up to the last result: the engine's
+    scaling); ``..._with_start`` compares whole studies, cluster start included, which a
+    fixed start-up of about a second pulls towards 1 on a few hundred runs. The CPU seconds
+    (the command's process tree) give the time on a quiet machine when other work shares
+    the cores: about (CPU seconds - serial seconds) / 2 + serial seconds.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         big = _study(Path(tmp), n, None, "big")
         one = _study(Path(tmp), n_scaling, 1, "one")
@@ -105,6 +141,7 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 200) -> dict[str, Any]:
     return {
         "montecarlo_runs": n,
         "montecarlo_s": big["wall_s"],
+        "montecarlo_cpu_s": big["cpu_s"],
         "montecarlo_runs_per_s": n / big["wall_s"],
         "montecarlo_cluster_start_s": big.get("cluster_start_s"),
         "montecarlo_overhead_share": big.get("engine_overhead_share"),
@@ -112,7 +149,8 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 200) -> dict[str, Any]:
         "montecarlo_scaling_runs": n_scaling,
         "montecarlo_1_worker_study_s": one["study_s"],
         "montecarlo_2_workers_study_s": two["study_s"],
-        "montecarlo_parallel_speedup": one["study_s"] / two["study_s"],
+        "montecarlo_parallel_speedup": one["run_phase_s"] / two["run_phase_s"],
+        "montecarlo_parallel_speedup_with_start": one["study_s"] / two["study_s"],
     }
 
 
@@ -132,11 +170,13 @@ def table_lines(r: dict[str, Any]) -> list[str]:
     if "montecarlo_s" in r:
         out.append(
             f"Monte Carlo {r['montecarlo_runs']} runs x 50 s on {r['montecarlo_workers']} workers:"
-            f" {r['montecarlo_s']:.1f} s including {r['montecarlo_cluster_start_s']:.1f} s of"
-            f" cluster start (target <= 12 s), {r['montecarlo_runs_per_s']:.0f} runs/s; engine"
-            f" overhead {100 * r['montecarlo_overhead_share']:.1f}% of the workers' time"
-            f" (target < 10%); 2 workers {r['montecarlo_parallel_speedup']:.2f}x faster than 1"
-            f" on {r['montecarlo_scaling_runs']} runs (target >= 1.8x)"
+            f" {r['montecarlo_s']:.1f} s ({r['montecarlo_cpu_s']:.1f} CPU s) including"
+            f" {r['montecarlo_cluster_start_s']:.1f} s of cluster start (target <= 12 s),"
+            f" {r['montecarlo_runs_per_s']:.0f} runs/s; engine overhead"
+            f" {100 * r['montecarlo_overhead_share']:.1f}% of the workers' time (target < 10%);"
+            f" 2 workers {r['montecarlo_parallel_speedup']:.2f}x faster than 1 in the run phase"
+            f" ({r['montecarlo_parallel_speedup_with_start']:.2f}x with the start) on"
+            f" {r['montecarlo_scaling_runs']} runs (target >= 1.8x)"
         )
     return out
 
