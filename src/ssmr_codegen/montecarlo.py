@@ -6,10 +6,16 @@ number of workers or the order of completion. Runs go to a Dask cluster: by defa
 LocalCluster with one single-threaded worker process per core, started and closed by this
 command; --scheduler ADDRESS uses an existing cluster; --workers 0 runs in this process.
 
+--controllers a,b (those of compare; default ntsmc) runs every sample under each
+controller: the same sampled plant, disturbance and start pose. Baselines do not run in
+sampled mode (the loop runs the NTSMC firmware step).
+
 The study folder (default results/NAME-mc-nN-sSEED) receives each finished batch at once
 (runs.jsonl), so Ctrl-C keeps the finished runs and --resume DIR completes the study. At
-the end: runs.csv, summary.json (quantiles, share meeting the criterion, rank
-correlations, provenance), figures, and worst_run.toml, which simulate re-runs exactly.
+the end: runs.csv (one row per sample and controller), summary.json (quantiles, share
+meeting the criterion, rank correlations per controller under by_controller, the first
+controller's also at the top; provenance), figures (one curve per controller), and
+worst_run.toml (worst_run_CONTROLLER.toml with several), which simulate re-runs exactly.
 
 Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
 interrupted (finished runs kept; resume with --resume).
