@@ -50,8 +50,20 @@ from ssmr_codegen.runtime import batch, config, sampling
 CONTROLLERS = ("ntsmc", *BASELINES, "ntsmc_corrected")
 SCHEDULER_TIMEOUT_S = 5
 Run = tuple[int, str]  # (sample index, controller): one run of a study
-#: glibc malloc settings of the local workers (see _run_dask), bytes
-MALLOC = {"MALLOC_TRIM_THRESHOLD_": 64 << 20, "MALLOC_MMAP_THRESHOLD_": 16 << 20}
+#: the environment local workers start in. Dask's own (one thread per BLAS), except that
+#: Dask sets MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap threshold at
+#: 128 kB: every block-sized NumPy temporary is then mmap'ed, page-faulted and unmapped
+#: again, 4-5 ms of system time a run. With these a run's temporaries stay on the heap;
+#: what a worker keeps is bounded anyway (one study's signals, one block of buffers)
+WORKER_ENVIRON = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MALLOC_TRIM_THRESHOLD_": str(64 << 20),
+    "MALLOC_MMAP_THRESHOLD_": str(16 << 20),
+}
+#: what the fork server imports before it forks local workers
+FORK_SERVER_PRELOAD = ["distributed", "ssmr_codegen.runtime.batch"]
 #: runs per task at most (tasks shrink towards the end of a study)
 BATCH_SIZE = 25
 
@@ -310,14 +322,15 @@ def _run_dask(
         workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
         import dask
 
-        # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's
-        # mmap threshold at 128 kB: every block-sized NumPy temporary is then mmap'ed,
-        # page-faulted and unmapped again (4-5 ms of system time a run). A run's
-        # temporaries stay on the heap with these; the memory a worker keeps is bounded
-        # (one study's signals, one block of buffers)
-        with dask.config.set(
-            {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in MALLOC.items()}
-        ):
+        forked = _fork_server_started()
+        settings: dict[str, Any] = {
+            # the environment the spawned workers start in (forked ones have it already)
+            f"distributed.nanny.pre-spawn-environ.{k}": v
+            for k, v in WORKER_ENVIRON.items()
+        }
+        if forked:
+            settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        with dask.config.set(settings):
             cluster = LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
@@ -325,6 +338,7 @@ def _run_dask(
                 dashboard_address=None,
                 silence_logs=logging.CRITICAL,
             )
+        info["worker_start"] = "forked from a fork server" if forked else "spawned"
         client = Client(cluster)
         info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
     else:
@@ -350,6 +364,42 @@ def _run_dask(
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _start_fork_server() -> None:
+    """Start multiprocessing's fork server now, importing Dask and the run code, so that
+    the local workers are forked ready-made when the cluster starts: the imports (about
+    half a second a worker when spawned) overlap with this process loading the study, and
+    happen once instead of once per worker. Where there is no fork server, workers are
+    spawned as Dask does by default."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return
+    saved = dict(os.environ)
+    try:
+        # the server's environment is what every worker forked from it starts with
+        os.environ.update(WORKER_ENVIRON)
+        forkserver.set_forkserver_preload(FORK_SERVER_PRELOAD)
+        forkserver.ensure_running()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def _fork_server_started() -> bool:
+    """Whether :func:`_start_fork_server` started the server (then Dask forks from it)."""
+    from multiprocessing import forkserver
+
+    # the private flag keeps Dask from importing every optional package it knows (pandas,
+    # ...) into this process to build a preload list the running server would ignore
+    import distributed.utils
+
+    running = forkserver._forkserver._forkserver_pid is not None  # type: ignore[attr-defined]
+    if running and hasattr(distributed.utils, "_forkserver_preload_set"):
+        distributed.utils._forkserver_preload_set = True
+    return running
 
 
 def _connect(address: str) -> Any:
@@ -477,6 +527,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     t_start = time.perf_counter()
     try:
         settings = _settings(args)
+        if args.workers != 0 and args.scheduler is None:
+            _start_fork_server()
         bases, spec, digest = _load(settings)
         scenario = bases[settings["controllers"][0]]
         if args.keep < 0:
