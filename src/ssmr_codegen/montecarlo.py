@@ -317,6 +317,8 @@ def _run_dask(
     from dask.distributed import Client, LocalCluster, as_completed
 
     t0 = time.perf_counter()
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
     cluster = None
     if client is None:
         workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -360,10 +362,18 @@ def _run_dask(
         except BaseException:
             client.cancel(futures)
             raise
+    except BaseException:
+        # interrupted: the cluster goes down with work in flight, and Dask logs every
+        # message it can no longer deliver as CRITICAL, which tells the user nothing
+        quiet.setLevel(logging.CRITICAL + 1)
+        raise
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        finally:
+            quiet.setLevel(level)
 
 
 def _start_fork_server() -> None:
