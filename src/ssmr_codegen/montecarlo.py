@@ -34,7 +34,7 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -303,65 +303,48 @@ def _read_log(path: Path) -> dict[Run, dict[str, Any]]:
     return done
 
 
-def _run_dask(
-    study: batch.Study,
-    todo: list[list[Run]],
-    lib: build.Library,
-    args: argparse.Namespace,
-    on_rows: Callable[[batch.BatchResult], None],
-    info: dict[str, Any],
-    client: Any = None,
-) -> None:
-    """Run the batches on ``client`` (an existing cluster's) or on a LocalCluster started
-    and closed here."""
-    from dask.distributed import Client, LocalCluster, as_completed
+@contextlib.contextmanager
+def _cluster(args: argparse.Namespace, info: dict[str, Any], client: Any = None) -> Iterator[Any]:
+    """A Dask client: ``client`` (an existing cluster's), or one of a LocalCluster started
+    here; closed on leaving."""
+    from dask.distributed import Client, LocalCluster
 
     t0 = time.perf_counter()
     quiet = logging.getLogger("distributed")
     level = quiet.level
     cluster = None
-    if client is None:
-        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-        import dask
-
-        forked = _fork_server_started()
-        settings: dict[str, Any] = {
-            # the environment the spawned workers start in (forked ones have it already)
-            f"distributed.nanny.pre-spawn-environ.{k}": v
-            for k, v in WORKER_ENVIRON.items()
-        }
-        if forked:
-            settings["distributed.worker.multiprocessing-method"] = "forkserver"
-        with dask.config.set(settings):
-            cluster = LocalCluster(
-                n_workers=workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.CRITICAL,
-            )
-        info["worker_start"] = "forked from a fork server" if forked else "spawned"
-        client = Client(cluster)
-        info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
-    else:
-        info["engine"] = f"dask scheduler {args.scheduler}"
     try:
+        if client is None:
+            workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+            import dask
+
+            forked = _fork_server_started()
+            settings: dict[str, Any] = {
+                # the environment the spawned workers start in (forked ones have it already)
+                f"distributed.nanny.pre-spawn-environ.{k}": v
+                for k, v in WORKER_ENVIRON.items()
+            }
+            if forked:
+                settings["distributed.worker.multiprocessing-method"] = "forkserver"
+            with dask.config.set(settings):
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    # no dashboard, and its HTTP server (health, metrics) on a free port:
+                    # the default 8787 may be another cluster's, which Dask warns about
+                    scheduler_kwargs={"dashboard_address": ":0"},
+                    silence_logs=logging.CRITICAL,
+                )
+            info["worker_start"] = "forked from a fork server" if forked else "spawned"
+            client = Client(cluster)
+            info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
+        else:
+            info["engine"] = f"dask scheduler {args.scheduler}"
         info["workers"] = len(client.scheduler_info()["workers"])
         info["cluster_start_s"] = time.perf_counter() - t0
-        # the library travels as bytes: a ctypes handle cannot be pickled, and remote
-        # workers need no compiler (they must run the same platform)
-        data = Path(lib.path).read_bytes()
-        digest = hashlib.sha256(data).hexdigest()
-        shipped = client.scatter(data, broadcast=True)
-        futures = [
-            client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
-        ]
-        try:
-            for fut in as_completed(futures):
-                on_rows(fut.result())
-        except BaseException:
-            client.cancel(futures)
-            raise
+        yield client
     except BaseException:
         # interrupted: the cluster goes down with work in flight, and Dask logs every
         # message it can no longer deliver as CRITICAL, which tells the user nothing
@@ -369,11 +352,59 @@ def _run_dask(
         raise
     finally:
         try:
-            client.close()
+            if client is not None:
+                client.close()
             if cluster is not None:
                 cluster.close()
         finally:
             quiet.setLevel(level)
+
+
+def _run_dask(
+    client: Any,
+    study: batch.Study,
+    todo: list[list[Run]],
+    lib: build.Library,
+    on_rows: Callable[[batch.BatchResult], None],
+) -> list[Any]:
+    """Run the batches on the cluster of ``client``, handing each result to ``on_rows``.
+
+    Returns the futures of the figure warm-up (keep them until the figures are drawn).
+    """
+    from dask.distributed import as_completed
+
+    # the library travels as bytes: a ctypes handle cannot be pickled, and remote workers
+    # need no compiler (they must run the same platform)
+    data = Path(lib.path).read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    shipped = client.scatter(data, broadcast=True)
+    futures = [
+        client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
+    ]
+    # each worker imports matplotlib once it has no run left, while the others finish
+    warm = [
+        client.submit(out_files.prepare_figures, workers=[w], priority=-1, pure=False)
+        for w in client.scheduler_info()["workers"]
+    ]
+    try:
+        for fut in as_completed(futures):
+            on_rows(fut.result())
+    except BaseException:
+        client.cancel(futures + warm)
+        raise
+    return warm
+
+
+def _draw_on(client: Any, warm: list[Any]) -> Callable[[list[tuple[Any, ...]]], list[bytes | None]]:
+    """Draw figures on the (by now idle) workers of ``client``, in parallel."""
+
+    def draw(jobs: list[tuple[Any, ...]]) -> list[bytes | None]:
+        futures = [client.submit(out_files.figure_png, *job, pure=False) for job in jobs]
+        pngs = list(client.gather(futures))
+        client.cancel(warm)
+        return pngs
+
+    return draw
 
 
 def _start_fork_server() -> None:
@@ -466,6 +497,7 @@ def _finish(
     rows: list[dict[str, Any]],
     info: dict[str, Any],
     args: argparse.Namespace,
+    draw: Callable[[list[tuple[Any, ...]]], list[bytes | None]] | None = None,
 ) -> dict[str, Any]:
     names = spec.names
     seed = settings["seed"]
@@ -510,7 +542,7 @@ def _finish(
         "settings": settings,
         "provenance": out_files.provenance(),
     }
-    out_files.write_figures(rows, by_controller, names, folder)
+    out_files.write_figures(rows, by_controller, names, folder, draw)
     fsutil.atomic_write_text(
         folder / out_files.SUMMARY,
         json.dumps(strict(summary), indent=2, allow_nan=False) + "\n",
@@ -608,41 +640,47 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     t0 = time.perf_counter()
     report = _progress(total, t0, len(done))
     info: dict[str, Any] = {"batch_size": size}
-    with log_path.open("a", encoding="utf-8") as log:
-        run_seconds = [0.0]
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if todo and (args.workers != 0 or args.scheduler):
+            pool = stack.enter_context(_cluster(args, info, client))
+        elif client is not None:
+            stack.callback(client.close)
+        with log_path.open("a", encoding="utf-8") as log:
+            run_seconds = [0.0]
+            warm: list[Any] = []
 
-        def on_rows(result: batch.BatchResult) -> None:
-            cli.raise_if_terminated()
-            _append_rows(log, result.rows)
-            for r in result.rows:
-                done[(r["index"], r["controller"])] = r
-            run_seconds[0] += result.run_seconds
-            report(len(done))
+            def on_rows(result: batch.BatchResult) -> None:
+                cli.raise_if_terminated()
+                _append_rows(log, result.rows)
+                for r in result.rows:
+                    done[(r["index"], r["controller"])] = r
+                run_seconds[0] += result.run_seconds
+                report(len(done))
 
-        if not todo:
-            info["engine"] = "nothing left to run"
-            if client is not None:
-                client.close()
-        elif args.workers == 0 and not args.scheduler:
-            info["engine"] = "in this process"
-            for idx in todo:
-                on_rows(batch.run_batch(study, idx))
-        else:
-            _run_dask(study, todo, lib, args, on_rows, info, client)
-    study_s = time.perf_counter() - t0
-    ran = len(todo_runs)
-    slots = info.get("workers", 1)
-    info.update(
-        study_s=study_s,
-        runs_run=ran,
-        runs_per_s=ran / study_s if ran else None,
-        run_seconds_in_workers=run_seconds[0],
-        # the share of the workers' time not spent in runs: scheduling, transfer, filling
-        # each worker's cache, and workers idle at the end
-        engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
-    )
-    rows = [done[(i, c)] for i in range(settings["n"]) for c in controllers]
-    summ = _finish(folder, settings, spec, bases, rows, info, args)
+            if not todo:
+                info["engine"] = "nothing left to run"
+            elif pool is None:
+                info["engine"] = "in this process"
+                for idx in todo:
+                    on_rows(batch.run_batch(study, idx))
+            else:
+                warm = _run_dask(pool, study, todo, lib, on_rows)
+        study_s = time.perf_counter() - t0
+        ran = len(todo_runs)
+        slots = info.get("workers", 1)
+        info.update(
+            study_s=study_s,
+            runs_run=ran,
+            runs_per_s=ran / study_s if ran else None,
+            run_seconds_in_workers=run_seconds[0],
+            # the share of the workers' time not spent in runs: scheduling, transfer,
+            # filling each worker's cache, and workers idle at the end
+            engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
+        )
+        rows = [done[(i, c)] for i in range(settings["n"]) for c in controllers]
+        draw = _draw_on(pool, warm) if pool is not None else None
+        summ = _finish(folder, settings, spec, bases, rows, info, args, draw)
     _write_marker(folder, settings, digest, "complete", len(rows))
     state["complete"] = True
     wall = time.perf_counter() - t_start

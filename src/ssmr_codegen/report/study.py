@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ssmr_codegen.fsutil import replaceable_folder
+from ssmr_codegen.fsutil import atomic_write_bytes, replaceable_folder
 from ssmr_codegen.runtime.batch import METRICS, OUTCOME
 from ssmr_codegen.runtime.config import SECTIONS, Scenario
 
@@ -157,15 +159,48 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: the study's figures, each drawn by :func:`figure_png`
+FIGURES = ("ecdf", "histogram", "scatter_final_error")
+
+
 def write_figures(
     rows: list[dict[str, Any]],
     by_controller: dict[str, dict[str, Any]],
     param_names: tuple[str, ...],
     out: Path,
+    draw: Callable[[list[tuple[Any, ...]]], list[bytes | None]] | None = None,
 ) -> list[Path]:
-    """ECDFs and histograms of the main metrics, one curve per controller; scatter of the
-    final error against the parameters of largest |rank correlation| (for the first
-    controller), one colour per controller. ``by_controller``: controller -> its summary."""
+    """Write the :data:`FIGURES` into ``out``. ``draw`` maps a list of :func:`figure_png`
+    argument tuples to their PNGs (e.g. on idle workers, in parallel); by default they are
+    drawn here, one after the other."""
+    jobs = [(kind, rows, by_controller, param_names) for kind in FIGURES]
+    pngs = draw(jobs) if draw is not None else [figure_png(*job) for job in jobs]
+    files = []
+    for kind, png in zip(FIGURES, pngs, strict=True):
+        if png is not None:
+            atomic_write_bytes(out / f"{kind}.png", png)
+            files.append(out / f"{kind}.png")
+    return files
+
+
+def prepare_figures() -> None:
+    """Import matplotlib for :func:`figure_png` (on a worker with nothing else to do)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+
+def figure_png(
+    kind: str,
+    rows: list[dict[str, Any]],
+    by_controller: dict[str, dict[str, Any]],
+    param_names: tuple[str, ...],
+) -> bytes | None:
+    """One figure as PNG bytes: ECDFs or histograms of the main metrics, one curve per
+    controller; or the scatter of the final error against the parameters of largest |rank
+    correlation| (for the first controller; None if no correlation is defined), one colour
+    per controller. ``by_controller``: controller -> its summary."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -175,14 +210,13 @@ def write_figures(
     ok = {c: [r for r in rows if r["controller"] == c and not r["diverged"]] for c in controllers}
     several = len(controllers) > 1
     label = {c: f"{c} ({by_controller[c]['diverged']} diverged)" for c in controllers}
-    # several controllers: the same bins for all, so the histograms compare
-    bins = {}
-    for m in MAIN_METRICS:
-        v = np.array([r[m] for c in controllers for r in ok[c]], dtype=float)
-        v = v[np.isfinite(v)]
-        bins[m] = np.histogram_bin_edges(v, bins=min(50, max(5, v.size // (20 * len(ok)))))
-    files = []
-    for kind in ("ecdf", "histogram"):
+    if kind in ("ecdf", "histogram"):
+        # several controllers: the same bins for all, so the histograms compare
+        bins = {}
+        for m in MAIN_METRICS:
+            v = np.array([r[m] for c in controllers for r in ok[c]], dtype=float)
+            v = v[np.isfinite(v)]
+            bins[m] = np.histogram_bin_edges(v, bins=min(50, max(5, v.size // (20 * len(ok)))))
         # fixed margins: tight_layout measures every label and costs a third of the figure
         fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
         fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.93, wspace=0.22, hspace=0.3)
@@ -214,14 +248,14 @@ def write_figures(
             fig.suptitle(
                 f"{title} over {len(ok[c])} runs ({by_controller[c]['diverged']} diverged)"
             )
-        path = out / f"{kind}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        files.append(path)
-    corr = by_controller[controllers[0]]["rank_correlation"]["final_position_error_m"]
-    ranked = sorted((p for p in param_names if corr[p] is not None), key=lambda p: -abs(corr[p]))
-    top = ranked[:3]
-    if top:
+    else:
+        corr = by_controller[controllers[0]]["rank_correlation"]["final_position_error_m"]
+        ranked = sorted(
+            (p for p in param_names if corr[p] is not None), key=lambda p: -abs(corr[p])
+        )
+        top = ranked[:3]
+        if not top:
+            return None
         fig, axes = plt.subplots(1, len(top), figsize=(4.2 * len(top), 3.8), squeeze=False)
         fig.subplots_adjust(left=0.06, right=0.98, bottom=0.13, top=0.92, wspace=0.3)
         for ax, p in zip(axes[0], top, strict=True):
@@ -236,11 +270,10 @@ def write_figures(
             ax.grid(alpha=0.3)
             if several:
                 ax.legend(fontsize=7)
-        path = out / "scatter_final_error.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        files.append(path)
-    return files
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return buf.getvalue()
 
 
 def is_study_folder(folder: Path) -> tuple[bool, str]:
