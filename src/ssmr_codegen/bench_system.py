@@ -76,18 +76,8 @@ def bench_memory() -> dict[str, Any]:
     }
 
 
-#: as _PEAK, also printing the user + system CPU seconds of the process tree
-_CPU = (
-    "import resource, subprocess, sys;"
-    "r = subprocess.run(sys.argv[1:]);"
-    "u = resource.getrusage(resource.RUSAGE_CHILDREN);"
-    "print(u.ru_maxrss, u.ru_utime + u.ru_stime);"
-    "sys.exit(r.returncode)"
-)
-
-
 def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
-    """One study by the CLI: its wall and CPU seconds and the engine part of its summary."""
+    """One study by the CLI: its wall seconds and the engine part of its summary."""
     args = [
         "ssmr_codegen.montecarlo",
         "--config",
@@ -101,24 +91,12 @@ def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
     ]
     if workers is not None:
         args += ["--workers", str(workers)]
-    t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-c", _CPU, sys.executable, "-m", *args],
-        cwd=tmp,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(args)} failed: {proc.stderr.strip()[-500:]}")
-    cpu = float(proc.stdout.strip().splitlines()[-1].split()[1])
+    wall, _ = _run(args, tmp)
     summary = json.loads((tmp / tag / "summary.json").read_text())
     engine = summary["engine"]
     # the run phase: from the cluster being up to the last result (start-up excluded)
     return {
         "wall_s": wall,
-        "cpu_s": cpu,
         "run_phase_s": engine["study_s"] - engine.get("cluster_start_s", 0.0),
         **engine,
     }
@@ -130,9 +108,9 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 300) -> dict[str, Any]:
 
     The speedup compares the run phases (cluster up to the last result: the engine's
     scaling); ``..._with_start`` compares whole studies, cluster start included, which a
-    fixed start-up of about a second pulls towards 1 on a few hundred runs. The CPU seconds
-    (the command's process tree) give the time on a quiet machine when other work shares
-    the cores: about (CPU seconds - serial seconds) / 2 + serial seconds.
+    fixed start-up of about a second pulls towards 1 on a few hundred runs. The CPU
+    milliseconds per run (in the workers) give the time on a quiet machine when other work
+    shares the cores: about runs x CPU per run / workers + the start-up and finish.
     """
     with tempfile.TemporaryDirectory() as tmp:
         big = _study(Path(tmp), n, None, "big")
@@ -141,7 +119,9 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 300) -> dict[str, Any]:
     return {
         "montecarlo_runs": n,
         "montecarlo_s": big["wall_s"],
-        "montecarlo_cpu_s": big["cpu_s"],
+        # CPU per run in the workers, and of the command's own process (start-up, scheduler)
+        "montecarlo_run_cpu_ms": 1000 * big["run_cpu_seconds_in_workers"] / n,
+        "montecarlo_parent_cpu_s": big["parent_cpu_s"],
         "montecarlo_runs_per_s": n / big["wall_s"],
         "montecarlo_cluster_start_s": big.get("cluster_start_s"),
         "montecarlo_overhead_share": big.get("engine_overhead_share"),
@@ -170,7 +150,7 @@ def table_lines(r: dict[str, Any]) -> list[str]:
     if "montecarlo_s" in r:
         out.append(
             f"Monte Carlo {r['montecarlo_runs']} runs x 50 s on {r['montecarlo_workers']} workers:"
-            f" {r['montecarlo_s']:.1f} s ({r['montecarlo_cpu_s']:.1f} CPU s) including"
+            f" {r['montecarlo_s']:.1f} s ({r['montecarlo_run_cpu_ms']:.1f} CPU ms a run) including"
             f" {r['montecarlo_cluster_start_s']:.1f} s of cluster start (target <= 12 s),"
             f" {r['montecarlo_runs_per_s']:.0f} runs/s; engine overhead"
             f" {100 * r['montecarlo_overhead_share']:.1f}% of the workers' time (target < 10%);"

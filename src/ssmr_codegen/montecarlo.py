@@ -647,7 +647,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         elif client is not None:
             stack.callback(client.close)
         with log_path.open("a", encoding="utf-8") as log:
-            run_seconds = [0.0]
+            run_seconds = [0.0, 0.0]  # wall, CPU
             warm: list[Any] = []
 
             def on_rows(result: batch.BatchResult) -> None:
@@ -656,6 +656,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                 for r in result.rows:
                     done[(r["index"], r["controller"])] = r
                 run_seconds[0] += result.run_seconds
+                run_seconds[1] += result.run_cpu_seconds
                 report(len(done))
 
             if not todo:
@@ -674,6 +675,10 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             runs_run=ran,
             runs_per_s=ran / study_s if ran else None,
             run_seconds_in_workers=run_seconds[0],
+            run_cpu_seconds_in_workers=run_seconds[1],
+            # this process's own CPU (start-up, scheduler, results); workers forked from
+            # the fork server are not its children, so the OS does not count them here
+            parent_cpu_s=time.process_time(),
             # the share of the workers' time not spent in runs: scheduling, transfer,
             # filling each worker's cache, and workers idle at the end
             engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,

@@ -277,10 +277,12 @@ def run_one(
 
 @dataclass(frozen=True)
 class BatchResult:
-    """The rows of a batch and the seconds its runs took in the worker (for the overhead)."""
+    """The rows of a batch, and the wall and CPU seconds its runs took in the worker (for
+    the overhead; the CPU seconds also where other work shares the cores)."""
 
     rows: list[dict[str, Any]]
     run_seconds: float
+    run_cpu_seconds: float = 0.0
 
 
 def run_batch(
@@ -298,6 +300,6 @@ def run_batch(
         _WORKER_CACHE.clear()  # one study at a time per worker: bounded memory
         _WORKER_CACHE[study.key] = cached
     lib, signals = cached
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     rows = [run_one(study, i, c, lib, _signals(signals, study.base(c))) for i, c in runs]
-    return BatchResult(rows, time.perf_counter() - t0)
+    return BatchResult(rows, time.perf_counter() - t0, time.process_time() - cpu0)
