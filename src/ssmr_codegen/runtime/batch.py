@@ -119,15 +119,18 @@ class BaseSignals:
         ("mu_y", "mu_y0", "delta_mu_y"),
         ("x_icr", "x_icr0", "delta_x_icr"),
     )
-    #: the rows of PLANT with x_icr_dot, and the two disturbance rows, are neighbours in w:
-    #: each group is written in one strided pass over the column-major block
+    #: the rows of PLANT with x_icr_dot, then the two disturbance rows: neighbours in w, so
+    #: a block's are written in one strided pass (each pass touches every cache line of the
+    #: column-major block, whatever share of its rows it writes)
     PLANT_ROWS = slice(ROWS["mu_x"], ROWS["x_icr_dot"] + 1)
     TAU_ROWS = slice(ROWS["tau_d1"], ROWS["tau_d2"] + 1)
+    CHANGING = slice(PLANT_ROWS.start, TAU_ROWS.stop)
 
     def __init__(self, s: Scenario) -> None:
         assert [self.ROWS[p[0]] for p in self.PLANT] == list(range(3)) == [0, 1, 2]
         assert self.ROWS["x_icr_dot"] == 3
         assert self.TAU_ROWS.stop - self.TAU_ROWS.start == 2
+        assert self.PLANT_ROWS.stop == self.TAU_ROWS.start
         self.s = s
         self.inputs = self.inputs_of(s)
         self.last: tuple[tuple[str, str], ...] | None = None  # the sample ``out`` holds
@@ -150,9 +153,9 @@ class BaseSignals:
         self.x_icr_rate = [d.der for d in duals["x_icr"]]
         # the column-major blocks the C loop reads (w at t_N last), rewritten per sample
         self.out = [np.asfortranarray(w).copy(order="F") for w in [*self.blocks, self.end]]
-        # the plant rows of each, row-major: computed there (contiguous, fast), then copied
-        # into ``out`` in one pass; rewriting single rows of ``out`` is strided and slower
-        self.plant = [np.ascontiguousarray(w[self.PLANT_ROWS]) for w in self.out]
+        # the CHANGING rows of each, row-major: computed there (contiguous, fast), then
+        # copied into ``out`` in one pass; rewriting single rows of ``out`` is slower
+        self.rows = [np.ascontiguousarray(w[self.CHANGING]) for w in self.out]
         # what the disturbance rows of each block of ``out`` hold: None for the base
         # schedule, else the key of :meth:`_window_key`
         self.held: list[tuple[Any, ...] | None] = [None] * len(self.out)
@@ -190,7 +193,8 @@ class BaseSignals:
     def _write(self, j: int, values: dict[str, float]) -> None:
         """Rewrite the rows of block j (or w at t_N) that differ between samples."""
         s, r = self.s, self.ROWS
-        w, plant, t = self.out[j], self.plant[j], self.times[j]
+        w, rows, t = self.out[j], self.rows[j], self.times[j]
+        plant, tau = rows[self.PLANT_ROWS], rows[self.TAU_ROWS]
         changed = False
         for i, (name, nominal_key, _) in enumerate(self.PLANT):
             nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
@@ -207,15 +211,21 @@ class BaseSignals:
             elif f"nominal.{nominal_key}" in values:
                 np.add(nominal, d, out=plant[i])
                 changed = True
-        if changed:
-            w[self.PLANT_ROWS] = plant
+        tau_changed = False
         if "disturbance.amplitude" in values:
             a, t0 = values["disturbance.amplitude"], values["disturbance.start"]
             t1 = t0 + values["disturbance.duration"]
             key = self._window_key(t, a, t0, t1)
             if key != self.held[j]:
-                w[self.TAU_ROWS] = a * ((t0 <= t) & (t <= t1))
+                tau[:] = a * ((t0 <= t) & (t <= t1))
                 self.held[j] = key
+                tau_changed = True
+        # ``rows`` always holds what ``out`` holds in these rows, so copying the plant rows
+        # along with the disturbance rows (or the other way round) rewrites equal values
+        if tau_changed:
+            w[self.CHANGING] = rows
+        elif changed:
+            w[self.PLANT_ROWS] = plant
         for name in ("v_ref", "omega_ref"):
             if f"reference.{name}" in values:
                 v = float(values[f"reference.{name}"])
