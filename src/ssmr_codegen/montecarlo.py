@@ -381,14 +381,19 @@ def _run_dask(
     futures = [
         client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
     ]
-    # each worker imports matplotlib once it has no run left, while the others finish
-    warm = [
-        client.submit(out_files.prepare_figures, workers=[w], priority=-1, pure=False)
-        for w in client.scheduler_info()["workers"]
-    ]
+    warm: list[Any] = []
+    workers = list(client.scheduler_info()["workers"])
     try:
-        for fut in as_completed(futures):
+        for k, fut in enumerate(as_completed(futures), 1):
             on_rows(fut.result())
+            if not warm and len(futures) - k <= len(workers):
+                # no run is left waiting: each worker imports matplotlib for the figures
+                # once its last run is done, while the others finish theirs. Not sooner: a
+                # worker runs a task it holds whenever the next run has not reached it yet
+                warm = [
+                    client.submit(out_files.prepare_figures, workers=[w], pure=False)
+                    for w in workers
+                ]
     except BaseException:
         client.cancel(futures + warm)
         raise
