@@ -62,8 +62,9 @@ WORKER_ENVIRON = {
     "MALLOC_TRIM_THRESHOLD_": str(64 << 20),
     "MALLOC_MMAP_THRESHOLD_": str(16 << 20),
 }
-#: what the fork server imports before it forks local workers
-FORK_SERVER_PRELOAD = ["distributed", "ssmr_codegen.runtime.batch"]
+#: what the fork server imports before it forks local workers (matplotlib for the figures,
+#: which the workers draw at the end)
+FORK_SERVER_PRELOAD = ["distributed", "ssmr_codegen.runtime.batch", "matplotlib.pyplot"]
 #: runs per task at most (tasks shrink towards the end of a study)
 BATCH_SIZE = 25
 
