@@ -6,10 +6,16 @@ number of workers or the order of completion. Runs go to a Dask cluster: by defa
 LocalCluster with one single-threaded worker process per core, started and closed by this
 command; --scheduler ADDRESS uses an existing cluster; --workers 0 runs in this process.
 
+--controllers a,b (those of compare; default ntsmc) runs every sample under each
+controller: the same sampled plant, disturbance and start pose. Baselines do not run in
+sampled mode (the loop runs the NTSMC firmware step).
+
 The study folder (default results/NAME-mc-nN-sSEED) receives each finished batch at once
 (runs.jsonl), so Ctrl-C keeps the finished runs and --resume DIR completes the study. At
-the end: runs.csv, summary.json (quantiles, share meeting the criterion, rank
-correlations, provenance), figures, and worst_run.toml, which simulate re-runs exactly.
+the end: runs.csv (one row per sample and controller), summary.json (quantiles, share
+meeting the criterion, rank correlations per controller under by_controller, the first
+controller's also at the top; provenance), figures (one curve per controller), and
+worst_run.toml (worst_run_CONTROLLER.toml with several), which simulate re-runs exactly.
 
 Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
 interrupted (finished runs kept; resume with --resume).
@@ -28,18 +34,39 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from ssmr_codegen import build, cli, fsutil
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_SIGINT, EXIT_SIGTERM
+from ssmr_codegen.compare import WITHOUT_SURFACE
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.report import study as out_files
 from ssmr_codegen.report.outputs import strict
 from ssmr_codegen.runtime import batch, config, sampling
 
-CONTROLLERS = ("ntsmc",)  # the controller plug-ins a study can run
+#: the controllers a study can run (those of compare; ntsmc alone by default)
+CONTROLLERS = ("ntsmc", *BASELINES, "ntsmc_corrected")
 SCHEDULER_TIMEOUT_S = 5
+Run = tuple[int, str]  # (sample index, controller): one run of a study
+#: the environment local workers start in. Dask's own (one thread per BLAS), except that
+#: Dask sets MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap threshold at
+#: 128 kB: every block-sized NumPy temporary is then mmap'ed, page-faulted and unmapped
+#: again, 4-5 ms of system time a run. With these a run's temporaries stay on the heap;
+#: what a worker keeps is bounded anyway (one study's signals, one block of buffers)
+WORKER_ENVIRON = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MALLOC_TRIM_THRESHOLD_": str(64 << 20),
+    "MALLOC_MMAP_THRESHOLD_": str(16 << 20),
+}
+#: what the fork server imports before it forks local workers (matplotlib for the figures,
+#: which the workers draw at the end)
+FORK_SERVER_PRELOAD = ["distributed", "ssmr_codegen.runtime.batch", "matplotlib.pyplot"]
+#: runs per task at most (tasks shrink towards the end of a study)
+BATCH_SIZE = 25
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -71,7 +98,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--controllers",
         default=None,
-        help=f"comma-separated controllers to run ({', '.join(CONTROLLERS)})",
+        help="comma-separated controllers to run, each on every sample "
+        f"({', '.join(CONTROLLERS)}; default ntsmc)",
     )
     p.add_argument(
         "--out",
@@ -99,7 +127,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="complete an interrupted study in DIR (its settings are reused)",
     )
     cli.add_overrides(p, "override a scenario value, as for simulate (repeatable)")
-    p.add_argument("--batch-size", type=int, default=None, help="runs per task (default: auto)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help=f"runs per task at most; tasks shrink towards the end (default {BATCH_SIZE})",
+    )
     return p.parse_args(argv)
 
 
@@ -131,6 +164,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             raise cli.RefusedError(
                 f"--controllers {c}: unknown; available: {', '.join(CONTROLLERS)}"
             )
+        if controllers.count(c) > 1:
+            raise cli.RefusedError(f"--controllers {args.controllers}: {c} is named twice")
     return {
         "config": args.config or "paper_mc",
         "overrides": list(args.overrides),
@@ -140,17 +175,46 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _load(settings: dict[str, Any]) -> tuple[config.Scenario, sampling.StudySpec, str]:
+def _presets(controllers: list[str]) -> dict[str, list[str]]:
+    """Each controller's --set overrides, as compare selects it (loading corrected.toml for
+    ntsmc_corrected only when asked for)."""
+    if controllers == ["ntsmc"]:
+        return {"ntsmc": []}
+    from ssmr_codegen.compare import controller_presets
+
+    return controller_presets()
+
+
+def _load(
+    settings: dict[str, Any],
+) -> tuple[dict[str, config.Scenario], sampling.StudySpec, str]:
+    """Each controller's base scenario (in the study's order), the spec and the digest."""
+    controllers = settings["controllers"]
+    presets = _presets(controllers)
     scenario, extras = config.load_with_extras(settings["config"], settings["overrides"])
     spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
     sampling.check_support(scenario.source, spec, scenario)
     _check_combined(scenario, spec)
+    bases = {}
+    for c in controllers:
+        try:
+            bases[c] = (
+                config.load(settings["config"], [*presets[c], *settings["overrides"]])
+                if presets[c]
+                else scenario
+            )
+        except config.ConfigError as exc:
+            # as in compare: a baseline in sampled mode (the loop runs the NTSMC firmware)
+            raise cli.RefusedError(
+                f"--controllers {c}: not applicable to {scenario.name}: {exc.allowed}"
+            ) from None
+    shown = [config.as_dict(s) for s in bases.values()]
+    # a one-controller study hashes as before, so older study folders still resume
+    what = shown[0] if len(shown) == 1 else shown
     digest = hashlib.sha256(
-        json.dumps(
-            [config.as_dict(scenario), extras.get("montecarlo")], sort_keys=True, default=str
-        ).encode()
+        json.dumps([what, extras.get("montecarlo")], sort_keys=True, default=str).encode()
     ).hexdigest()
-    return scenario, spec, digest
+    return bases, spec, digest
 
 
 def _check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
@@ -206,8 +270,16 @@ def _progress(total: int, t0: float, done0: int) -> Callable[[int], None]:
     return report
 
 
-def _batches(indices: list[int], size: int) -> list[list[int]]:
-    return [indices[i : i + size] for i in range(0, len(indices), size)]
+def _batches(runs: list[Run], size: int, workers: int) -> list[list[Run]]:
+    """Tasks of at most ``size`` runs, shrinking towards the end (guided scheduling): the
+    last tasks are short, so no worker idles long while another finishes a big one."""
+    out, k = [], 0
+    while k < len(runs):
+        left = len(runs) - k
+        n = max(1, min(size, -(-left // (4 * workers))))
+        out.append(runs[k : k + n])
+        k += n
+    return out
 
 
 def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
@@ -217,8 +289,8 @@ def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
     os.fsync(log.fileno())
 
 
-def _read_log(path: Path) -> dict[int, dict[str, Any]]:
-    done: dict[int, dict[str, Any]] = {}
+def _read_log(path: Path) -> dict[Run, dict[str, Any]]:
+    done: dict[Run, dict[str, Any]] = {}
     if not path.exists():
         return done
     for line in path.read_text(encoding="utf-8").splitlines():
@@ -226,59 +298,155 @@ def _read_log(path: Path) -> dict[int, dict[str, Any]]:
             row = json.loads(line)
         except ValueError:  # a line cut short by a kill: that run is redone
             continue
-        done[int(row["index"])] = out_files.unstrict_row(row)
+        # rows of studies older than --controllers have no controller: they ran ntsmc
+        row = {"index": row["index"], "controller": row.get("controller", "ntsmc"), **row}
+        done[(int(row["index"]), row["controller"])] = out_files.unstrict_row(row)
     return done
 
 
-def _run_dask(
-    study: batch.Study,
-    todo: list[list[int]],
-    lib: build.Library,
-    args: argparse.Namespace,
-    on_rows: Callable[[batch.BatchResult], None],
-    info: dict[str, Any],
-    client: Any = None,
-) -> None:
-    """Run the batches on ``client`` (an existing cluster's) or on a LocalCluster started
-    and closed here."""
-    from dask.distributed import Client, LocalCluster, as_completed
+@contextlib.contextmanager
+def _cluster(args: argparse.Namespace, info: dict[str, Any], client: Any = None) -> Iterator[Any]:
+    """A Dask client: ``client`` (an existing cluster's), or one of a LocalCluster started
+    here; closed on leaving."""
+    from dask.distributed import Client, LocalCluster
 
     t0 = time.perf_counter()
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
     cluster = None
-    if client is None:
-        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=logging.CRITICAL,
-        )
-        client = Client(cluster)
-        info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
-    else:
-        info["engine"] = f"dask scheduler {args.scheduler}"
     try:
+        if client is None:
+            workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+            import dask
+
+            forked = _fork_server_started()
+            settings: dict[str, Any] = {
+                # the environment the spawned workers start in (forked ones have it already)
+                f"distributed.nanny.pre-spawn-environ.{k}": v
+                for k, v in WORKER_ENVIRON.items()
+            }
+            if forked:
+                settings["distributed.worker.multiprocessing-method"] = "forkserver"
+            with dask.config.set(settings):
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    # no dashboard, and its HTTP server (health, metrics) on a free port:
+                    # the default 8787 may be another cluster's, which Dask warns about
+                    scheduler_kwargs={"dashboard_address": ":0"},
+                    silence_logs=logging.CRITICAL,
+                )
+            info["worker_start"] = "forked from a fork server" if forked else "spawned"
+            client = Client(cluster)
+            info["engine"] = f"dask LocalCluster, {workers} single-threaded worker processes"
+        else:
+            info["engine"] = f"dask scheduler {args.scheduler}"
         info["workers"] = len(client.scheduler_info()["workers"])
         info["cluster_start_s"] = time.perf_counter() - t0
-        # the library travels as bytes: a ctypes handle cannot be pickled, and remote
-        # workers need no compiler (they must run the same platform)
-        data = Path(lib.path).read_bytes()
-        digest = hashlib.sha256(data).hexdigest()
-        shipped = client.scatter(data, broadcast=True)
-        futures = [
-            client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
-        ]
-        try:
-            for fut in as_completed(futures):
-                on_rows(fut.result())
-        except BaseException:
-            client.cancel(futures)
-            raise
+        yield client
+    except BaseException:
+        # interrupted: the cluster goes down with work in flight, and Dask logs every
+        # message it can no longer deliver as CRITICAL, which tells the user nothing
+        quiet.setLevel(logging.CRITICAL + 1)
+        raise
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+        finally:
+            quiet.setLevel(level)
+
+
+def _run_dask(
+    client: Any,
+    study: batch.Study,
+    todo: list[list[Run]],
+    lib: build.Library,
+    on_rows: Callable[[batch.BatchResult], None],
+) -> list[Any]:
+    """Run the batches on the cluster of ``client``, handing each result to ``on_rows``.
+
+    Returns the futures of the figure warm-up (keep them until the figures are drawn).
+    """
+    from dask.distributed import as_completed
+
+    # the library travels as bytes: a ctypes handle cannot be pickled, and remote workers
+    # need no compiler (they must run the same platform)
+    data = Path(lib.path).read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    shipped = client.scatter(data, broadcast=True)
+    futures = [
+        client.submit(batch.run_batch, study, idx, shipped, digest, pure=False) for idx in todo
+    ]
+    warm: list[Any] = []
+    workers = list(client.scheduler_info()["workers"])
+    try:
+        for k, fut in enumerate(as_completed(futures), 1):
+            on_rows(fut.result())
+            if not warm and len(futures) - k <= len(workers):
+                # no run is left waiting: each worker imports matplotlib for the figures
+                # once its last run is done, while the others finish theirs. Not sooner: a
+                # worker runs a task it holds whenever the next run has not reached it yet
+                warm = [
+                    client.submit(out_files.prepare_figures, workers=[w], pure=False)
+                    for w in workers
+                ]
+    except BaseException:
+        client.cancel(futures + warm)
+        raise
+    return warm
+
+
+def _draw_on(client: Any, warm: list[Any]) -> Callable[[list[tuple[Any, ...]]], list[bytes | None]]:
+    """Draw figures on the (by now idle) workers of ``client``, in parallel."""
+
+    def draw(jobs: list[tuple[Any, ...]]) -> list[bytes | None]:
+        futures = [client.submit(out_files.figure_png, *job, pure=False) for job in jobs]
+        pngs = list(client.gather(futures))
+        client.cancel(warm)
+        return pngs
+
+    return draw
+
+
+def _start_fork_server() -> None:
+    """Start multiprocessing's fork server now, importing Dask and the run code, so that
+    the local workers are forked ready-made when the cluster starts: the imports (about
+    half a second a worker when spawned) overlap with this process loading the study, and
+    happen once instead of once per worker. Where there is no fork server, workers are
+    spawned as Dask does by default."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return
+    saved = dict(os.environ)
+    try:
+        # the server's environment is what every worker forked from it starts with
+        os.environ.update(WORKER_ENVIRON)
+        forkserver.set_forkserver_preload(FORK_SERVER_PRELOAD)
+        forkserver.ensure_running()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def _fork_server_started() -> bool:
+    """Whether :func:`_start_fork_server` started the server (then Dask forks from it)."""
+    from multiprocessing import forkserver
+
+    # the private flag keeps Dask from importing every optional package it knows (pandas,
+    # ...) into this process to build a preload list the running server would ignore
+    import distributed.utils
+
+    running = forkserver._forkserver._forkserver_pid is not None  # type: ignore[attr-defined]
+    if running and hasattr(distributed.utils, "_forkserver_preload_set"):
+        distributed.utils._forkserver_preload_set = True
+    return running
 
 
 def _connect(address: str) -> Any:
@@ -294,69 +462,98 @@ def _connect(address: str) -> Any:
         ) from None
 
 
+def _keep(
+    folder: Path,
+    base: config.Scenario,
+    spec: sampling.StudySpec,
+    seed: int,
+    worst: list[dict[str, Any]],
+    tag: str,
+) -> tuple[list[int], list[int]]:
+    """Full results of the runs ``worst`` of one controller in kept/; (kept, diverged)."""
+    from ssmr_codegen import simulate
+
+    kept: list[int] = []
+    kept_diverged: list[int] = []
+    for r in worst:
+        a = sampling.apply(base, sampling.draw(spec, seed, r["index"]))
+        toml = folder / out_files.KEPT / f"run_{r['index']}{tag}.toml"
+        toml.parent.mkdir(exist_ok=True)
+        toml.write_text(
+            out_files.scenario_toml(
+                a.scenario, f"{base.name}_mc{r['index']}{tag}", f"run {r['index']} of the study"
+            )
+        )
+        argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
+        with (
+            contextlib.redirect_stdout(io.StringIO()),
+            contextlib.redirect_stderr(io.StringIO()),
+        ):
+            code = simulate.main(argv)
+        # a diverged run keeps its TOML only (simulate writes nothing for it)
+        (kept if code == 0 else kept_diverged).append(r["index"])
+    return kept, kept_diverged
+
+
 def _finish(
     folder: Path,
     settings: dict[str, Any],
     spec: sampling.StudySpec,
-    scenario: config.Scenario,
+    bases: dict[str, config.Scenario],
     rows: list[dict[str, Any]],
     info: dict[str, Any],
     args: argparse.Namespace,
+    draw: Callable[[list[tuple[Any, ...]]], list[bytes | None]] | None = None,
 ) -> dict[str, Any]:
     names = spec.names
+    seed = settings["seed"]
+    controllers = list(bases)
     out_files.write_runs_csv(folder / out_files.RUNS_CSV, rows, names)
-    summ = out_files.summarise(rows, names, spec.final_error_criterion_m)
-    worst = out_files.worst(rows, args.keep_by, max(1, args.keep))
-    w = worst[0]
-    applied = sampling.apply(scenario, sampling.draw(spec, settings["seed"], w["index"]))
-    fsutil.atomic_write_text(
-        folder / out_files.WORST_TOML,
-        out_files.scenario_toml(
-            applied.scenario,
-            f"{scenario.name}_mc{w['index']}",
-            f"run {w['index']} of the study (seed {settings['seed']}), worst by {args.keep_by}",
-        ),
-    )
-    summ["worst_run"] = {
-        "index": w["index"],
-        "by": args.keep_by,
-        "value": w[args.keep_by],
-        "diverged": w["diverged"],
-        "toml": out_files.WORST_TOML,
+    by_controller: dict[str, dict[str, Any]] = {}
+    for c, base in bases.items():
+        mine = [r for r in rows if r["controller"] == c]
+        summ = out_files.summarise(mine, names, spec.final_error_criterion_m)
+        worst = out_files.worst(mine, args.keep_by, max(1, args.keep))
+        w = worst[0]
+        # one controller: the file names of a study without --controllers
+        tag = "" if len(controllers) == 1 else f"_{c}"
+        applied = sampling.apply(base, sampling.draw(spec, seed, w["index"]))
+        toml = out_files.worst_toml(tag)
+        fsutil.atomic_write_text(
+            folder / toml,
+            out_files.scenario_toml(
+                applied.scenario,
+                f"{base.name}_mc{w['index']}{tag}",
+                f"run {w['index']} of the study (seed {seed}), worst by {args.keep_by}"
+                + (f" under {c}" if tag else ""),
+            ),
+        )
+        summ["worst_run"] = {
+            "index": w["index"],
+            "by": args.keep_by,
+            "value": w[args.keep_by],
+            "diverged": w["diverged"],
+            "toml": toml,
+        }
+        kept, kept_diverged = _keep(folder, base, spec, seed, worst, tag) if args.keep else ([], [])
+        summ["kept_runs"] = kept
+        summ["kept_runs_diverged"] = kept_diverged
+        by_controller[c] = summ
+    # the first controller's results at the top, as in a study of one controller
+    summary = {
+        "controllers": controllers,
+        **by_controller[controllers[0]],
+        "by_controller": by_controller,
+        "engine": info,
+        "settings": settings,
+        "provenance": out_files.provenance(),
     }
-    summ["engine"] = info
-    summ["settings"] = settings
-    summ["provenance"] = out_files.provenance()
-    out_files.write_figures(rows, summ, names, folder)
-    kept: list[int] = []
-    kept_diverged: list[int] = []
-    if args.keep:
-        from ssmr_codegen import simulate
-
-        for r in worst:
-            a = sampling.apply(scenario, sampling.draw(spec, settings["seed"], r["index"]))
-            toml = folder / out_files.KEPT / f"run_{r['index']}.toml"
-            toml.parent.mkdir(exist_ok=True)
-            toml.write_text(
-                out_files.scenario_toml(
-                    a.scenario, f"{scenario.name}_mc{r['index']}", f"run {r['index']} of the study"
-                )
-            )
-            argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
-            with (
-                contextlib.redirect_stdout(io.StringIO()),
-                contextlib.redirect_stderr(io.StringIO()),
-            ):
-                code = simulate.main(argv)
-            # a diverged run keeps its TOML only (simulate writes nothing for it)
-            (kept if code == 0 else kept_diverged).append(r["index"])
-    summ["kept_runs"] = kept
-    summ["kept_runs_diverged"] = kept_diverged
+    out_files.write_figures(rows, by_controller, names, folder, draw)
     fsutil.atomic_write_text(
         folder / out_files.SUMMARY,
-        json.dumps(strict(summ), indent=2, allow_nan=False) + "\n",
+        json.dumps(strict(summary), indent=2, allow_nan=False) + "\n",
     )
-    return summ
+    return summary
 
 
 def _write_marker(
@@ -378,7 +575,10 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     t_start = time.perf_counter()
     try:
         settings = _settings(args)
-        scenario, spec, digest = _load(settings)
+        if args.workers != 0 and args.scheduler is None:
+            _start_fork_server()
+        bases, spec, digest = _load(settings)
+        scenario = bases[settings["controllers"][0]]
         if args.keep < 0:
             raise cli.RefusedError(f"--keep {args.keep}: must be >= 0")
         if args.keep_by not in batch.METRICS:
@@ -430,60 +630,86 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             shutil.rmtree(folder)  # checked above: empty, or an earlier study's files only
         folder.mkdir(mode=fsutil.umask_mode(0o777))
     done = _read_log(log_path)
-    done = {i: r for i, r in done.items() if i < settings["n"]}
+    controllers = settings["controllers"]
+    done = {k: r for k, r in done.items() if k[0] < settings["n"] and k[1] in controllers}
     _write_marker(folder, settings, digest, "running", len(done))
     state.update(folder=folder, settings=settings, digest=digest, done=done)
-    todo_idx = [i for i in range(settings["n"]) if i not in done]
+    # every controller runs sample i right after the others: its signals are reused
+    todo_runs = [(i, c) for i in range(settings["n"]) for c in controllers if (i, c) not in done]
+    total = settings["n"] * len(controllers)
     workers = 1 if args.workers == 0 else (args.workers or os.cpu_count() or 1)
-    size = args.batch_size or max(1, min(25, len(todo_idx) // (8 * workers) or 1))
-    todo = _batches(todo_idx, size)
-    study = batch.Study(digest, scenario, spec, settings["seed"], settings["controllers"][0])
-    t0 = time.perf_counter()
-    report = _progress(settings["n"], t0, len(done))
-    info: dict[str, Any] = {"batch_size": size}
-    with log_path.open("a", encoding="utf-8") as log:
-        run_seconds = [0.0]
-
-        def on_rows(result: batch.BatchResult) -> None:
-            cli.raise_if_terminated()
-            _append_rows(log, result.rows)
-            for r in result.rows:
-                done[r["index"]] = r
-            run_seconds[0] += result.run_seconds
-            report(len(done))
-
-        if not todo:
-            info["engine"] = "nothing left to run"
-            if client is not None:
-                client.close()
-        elif args.workers == 0 and not args.scheduler:
-            info["engine"] = "in this process"
-            for idx in todo:
-                on_rows(batch.run_batch(study, idx))
-        else:
-            _run_dask(study, todo, lib, args, on_rows, info, client)
-    study_s = time.perf_counter() - t0
-    ran = len(todo_idx)
-    slots = info.get("workers", 1)
-    info.update(
-        study_s=study_s,
-        runs_run=ran,
-        runs_per_s=ran / study_s if ran else None,
-        run_seconds_in_workers=run_seconds[0],
-        # the share of the workers' time not spent in runs: scheduling, transfer, filling
-        # each worker's cache, and workers idle at the end
-        engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
+    size = args.batch_size or BATCH_SIZE
+    todo = _batches(todo_runs, size, workers)
+    study = batch.Study(
+        digest, tuple(bases.items()), spec, settings["seed"], frozenset(WITHOUT_SURFACE)
     )
-    rows = [done[i] for i in range(settings["n"])]
-    summ = _finish(folder, settings, spec, scenario, rows, info, args)
+    t0 = time.perf_counter()
+    report = _progress(total, t0, len(done))
+    info: dict[str, Any] = {"batch_size": size}
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if todo and (args.workers != 0 or args.scheduler):
+            pool = stack.enter_context(_cluster(args, info, client))
+        elif client is not None:
+            stack.callback(client.close)
+        with log_path.open("a", encoding="utf-8") as log:
+            run_seconds = [0.0, 0.0]  # wall, CPU
+            warm: list[Any] = []
+
+            def on_rows(result: batch.BatchResult) -> None:
+                cli.raise_if_terminated()
+                _append_rows(log, result.rows)
+                for r in result.rows:
+                    done[(r["index"], r["controller"])] = r
+                run_seconds[0] += result.run_seconds
+                run_seconds[1] += result.run_cpu_seconds
+                report(len(done))
+
+            if not todo:
+                info["engine"] = "nothing left to run"
+            elif pool is None:
+                info["engine"] = "in this process"
+                for idx in todo:
+                    on_rows(batch.run_batch(study, idx))
+            else:
+                warm = _run_dask(pool, study, todo, lib, on_rows)
+        study_s = time.perf_counter() - t0
+        ran = len(todo_runs)
+        slots = info.get("workers", 1)
+        info.update(
+            study_s=study_s,
+            runs_run=ran,
+            runs_per_s=ran / study_s if ran else None,
+            run_seconds_in_workers=run_seconds[0],
+            run_cpu_seconds_in_workers=run_seconds[1],
+            # this process's own CPU (start-up, scheduler, results); workers forked from
+            # the fork server are not its children, so the OS does not count them here
+            parent_cpu_s=time.process_time(),
+            # the share of the workers' time not spent in runs: scheduling, transfer,
+            # filling each worker's cache, and workers idle at the end
+            engine_overhead_share=1 - run_seconds[0] / (study_s * slots) if ran else None,
+        )
+        rows = [done[(i, c)] for i in range(settings["n"]) for c in controllers]
+        draw = _draw_on(pool, warm) if pool is not None else None
+        summ = _finish(folder, settings, spec, bases, rows, info, args, draw)
     _write_marker(folder, settings, digest, "complete", len(rows))
     state["complete"] = True
-    total = time.perf_counter() - t_start
+    wall = time.perf_counter() - t_start
+    per = summ["by_controller"]
+    if len(controllers) == 1:
+        outcome = (
+            f"{100 * summ['share_meeting_criterion']:.1f}% meet '{summ['criterion']}', "
+            f"{summ['diverged']} diverged"
+        )
+    else:
+        outcome = f"share meeting '{summ['criterion']}' (diverged): " + ", ".join(
+            f"{c} {100 * r['share_meeting_criterion']:.1f}% ({r['diverged']})"
+            for c, r in per.items()
+        )
+    each = "" if len(controllers) == 1 else f" x {len(controllers)} controllers"
     print(
-        f"study {scenario.name}: {settings['n']} runs in {folder} ({total:.1f} s, "
-        f"{ran} run now at {info['runs_per_s'] or 0:.1f} runs/s); "
-        f"{100 * summ['share_meeting_criterion']:.1f}% meet '{summ['criterion']}', "
-        f"{summ['diverged']} diverged"
+        f"study {scenario.name}: {settings['n']} runs{each} in {folder} ({wall:.1f} s, "
+        f"{ran} run now at {info['runs_per_s'] or 0:.1f} runs/s); {outcome}"
     )
     return 0
 
@@ -507,7 +733,8 @@ def main(argv: list[str] | None = None) -> int:
         if folder is not None and not state.get("complete"):
             _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
             tail = (
-                f"{len(done)} of {state['settings']['n']} runs are saved in {folder}; "
+                f"{len(done)} of {state['settings']['n'] * len(state['settings']['controllers'])}"
+                f" runs are saved in {folder}; "
                 f"resume with --resume {folder}"
             )
         else:
