@@ -39,14 +39,23 @@ def loops(variant: str, s: config.Scenario, W: np.ndarray) -> tuple[np.ndarray, 
     n = W.shape[1] // 3
     x0, hh = s.initial_state(), np.array([s.simulation.dt])
     out = []
-    for checked in (False, True):
+    W_rows = np.ascontiguousarray(W)  # the row-major form (ldw), as a Monte Carlo batch passes
+    for checked in (False, True, "rows"):
         X = np.full((len(layout.STATE), n), -7.0, order="F")
         Y = np.full((len(layout.SIGNALS), n), -7.0, order="F")
-        args = ([x0.ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
+        Wc = W_rows if checked == "rows" else W
+        args = ([x0.ctypes.data, Wc.ctypes.data, hh.ctypes.data, p.ctypes.data],
                 [X.ctypes.data, Y.ctypes.data], n)  # fmt: skip
-        rc = loop.call_checked(*args) if checked else (loop.call_steps(*args) or 0)
+        if checked == "rows":
+            rc = loop.call_checked(*args, ldw=W_rows.shape[1])
+        else:
+            rc = loop.call_checked(*args) if checked else (loop.call_steps(*args) or 0)
         out += [X, Y, rc]
-    return tuple(out)
+    # gathering the columns of a row-major W changes nothing
+    np.testing.assert_array_equal(out[6], out[3])
+    np.testing.assert_array_equal(out[7], out[4])
+    assert out[8] == out[5]
+    return tuple(out[:6])
 
 
 def scenario(variant: str) -> config.Scenario:

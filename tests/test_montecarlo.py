@@ -394,7 +394,7 @@ def test_signals_of_successive_samples_equal_each_samples_own_schedules() -> Non
         want = list(config.exogenous_blocks(own))
         assert len(blocks) == len(want) == 3
         for got, expected in zip(blocks, want, strict=True):
-            assert got.flags.f_contiguous
+            assert got.flags.c_contiguous  # row-major: the checked loop gathers (ldw)
             assert got.tobytes() == expected.tobytes(), i
         t_end = np.array([own.n_steps * own.simulation.dt])
         assert end.tobytes() == config.exogenous(own, t_end).tobytes()

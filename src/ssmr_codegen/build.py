@@ -281,9 +281,10 @@ class StepLoop:
         self.steps = steps
         self._fn = getattr(lib, name)
         self._checked = getattr(lib, name + "_checked")
-        for fn in (self._fn, self._checked):
-            fn.restype = ctypes.c_int
-            fn.argtypes = [ctypes.c_void_p] * 4 + [_int] + [ctypes.c_void_p] * 2
+        self._fn.restype = self._checked.restype = ctypes.c_int
+        self._fn.argtypes = [ctypes.c_void_p] * 4 + [_int] + [ctypes.c_void_p] * 2
+        ptr = ctypes.c_void_p
+        self._checked.argtypes = [ptr, ptr, _int, ptr, ptr, _int, ptr, ptr]
         self._sane = getattr(lib, name + "_sane")
         self._sane.restype = ctypes.c_int
         self._sane.argtypes = [ctypes.c_void_p] * 2
@@ -295,13 +296,16 @@ class StepLoop:
         if self._fn(x0, W, h, p, n, X, Y) != 0:
             raise RuntimeError(f"{self.name} returned an error")
 
-    def call_checked(self, inputs: Sequence[int], outputs: Sequence[int], n: int) -> int:
+    def call_checked(
+        self, inputs: Sequence[int], outputs: Sequence[int], n: int, ldw: int = 0
+    ) -> int:
         """:meth:`call_steps` through ``<loop>_checked``: returns 0 when all n steps stayed
         finite and within layout.DIVERGENCE_BOUNDS, else k + 1 for the first step k that did
-        not (columns 0..k of X and Y are written, the rest are not)."""
+        not (columns 0..k of X and Y are written, the rest are not). ``ldw`` = 0: W is
+        column-major (10, 3n); ldw > 0: W is row-major, its rows ldw doubles apart."""
         x0, W, h, p = inputs
         X, Y = outputs
-        rc = int(self._checked(x0, W, h, p, n, X, Y))
+        rc = int(self._checked(x0, W, ldw, h, p, n, X, Y))
         if rc < 0:
             raise RuntimeError(f"{self.name}_checked returned an error")
         return rc

@@ -176,9 +176,15 @@ def checked_loop(loop: str, step: ca.Function) -> tuple[str, str]:
         + "".join(f" *   |{k}| <= {v:g}\n" for k, v in layout.DIVERGENCE_BOUNDS.items())
         + " * Returns 0 when all n steps passed, k + 1 when step k was the first to fail\n"
         " * (X, Y are written up to column k), -1 if a step failed to evaluate or\n"
-        " * n > 2147483646. */\n"
+        " * n > 2147483646. ldw = 0: W is column-major as for the plain loop; ldw > 0: W is\n"
+        f" * row-major, row r of the {nw} starting at W + r * ldw (each step gathers its\n"
+        " * 3 samples into a local column), which lets a batch rewrite rows in place. */\n"
     )
-    proto = _loop_prototype(name)
+    proto = (
+        f"int {name}(const casadi_real* x0, const casadi_real* W, casadi_int ldw,\n"
+        "    const casadi_real* h, const casadi_real* p, casadi_int n, casadi_real* X,\n"
+        "    casadi_real* Y)"
+    )
     sane = f"{loop}_sane"
     body = (
         f"/* {sane}: 1 if x[{nx}] and y[{ny}] are finite and within the bounds of {name}. */\n"
@@ -196,13 +202,23 @@ def checked_loop(loop: str, step: ca.Function) -> tuple[str, str]:
         + f"  casadi_real* res[{max(step.sz_res(), 2)}];\n"
         + f"  casadi_int iw[{max(step.sz_iw(), 1)}];\n"
         + f"  casadi_real w[{max(step.sz_w(), 1)}];\n"
-        + "  casadi_int k;\n"
+        + f"  casadi_real wk[{3 * nw}];\n"
+        + "  casadi_int k, r;\n"
         + "  arg[0] = x0;\n"
         + "  arg[2] = h;\n"
         + "  arg[3] = p;\n"
         + "  if (n > 2147483646) return -1; /* k + 1 must fit the int returned */\n"
         + "  for (k = 0; k < n; ++k) {\n"
-        + f"    arg[1] = W + {3 * nw} * k;\n"
+        + "    if (ldw) {\n"
+        + f"      for (r = 0; r < {nw}; ++r) {{\n"
+        + "        wk[r] = W[r * ldw + 3 * k];\n"
+        + f"        wk[{nw} + r] = W[r * ldw + 3 * k + 1];\n"
+        + f"        wk[{2 * nw} + r] = W[r * ldw + 3 * k + 2];\n"
+        + "      }\n"
+        + "      arg[1] = wk;\n"
+        + "    } else {\n"
+        + f"      arg[1] = W + {3 * nw} * k;\n"
+        + "    }\n"
         + f"    res[0] = X + {nx} * k;\n"
         + f"    res[1] = Y + {ny} * k;\n"
         + f"    if ({step.name()}(arg, res, iw, w, 0)) return -1;\n"

@@ -119,9 +119,7 @@ class BaseSignals:
         ("mu_y", "mu_y0", "delta_mu_y"),
         ("x_icr", "x_icr0", "delta_x_icr"),
     )
-    #: the rows of PLANT with x_icr_dot, then the two disturbance rows: neighbours in w, so
-    #: a block's are written in one strided pass (each pass touches every cache line of the
-    #: column-major block, whatever share of its rows it writes)
+    #: the rows of PLANT with x_icr_dot, then the two disturbance rows: neighbours in w
     PLANT_ROWS = slice(ROWS["mu_x"], ROWS["x_icr_dot"] + 1)
     TAU_ROWS = slice(ROWS["tau_d1"], ROWS["tau_d2"] + 1)
     CHANGING = slice(PLANT_ROWS.start, TAU_ROWS.stop)
@@ -151,11 +149,13 @@ class BaseSignals:
         }
         self.deltas = {name: [d.val for d in ds] for name, ds in duals.items()}
         self.x_icr_rate = [d.der for d in duals["x_icr"]]
-        # the column-major blocks the C loop reads (w at t_N last), rewritten per sample
-        self.out = [np.asfortranarray(w).copy(order="F") for w in [*self.blocks, self.end]]
-        # the CHANGING rows of each, row-major: computed there (contiguous, fast), then
-        # copied into ``out`` in one pass; rewriting single rows of ``out`` is slower
-        self.rows = [np.ascontiguousarray(w[self.CHANGING]) for w in self.out]
+        # the blocks the C loop reads (w at t_N last), rewritten per sample. Row-major: the
+        # checked loop gathers each step's columns itself (ldw), so a sample's rows are
+        # written in place, contiguously; in a column-major block every rewrite, whatever
+        # share of the rows it changes, touches every cache line of 2.4 MB blocks
+        self.out = [np.array(w, order="C") for w in [*self.blocks, self.end]]
+        # views of the CHANGING rows of each block
+        self.rows = [w[self.CHANGING] for w in self.out]
         # what the disturbance rows of each block of ``out`` hold: None for the base
         # schedule, else the key of :meth:`_window_key`
         self.held: list[tuple[Any, ...] | None] = [None] * len(self.out)
@@ -191,18 +191,17 @@ class BaseSignals:
         return self.out[:-1], self.out[-1]
 
     def _write(self, j: int, values: dict[str, float]) -> None:
-        """Rewrite the rows of block j (or w at t_N) that differ between samples."""
+        """Rewrite the rows of block j (or w at t_N) that differ between samples, in place
+        (``rows`` are views of ``out``)."""
         s, r = self.s, self.ROWS
         w, rows, t = self.out[j], self.rows[j], self.times[j]
         plant, tau = rows[self.PLANT_ROWS], rows[self.TAU_ROWS]
-        changed = False
         for i, (name, nominal_key, _) in enumerate(self.PLANT):
             nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
             d = self.deltas[name][j]
             if f"plant.{name}" in values:
                 offset = values[f"plant.{name}"] - nominal
                 np.add(nominal, np.add(offset, d, out=plant[i]), out=plant[i])
-                changed = True
                 if name == "x_icr":
                     # the derivative of "OFFSET + (schedule)": the written constant's zero,
                     # signed like its text ("-0.01" is -(0.01)), plus the schedule's rate
@@ -210,8 +209,6 @@ class BaseSignals:
                     np.add(zero, self.x_icr_rate[j], out=plant[3])
             elif f"nominal.{nominal_key}" in values:
                 np.add(nominal, d, out=plant[i])
-                changed = True
-        tau_changed = False
         if "disturbance.amplitude" in values:
             a, t0 = values["disturbance.amplitude"], values["disturbance.start"]
             t1 = t0 + values["disturbance.duration"]
@@ -219,13 +216,6 @@ class BaseSignals:
             if key != self.held[j]:
                 tau[:] = a * ((t0 <= t) & (t <= t1))
                 self.held[j] = key
-                tau_changed = True
-        # ``rows`` always holds what ``out`` holds in these rows, so copying the plant rows
-        # along with the disturbance rows (or the other way round) rewrites equal values
-        if tau_changed:
-            w[self.CHANGING] = rows
-        elif changed:
-            w[self.PLANT_ROWS] = plant
         for name in ("v_ref", "omega_ref"):
             if f"reference.{name}" in values:
                 v = float(values[f"reference.{name}"])

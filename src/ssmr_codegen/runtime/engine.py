@@ -202,13 +202,15 @@ def _exogenous(
     else:
         blocks, w_end = signals
 
-    def column_major() -> Iterator[np.ndarray]:
+    def contiguous() -> Iterator[np.ndarray]:
         for W in blocks:
-            if not W.flags.f_contiguous:  # the C loops read each as one column-major array
-                raise ValueError("exogenous blocks must be Fortran-ordered")
+            # the checked C loop reads a column-major block directly and gathers each step's
+            # columns from a row-major one
+            if not (W.flags.f_contiguous or W.flags.c_contiguous) or W.dtype != np.float64:
+                raise ValueError("exogenous blocks must be contiguous float64 arrays")
             yield W
 
-    return column_major(), np.ascontiguousarray(w_end, dtype=float)
+    return contiguous(), np.ascontiguousarray(w_end, dtype=float)
 
 
 _BUFFERS = threading.local()
@@ -294,6 +296,7 @@ def run(
                 [X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data],
                 [X[:, 1 : 1 + steps].ctypes.data, Y[:, 0:steps].ctypes.data],
                 steps,
+                0 if W.flags.f_contiguous else W.shape[1],
             )
             if bad:
                 # word the fault from the columns written: the earliest violation is among them
