@@ -13,6 +13,7 @@ SIGINT/SIGTERM (nothing written).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -23,6 +24,7 @@ from typing import Any
 from ssmr_codegen import build, cli, fsutil
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine
 
 #: above this many bytes of output a run says how much it will write
@@ -151,6 +153,10 @@ def _mib(n: float) -> str:
 
 
 def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int:
+    if not args.no_plots:
+        # first of all: the drawers import matplotlib while this process sets the run up
+        # (forked before the output folder is locked, so they hold none of its files)
+        state["renderer"] = render.Renderer()
     try:
         scenario = config.load(args.config, args.overrides)
     except config.ConfigError as exc:
@@ -190,10 +196,6 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         cli.error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
         return EXIT_CONFIG
     state["staging"] = staging
-    if not args.no_plots:
-        from ssmr_codegen.report.render import Renderer
-
-        state["renderer"] = Renderer()  # its workers import matplotlib while the run goes
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
@@ -203,6 +205,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     from ssmr_codegen.report import outputs
     from ssmr_codegen.report.series import FigureCollector
 
+    renderer = state.get("renderer")
     sizes = outputs.estimate_bytes(scenario)
     if sum(sizes.values()) > LARGE_OUTPUT_BYTES:
         files = ", ".join(f"{k} {_mib(v)}" for k, v in sizes.items())
@@ -211,37 +214,53 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             "needs about 200 MB of memory; [output] every = K or series = ... writes less",
             file=sys.stderr,
         )
-    # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run
+    # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run,
+    # and the data of Figures 3-8, which are drawn while the second pass runs
     metrics = analysis.Metrics(scenario)
     fit = analysis.BoundsFit(scenario.n_steps + 1)
+    trajectory = None if renderer is None else FigureCollector(scenario)
 
     def first(b: engine.Block) -> None:
         cli.raise_if_terminated()
         metrics.update(b)
         fit.update(b)
+        if trajectory is not None:
+            trajectory.update(b)
 
     try:
         info1 = engine.run(scenario, lib, first, _progress("pass 1/2", time.perf_counter()))
         m = metrics.result()
         b0, b1 = fit.bounds()
+        windows: list[tuple[str, float, float]] = []
+        if renderer is not None and trajectory is not None:
+            d = trajectory.result()
+            windows = d.windows
+            for drawer, names in enumerate(render.SPLIT):
+                renderer.submit(d, staging, names, drawer)
         t_reach = analysis.observed_reaching_time(m["reaching_time_s"])
         second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
-        figures = None if args.no_plots else FigureCollector(scenario, (b0, b1))
+        lyap_fig = None
+        if renderer is not None:
+            lyap_fig = FigureCollector(scenario, (b0, b1), trajectory=False)
         writer = outputs.SeriesWriter(staging, scenario)
 
         def again(b: engine.Block) -> None:
             cli.raise_if_terminated()
             V, V_dot = second.update(b)
             writer.write(b, V, V_dot)
-            if figures is not None:
-                figures.update(b, V, V_dot)
+            if lyap_fig is not None:
+                lyap_fig.update(b, V, V_dot)
 
         try:
-            # pass 2: the same deterministic run again, now with V, the series and figures
+            # pass 2: the same deterministic run again, now with V, the series and the data
+            # of lyapunov.png
             info2 = engine.run(scenario, lib, again, _progress("pass 2/2", time.perf_counter()))
         except BaseException:
             writer.close()  # a fault or an interrupt: the rows are short, by design
             raise
+        if renderer is not None and lyap_fig is not None:
+            d = dataclasses.replace(lyap_fig.result(), windows=windows)
+            renderer.submit(d, staging, render.LYAPUNOV, render.LYAPUNOV_DRAWER)
         writer.finish()
     except engine.SimulationFaultError as exc:
         if exc.at_start:
@@ -281,8 +300,8 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
                 "(saturation duty 1.0); the run finished, see summary.json run.sampled",
                 file=sys.stderr,
             )
-    if figures is not None:
-        state["renderer"].draw(figures.result(), staging)
+    if renderer is not None:
+        renderer.wait()
     timings["total_s"] = time.perf_counter() - t_start
     summ = outputs.summary(scenario, m, lyap, timings, run_info)
     try:

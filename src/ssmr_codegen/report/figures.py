@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only; no display is needed or assumed
-
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from ssmr_codegen.report.series import FigureCollector, FigureData
 from ssmr_codegen.runtime.config import Scenario
@@ -23,7 +21,7 @@ WINDOW_COLORS = {
 }
 
 
-def _shade(ax: plt.Axes, windows: list[tuple[str, float, float]]) -> None:
+def _shade(ax: Axes, windows: list[tuple[str, float, float]]) -> None:
     seen = set()
     for name, a, b in windows:
         label = None if name in seen else f"δ{name} active"
@@ -36,10 +34,17 @@ def _shade(ax: plt.Axes, windows: list[tuple[str, float, float]]) -> None:
 MARGINS = {"left": 0.11, "right": 0.97, "bottom": 0.13, "top": 0.91}
 
 
-def _finish(fig: plt.Figure, path: Path, **margins: float) -> None:
+def _figure(width: float, height: float) -> Figure:
+    """A figure drawn straight onto an Agg canvas: pyplot's figure manager and its global
+    state are not needed for files (and cost import and drawing time)."""
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _finish(fig: Figure, path: Path, **margins: float) -> None:
     fig.subplots_adjust(**(MARGINS | margins))
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def figure_data(s: Scenario, r: Result, V: np.ndarray | None = None) -> FigureData:
@@ -75,7 +80,8 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
     def series(name: str, ylabel: str, lines: list[tuple[str, str, str]], fname: str) -> None:
         if not wanted(fname):
             return
-        fig, ax = plt.subplots(figsize=(7, 3.6))
+        fig = _figure(7, 3.6)
+        ax = fig.subplots()
         _shade(ax, win)
         for key, label, style in lines:
             ax.plot(*d.lines[key], style, label=label, lw=1.2)
@@ -138,7 +144,8 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
 
 def _pose(d: FigureData, out: Path, files: list[Path]) -> None:
     win = d.windows
-    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    fig = _figure(7, 7)
+    axes = fig.subplots(3, 1, sharex=True)
     for ax, (q, qr, lab) in zip(
         axes,
         (("X", "X_ref", "X [m]"), ("Y", "Y_ref", "Y [m]"), ("theta", "theta_ref", "θ [rad]")),
@@ -157,7 +164,8 @@ def _pose(d: FigureData, out: Path, files: list[Path]) -> None:
 
 
 def _path(d: FigureData, out: Path, files: list[Path]) -> None:
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    fig = _figure(5.5, 5.5)
+    ax = fig.subplots()
     p = d.path
     ax.plot(p["X_ref"], p["Y_ref"], "--", lw=1.2, label="reference")
     if d.tracked_point == "icr_point":
@@ -178,7 +186,8 @@ def _path(d: FigureData, out: Path, files: list[Path]) -> None:
 
 def _lyapunov(d: FigureData, out: Path, files: list[Path]) -> None:
     win = d.windows
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig = _figure(7, 3.6)
+    ax = fig.subplots()
     _shade(ax, win)
     if d.parts:
         # V of (32) is dominated by its estimation part: draw the parts, not the sum

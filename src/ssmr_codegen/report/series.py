@@ -160,11 +160,19 @@ class FigureCollector:
     """Feeds blocks (and V, V_dot) of a run into a :class:`FigureData`.
 
     ``bounds`` = (b0, b1), each (2,), are the fitted bounds (22) of the second pass; the
-    Lyapunov parts are drawn only when they are given.
+    Lyapunov parts are drawn only when they are given. ``trajectory=False`` collects only
+    what lyapunov.png needs (V, its parts, V_dot > 0): Figures 3-8 are then collected in the
+    first pass by another collector and drawn while the second pass runs.
     """
 
-    def __init__(self, s: Scenario, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    def __init__(
+        self,
+        s: Scenario,
+        bounds: tuple[np.ndarray, np.ndarray] | None = None,
+        trajectory: bool = True,
+    ) -> None:
         self.s = s
+        self.trajectory = trajectory
         n = s.n_steps + 1
         self.lines = Decimator(n, tuple(name for name, _, _ in LINES))
         self.V = Decimator(n, ("V",))
@@ -180,6 +188,21 @@ class FigureCollector:
     def update(
         self, b: Block, V: np.ndarray | None = None, V_dot: np.ndarray | None = None
     ) -> None:
+        if self.trajectory:
+            self._trajectory(b)
+        if V is not None:
+            # a log axis: V is >= 0, clip so that exact zeros still plot
+            self.V.update(b.t, np.maximum(V, 1e-12)[:, None])
+        if V_dot is not None:
+            pos = V_dot > 0
+            self.positive_count += int(pos.sum())
+            if sum(a.size for a in self.positive_t) < MAX_POINTS:
+                self.positive_t.append(b.t[pos][:MAX_POINTS].copy())
+        if self.bounds is not None:
+            self.parts.update(b.t, self._parts(b))
+
+    def _trajectory(self, b: Block) -> None:
+        """Figures 3-8: the lines, the path and the uncertainty windows."""
         cols = []
         for _, kind, src in LINES:
             if kind == "state":
@@ -191,16 +214,6 @@ class FigureCollector:
             else:
                 cols.append(wrap(b.state(src)))
         self.lines.update(b.t, np.column_stack(cols))
-        if V is not None:
-            # a log axis: V is >= 0, clip so that exact zeros still plot
-            self.V.update(b.t, np.maximum(V, 1e-12)[:, None])
-        if V_dot is not None:
-            pos = V_dot > 0
-            self.positive_count += int(pos.sum())
-            if sum(a.size for a in self.positive_t) < MAX_POINTS:
-                self.positive_t.append(b.t[pos][:MAX_POINTS].copy())
-        if self.bounds is not None:
-            self.parts.update(b.t, self._parts(b))
         sel = (np.arange(b.k0, b.k0 + b.t.size) % self.path_every) == 0
         theta = b.state("theta")[sel]
         for k in PATH[:4]:
@@ -238,9 +251,9 @@ class FigureCollector:
 
     def result(self) -> FigureData:
         return FigureData(
-            lines=self.lines.result(),
+            lines=self.lines.result() if self.trajectory else {},
             V=self.V.result()["V"] if self.V.seen else (np.zeros(0), np.zeros(0)),
-            path={k: np.concatenate(v) for k, v in self.path.items()},
+            path={k: np.concatenate(v) for k, v in self.path.items()} if self.trajectory else {},
             windows=self.windows.result(),
             parts=self.parts.result() if self.bounds is not None else {},
             V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
