@@ -207,3 +207,41 @@ def test_command_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[st
     csv_head = (out / "timeseries.csv").read_text().splitlines()[0]
     assert csv_head.startswith("t,X,Y,theta")
     assert "scenario paper" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["paper", "paper_sampled"])
+def test_kept_run_writes_what_the_streamed_second_pass_writes(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run that fits in memory is not run a second time; its files are the same bytes."""
+    import h5py
+
+    from ssmr_codegen import simulate
+
+    args = ["--config", name, "--set", "simulation.T=2.5", "--set", "output.every=3"]
+    kept, streamed = tmp_path / "kept", tmp_path / "streamed"
+    runs: list[int] = []
+    real_run = engine.run
+
+    def counted(*a: object, **k: object) -> engine.RunInfo:
+        runs.append(1)
+        return real_run(*a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(engine, "run", counted)
+    assert main([*args, "--out", str(kept)]) == 0
+    assert len(runs) == 1
+    monkeypatch.setattr(simulate, "KEEP_BYTES", 0)
+    assert main([*args, "--out", str(streamed)]) == 0
+    assert len(runs) == 3
+    names = sorted(p.name for p in kept.iterdir())
+    assert names == sorted(p.name for p in streamed.iterdir())
+    csv = outputs.SERIES_CSV
+    assert (kept / csv).read_bytes() == (streamed / csv).read_bytes()
+    with h5py.File(kept / outputs.SERIES_HDF5) as a, h5py.File(streamed / outputs.SERIES_HDF5) as b:
+        assert list(a) == list(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k][:], b[k][:])
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (kept, streamed))
+    for sm in (sa, sb):
+        del sm["timings_s"]
+    assert sa == sb

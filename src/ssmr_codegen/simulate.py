@@ -21,7 +21,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import build, cli, fsutil
+import numpy as np
+
+from ssmr_codegen import build, cli, fsutil, layout
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.report import render
@@ -29,6 +31,30 @@ from ssmr_codegen.runtime import analysis, config, engine
 
 #: above this many bytes of output a run says how much it will write
 LARGE_OUTPUT_BYTES = 300 * 2**20
+#: a run whose blocks take at most this many bytes is kept in memory by the first pass, so
+#: that the second one neither samples the schedules nor runs the loop again; longer runs
+#: run twice, streamed (memory does not grow with T)
+KEEP_BYTES = 64 * 2**20
+
+
+class _KeptBlocks:
+    """Copies of a run's blocks as the first pass gets them, if the whole run fits in
+    :data:`KEEP_BYTES` (``blocks`` is None otherwise)."""
+
+    def __init__(self, s: config.Scenario) -> None:
+        width = 1 + len(layout.STATE) + len(layout.SIGNALS) + len(layout.EXOGENOUS)
+        if s.simulation.control == "sampled":
+            width += len(engine.EXTRA)
+        fits = 8 * width * (s.n_steps + 1) <= KEEP_BYTES
+        self.blocks: list[engine.Block] | None = [] if fits else None
+
+    def keep(self, b: engine.Block) -> None:
+        if self.blocks is not None:
+            z = None if b.z is None else b.z.copy()
+            # the same shapes and element order as the engine's views: every reduction
+            # over a kept block adds in the same order as over the block itself (b.t is
+            # made anew for each block)
+            self.blocks.append(engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -219,6 +245,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     metrics = analysis.Metrics(scenario)
     fit = analysis.BoundsFit(scenario.n_steps + 1)
     trajectory = None if renderer is None else FigureCollector(scenario)
+    kept = _KeptBlocks(scenario)
 
     def first(b: engine.Block) -> None:
         cli.raise_if_terminated()
@@ -226,6 +253,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         fit.update(b)
         if trajectory is not None:
             trajectory.update(b)
+        kept.keep(b)
 
     try:
         info1 = engine.run(scenario, lib, first, _progress("pass 1/2", time.perf_counter()))
@@ -244,23 +272,44 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             lyap_fig = FigureCollector(scenario, (b0, b1), trajectory=False)
         writer = outputs.SeriesWriter(staging, scenario)
 
-        def again(b: engine.Block) -> None:
+        def draw_lyapunov() -> None:
+            if renderer is not None and lyap_fig is not None:
+                d = dataclasses.replace(lyap_fig.result(), windows=windows)
+                renderer.submit(d, staging, render.LYAPUNOV, render.LYAPUNOV_DRAWER)
+
+        def again(b: engine.Block) -> tuple[np.ndarray, np.ndarray]:
             cli.raise_if_terminated()
             V, V_dot = second.update(b)
-            writer.write(b, V, V_dot)
             if lyap_fig is not None:
                 lyap_fig.update(b, V, V_dot)
+            return V, V_dot
 
+        second_loop_s = 0.0
         try:
-            # pass 2: the same deterministic run again, now with V, the series and the data
-            # of lyapunov.png
-            info2 = engine.run(scenario, lib, again, _progress("pass 2/2", time.perf_counter()))
+            if kept.blocks is not None:
+                # the run is in memory: V first, so that lyapunov.png is drawn while the
+                # series is written; neither the schedules nor the loop run again
+                values = [again(b) for b in kept.blocks]
+                draw_lyapunov()
+                for b, (V, V_dot) in zip(kept.blocks, values, strict=True):
+                    cli.raise_if_terminated()
+                    writer.write(b, V, V_dot)
+            else:
+                # pass 2: the same deterministic run again, now with V, the series and the
+                # data of lyapunov.png
+                info2 = engine.run(
+                    scenario,
+                    lib,
+                    lambda b: writer.write(b, *again(b)),
+                    _progress("pass 2/2", time.perf_counter()),
+                )
+                if not (info1.final_state == info2.final_state).all():  # pragma: no cover
+                    raise AssertionError("the two passes of a deterministic run differ")
+                second_loop_s = info2.loop_seconds
+                draw_lyapunov()
         except BaseException:
             writer.close()  # a fault or an interrupt: the rows are short, by design
             raise
-        if renderer is not None and lyap_fig is not None:
-            d = dataclasses.replace(lyap_fig.result(), windows=windows)
-            renderer.submit(d, staging, render.LYAPUNOV, render.LYAPUNOV_DRAWER)
         writer.finish()
     except engine.SimulationFaultError as exc:
         if exc.at_start:
@@ -273,8 +322,6 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             return EXIT_CONFIG
         cli.error(f"{exc}; no results were written")
         return EXIT_FAULT
-    if not (info1.final_state == info2.final_state).all():  # pragma: no cover
-        raise AssertionError("the two passes of a deterministic run differ")
     lyap = second.result()
     if scenario.controller.type != DEFAULT:  # a baseline: (32) is the NTSMC's function
         lyap["note"] = (
@@ -283,7 +330,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         )
     timings = dict(info1.timings)
     timings["steps_per_s"] = scenario.n_steps / info1.loop_seconds
-    timings["second_pass_loop_s"] = info2.loop_seconds
+    timings["second_pass_loop_s"] = second_loop_s
     run_info = {
         "horizon_s": scenario.n_steps * scenario.simulation.dt,
         "n_steps": scenario.n_steps,
