@@ -95,15 +95,20 @@ def compiler_command() -> list[str]:
     return words
 
 
+#: hand-written C compiled into the same library (report/csv_rows.c: the CSV rows)
+NATIVE_SOURCES = (Path(__file__).resolve().parent / "report" / "csv_rows.c",)
+
+
 def sources(generated: Path = GENERATED_DIR) -> list[Path]:
     found = sorted(generated.glob("*.c"))
     if not found:
         raise BuildError(f"no generated C in {generated}: run `make generate`")
-    return found
+    return found + list(NATIVE_SOURCES)
 
 
 def source_hash(generated: Path = GENERATED_DIR) -> str:
-    return hash_files(sources(generated), generated, [compiler(), *cflags()])
+    # by base name: generated/ is flat, so its files hash as they did by relative name
+    return hash_files(sources(generated), None, [compiler(), *cflags()])
 
 
 def is_current(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR) -> bool:

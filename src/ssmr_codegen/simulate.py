@@ -270,7 +270,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         lyap_fig = None
         if renderer is not None:
             lyap_fig = FigureCollector(scenario, (b0, b1), trajectory=False)
-        writer = outputs.SeriesWriter(staging, scenario)
+        writer = outputs.SeriesWriter(staging, scenario, lib)
 
         def draw_lyapunov() -> None:
             if renderer is not None and lyap_fig is not None:

@@ -12,6 +12,7 @@ nothing but result files, may be replaced.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import re
@@ -39,8 +40,10 @@ RESULT_FILES = re.compile(
     r"^(summary\.json|timeseries\.(csv|h5|npz)|fig\d+_[a-z_]+\.png|lyapunov[a-z_]*\.png)$"
 )
 BUFFER_ROWS = 16_384
-#: rows formatted at once for the CSV (Python floats cost about 32 bytes each)
-CSV_FORMAT_ROWS = 1_024
+#: rows formatted at once for the CSV (at most 25 bytes a value: about 2.9 MB of text)
+CSV_FORMAT_ROWS = 4_096
+#: the format of every CSV value (what report/csv_rows.c writes, byte for byte)
+CSV_VALUE_FORMAT = "%.10g"
 
 COLUMNS = (
     "t",
@@ -168,24 +171,49 @@ def estimate_bytes(s: Scenario) -> dict[str, int]:
     return out
 
 
+class CsvRows:
+    """Rows of float64 as CSV lines, each value as Python's ``"%.10g" % x`` writes it,
+    formatted in C (report/csv_rows.c, compiled into the library): Python's formatting
+    took about 0.4 s of the paper scenario's 1.4 M values."""
+
+    def __init__(self, lib: build.Library, max_rows: int, cols: int) -> None:
+        self._fn = lib.c_function("ssmr_csv_rows")
+        self._fn.restype = ctypes.c_long
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_long, ctypes.c_void_p]
+        per_value = lib.c_function("ssmr_csv_value_bytes")
+        per_value.restype, per_value.argtypes = ctypes.c_long, []
+        self.cols = cols
+        self._out = np.empty(max(1, max_rows * cols * int(per_value())), dtype=np.uint8)
+        self.max_rows = max_rows
+
+    def __call__(self, rows: np.ndarray) -> memoryview:
+        """The text of ``rows`` (m, cols), m <= max_rows; valid until the next call."""
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.cols or rows.shape[0] > self.max_rows:
+            raise ValueError(f"rows must be (<= {self.max_rows}, {self.cols}), got {rows.shape}")
+        n = self._fn(rows.ctypes.data, rows.shape[0], self.cols, self._out.ctypes.data)
+        return self._out.data[:n]
+
+
 class SeriesWriter:
     """Streams the recorded rows of a run into timeseries.csv and/or timeseries.h5."""
 
-    def __init__(self, folder: Path, s: Scenario) -> None:
+    def __init__(self, folder: Path, s: Scenario, lib: build.Library | None = None) -> None:
         self.every, self.n = s.output.every, s.n_steps
         self.rows = recorded_rows(s)
         self.written = 0
         self.columns = columns(s)
         self.buffer = np.empty((min(BUFFER_ROWS, self.rows), len(self.columns)))
         self.filled = 0
-        self.csv = None
+        self.csv: Any = None
         self.h5: Any = None
         self.datasets: list[Any] = []
         kind = s.output.series
         if kind in ("csv", "both"):
-            self.csv = (folder / SERIES_CSV).open("w", encoding="ascii", newline="\n")
-            self.csv.write(",".join(self.columns) + "\n")
-            self.row_format = ",".join(["%.10g"] * len(self.columns)) + "\n"
+            rows = min(CSV_FORMAT_ROWS, self.rows)
+            self.csv_rows = CsvRows(lib or build.load(), rows, len(self.columns))
+            self.csv = (folder / SERIES_CSV).open("wb")
+            self.csv.write((",".join(self.columns) + "\n").encode("ascii"))
         if kind in ("hdf5", "both"):
             import h5py  # imported here: only runs that write HDF5 pay for it
 
@@ -239,8 +267,7 @@ class SeriesWriter:
             return
         if self.csv is not None:
             for i in range(0, self.filled, CSV_FORMAT_ROWS):
-                part = rows[i : i + CSV_FORMAT_ROWS]
-                self.csv.write((self.row_format * part.shape[0]) % tuple(part.ravel().tolist()))
+                self.csv.write(self.csv_rows(rows[i : i + CSV_FORMAT_ROWS]))
         if self.h5 is not None:
             for i, ds in enumerate(self.datasets):
                 ds[self.written : self.written + self.filled] = rows[:, i]
