@@ -21,6 +21,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+if __name__ == "__main__":
+    # the command does no linear algebra that BLAS threads would speed up, and OpenBLAS's
+    # idle threads spin for a while after numpy is imported: about 0.1 s of CPU that the
+    # figure drawers need on a two-core machine. Set before numpy's first import; a
+    # setting of the caller's wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import numpy as np
 
 from ssmr_codegen import build, cli, fsutil, layout

@@ -51,6 +51,8 @@ LYAPUNOV = frozenset({"lyapunov.png"})
 LYAPUNOV_DRAWER = 1
 #: seconds close() waits for the drawers to exit before it gives up on them
 EXIT_TIMEOUT_S = 10.0
+#: seconds close() gives idle drawers to exit by themselves before it stops them
+QUIT_TIMEOUT_S = 1.0
 _PID = struct.Struct("<q")
 _STOP = {signal.SIGINT, signal.SIGTERM}
 
@@ -166,6 +168,7 @@ class Renderer:
         self.jobs: list[tuple[int, FigureData, Path, frozenset[str]]] = []  # in-process
         self.drawers: list[_Drawer] = []
         self.pending: dict[int, int] = {}  # job key -> drawer
+        self.submitted = self.answered = 0
         self.files: list[Path] = []
         self.errors: list[BaseException] = []
         self.worker_pid: int | None = None
@@ -210,7 +213,8 @@ class Renderer:
 
     def submit(self, d: FigureData, out: Path, only: frozenset[str], drawer: int = 0) -> None:
         """Draw the figures named in ``only`` from ``d`` into ``out`` (returns at once)."""
-        key = len(self.pending) + len(self.jobs)
+        key = self.submitted
+        self.submitted += 1
         if not self.drawers:
             self.jobs.append((key, d, out, only))
             return
@@ -242,6 +246,7 @@ class Renderer:
             if error is not None:
                 raise RuntimeError(f"drawing the figures failed:\n{error}")
             self.pending.pop(key, None)
+            self.answered += 1
             self.files += [Path(f) for f in files]
         return sorted(self.files)
 
@@ -250,6 +255,14 @@ class Renderer:
         and return when none of them can write into the output folder any more."""
         if self.worker_pid is None:
             return
+        if self.answered and not self.pending:
+            # all drawn: at the end of their pipes the drawers exit by themselves, the worker
+            # after waiting for the second one (whose CPU time then counts as this run's)
+            for dr in self.drawers:
+                if not any(t.is_alive() for t in dr.senders):
+                    os.close(dr.jobs)
+                    dr.jobs = -1
+            select.select([self.alive_r], [], [], QUIT_TIMEOUT_S)
         _kill(self.worker_pid)
         _reap(self.worker_pid)
         self.worker_pid = None
@@ -269,7 +282,7 @@ class Renderer:
         for dr in self.drawers:
             for sender in dr.senders:
                 sender.join(EXIT_TIMEOUT_S if gone else 0.0)
-            if not any(t.is_alive() for t in dr.senders):
+            if dr.jobs >= 0 and not any(t.is_alive() for t in dr.senders):
                 os.close(dr.jobs)
             os.close(dr.answers)
         os.close(self.pid_r)
