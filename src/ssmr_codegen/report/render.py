@@ -53,7 +53,7 @@ LYAPUNOV_DRAWER = 1
 EXIT_TIMEOUT_S = 10.0
 #: seconds close() gives idle drawers to exit by themselves before it stops them
 QUIT_TIMEOUT_S = 1.0
-_PID = struct.Struct("<q")
+_INT64 = struct.Struct("<q")
 _STOP = {signal.SIGINT, signal.SIGTERM}
 
 
@@ -63,7 +63,6 @@ class _Drawer:
 
     jobs: int  # write end
     answers: int  # read end
-    buffer: bytes = b""
     senders: list[threading.Thread] = field(default_factory=list)
 
 
@@ -81,15 +80,15 @@ def _send(
 
 
 def _message(payload: bytes) -> bytes:
-    return _PID.pack(len(payload)) + payload
+    return _INT64.pack(len(payload)) + payload
 
 
 def _read_message(fd: int) -> Any:
     """One length-prefixed pickle from ``fd``; None at end of file."""
-    head = _read_exactly(fd, _PID.size)
+    head = _read_exactly(fd, _INT64.size)
     if head is None:
         return None
-    body = _read_exactly(fd, _PID.unpack(head)[0])
+    body = _read_exactly(fd, _INT64.unpack(head)[0])
     return None if body is None else pickle.loads(body)
 
 
@@ -150,7 +149,7 @@ def _worker(own: tuple[int, int], other: tuple[int, int], pid_w: int) -> None:
             os.close(fd)
         _serve(*other)
         return
-    os.write(pid_w, _PID.pack(pid))
+    os.write(pid_w, _INT64.pack(pid))
     os.close(pid_w)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     for fd in other:
@@ -241,7 +240,8 @@ class Renderer:
             drawer = self.drawers[next(iter(self.pending.values()))]
             answer = _read_message(drawer.answers)
             if answer is None:
-                raise RuntimeError("a figure worker stopped before it drew its figures")
+                why = f" ({self.errors[0]})" if self.errors else ""
+                raise RuntimeError(f"a figure worker stopped before it drew its figures{why}")
             key, files, error = answer
             if error is not None:
                 raise RuntimeError(f"drawing the figures failed:\n{error}")
@@ -269,11 +269,11 @@ class Renderer:
         # the worker is gone; its pipe holds the second drawer's pid if it forked one
         os.set_blocking(self.pid_r, False)
         try:
-            head = os.read(self.pid_r, _PID.size)
+            head = os.read(self.pid_r, _INT64.size)
         except BlockingIOError:
             head = b""
-        if len(head) == _PID.size:
-            self.second_pid = _PID.unpack(head)[0]
+        if len(head) == _INT64.size:
+            self.second_pid = _INT64.unpack(head)[0]
             _kill(self.second_pid)
         # end of file once every drawer has exited (each holds the write end until then)
         gone = bool(select.select([self.alive_r], [], [], EXIT_TIMEOUT_S)[0])
