@@ -333,6 +333,15 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
 
         return go
 
+    def engine_loop(variant: str) -> Callable[[], tuple[np.ndarray, float]]:
+        # the runtime as it runs a scenario: engine.run, the checked C loop into its reused
+        # block buffers (its own schedule sampling is not in loop_seconds)
+        def go() -> tuple[np.ndarray, float]:
+            info = engine.run(s, lib, lambda b: None, variant=variant)
+            return info.final_state, info.loop_seconds
+
+        return go
+
     runners = {v: c_loop(v) for v in build.VARIANTS}
     for name, make in (("numba", bl.numba_runner), ("jax", bl.jax_runner)):
         try:
@@ -344,6 +353,7 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
         runners[name] = timed(run)
     for v in build.VARIANTS:
         runners[v + "_stream"] = stream(v)
+        runners[v + "_engine"] = engine_loop(v)
     times: dict[str, list[float]] = {k: [] for k in runners}
     results: dict[str, np.ndarray] = {}
     for _ in range(max(repeat, 5)):
@@ -354,8 +364,11 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
         out[f"sim_loop_{v}_stream_ms"] = 1e3 * statistics.median(times[v + "_stream"])
         final = results[v + "_stream"]
         assert np.array_equal(final, results[v][:, -1]), "streaming loop differs"
-    out["sim_loop_generic_ms"] = 1e3 * statistics.median(times["generic"])
-    out["sim_loop_fast_ms"] = 1e3 * statistics.median(times["fast"])
+        assert np.array_equal(results[v + "_engine"], results[v][:, -1]), "engine differs"
+        # sim_loop_ms is the engine's loop as shipped; these are the same forced onto each
+        # variant. The fresh-array rows write the whole run into new arrays (page faults).
+        out[f"sim_loop_{v}_ms"] = 1e3 * statistics.median(times[v + "_engine"])
+        out[f"sim_loop_{v}_fresh_ms"] = 1e3 * statistics.median(times[v])
     Xg, Xf = results["generic"], results["fast"]
     out["fast_vs_generic_position_m"] = float(np.abs(Xg[0:2] - Xf[0:2]).max())
     want = bl.final_position_error(Xf)
@@ -430,16 +443,28 @@ def table(results: dict[str, Any]) -> str:
         ),
         ("50 s scenario, compiled runtime loop", f"{r['sim_loop_ms']:.1f} ms", "<= 50 ms", 1.0),
         (
-            "50 s, fast C loop from Python",
+            "50 s, runtime loop forced to fast",
             f"{r['sim_loop_fast_ms']:.1f} ms",
             "",
             r["sim_loop_fast_ms"] / r["sim_loop_ms"],
         ),
         (
-            "50 s, generic C loop from Python",
+            "50 s, runtime loop forced to generic",
             f"{r['sim_loop_generic_ms']:.1f} ms",
             "",
             r["sim_loop_generic_ms"] / r["sim_loop_ms"],
+        ),
+        (
+            "50 s, fast C loop, fresh arrays",
+            f"{r['sim_loop_fast_fresh_ms']:.1f} ms",
+            "",
+            r["sim_loop_fast_fresh_ms"] / r["sim_loop_ms"],
+        ),
+        (
+            "50 s, generic C loop, fresh arrays",
+            f"{r['sim_loop_generic_fresh_ms']:.1f} ms",
+            "",
+            r["sim_loop_generic_fresh_ms"] / r["sim_loop_ms"],
         ),
         (
             "50 s, fast C loop, reused buffer",
@@ -490,7 +515,7 @@ def table(results: dict[str, Any]) -> str:
         (
             "python -m ssmr_codegen.simulate",
             f"{r['simulate_command_s']:.2f} s",
-            "<= 5 s",
+            "<= 1 s",
             float("nan"),
         ),
         ("make generate, nothing changed", f"{r['generate_noop_s']:.2f} s", "<= 1 s", float("nan")),
@@ -530,14 +555,16 @@ def table(results: dict[str, Any]) -> str:
     if "numba_ms" in r:
         fast, gen, nb = r["sim_loop_fast_ms"], r["sim_loop_generic_ms"], r["numba_ms"]
         lines.append(
-            f"vs Numba: fast C loop {nb / fast:.2f}x faster (target >= 1.3x), generic"
+            f"vs Numba: fast runtime loop {nb / fast:.2f}x faster (target >= 1.3x), generic"
             f" {gen / nb:.2f}x Numba's time (target <= 1.5x); runtime loop as shipped"
             f" {r['sim_loop_ms'] / nb:.2f}x Numba's time"
         )
         fs, gs = r["sim_loop_fast_stream_ms"], r["sim_loop_generic_stream_ms"]
         lines.append(
-            f"  into a reused chunk buffer (a streaming runtime): fast {nb / fs:.2f}x faster,"
-            f" generic {gs / nb:.2f}x Numba's time"
+            f"  (runtime loops: engine.run, checked C loop, reused buffers) plain C loop into a"
+            f" reused chunk buffer: fast {nb / fs:.2f}x faster, generic {gs / nb:.2f}x Numba's"
+            f" time; into fresh arrays: fast {nb / r['sim_loop_fast_fresh_ms']:.2f}x faster,"
+            f" generic {r['sim_loop_generic_fresh_ms'] / nb:.2f}x"
         )
     if "paper_realistic_vs_paper" in r:
         lines.append(
