@@ -92,6 +92,16 @@ def _loop_prototype(loop: str) -> str:
     )
 
 
+def _work_arrays(step: ca.Function) -> str:
+    """The stack work arrays of a C loop over ``step`` (both loops below)."""
+    return (
+        f"  const casadi_real* arg[{max(step.sz_arg(), 4)}];\n"
+        f"  casadi_real* res[{max(step.sz_res(), 2)}];\n"
+        f"  casadi_int iw[{max(step.sz_iw(), 1)}];\n"
+        f"  casadi_real w[{max(step.sz_w(), 1)}];\n"
+    )
+
+
 def step_loop(loop: str, step: ca.Function) -> tuple[str, str]:
     """A plain C loop of n calls of ``step``: (definition, header declaration).
 
@@ -111,14 +121,9 @@ def step_loop(loop: str, step: ca.Function) -> tuple[str, str]:
         + "CASADI_SYMBOL_EXPORT "
         + _loop_prototype(loop)
         + " {\n"
-        + f"  const casadi_real* arg[{max(step.sz_arg(), 4)}];\n"
-        + f"  casadi_real* res[{max(step.sz_res(), 2)}];\n"
-        + f"  casadi_int iw[{max(step.sz_iw(), 1)}];\n"
-        + f"  casadi_real w[{max(step.sz_w(), 1)}];\n"
+        + _work_arrays(step)
         + "  casadi_int k;\n"
-        + "  arg[0] = x0;\n"
-        + "  arg[2] = h;\n"
-        + "  arg[3] = p;\n"
+        + "  arg[0] = x0;\n  arg[2] = h;\n  arg[3] = p;\n"
         + "  for (k = 0; k < n; ++k) {\n"
         + f"    arg[1] = W + {3 * nw} * k;\n"
         + f"    res[0] = X + {nx} * k;\n"
@@ -198,15 +203,10 @@ def checked_loop(loop: str, step: ca.Function) -> tuple[str, str]:
         + "CASADI_SYMBOL_EXPORT "
         + proto
         + " {\n"
-        + f"  const casadi_real* arg[{max(step.sz_arg(), 4)}];\n"
-        + f"  casadi_real* res[{max(step.sz_res(), 2)}];\n"
-        + f"  casadi_int iw[{max(step.sz_iw(), 1)}];\n"
-        + f"  casadi_real w[{max(step.sz_w(), 1)}];\n"
+        + _work_arrays(step)
         + f"  casadi_real wk[{3 * nw}];\n"
         + "  casadi_int k, r;\n"
-        + "  arg[0] = x0;\n"
-        + "  arg[2] = h;\n"
-        + "  arg[3] = p;\n"
+        + "  arg[0] = x0;\n  arg[2] = h;\n  arg[3] = p;\n"
         + "  if (n > 2147483646) return -1; /* k + 1 must fit the int returned */\n"
         + "  for (k = 0; k < n; ++k) {\n"
         + "    if (ldw) {\n"

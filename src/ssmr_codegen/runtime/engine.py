@@ -226,21 +226,25 @@ def _buffers(steps: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     of them, valid until the next block, as documented. A run started from inside another
     run's callback gets buffers of its own.
     """
+    if getattr(_BUFFERS, "busy", False):  # a run inside another run's callback
+        yield _new_buffers(steps)
+        return
     cached = getattr(_BUFFERS, "xy", None)
-    if getattr(_BUFFERS, "busy", False) or cached is None or cached[1].shape[1] != steps + 1:
-        X = np.empty((len(layout.STATE), steps + 1), order="F")
-        Y = np.empty((len(layout.SIGNALS), steps), order="F")
-        X.fill(0.0)  # touch every page now, outside the loop
-        Y.fill(0.0)
-        if getattr(_BUFFERS, "busy", False):
-            yield X, Y
-            return
-        cached = _BUFFERS.xy = (steps, X, Y)
+    if cached is None or cached[0].shape[1] != steps + 1:
+        cached = _BUFFERS.xy = _new_buffers(steps)
     _BUFFERS.busy = True
     try:
-        yield cached[1], cached[2]
+        yield cached
     finally:
         _BUFFERS.busy = False
+
+
+def _new_buffers(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    X = np.empty((len(layout.STATE), steps + 1), order="F")
+    Y = np.empty((len(layout.SIGNALS), steps), order="F")
+    X.fill(0.0)  # touch every page now, outside the loop
+    Y.fill(0.0)
+    return X, Y
 
 
 def run(
