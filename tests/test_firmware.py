@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, layout, registry
 from ssmr_codegen.firmware import native as nt
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.firmware import writer
@@ -234,7 +234,7 @@ def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -
     p = config.load("paper").params()
     py = nt.PythonStep(
         p,
-        tau_max=settings.get("tau_max", writer.DEFAULT_TAU_MAX),
+        tau_max=settings.get("tau_max", registry.NO_TAU_LIMIT),
         tau_rate_max=settings.get("tau_rate_max", 0.0),
         anti_windup=bool(settings.get("anti_windup", 1)),
         variant="fast" if variant == "frozen" else "generic",

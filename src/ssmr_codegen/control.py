@@ -32,9 +32,9 @@ import sympy as sp
 from ssmr_codegen import model as mdl
 from ssmr_codegen import printed_model as pm
 from ssmr_codegen.blocks import Option
-from ssmr_codegen.layout import Friction, Kinematics
-from ssmr_codegen.layout import NominalModel as NominalOption
 from ssmr_codegen.model import eta, omega, q, theta, v
+from ssmr_codegen.options import Friction, Kinematics
+from ssmr_codegen.options import NominalModel as NominalOption
 
 T = TypeVar("T")
 O = TypeVar("O", bound=Option)

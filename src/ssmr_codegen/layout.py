@@ -18,30 +18,9 @@ from typing import Any
 
 from ssmr_codegen.blocks import Block, Entry, Option
 from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
+from ssmr_codegen.options import Friction, Kinematics, NominalModel
 
-
-# --- options of the shared stages -----------------------------------------------------------
-class NominalModel(Option):
-    """The controller's nominal model (21)."""
-
-    DERIVED = 0
-    AS_PRINTED = 1  # the printed R~ (10)-(12) and error dynamics (16)
-
-
-class Friction(Option):
-    """Direction function of Coulomb friction (the plant's and the controller's model)."""
-
-    SIGN = 0
-    TANH = 1  # tanh(x / epsilon)
-
-
-class Kinematics(Option):
-    """The point the kinematic loop tracks."""
-
-    COM = 0  # centre of mass, as printed
-    ICR_POINT = 1  # the body point P at x = X_ICR0
-
-
+# the options of the shared stages are ssmr_codegen.options' (imported above, used below)
 #: the law the generated C implements
 CONTROLLER = DECLARATIONS[DEFAULT]
 
@@ -49,39 +28,105 @@ CONTROLLER = DECLARATIONS[DEFAULT]
 ROBOT_BLOCK = Block(
     "robot",
     (
-        Entry("a", "m", 1e-3, 10.0, "robot.a", doc="rear axle to centre of mass"),
-        Entry("b", "m", 1e-3, 10.0, "robot.b", doc="centre of mass to front axle"),
-        Entry("c", "m", 1e-3, 10.0, "robot.c", doc="half track width"),
+        Entry(
+            "a",
+            "m",
+            1e-3,
+            10.0,
+            "robot.a",
+            doc="distance from the centre of mass back to the rear axle (wheels 1, 4)",
+        ),
+        Entry(
+            "b",
+            "m",
+            1e-3,
+            10.0,
+            "robot.b",
+            doc="distance from the centre of mass forward to the front axle (wheels 2, 3)",
+        ),
+        Entry(
+            "c",
+            "m",
+            1e-3,
+            10.0,
+            "robot.c",
+            doc="half track width: wheel contacts at y = +c (left) and -c (right)",
+        ),
         Entry("r", "m", 1e-3, 5.0, "robot.r", doc="wheel radius"),
-        Entry("m", "kg", 1e-2, 1e5, "robot.m", doc="mass"),
-        Entry("I", "kg m^2", 1e-4, 1e6, "robot.I", doc="yaw inertia"),
-        Entry("g", "m/s^2", 0.1, 100.0, "robot.g", doc="gravity"),
+        Entry("m", "kg", 1e-2, 1e5, "robot.m", doc="mass of the robot"),
+        Entry(
+            "I",
+            "kg m^2",
+            1e-4,
+            1e6,
+            "robot.I",
+            doc="yaw moment of inertia about the centre of mass",
+        ),
+        Entry("g", "m/s^2", 0.1, 100.0, "robot.g", doc="gravitational acceleration"),
     ),
 )
 NOMINAL_BLOCK = Block(
     "nominal",
     (
-        Entry("mu_x0", "", 0.0, 5.0, "nominal.mu_x0", doc="nominal longitudinal friction"),
-        Entry("mu_y0", "", 0.0, 5.0, "nominal.mu_y0", doc="nominal lateral friction"),
+        Entry(
+            "mu_x0",
+            "",
+            0.0,
+            5.0,
+            "nominal.mu_x0",
+            doc="nominal longitudinal friction coefficient (controller model)",
+        ),
+        Entry(
+            "mu_y0",
+            "",
+            0.0,
+            5.0,
+            "nominal.mu_y0",
+            doc="nominal lateral friction coefficient (controller model)",
+        ),
         # checked against (-a, b) by the config, which needs the robot
-        Entry("x_icr0", "m", source="nominal.x_icr0", doc="nominal ICR abscissa"),
+        Entry(
+            "x_icr0",
+            "m",
+            source="nominal.x_icr0",
+            doc="nominal ICR offset along body x (controller model), in (-a, b)",
+        ),
     ),
 )
 KINEMATIC_GAINS = (
-    Entry("k_x", "1/s", 1e-6, 1e6, "gains.k_x", default=1.5, doc="(17)"),
-    Entry("k_y", "1/m^2", 1e-6, 1e6, "gains.k_y", default=20.5, doc="(17)"),
-    Entry("k_theta", "1/s", 1e-6, 1e6, "gains.k_theta", default=2.5, doc="(17)"),
-)
+    Entry("k_x", "1/s", 1e-6, 1e6, "gains.k_x", default=1.5, doc="backstepping gain on e_x, (17)"),
+    Entry("k_y", "1/m^2", 1e-6, 1e6, "gains.k_y", default=20.5,
+          doc="backstepping gain on e_y, (17)"),
+    Entry("k_theta", "1/s", 1e-6, 1e6, "gains.k_theta", default=2.5,
+          doc="backstepping gain on e_theta, (17)"),
+)  # fmt: skip
 GAINS_BLOCK = Block("gains", (*KINEMATIC_GAINS, *CONTROLLER.gains))
-_EPSILON = Entry("epsilon", "m/s", 1e-9, 10.0, "controller.epsilon", doc="tanh width")
+_EPSILON = Entry(
+    "epsilon",
+    "m/s",
+    1e-9,
+    10.0,
+    "controller.epsilon",
+    doc="tanh width of the controller's friction (friction = tanh)",
+)
 OPTIONS_BLOCK = Block(
     "options",
     (
-        Entry("nominal_model", source="controller.nominal_model", option=NominalModel),
+        Entry(
+            "nominal_model",
+            source="controller.nominal_model",
+            option=NominalModel,
+            doc="controller model",
+        ),
         *CONTROLLER.options,
-        Entry("friction", source="controller.friction", option=Friction),
+        Entry(
+            "friction",
+            source="controller.friction",
+            option=Friction,
+            doc="friction model of the controller",
+        ),
         _EPSILON,
-        Entry("kinematics", source="controller.kinematics", option=Kinematics),
+        Entry("kinematics", source="controller.kinematics", option=Kinematics, doc="tracked point"),
     ),
 )
 #: the true plant where it may differ from the robot block the controller's nominal model
@@ -123,7 +168,8 @@ EXOGENOUS_BLOCK = Block(
         Entry("mu_y", "", 0.0, 5.0, "uncertainty.delta_mu_y"),
         Entry("x_icr", "m", source="uncertainty.delta_x_icr"),
         Entry("x_icr_dot", "m/s", source="uncertainty.delta_x_icr"),
-        Entry("tau_d1", "N m", -1e5, 1e5, "uncertainty.delta_tau_d"),
+        # the first row of S^T tau_d is a force, the second a moment
+        Entry("tau_d1", "N", -1e5, 1e5, "uncertainty.delta_tau_d"),
         Entry("tau_d2", "N m", source="uncertainty.delta_tau_d"),
         Entry("v_ref", "m/s", -50.0, 50.0, "reference.v_ref"),
         Entry("omega_ref", "rad/s", -50.0, 50.0, "reference.omega_ref"),
@@ -150,6 +196,64 @@ assert sorted(CONTROLLER.record) == sorted(_BY_NAME), "record must list every si
 #: y, the signals recorded at the start of each step
 SIGNALS_BLOCK = Block("signal", tuple(_BY_NAME[n] for n in CONTROLLER.record))
 
+
+# --- sampled mode: the settings of ssmr_sampled_init and the extra recorded rows --------------
+class AntiWindup(Option):
+    """Conditional integration of the firmware step while the torque is limited."""
+
+    OFF = 0
+    ON = 1
+
+
+#: s, the settings vector of ssmr_sampled_init (generated/ssmr_sampled.c; order is the C
+#: ABI). Entries without a source are computed by the runtime (:func:`sampled_computed`).
+SAMPLED_SETTINGS_BLOCK = Block(
+    "sampled_settings",
+    (
+        Entry("period_steps", "steps", doc="plant steps per control period (whole number)"),
+        Entry("dt", "s", source="simulation.dt", doc="plant step"),
+        Entry("tau_max", "N m", source="actuator.tau_max", doc="per-side torque limit"),
+        Entry("tau_rate_max", "N m/s", source="actuator.tau_rate_max", doc="0 = off"),
+        Entry("anti_windup", source="actuator.anti_windup", option=AntiWindup),
+        Entry("motor_lag", "s", source="actuator.motor_lag", doc="0 = off"),
+        Entry("counts_per_rev", "counts", source="sensor.counts_per_rev",
+              doc="0 = exact velocities"),
+        Entry("pos_noise", "m", source="sensor.pos_noise"),
+        Entry("theta_noise", "rad", source="sensor.theta_noise"),
+        Entry("v_noise", "m/s", source="sensor.v_noise"),
+        Entry("omega_noise", "rad/s", source="sensor.omega_noise"),
+        Entry("delay", "periods", source="sensor.delay"),
+        Entry("fast", doc="1: diagnostics from closed_loop_fast"),
+    ),
+)  # fmt: skip
+#: z, the extra rows sampled mode records per plant step, beside x (STATE) and y (SIGNALS)
+SAMPLED_EXTRA_BLOCK = Block(
+    "sampled_extra",
+    (
+        Entry("tau_cmd_left", "N m", doc="the law's unsaturated command (held)"),
+        Entry("tau_cmd_right", "N m"),
+        Entry("tau_held_left", "N m", doc="the firmware's output (saturated, rate limited), held"),
+        Entry("tau_held_right", "N m"),
+        Entry("X_meas", "m", doc="the measurement the controller used (noise, encoder, delay)"),
+        Entry("Y_meas", "m"),
+        Entry("theta_meas", "rad"),
+        Entry("v_meas", "m/s"),
+        Entry("omega_meas", "rad/s"),
+        Entry("status", doc="ssmr_step status of the last instant (0 = ok)"),
+        Entry("saturated", doc="bit 0 left, bit 1 right, at the last instant"),
+    ),
+)
+#: standard normals drawn per control instant: the noise of X, Y, theta, v, omega
+NOISE_PER_INSTANT = 5
+
+
+def sampled_settings(scenario: Any, period_steps: int, fast: bool) -> list[float]:
+    """s (:data:`SAMPLED_SETTINGS_BLOCK`) from a scenario, with the two computed entries."""
+    computed = {"period_steps": float(period_steps), "fast": float(fast)}
+    return [computed[e.name] if not e.source else _value(scenario, e)
+            for e in SAMPLED_SETTINGS_BLOCK]  # fmt: skip
+
+
 # --- the name tuples (what most code needs) --------------------------------------------------
 ROBOT = ROBOT_BLOCK.names
 NOMINAL = NOMINAL_BLOCK.names
@@ -159,6 +263,11 @@ PARAMS = PARAMS_BLOCK.names
 STATE = STATE_BLOCK.names
 EXOGENOUS = EXOGENOUS_BLOCK.names
 SIGNALS = SIGNALS_BLOCK.names
+#: x_c, the law's own states, and where they sit in x
+CONTROLLER_STATES = tuple(e.name for e in CONTROLLER.states)
+XC = STATE_BLOCK.slice(*CONTROLLER_STATES)
+SAMPLED_SETTINGS = SAMPLED_SETTINGS_BLOCK.names
+SAMPLED_EXTRA = SAMPLED_EXTRA_BLOCK.names
 
 #: every block, by the prefix of its C index constants (SSMR_<PREFIX>_<NAME>)
 C_BLOCKS: dict[str, Block] = {

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, layout, registry
 from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
 
@@ -169,8 +169,8 @@ class PythonStep:
     """
 
     p: np.ndarray
-    T_c: float = writer.DEFAULT_T_C
-    tau_max: float = writer.DEFAULT_TAU_MAX
+    T_c: float = 1.0 / registry.param("simulation.control_rate").default
+    tau_max: float = registry.NO_TAU_LIMIT
     tau_rate_max: float = 0.0
     anti_windup: bool = True
     variant: str = "generic"
@@ -306,7 +306,7 @@ def instructions_per_step(
     scenario: str = "paper",
     calls: int = 200,
     opt: str = "-O2",
-    tau_max: float = writer.DEFAULT_TAU_MAX,
+    tau_max: float = registry.NO_TAU_LIMIT,
 ) -> float:
     """Callgrind instruction count of one ssmr_step (mean over ``calls``, libm included),
     host build with ``opt``, steady periods near the paper's circle; unsaturated unless
@@ -401,7 +401,7 @@ def measurements(scenario: str = "paper") -> dict[str, object]:
     have_valgrind = shutil.which("valgrind") is not None
     for variant in SOURCES:
         for real in REALS:
-            for label, tau_max in (("", writer.DEFAULT_TAU_MAX), ("_saturated", 1.0)):
+            for label, tau_max in (("", registry.NO_TAU_LIMIT), ("_saturated", 1.0)):
                 key = f"instructions_{variant}_{real}{label}"
                 out[key] = (
                     instructions_per_step(variant, real, scenario, tau_max=tau_max)

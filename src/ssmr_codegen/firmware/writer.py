@@ -32,16 +32,8 @@ DIST_DIR = REPO_ROOT / "dist" / "firmware"
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 PACKAGE = Path(__file__).resolve().parent
 
-#: sizes of the raw arrays, in the order of the controller's parameter arguments 5..8
-ARRAYS = (
-    ("robot", layout.ROBOT),
-    ("nominal", layout.NOMINAL),
-    ("gains", layout.GAINS),
-    ("options", layout.OPTIONS),
-)
-#: defaults of the step's own settings when the scenario does not set them
-DEFAULT_T_C = 1e-3  # s: 1 kHz, the paper's step
-DEFAULT_TAU_MAX = 1e4  # N m: above the paper's 2021 N m peak, so the paper run is unsaturated
+#: names of the raw arrays, in the order of the controller's parameter arguments 5..8
+ARRAYS = tuple((a, block.names) for a, block in fl.ARRAYS)
 
 
 #: the law reads its inputs in place (no copies): q, eta, q_ref, ref, xc, parameter arrays
@@ -124,22 +116,18 @@ def _check(f: fl.Field, expr: str) -> str:
 
 def all_fields(scenario: config.Scenario) -> list[fl.Field]:
     p = [float(x) for x in scenario.params()]
-    xc0 = [float(x) for x in scenario.initial_state()[8:14]]
-    return [
-        *fl.model_fields(p),
-        *fl.firmware_fields(DEFAULT_T_C, DEFAULT_TAU_MAX),
-        *fl.initial_fields(xc0),
-    ]
+    xc0 = [float(x) for x in scenario.initial_state()[layout.XC]]
+    return [*fl.model_fields(p), *fl.firmware_fields(scenario), *fl.initial_fields(xc0)]
 
 
 def _header(fields: list[fl.Field]) -> dict[str, str]:
     sizes = [f"#define SSMR_N_{a.upper()} {len(n)}" for a, n in ARRAYS]
-    sizes.append(f"#define SSMR_N_XC {len(layout.STATE[8:14])}")
+    sizes.append(f"#define SSMR_N_XC {len(layout.CONTROLLER_STATES)}")
     idx = []
     prefix = {"robot": "ROBOT", "nominal": "NOMINAL", "gains": "GAIN", "options": "OPTION"}
     for a, names in ARRAYS:
         idx += [f"#define SSMR_{prefix[a]}_{n.upper()} {i}" for i, n in enumerate(names)]
-    idx += [f"#define SSMR_XC_{n.upper()} {i}" for i, n in enumerate(layout.STATE[8:14])]
+    idx += [f"#define SSMR_XC_{n.upper()} {i}" for i, n in enumerate(layout.CONTROLLER_STATES)]
     choices = []
     for opt, values in fl.OPTION_CHOICES.items():
         choices += [f"#define SSMR_{opt.upper()}_{v.upper()} {i}" for i, v in enumerate(values)]

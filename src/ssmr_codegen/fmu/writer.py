@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, layout, registry
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import writer as fw
 from ssmr_codegen.runtime import config
@@ -134,7 +134,7 @@ def plant_variables(s: config.Scenario) -> list[Var]:
     out: list[Var] = []
     for i, name in enumerate(layout.ROBOT):
         lo, hi, unit = config.RANGES[("robot", name)][:3]
-        doc, start = fl.DOCS[name], p[i]
+        doc, start = registry.entry_doc(layout.ROBOT_BLOCK.entry(name)), p[i]
         if name in TRUE_PLANT:  # the plant FMU is the true plant: its mass and inertia
             entry = layout.PLANT_BLOCK.entry(TRUE_PLANT[name])
             lo, hi, unit = config.RANGES[entry.section_field[:2]][:3]
@@ -202,8 +202,6 @@ def controller_variables(s: config.Scenario) -> list[Var]:
     for f in fw.all_fields(s):
         kind = "Real" if f.kind == "real" else "Integer"
         unit = f.unit
-        if unit == "m, rad":  # e_z1 is a distance, e_z2 an angle
-            unit = "m" if f.name.startswith("e_z1") else "rad"
         doc = f"{f.doc}, {_range_text(f)}"
         if unit == "periods":
             unit, doc = "", doc + " periods"
@@ -239,9 +237,8 @@ def controller_variables(s: config.Scenario) -> list[Var]:
         outp("status", "Integer", "", "ssmr_step status of the last period: 0 ok, 2 "
              "measurement, 3 reference, 4 non-finite (see ssmr_controller.h)"),
     ]  # fmt: skip
-    units = {"e_z1": "m", "e_z2": "rad"}
-    for name in layout.STATE[8:14]:
-        out.append(outp(name, "Real", units.get(name, ""), f"controller state {name}", "local"))
+    for e in layout.CONTROLLER.states:
+        out.append(outp(e.name, "Real", e.unit, f"controller state {e.name}", "local"))
     out += [
         outp("tau_cmd_left", "Real", "N m", "unsaturated command of the law, left", "local"),
         outp("tau_cmd_right", "Real", "N m", "unsaturated command of the law, right", "local"),

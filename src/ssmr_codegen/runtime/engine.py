@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.firmware import sampled as sampled_c
 from ssmr_codegen.runtime.config import (
     SAMPLE_BLOCK_STEPS,
     Scenario,
@@ -80,8 +79,8 @@ class Block:
         return self.w[:, layout.EXOGENOUS.index(name)]
 
 
-#: the extra signals of sampled mode (firmware/sampled.py EXTRA)
-EXTRA = sampled_c.EXTRA
+#: the extra signals of sampled mode (layout.SAMPLED_EXTRA)
+EXTRA = layout.SAMPLED_EXTRA
 #: what each extra signal equals in continuous mode (status and saturated are 0)
 _IDEAL = {
     "tau_cmd_left": "tau_left", "tau_cmd_right": "tau_right",
@@ -338,24 +337,8 @@ def period_steps(scenario: Scenario) -> int:
 
 
 def sampled_settings(scenario: Scenario, variant: str) -> np.ndarray:
-    """The settings vector of ssmr_sampled_init (firmware/sampled.py SETTINGS)."""
-    act, sen = scenario.actuator, scenario.sensor
-    values = {
-        "period_steps": period_steps(scenario),
-        "dt": scenario.simulation.dt,
-        "tau_max": act.tau_max,
-        "tau_rate_max": act.tau_rate_max,
-        "anti_windup": act.anti_windup == "on",
-        "motor_lag": act.motor_lag,
-        "counts_per_rev": sen.counts_per_rev,
-        "pos_noise": sen.pos_noise,
-        "theta_noise": sen.theta_noise,
-        "v_noise": sen.v_noise,
-        "omega_noise": sen.omega_noise,
-        "delay": sen.delay,
-        "fast": variant == "fast",
-    }
-    return np.array([float(values[k]) for k in sampled_c.SETTINGS])
+    """The settings vector of ssmr_sampled_init (layout.SAMPLED_SETTINGS)."""
+    return np.array(layout.sampled_settings(scenario, period_steps(scenario), variant == "fast"))
 
 
 def _bind_sampled(lib: build.Library) -> tuple[Any, Any, Any, Any]:
@@ -414,7 +397,7 @@ def run_sampled(
         steps = W.shape[1] // 3
         # control instants k = 0, m, 2m, ... that fall in [k, k + steps)
         count = -(-(k + steps) // m) - (-(-k // m))
-        noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), 5)))
+        noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), layout.NOISE_PER_INSTANT)))
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
         X[:, steps] = 0.0

@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import layout
+from ssmr_codegen import layout, registry
+from ssmr_codegen.blocks import Block
 from ssmr_codegen.runtime.config import ConfigError, Scenario
 from ssmr_codegen.runtime.loading import number
 
@@ -51,65 +52,56 @@ def _icr(s: Scenario, v: float) -> str | None:
     return None if -a < v < b else f"must lie in (-a, b) = ({-a:g}, {b:g}) m"
 
 
-def _entry_range(name: str) -> Callable[[Scenario, float], str | None]:
-    """The physical range the layout declares for parameter entry ``name``."""
-    e = layout.PARAMS_BLOCK.entry(name)
+def _record(key: str) -> Callable[[Scenario, float], str | None]:
+    """The range of the registry record ``key`` (:mod:`ssmr_codegen.registry`)."""
+    rec = registry.param(key)
+    assert rec.lo is not None and rec.hi is not None, key
+    return _between(rec.lo, rec.hi, rec.unit)
+
+
+def _entry(
+    name: str, block: Block = layout.EXOGENOUS_BLOCK, unit: str | None = None
+) -> Callable[[Scenario, float], str | None]:
+    """The range the layout declares for entry ``name`` (an exogenous signal by default)."""
+    e = block.entry(name)
     assert e.lo is not None and e.hi is not None, name
-    return _between(e.lo, e.hi, e.unit)
+    return _between(e.lo, e.hi, e.unit if unit is None else unit)
+
+
+def _unit(key: str) -> str:
+    return registry.param(key).unit
 
 
 PARAMETERS = {
     p.name: p
     for p in (
-        Parameter(
-            "plant.mu_x",
-            "",
-            "true longitudinal friction coefficient, before the scenario's schedule is added",
-            _between(0.0, 5.0, ""),
-        ),
-        Parameter(
-            "plant.mu_y",
-            "",
-            "true lateral friction coefficient, before the schedule",
-            _between(0.0, 5.0, ""),
-        ),
+        Parameter("plant.mu_x", "", "true longitudinal friction coefficient, before the "
+                  "scenario's schedule is added", _entry("mu_x")),
+        Parameter("plant.mu_y", "", "true lateral friction coefficient, before the schedule",
+                  _entry("mu_y")),
         Parameter("plant.x_icr", "m", "true X_ICR, before the schedule", _icr),
-        Parameter(
-            "plant.mass", "kg", "true mass (the controller keeps robot.m)", _entry_range("plant_m")
-        ),
-        Parameter(
-            "plant.inertia",
-            "kg m^2",
-            "true yaw inertia (the controller keeps robot.I)",
-            _entry_range("plant_I"),
-        ),
-        Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _between(0.0, 5.0, "")),
-        Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _between(0.0, 5.0, "")),
+        Parameter("plant.mass", _unit("plant.mass"), "true mass (the controller keeps robot.m)",
+                  _record("plant.mass")),
+        Parameter("plant.inertia", _unit("plant.inertia"),
+                  "true yaw inertia (the controller keeps robot.I)", _record("plant.inertia")),
+        Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _record("nominal.mu_x0")),
+        Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _record("nominal.mu_y0")),
         Parameter("nominal.x_icr0", "m", "the controller's nominal X_ICR", _icr),
-        Parameter(
-            "disturbance.amplitude",
-            "N m",
-            "tau_d~ applied on both sides in the window",
-            _between(-1e5, 1e5, "N m"),
-        ),
-        Parameter(
-            "disturbance.start", "s", "start of the disturbance window", _between(0.0, 1e6, "s")
-        ),
-        Parameter(
-            "disturbance.duration", "s", "length of the disturbance window", _between(0.0, 1e6, "s")
-        ),
-        Parameter("initial.X", "m", "initial X", _between(-1e3, 1e3, "m")),
-        Parameter("initial.Y", "m", "initial Y", _between(-1e3, 1e3, "m")),
-        Parameter("initial.theta", "rad", "initial heading", _between(-100.0, 100.0, "rad")),
-        Parameter("reference.v_ref", "m/s", "constant reference speed", _between(-50, 50, "m/s")),
-        Parameter(
-            "reference.omega_ref",
-            "rad/s",
-            "constant reference yaw rate",
-            _between(-50, 50, "rad/s"),
-        ),
+        # the schedule feeds both rows of S^T tau_d: a force (N) and a moment (N m)
+        Parameter("disturbance.amplitude", "N, N m", "tau_d~ applied on both sides in the "
+                  "window", _entry("tau_d1", unit="N, N m")),
+        Parameter("disturbance.start", "s", "start of the disturbance window",
+                  _between(0.0, 1e6, "s")),
+        Parameter("disturbance.duration", "s", "length of the disturbance window",
+                  _between(0.0, 1e6, "s")),
+        Parameter("initial.X", "m", "initial X", _entry("X", layout.STATE_BLOCK)),
+        Parameter("initial.Y", "m", "initial Y", _entry("Y", layout.STATE_BLOCK)),
+        Parameter("initial.theta", "rad", "initial heading", _entry("theta", layout.STATE_BLOCK)),
+        Parameter("reference.v_ref", "m/s", "constant reference speed", _entry("v_ref")),
+        Parameter("reference.omega_ref", "rad/s", "constant reference yaw rate",
+                  _entry("omega_ref")),
     )
-}
+}  # fmt: skip
 DISTRIBUTIONS = {
     "uniform": ("low", "high"),
     "normal": ("mean", "std"),  # optional low, high: truncation

@@ -1,7 +1,9 @@
 """Scenario schema: the typed sections, the allowed words and the range checks.
 
-The ranges of every packed number come from the layout (:mod:`ssmr_codegen.layout`, and
-the control law's declaration); this module adds the rules that involve several fields.
+The unit, range and default of every number come from the parameter registry
+(:mod:`ssmr_codegen.registry`: the layout's entries and the law declarations for packed
+numbers, its own records for the settings); this module adds the rules that involve several
+fields.
 Loading is :mod:`ssmr_codegen.runtime.loading`, signal sampling
 :mod:`ssmr_codegen.runtime.signals`; :mod:`ssmr_codegen.runtime.config` re-exports all three.
 """
@@ -16,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import layout
+from ssmr_codegen import layout, registry
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 
 #: the step cap; output is streamed, so nothing proportional to T stays in memory
@@ -31,10 +33,10 @@ NAME_RULE = (
 SERIES_CHOICES = ("both", "csv", "hdf5", "none")
 #: [simulation] control: the law inside every RK4 stage, or once per period with ZOH
 CONTROL_CHOICES = ("continuous", "sampled")
-#: [actuator] tau_max when absent: no limit (far above the 1e7 N m divergence bound)
-NO_TAU_LIMIT = 1e9
+#: [actuator] tau_max when absent: no limit (the registry's one definition)
+NO_TAU_LIMIT = registry.NO_TAU_LIMIT
 #: longest measurement delay, in control periods (the loop's ring buffer)
-MAX_DELAY_PERIODS = 1000
+MAX_DELAY_PERIODS = int(registry.param("sensor.delay").hi or 0)
 
 
 def one_line(text: str) -> str:
@@ -179,7 +181,7 @@ class Simulation:
     transient: float  # s, metrics are taken after it (the whole run if it is >= T)
     reaching_tolerance: float  # |S_i| below which the surface counts as reached
     control: str = "continuous"  # continuous | sampled (optional: older files still load)
-    control_rate: float = 1000.0  # Hz, sampled mode; 1/control_rate a whole number of dt
+    control_rate: float = registry.param("simulation.control_rate").default  # Hz, sampled
 
 
 @dataclass(frozen=True)
@@ -187,9 +189,9 @@ class Actuator:
     """Sampled mode: per-side torque limit (N m), rate limit (N m/s, 0 = off), motor lag
     time constant (s, 0 = off) and anti-windup of the firmware step (on | off)."""
 
-    tau_max: float = NO_TAU_LIMIT
-    tau_rate_max: float = 0.0
-    motor_lag: float = 0.0
+    tau_max: float = registry.param("actuator.tau_max").default
+    tau_rate_max: float = registry.param("actuator.tau_rate_max").default
+    motor_lag: float = registry.param("actuator.motor_lag").default
     anti_windup: str = "on"
 
 
@@ -300,40 +302,9 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
 CHOICES = _choices()
 
 
-def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
-    """[lo, hi] (or (lo, hi) if open), unit of every number: the layout's entries (params,
-    initial state) and the simulation and output settings."""
-    out: dict[tuple[str, str], tuple[float, float, str, bool]] = {}
-    for key, group in layout.ranges().items():
-        lo = {e.lo for e in group}
-        hi = {e.hi for e in group}
-        assert len(lo) == len(hi) == 1, f"{key}: entries of one field share a range"
-        unit_set = {e.unit for e in group}
-        units = ", ".join(e.unit for e in group) if len(unit_set) > 1 else unit_set.pop()
-        out[key] = (float(lo.pop()), float(hi.pop()), units, group[0].open_range)  # type: ignore[arg-type]
-    out |= {
-        ("simulation", "T"): (1e-6, 1e6, "s", False),
-        ("simulation", "dt"): (1e-6, 1.0, "s", False),
-        ("simulation", "transient"): (0.0, 1e6, "s", False),
-        ("simulation", "reaching_tolerance"): (1e-12, 1e6, "", False),
-        ("output", "every"): (1, 1e6, "steps", False),
-        ("simulation", "control_rate"): (1e-3, 1e6, "Hz", False),
-        ("actuator", "tau_rate_max"): (0.0, 1e9, "N m/s", False),
-        ("actuator", "motor_lag"): (0.0, 10.0, "s", False),
-        ("sensor", "pos_noise"): (0.0, 10.0, "m", False),
-        ("sensor", "theta_noise"): (0.0, 10.0, "rad", False),
-        ("sensor", "v_noise"): (0.0, 10.0, "m/s", False),
-        ("sensor", "omega_noise"): (0.0, 10.0, "rad/s", False),
-        ("sensor", "counts_per_rev"): (0, 1e9, "counts", False),
-        ("sensor", "delay"): (0, MAX_DELAY_PERIODS, "periods", False),
-        ("sensor", "seed"): (0, 2**63 - 1, "", False),
-    }
-    return out
-
-
 #: physically meaningful ranges of every number (units of the field); values outside them
 #: either make no sense for a skid-steer robot or overflow the model's arithmetic
-RANGES = _ranges()
+RANGES = registry.ranges()
 #: admissible values of the exogenous signals the schedules produce (row of EXOGENOUS)
 SIGNAL_RANGES = {
     e.name: (float(e.lo), float(e.hi))
