@@ -1,13 +1,13 @@
 """``make bench``: timings side by side, medians of repeated runs, written to bench.json.
 
 Controller evaluation: compiled C timed by the C harness, compiled C called from Python
-(with copies, and on preallocated buffers), CasADi's interpreted Function, the NumPy hand
-formulas of tests/hand.py, and sympy.lambdify. The 50 s paper scenario: the compiled
-runtime, the generated C loops of both variants called the way the engine calls them, the
-C harness, Numba and JAX loops (the ``bench`` extra; rows skipped without it), a NumPy RK4
-loop over the hand formulas, and scipy's solve_ivp. ``make generate`` from clean and with
-nothing changed. Instruction counts (callgrind) for both variants. Tests never assert any
-of this.
+(with copies, and on preallocated buffers), CasADi's interpreted Function and
+sympy.lambdify. The 50 s paper scenario: the compiled runtime, the generated C loops of both
+variants called the way the engine calls them, the C harness, Numba and JAX loops (the
+``bench`` extra; rows skipped without it), an RK4 loop in Python over the same SymPy model
+lambdified (:mod:`ssmr_codegen.bench_models`), and scipy's solve_ivp over it.
+``make generate`` from clean and with nothing changed. Instruction counts (callgrind) for
+both variants. Tests never assert any of this.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import bench_models, build, layout
 from ssmr_codegen.runtime import config, engine
 
 REPO = build.REPO_ROOT
@@ -61,13 +61,6 @@ def median_time(fn: Callable[[], object], repeat: int, number: int = 1) -> float
             fn()
         samples.append((time.perf_counter() - t0) / number)
     return statistics.median(samples)
-
-
-def _hand() -> Any:
-    sys.path.insert(0, str(REPO / "tests"))
-    import hand  # type: ignore[import-not-found]
-
-    return hand
 
 
 def controller_inputs(s: config.Scenario) -> list[np.ndarray]:
@@ -114,21 +107,6 @@ def bench_controller(s: config.Scenario, lib: build.Library, repeat: int) -> dic
     funcs = {fn.name(): fn for st in functions.all_sets(specs) for fn in st.functions}
     interp = funcs["controller"]
     out["controller_casadi_us"] = 1e6 * median_time(lambda: interp(*args), repeat, 2000)
-    hand = _hand()
-    ref = (
-        args[0],
-        args[1],
-        args[2],
-        args[3],
-        args[4][0:2],
-        args[4][2:4],
-        args[4][4:6],
-        args[5],
-        args[6],
-        args[7],
-        args[8],
-    )
-    out["controller_numpy_us"] = 1e6 * median_time(lambda: hand.controller(*ref), repeat, 500)
     import sympy as sp
 
     inputs, outputs = specs["controller"]
@@ -279,15 +257,15 @@ def bench_simulation(
     out["simulate_command_s"] = time.perf_counter() - t0 if proc.returncode == 0 else float("nan")
 
     # the slow alternatives run over the first `horizon` seconds and are scaled to 50 s
-    hand = _hand()
     short = config.load("paper", [f"simulation.T={horizon}"])
     W = config.rk4_exogenous(short)
     p, h = short.params(), short.simulation.dt
+    model = bench_models.closed_loop(p)
 
     def numpy_loop() -> None:
         x = short.initial_state()
         for k in range(short.n_steps):
-            x, _ = hand.rk4_step(x, W[:, 3 * k : 3 * k + 3], h, p)
+            x = bench_models.rk4_step(model, x, W[:, 3 * k : 3 * k + 3], h, p)
 
     scale = s.simulation.T / horizon
     out["numpy_loop_ms"] = 1e3 * scale * median_time(numpy_loop, max(1, repeat // 2))
@@ -296,7 +274,7 @@ def bench_simulation(
     from scipy.integrate import solve_ivp
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
-        return hand.closed_loop(x, config.exogenous(short, np.array([t]))[:, 0], p)[0]
+        return model(x, config.exogenous(short, np.array([t]))[:, 0], p)
 
     t0 = time.perf_counter()
     sol = solve_ivp(rhs, (0.0, horizon), short.initial_state(), method="RK45", rtol=1e-6, atol=1e-9)
@@ -430,12 +408,6 @@ def table(results: dict[str, Any]) -> str:
             r["controller_casadi_us"] * 1e3 / r["controller_c_ns"],
         ),
         (
-            "controller, NumPy hand formulas",
-            f"{r['controller_numpy_us']:.1f} us",
-            "",
-            r["controller_numpy_us"] * 1e3 / r["controller_c_ns"],
-        ),
-        (
             "controller, sympy.lambdify",
             f"{r['controller_lambdify_us']:.1f} us",
             "",
@@ -501,7 +473,7 @@ def table(results: dict[str, Any]) -> str:
             if key + "_ms" in r
         ],
         (
-            "50 s scenario, NumPy RK4 loop*",
+            "50 s scenario, lambdified RK4 loop in Python*",
             f"{r['numpy_loop_ms'] / 1e3:.1f} s",
             ">= 300x slower",
             r["speedup_vs_numpy"],

@@ -22,6 +22,7 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import analysis, config, engine, tracking
+from ssmr_codegen.spec import Spec
 
 # named column ranges of the state x (layout.STATE)
 _X = layout.STATE_BLOCK
@@ -95,7 +96,7 @@ def _signals(r: engine.Result, *names: str) -> np.ndarray:
 
 
 def _tracked_offset(s: config.Scenario) -> float:
-    return s.nominal.x_icr0 if s.controller.kinematics == "icr_point" else 0.0
+    return Spec.of(s).point_x
 
 
 def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:

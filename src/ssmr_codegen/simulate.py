@@ -35,6 +35,7 @@ from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, E
 from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine
+from ssmr_codegen.spec import Spec
 
 #: above this many bytes of output a run says how much it will write
 LARGE_OUTPUT_BYTES = 300 * 2**20
@@ -50,7 +51,7 @@ class _KeptBlocks:
 
     def __init__(self, s: config.Scenario) -> None:
         width = 1 + len(layout.STATE) + len(layout.SIGNALS) + len(layout.EXOGENOUS)
-        if s.simulation.control == "sampled":
+        if Spec.of(s).options.sampled:
             width += len(engine.EXTRA)
         fits = 8 * width * (s.n_steps + 1) <= KEEP_BYTES
         self.blocks: list[engine.Block] | None = [] if fits else None

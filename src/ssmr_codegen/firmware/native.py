@@ -25,6 +25,7 @@ import numpy as np
 from ssmr_codegen import build, layout, registry
 from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
+from ssmr_codegen.spec import Spec
 
 BUILD_DIR = build.BUILD_DIR / "firmware"
 STRICT = (
@@ -261,8 +262,7 @@ def closed_loop(
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         xs[k + 1] = x
     t = np.arange(n + 1) * T_c
-    icr = s.controller.kinematics == "icr_point"
-    off = s.nominal.x_icr0 if icr else 0.0
+    off = Spec.of(s).point_x
     e_pos = np.hypot(
         xs[:, 0] + off * np.cos(xs[:, 2]) - xs[:, 5], xs[:, 1] + off * np.sin(xs[:, 2]) - xs[:, 6]
     )

@@ -28,6 +28,7 @@ import numpy as np
 
 from ssmr_codegen import build
 from ssmr_codegen.runtime import config, expr
+from ssmr_codegen.spec import Spec
 
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[int, np.ndarray]]
 
@@ -152,8 +153,7 @@ def _result(s: config.Scenario, xs: np.ndarray, ref: np.ndarray, taus: np.ndarra
             status: np.ndarray, T_c: float) -> dict[str, np.ndarray]:  # fmt: skip
     """The keys of native.closed_loop: t, x (n+1, 8), tau, status, e_pos."""
     x = np.hstack([xs, ref])
-    icr = s.controller.kinematics == "icr_point"
-    off = s.nominal.x_icr0 if icr else 0.0
+    off = Spec.of(s).point_x
     e_pos = np.hypot(
         x[:, 0] + off * np.cos(x[:, 2]) - x[:, 5], x[:, 1] + off * np.sin(x[:, 2]) - x[:, 6]
     )

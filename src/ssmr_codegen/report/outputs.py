@@ -27,6 +27,7 @@ from ssmr_codegen.fsutil import atomic_write_text, replaceable_folder
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
+from ssmr_codegen.spec import Spec
 
 TOOL = "ssmr-codegen"
 KIND = "simulate"
@@ -132,7 +133,7 @@ HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
     sampled mode."""
-    return COLUMNS + (SAMPLED_COLUMNS if s.simulation.control == "sampled" else ())
+    return COLUMNS + (SAMPLED_COLUMNS if Spec.of(s).options.sampled else ())
 
 
 def table(

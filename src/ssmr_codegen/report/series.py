@@ -14,6 +14,7 @@ import numpy as np
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario
 from ssmr_codegen.runtime.engine import Block
+from ssmr_codegen.spec import Spec
 
 #: buckets per line; a line has at most about twice as many points
 MAX_POINTS = 3000
@@ -180,7 +181,7 @@ class FigureCollector:
         self.parts = Decimator(n, PARTS)
         self.positive_t: list[np.ndarray] = []
         self.positive_count = 0
-        self.offset = s.nominal.x_icr0 if s.controller.kinematics == "icr_point" else 0.0
+        self.offset = Spec.of(s).point_x
         self.path_every = max(1, n // (4 * MAX_POINTS))  # a path has no spikes to preserve
         self.path: dict[str, list[np.ndarray]] = {k: [] for k in PATH}
         self.windows = _Windows(WINDOW_NAMES)
@@ -259,5 +260,5 @@ class FigureCollector:
             V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
             V_dot_positive_count=self.positive_count,
             tracked_point=self.s.controller.kinematics,
-            sampled=self.s.simulation.control == "sampled",
+            sampled=Spec.of(self.s).options.sampled,
         )

@@ -17,8 +17,10 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.options import Kinematics
 from ssmr_codegen.runtime.config import Scenario
 from ssmr_codegen.runtime.engine import Block, Result, lyapunov_block
+from ssmr_codegen.spec import Spec
 
 #: ratios |rho_i|/|eta_i| kept to choose the b1 candidates; past this a stride subsample
 MAX_RATIO_SAMPLES = 250_000
@@ -181,7 +183,7 @@ class Metrics:
 
     def result(self) -> dict[str, Any]:
         sim = self.s.simulation
-        icr = self.s.controller.kinematics == "icr_point"
+        icr = Spec.of(self.s).options.kinematics is Kinematics.ICR_POINT
         out = {
             # e_x, e_y are the error of the point the law tracks
             "tracked_point": "icr_point P at x = x_icr0" if icr else "centre of mass",

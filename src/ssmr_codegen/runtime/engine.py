@@ -27,6 +27,7 @@ from ssmr_codegen.runtime.config import (
     exogenous,
     exogenous_blocks,
 )
+from ssmr_codegen.spec import Spec
 
 #: |signal| above which a run is stopped as diverged (units of the signal)
 SANE_BOUNDS = layout.DIVERGENCE_BOUNDS
@@ -267,7 +268,7 @@ def run(
     own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
-    if scenario.simulation.control == "sampled":
+    if Spec.of(scenario).options.sampled:
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
     n = scenario.n_steps
@@ -333,7 +334,7 @@ def run(
 
 def period_steps(scenario: Scenario) -> int:
     """Plant steps dt per control period (sampled mode; the config checked it is whole)."""
-    return max(1, round(1.0 / (scenario.simulation.control_rate * scenario.simulation.dt)))
+    return Spec.of(scenario).period_steps
 
 
 def sampled_settings(scenario: Scenario, variant: str) -> np.ndarray:
@@ -470,7 +471,7 @@ def simulate(
     y = np.empty((n + 1, len(layout.SIGNALS)))
     w = np.empty((n + 1, len(layout.EXOGENOUS)))
 
-    z = np.empty((n + 1, len(EXTRA))) if scenario.simulation.control == "sampled" else None
+    z = np.empty((n + 1, len(EXTRA))) if Spec.of(scenario).options.sampled else None
 
     def keep(b: Block) -> None:
         end = b.k0 + b.t.size

@@ -1,0 +1,29 @@
+"""The bench's Python closed loop is the toolkit's own model, lambdified: it equals the
+compiled closed loop (to rounding) at a state off the reference, in every option set the
+paper scenarios use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ssmr_codegen import bench_models, build, layout
+from ssmr_codegen.runtime import config
+
+
+@pytest.mark.parametrize("scenario", ["paper", "corrected"])
+def test_lambdified_model_equals_compiled_closed_loop(scenario: str) -> None:
+    s = config.load(scenario)
+    p = np.ascontiguousarray(s.params())
+    rhs = bench_models.closed_loop(p)
+    f = build.load().closed_loop_function("generic")
+    rng = np.random.default_rng(3)
+    for t in (0.0, 12.0, 37.0):
+        x = np.ascontiguousarray(s.initial_state() + 0.05 * rng.standard_normal(len(layout.STATE)))
+        w = np.ascontiguousarray(config.exogenous(s, np.array([t]))[:, 0])
+        x_dot, y = np.empty(len(layout.STATE)), np.empty(len(layout.SIGNALS))
+        f.call_pointers(
+            [x.ctypes.data, w.ctypes.data, p.ctypes.data], [x_dot.ctypes.data, y.ctypes.data]
+        )
+        got = rhs(x, w, p)
+        assert np.allclose(got, x_dot, rtol=1e-11, atol=1e-11 * np.max(np.abs(x_dot)))
