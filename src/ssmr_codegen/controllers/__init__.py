@@ -15,10 +15,17 @@ from :data:`DECLARATIONS`; a scenario selects it with ``[controller] type = "<na
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
 
 from ssmr_codegen.blocks import Block, Entry
 from ssmr_codegen.controllers import computed_torque, kanayama_pi, ntsmc, smc
+
+#: a law's tuning rule: (bandwidth omega 1/s, diag M0 (kg, kg m^2), reaching-gain bound per
+#: channel) -> its gains, by [gains] field, two channels each
+TuningRule = Callable[[float, tuple[float, float], tuple[float, float]],
+                      dict[str, tuple[float, float]]]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,14 @@ class Declaration:
         (:data:`ssmr_codegen.layout.SHARED_SIGNALS`) and of its own signals; every one of
         both must appear once.
     law : dotted name of the module with ``build(loop) -> Law``.
+    surface : whether its recorded ``S`` is a sliding surface (else the velocity error
+        e_z_dot, and no reaching time or sliding-surface figure is reported).
+    lyapunov : the equation of its Lyapunov function ("" if it has none the toolkit checks).
+    firmware : whether the firmware step (and so sampled mode and the exports) implements it.
+    generated : its generated C set (``generated/<name>.c``).
+    tuning : its bandwidth tuning rule, None for a law tuned by hand (the paper's gains).
+    presets : named variants: preset name -> the shipped scenario whose ``[controller]``
+        options it takes (the law and its gains stay the scenario's own).
     """
 
     name: str
@@ -44,21 +59,34 @@ class Declaration:
     record: tuple[str, ...]
     law: str
     doc: str = ""
+    surface: bool = True
+    lyapunov: str = ""
+    firmware: bool = False
+    generated: str = ""
+    tuning: TuningRule | None = None
+    presets: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
 
     def block(self, what: str) -> Block:
         return Block(f"{self.name}.{what}", getattr(self, what))
 
 
 def _declare(module: object, law: str) -> Declaration:
+    m: object = module
     return Declaration(
-        name=module.NAME,  # type: ignore[attr-defined]
-        gains=module.GAINS,  # type: ignore[attr-defined]
-        options=module.OPTIONS,  # type: ignore[attr-defined]
-        states=module.STATES,  # type: ignore[attr-defined]
-        signals=module.SIGNALS,  # type: ignore[attr-defined]
-        record=module.RECORD,  # type: ignore[attr-defined]
+        name=m.NAME,  # type: ignore[attr-defined]
+        gains=m.GAINS,  # type: ignore[attr-defined]
+        options=m.OPTIONS,  # type: ignore[attr-defined]
+        states=m.STATES,  # type: ignore[attr-defined]
+        signals=m.SIGNALS,  # type: ignore[attr-defined]
+        record=m.RECORD,  # type: ignore[attr-defined]
         law=f"ssmr_codegen.controllers.{law}.law",
-        doc=module.__doc__ or "",
+        doc=m.__doc__ or "",
+        surface=getattr(m, "SURFACE", True),
+        lyapunov=getattr(m, "LYAPUNOV", ""),
+        firmware=getattr(m, "FIRMWARE", False),
+        generated=getattr(m, "GENERATED", f"ssmr_{law}"),
+        tuning=getattr(m, "tuning", None),
+        presets=MappingProxyType(dict(getattr(m, "PRESETS", {}))),
     )
 
 
@@ -76,3 +104,12 @@ DEFAULT = ntsmc.NAME
 #: the baselines: each has its own generated set generated/ssmr_<name>.c, in the default's
 #: state and signal layout, with its gains appended to p (see controllers/baseline.py)
 BASELINES = (kanayama_pi.NAME, computed_torque.NAME, smc.NAME)
+
+
+def presets() -> dict[str, tuple[str, str]]:
+    """Every name a command may run as a controller: each law, then each law's presets, as
+    name -> (law, shipped scenario whose [controller] options it takes, "" for none)."""
+    out = {name: (name, "") for name in DECLARATIONS}
+    for d in DECLARATIONS.values():
+        out |= {p: (d.name, scenario) for p, scenario in d.presets.items()}
+    return out

@@ -85,17 +85,19 @@ class Nominal:
     x_icr0: float
 
 
-def _default(law: str, field: str) -> Vec2:
-    """The declared defaults of a baseline's two-channel gain ``field``."""
-    got = [e.default for e in DECLARATIONS[law].gains if e.section_field[1] == field]
-    return (float(got[0]), float(got[1]))  # type: ignore[arg-type]
+def _declared_defaults() -> dict[str, Vec2]:
+    """Every baseline's two-channel gains, by [gains] field: their declared defaults."""
+    out: dict[str, list[float]] = {}
+    for name, d in DECLARATIONS.items():
+        if name == DEFAULT:
+            continue
+        for e in d.gains:
+            out.setdefault(e.section_field[1], []).append(float(e.default))  # type: ignore[arg-type]
+    return {f: (v[0], v[1]) for f, v in out.items()}
 
 
 #: the baselines' declared defaults, by [gains] field
-_DEFAULTS = {f: _default(law, f) for law, f in (
-    ("kanayama_pi", "pi_kp"), ("kanayama_pi", "pi_ki"), ("computed_torque", "ct_kp"),
-    ("computed_torque", "ct_ki"), ("smc", "smc_lambda"), ("smc", "smc_k"), ("smc", "smc_phi"),
-)}  # fmt: skip
+_DEFAULTS = _declared_defaults()
 
 
 @dataclass(frozen=True)
@@ -391,12 +393,15 @@ def check_sampled(s: Scenario, need: Any) -> None:
                     'needs simulation.control = "sampled"',
                 )
         return
-    # the sampled loop runs the firmware's discrete step, which implements the NTSMC
+    # the sampled loop runs the firmware's discrete step: only laws that declare one
+    with_step = [n for n, d in DECLARATIONS.items() if d.firmware]
     need(
-        s.controller.type == "ntsmc",
+        DECLARATIONS[s.controller.type].firmware,
         "controller.type",
         s.controller.type,
-        'simulation.control = "sampled" runs the firmware step, which implements "ntsmc" only',
+        'has no firmware step, which simulation.control = "sampled" runs (laws with one: '
+        + ", ".join(with_step)
+        + ")",
     )
     per = 1.0 / (sim.control_rate * sim.dt)
     need(

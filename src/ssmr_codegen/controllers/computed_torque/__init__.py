@@ -13,6 +13,7 @@ from ssmr_codegen.blocks import entries
 from ssmr_codegen.controllers import baseline
 
 NAME = "computed_torque"
+SURFACE = False  # its recorded S is the velocity error e_z_dot
 
 GAINS = (
     *entries("ct_kp_1 ct_kp_2", "1/s", source="gains.ct_kp", lo=1e-6, hi=1e5, default=24.21,
@@ -22,3 +23,10 @@ GAINS = (
 )  # fmt: skip
 OPTIONS: tuple = ()
 STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
+
+
+def tuning(
+    w: float, m0: tuple[float, float], k: tuple[float, float]
+) -> dict[str, tuple[float, float]]:
+    """Critically damped velocity-error dynamics of bandwidth w (the model cancels M0)."""
+    return {"ct_kp": (2 * w, 2 * w), "ct_ki": (w * w, w * w)}

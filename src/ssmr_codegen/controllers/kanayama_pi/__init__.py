@@ -13,6 +13,7 @@ from ssmr_codegen.blocks import Entry
 from ssmr_codegen.controllers import baseline
 
 NAME = "kanayama_pi"
+SURFACE = False  # its recorded S is the velocity error e_z_dot
 
 GAINS: tuple[Entry, ...] = (
     Entry("pi_kp_1", "N s/m", 1e-6, 1e7, "gains.pi_kp[0]", default=2848.0,
@@ -26,3 +27,10 @@ GAINS: tuple[Entry, ...] = (
 )  # fmt: skip
 OPTIONS: tuple[Entry, ...] = ()
 STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
+
+
+def tuning(
+    w: float, m0: tuple[float, float], k: tuple[float, float]
+) -> dict[str, tuple[float, float]]:
+    """A critically damped velocity loop of bandwidth w on the nominal inertia diag(M0)."""
+    return {"pi_kp": (2 * w * m0[0], 2 * w * m0[1]), "pi_ki": (w * w * m0[0], w * w * m0[1])}

@@ -10,6 +10,12 @@ from __future__ import annotations
 from ssmr_codegen.blocks import Entry, Option, entries
 
 NAME = "ntsmc"
+#: the candidate Lyapunov function the toolkit checks, and what else the law offers
+LYAPUNOV = "(32)"
+FIRMWARE = True
+GENERATED = "ssmr_sim"
+#: the corrected design: the paper's law with the options of scenarios/corrected.toml
+PRESETS = {"ntsmc_corrected": "corrected"}
 
 
 class Compensation(Option):
