@@ -18,10 +18,10 @@ import shutil
 import subprocess
 import tempfile
 import uuid
+import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from xml.sax.saxutils import escape
 
 from ssmr_codegen import build, layout, registry
 from ssmr_codegen.firmware import fields as fl
@@ -258,107 +258,120 @@ def _number_vrs(vs: list[Var]) -> None:
 
 
 # --- modelDescription.xml -------------------------------------------------------------------
-def _unit_definitions(vs: list[Var]) -> str:
+def _unit_definitions(parent: ET.Element, vs: list[Var]) -> None:
     used = sorted({v.unit for v in vs if v.unit}, key=lambda u: UNITS[u][0])
-    lines = ["  <UnitDefinitions>"]
+    defs = ET.SubElement(parent, "UnitDefinitions")
     for u in used:
         name, base = UNITS[u]
-        attrs = " ".join(f'{k}="{e}"' for k, e in sorted(base.items()))
-        lines.append(f'    <Unit name="{escape(name)}">\n      <BaseUnit {attrs}/>\n    </Unit>')
-    lines.append("  </UnitDefinitions>")
-    return "\n".join(lines)
+        unit = ET.SubElement(defs, "Unit", name=name)
+        ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in sorted(base.items())})
 
 
-def _scalar_variable(v: Var, index: dict[str, int]) -> str:
-    attrs = [
-        f'name="{escape(v.name)}"',
-        f'valueReference="{v.vr}"',
-        f'description="{escape(v.description)}"',
-        f'causality="{v.causality}"',
-        f'variability="{v.variability}"',
-    ]
+def _scalar_variable(parent: ET.Element, v: Var, index: dict[str, int]) -> None:
+    parent.append(ET.Comment(f" index {index[v.name]} "))
+    attrs = {
+        "name": v.name,
+        "valueReference": str(v.vr),
+        "description": v.description,
+        "causality": v.causality,
+        "variability": v.variability,
+    }
     if v.initial:
-        attrs.append(f'initial="{v.initial}"')
-    inner = []
+        attrs["initial"] = v.initial
+    sv = ET.SubElement(parent, "ScalarVariable", attrs)
+    inner: dict[str, str] = {}
     if v.unit and v.type == "Real":
-        inner.append(f'unit="{escape(UNITS[v.unit][0])}"')
+        inner["unit"] = UNITS[v.unit][0]
     if v.derivative:
-        inner.append(f'derivative="{index[v.derivative]}"')
+        inner["derivative"] = str(index[v.derivative])
     if v.start is not None:
-        inner.append(f'start="{_number(v.start, v.type)}"')
-    body = f"<{v.type} {' '.join(inner)}/>" if inner else f"<{v.type}/>"
-    return (
-        f"    <!-- index {index[v.name]} -->\n"
-        f"    <ScalarVariable {' '.join(attrs)}>\n      {body}\n    </ScalarVariable>"
-    )
+        inner["start"] = _number(v.start, v.type)
+    ET.SubElement(sv, v.type, inner)
+
+
+_FALSE = "false"
 
 
 def model_description(
     model: str, vs: list[Var], digest: str, description: str, me: bool, step: float, T: float,
     sources: list[str],
 ) -> str:  # fmt: skip
-    """modelDescription.xml text (FMI 2.0), deterministic."""
+    """modelDescription.xml text (FMI 2.0), deterministic, written through a DOM."""
     index = {v.name: i + 1 for i, v in enumerate(vs)}
-    src = "\n".join(f'      <File name="{n}"/>' for n in sources)
-    kinds = []
-    if me:
-        kinds.append(
-            f'  <ModelExchange modelIdentifier="{model}" canGetAndSetFMUstate="false" '
-            f'canSerializeFMUstate="false" providesDirectionalDerivative="false" '
-            f'canNotUseMemoryManagementFunctions="false">\n'
-            f"    <SourceFiles>\n{src}\n    </SourceFiles>\n  </ModelExchange>"
-        )
-    kinds.append(
-        f'  <CoSimulation modelIdentifier="{model}" '
-        f'canHandleVariableCommunicationStepSize="{"true" if me else "false"}" '
-        f'canInterpolateInputs="false" maxOutputDerivativeOrder="0" '
-        f'canRunAsynchronuously="false" canBeInstantiatedOnlyOncePerProcess="false" '
-        f'canNotUseMemoryManagementFunctions="false" canGetAndSetFMUstate="false" '
-        f'canSerializeFMUstate="false" providesDirectionalDerivative="false">\n'
-        f"    <SourceFiles>\n{src}\n    </SourceFiles>\n  </CoSimulation>"
-    )
-    outputs = [v for v in vs if v.causality == "output"]
-    ders = [v for v in vs if v.derivative]
-    initial = [v for v in vs if v.initial == "calculated" and v.causality == "output"] + ders
-    initial.sort(key=lambda v: index[v.name])
-
-    def unknowns(tag: str, lst: list[Var]) -> str:
-        if not lst:
-            return ""
-        # no direct feedthrough: the outputs are the plant's states, or the torque computed
-        # in the last doStep from the inputs of its start; derivatives depend on everything
-        rows = "\n".join(
-            f'      <Unknown index="{index[v.name]}"'
-            + (' dependencies=""' if v.causality == "output" else "")
-            + "/>"
-            for v in lst
-        )
-        return f"    <{tag}>\n{rows}\n    </{tag}>\n"
-
-    structure = unknowns("Outputs", outputs) + unknowns("Derivatives", ders)
-    structure += unknowns("InitialUnknowns", initial)
     v = fw._versions()
     tool = f"ssmr_codegen {v['ssmr_codegen']} ({v['generated with']})"
-    head = (
-        f"<!-- generated by ssmr_codegen.fmu - do not edit.\n"
-        f"     inputs sha256: {digest}\n     tools: {v['generated with']}; ssmr_codegen "
-        f"{v['ssmr_codegen']}\n     Regenerate with `make fmu`. -->"
+    root = ET.Element(
+        "fmiModelDescription",
+        {
+            "fmiVersion": "2.0",
+            "modelName": model,
+            "guid": guid(digest),
+            "description": description,
+            "generationTool": tool,
+            "variableNamingConvention": "flat",
+            "numberOfEventIndicators": "0",
+        },
     )
-    variables = "\n".join(_scalar_variable(x, index) for x in vs)
+
+    def sources_of(kind: ET.Element) -> None:
+        files = ET.SubElement(kind, "SourceFiles")
+        for n in sources:
+            ET.SubElement(files, "File", name=n)
+
+    common = {
+        "canGetAndSetFMUstate": _FALSE,
+        "canSerializeFMUstate": _FALSE,
+        "providesDirectionalDerivative": _FALSE,
+        "canNotUseMemoryManagementFunctions": _FALSE,
+    }
+    if me:
+        sources_of(ET.SubElement(root, "ModelExchange", {"modelIdentifier": model, **common}))
+    cs = {
+        "modelIdentifier": model,
+        "canHandleVariableCommunicationStepSize": "true" if me else _FALSE,
+        "canInterpolateInputs": _FALSE,
+        "maxOutputDerivativeOrder": "0",
+        "canRunAsynchronuously": _FALSE,
+        "canBeInstantiatedOnlyOncePerProcess": _FALSE,
+        **common,
+    }
+    sources_of(ET.SubElement(root, "CoSimulation", cs))
+    _unit_definitions(root, vs)
+    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(T), stepSize=repr(step))
+    variables = ET.SubElement(root, "ModelVariables")
+    for x in vs:
+        _scalar_variable(variables, x, index)
+
+    outputs = [x for x in vs if x.causality == "output"]
+    ders = [x for x in vs if x.derivative]
+    initial = [x for x in vs if x.initial == "calculated" and x.causality == "output"] + ders
+    initial.sort(key=lambda x: index[x.name])
+    structure = ET.SubElement(root, "ModelStructure")
+    for tag, lst in (("Outputs", outputs), ("Derivatives", ders), ("InitialUnknowns", initial)):
+        if not lst:
+            continue
+        group = ET.SubElement(structure, tag)
+        for x in lst:
+            # no direct feedthrough: the outputs are the plant's states, or the torque
+            # computed in the last doStep from the inputs of its start; derivatives depend
+            # on everything
+            attrs = {"index": str(index[x.name])}
+            if x.causality == "output":
+                attrs["dependencies"] = ""
+            ET.SubElement(group, "Unknown", attrs)
+    ET.indent(root, "  ")
+    head = ET.Comment(
+        f" generated by ssmr_codegen.fmu - do not edit.\n     inputs sha256: {digest}\n"
+        f"     tools: {v['generated with']}; ssmr_codegen {v['ssmr_codegen']}\n"
+        "     Regenerate with `make fmu`. "
+    )
+    body = ET.tostring(root, encoding="unicode", short_empty_elements=True)
     return (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
-        f"{head}\n"
-        f'<fmiModelDescription fmiVersion="2.0" modelName="{model}" guid="{guid(digest)}" '
-        f'description="{escape(description)}" generationTool="{escape(tool)}" '
-        f'variableNamingConvention="flat" numberOfEventIndicators="0">\n'
-        + "\n".join(kinds)
+        + ET.tostring(head, encoding="unicode")
         + "\n"
-        + _unit_definitions(vs)
+        + body
         + "\n"
-        + f'  <DefaultExperiment startTime="0.0" stopTime="{T!r}" stepSize="{step!r}"/>\n'
-        + f"  <ModelVariables>\n{variables}\n  </ModelVariables>\n"
-        + f"  <ModelStructure>\n{structure}  </ModelStructure>\n"
-        + "</fmiModelDescription>\n"
     )
 
 
