@@ -205,7 +205,11 @@ def test_loaded_library_was_built_from_these_sources() -> None:
     the binary, not from the stamp the loader writes), for every generated file."""
     from ssmr_codegen import generate
 
-    want = {"inputs_sha256": generate.input_hash(), "tools": generate.tool_versions()}
+    want = {
+        "generator": "ssmr_codegen",
+        "inputs_sha256": generate.input_hash(),
+        "tools": generate.tool_versions(),
+    }
     for file in generate.GENERATED_FILES:
         assert lib().provenance(file) == want, file
 

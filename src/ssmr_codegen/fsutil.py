@@ -3,13 +3,14 @@ replace (staging, swap, locks) - standard library only."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
+
+from ssmr_codegen.provenance import digest
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -43,23 +44,8 @@ def write_if_changed(path: Path, text: str) -> bool:
     return True
 
 
-def hash_files(paths: Iterable[Path], root: Path | None, extra: Iterable[str] = ()) -> str:
-    """SHA-256 over the names (relative to ``root``, or base names) and contents of
-    ``paths`` plus ``extra`` strings."""
-
-    def name(p: Path) -> str:
-        return p.name if root is None else p.relative_to(root).as_posix()
-
-    h = hashlib.sha256()
-    for p in sorted(paths, key=name):
-        h.update(name(p).encode())
-        h.update(b"\0")
-        h.update(p.read_bytes())
-        h.update(b"\0")
-    for s in extra:
-        h.update(s.encode())
-        h.update(b"\0")
-    return h.hexdigest()
+#: the one input hash (:func:`ssmr_codegen.provenance.digest`), for the build and generate
+hash_files = digest
 
 
 # --- output folders that a tool may replace -----------------------------------------------

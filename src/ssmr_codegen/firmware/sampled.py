@@ -1,6 +1,6 @@
 """generated/ssmr_sampled.c: the sampled-data closed loop around the firmware step.
 
-Issue 13. The firmware's discrete controller step (``ssmr_step`` of the general build,
+The firmware's discrete controller step (``ssmr_step`` of the general build,
 rendered by :mod:`ssmr_codegen.firmware.writer` from generated/ssmr_control.c) is embedded
 verbatim, so the simulation runs exactly the code the robot runs. Around it, in C with no
 Python in the inner loop, every plant step dt:
@@ -23,10 +23,10 @@ deterministic: its header carries the hash of every input, no timestamps.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
-from ssmr_codegen import layout
+from ssmr_codegen import layout, provenance
+from ssmr_codegen.provenance import Stamp
 
 #: the settings vector and the extra rows: the layout's (sampled mode is the runtime's too)
 SETTINGS = layout.SAMPLED_SETTINGS
@@ -315,7 +315,8 @@ def render(generated: Path, versions: dict[str, str]) -> str:
     from ssmr_codegen.runtime.config import MAX_DELAY_PERIODS
 
     fw = writer.render("paper", generated)
-    h = hashlib.sha256(fw.input_hash.encode() + Path(__file__).read_bytes()).hexdigest()
+    h = provenance.digest([Path(__file__)], extra=[fw.input_hash])
+    stamp = Stamp("ssmr_codegen", h, versions, "make generate")
     body = fw.files["ssmr_controller.c"].replace('#include "ssmr_controller.h"\n', "", 1)
     sig = layout.SIGNALS
     loop = _fill(
@@ -332,21 +333,18 @@ def render(generated: Path, versions: dict[str, str]) -> str:
             "N_ROBOT": str(len(layout.ROBOT)),
             "N_PARAM": str(len(layout.PARAMS)),
             "PLANT": str(layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names).start),
-            "PROVENANCE": '{\\"inputs_sha256\\": \\"' + h + '\\"}',
+            "PROVENANCE": stamp.c_string(),
         },
     )
-    head = "\n".join(
-        [
-            f"/* {HEADER_MARK}.",
-            f" * inputs sha256: {h}",
-            " * tools: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())),
-            " * Regenerate with `make generate`. Written by src/ssmr_codegen/firmware/sampled.py.",
-            " * The sampled-data closed loop (issue 13): the firmware's discrete step ssmr_step",
-            " * (general build, embedded verbatim below: ssmr_controller.h, then",
-            " * ssmr_controller.c without its #include) inside a C loop of plant RK4 steps.",
-            " * ssmr_sampled_loop: 0 SX instructions of its own (calls the generated plant).",
-            " */",
-        ]
+    head = stamp.banner(
+        "c",
+        extra=[
+            "Written by src/ssmr_codegen/firmware/sampled.py.",
+            "The sampled-data closed loop: the firmware's discrete step ssmr_step",
+            "(general build, embedded verbatim below: ssmr_controller.h, then",
+            "ssmr_controller.c without its #include) inside a C loop of plant RK4 steps.",
+            "ssmr_sampled_loop: 0 SX instructions of its own (calls the generated plant).",
+        ],
     )
     return "\n".join(
         [
