@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "ssmr_codegen"
 
 #: the floors, bottom first: a unit may import the units of its own floor's predecessors
 FLOORS: tuple[tuple[str, ...], ...] = (
-    ("blocks", "provenance"),
+    ("blocks", "provenance", "templates"),
     ("fsutil",),
     ("options",),
     ("model",),

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmr_codegen import layout, provenance
+from ssmr_codegen import layout, provenance, templates
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.fsutil import atomic_write_text
@@ -179,10 +179,7 @@ def _source(fields: list[fl.Field], law: str, frozen: bool) -> dict[str, str]:
 
 
 def _fill(template: str, values: dict[str, str]) -> str:
-    def sub(m: re.Match[str]) -> str:
-        return values[m.group(1)]
-
-    return re.sub(r"@([A-Z0-9_]+)@", sub, template)
+    return templates.fill(template, values)
 
 
 def _fast_applies(p: list[float]) -> bool:
@@ -270,8 +267,10 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
         "T_END": repr(float(s.simulation.T)),
         "SCENARIO": scenario_name,
     }
-    for name in ("example_plant.h", "main.c"):
-        files[name] = _fill((TEMPLATES / (name + ".in")).read_text(encoding="utf-8"), example)
+    files["main.c"] = templates.render(TEMPLATES / "main.c.in", example)
+    files["example_plant.h"] = templates.render(
+        TEMPLATES / "example_plant.h.in", {"BANNER": example["BANNER"]}
+    )
     files["Makefile"] = _fill(
         (TEMPLATES / "Makefile.in").read_text(encoding="utf-8"),
         {"BANNER": head("Plain Makefile of the firmware folder.", "hash")},

@@ -22,7 +22,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ssmr_codegen import build, layout, provenance, registry
+from ssmr_codegen import build, layout, provenance, registry, templates
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import writer as fw
 from ssmr_codegen.provenance import Stamp
@@ -420,7 +420,7 @@ def _plant_checks(vs: list[Var]) -> str:
 
 
 def _fill(template: str, values: dict[str, str]) -> str:
-    return fw._fill(template, values)
+    return templates.fill(template, values)
 
 
 @dataclass(frozen=True)
