@@ -16,7 +16,7 @@ from typing import Any, NoReturn
 from ssmr_codegen import build
 from ssmr_codegen.runtime.config import one_line
 
-EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
+EXIT_IO, EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 1, 2, 3, 4
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 
 

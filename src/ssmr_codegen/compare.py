@@ -17,13 +17,12 @@ import csv
 import io
 import json
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import cli, fsutil, simulate
+from ssmr_codegen import cli, fsutil, session, simulate
 from ssmr_codegen.cli import EXIT_CONFIG
 from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.runtime import config
@@ -256,24 +255,13 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         if args.overrides:
             name += "-" + cli.overrides_tag(args.overrides)
         out = Path(args.out) if args.out is not None else Path("results") / name
-        folder = cli.check_out(args.out, out, is_comparison_folder)
     except (config.ConfigError, cli.RefusedError) as exc:
         cli.error(str(exc))
         return EXIT_CONFIG
-    try:
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        lock = fsutil.FolderLock(folder)
-        lock.acquire()
-    except fsutil.FolderInUseError as exc:
-        cli.error(f"--out {out}: in use by another run (pid {exc}); wait for it or choose another")
-        return EXIT_CONFIG
-    except OSError as exc:
-        cli.error(f"--out {out}: cannot write there ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["lock"] = lock
-    fsutil.remove_stale_staging(folder.parent)
-    staging = fsutil.make_staging(folder)
-    state["staging"] = staging
+    ses = state["session"] = session.OutputSession(args.out, out, is_comparison_folder)
+    ses.open()
+    folder, staging = ses.out, ses.staging
+    assert staging is not None
     rows = []
     t0 = time.perf_counter()
     for n in names:
@@ -320,9 +308,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         "seconds": time.perf_counter() - t0,
     }
     fsutil.atomic_write_text(staging / MARKER, json.dumps(marker, indent=2, default=str) + "\n")
-    cli.raise_if_terminated()
-    fsutil.swap_in(staging, folder)
-    state["staging"] = None
+    ses.commit()
     print(f"comparison of {', '.join(names)} on {scenario.name}: {out}/comparison.md")
     print((folder / "comparison.md").read_text())
     return 0
@@ -334,20 +320,15 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
-    try:
-        with cli.sigterm_as_exception():
+
+    def body() -> int:
+        try:
             return _run(args, state)
-    except (KeyboardInterrupt, cli.Terminated) as exc:
-        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
-        print(f"\nerror: interrupted ({name}); no results were written", file=sys.stderr)
-        return cli.EXIT_SIGTERM if isinstance(exc, cli.Terminated) else cli.EXIT_SIGINT
-    except BrokenPipeError:
-        return 0
-    finally:
-        if state.get("staging") is not None:
-            shutil.rmtree(state["staging"], ignore_errors=True)
-        if state.get("lock") is not None:
-            state["lock"].release()
+        finally:
+            if state.get("session") is not None:
+                state["session"].close()
+
+    return session.run_command(body)
 
 
 if __name__ == "__main__":

@@ -30,8 +30,8 @@ if __name__ == "__main__":
 
 import numpy as np
 
-from ssmr_codegen import build, cli, fsutil, layout
-from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
+from ssmr_codegen import build, cli, layout, session
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
 from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine
@@ -196,39 +196,13 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         cli.error(str(exc))
         return EXIT_CONFIG
     out_arg = Path(args.out) if args.out is not None else default_out(scenario, args.overrides)
-    try:
-        out = check_out(args.out, out_arg)
-    except cli.RefusedError as exc:
-        cli.error(f"{exc}")
-        return EXIT_CONFIG
-    # create the parent now, so that an unusable --out fails before the run, not after it
-    created = [p for p in reversed(out.parents) if not p.exists()]
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        cli.error(f"--out {out_arg}: cannot create its parent folder ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["created"] = created
-    lock = fsutil.FolderLock(out)
-    try:
-        lock.acquire()
-    except fsutil.FolderInUseError as exc:
-        cli.error(
-            f"--out {out_arg}: in use by another run (pid {exc}); wait for it or "
-            "choose another folder"
-        )
-        return EXIT_CONFIG
-    except OSError as exc:
-        cli.error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["lock"] = lock
-    fsutil.remove_stale_staging(out.parent)
-    try:
-        staging = fsutil.make_staging(out)
-    except OSError as exc:
-        cli.error(f"--out {out_arg}: cannot write there ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["staging"] = staging
+    from ssmr_codegen.report.outputs import is_results_folder
+
+    ses = session.OutputSession(args.out, out_arg, is_results_folder)
+    state["session"] = ses
+    ses.open()
+    staging = ses.staging
+    assert staging is not None
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
@@ -360,13 +334,12 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     summ = outputs.summary(scenario, m, lyap, timings, run_info)
     try:
         outputs.write_summary(staging, summ)
-        cli.raise_if_terminated()  # the last point at which nothing has been replaced yet
-        fsutil.swap_in(staging, out)
     except OSError as exc:
-        cli.error(f"--out {out_arg}: cannot write results ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["staging"] = None
-    state["written"] = out
+        raise session.CommandError(
+            f"--out {out_arg}: cannot write results ({session.describe_os_error(exc)})",
+            session.io_code(exc),
+        ) from None
+    state["written"] = ses.commit()
     print_summary(scenario.name, m, lyap, timings, out_arg)
     if info1.sampled is not None:
         sm = info1.sampled
@@ -383,20 +356,9 @@ def _cleanup(state: dict[str, Any]) -> None:
     renderer = state.get("renderer")
     if renderer is not None:
         renderer.close()
-    staging = state.get("staging")
-    if staging is not None:
-        import shutil
-
-        shutil.rmtree(staging, ignore_errors=True)
-    lock = state.get("lock")
-    if lock is not None:
-        lock.release()
-    if state.get("written") is None:
-        for p in reversed(state.get("created", [])):  # folders this run made, if still empty
-            try:
-                p.rmdir()
-            except OSError:
-                break
+    ses = state.get("session")
+    if ses is not None:
+        ses.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -406,23 +368,18 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # --help, or a bad flag already reported in one line
         return int(exc.code or 0)
     state: dict[str, Any] = {}
-    try:
-        with cli.sigterm_as_exception():
-            try:
-                return _run(args, t_start, state)
-            finally:
-                _cleanup(state)
-    except (KeyboardInterrupt, cli.Terminated) as exc:
-        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
+
+    def body() -> int:
+        try:
+            return _run(args, t_start, state)
+        finally:
+            _cleanup(state)
+
+    def interrupted() -> str:
         done = state.get("written")
-        tail = f"results in {done} are complete" if done else "no results were written"
-        print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(exc, cli.Terminated) else EXIT_SIGINT
-    except BrokenPipeError:
-        # the reader went away (simulate | head): the results are written; stay quiet
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 0
+        return f"results in {done} are complete" if done else "no results were written"
+
+    return session.run_command(body, interrupted)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,10 @@ _INT64 = struct.Struct("<q")
 _STOP = {signal.SIGINT, signal.SIGTERM}
 
 
+class FigureWorkerError(RuntimeError):
+    """A figure worker died (killed, out of memory) or failed to draw: no figures."""
+
+
 @dataclass
 class _Drawer:
     """The parent's ends of one drawer's pipes."""
@@ -229,7 +233,7 @@ class Renderer:
         self.pending[key] = drawer
 
     def wait(self) -> list[Path]:
-        """The files of every submitted job, sorted; raises RuntimeError if one failed."""
+        """The files of every submitted job, sorted; raises FigureWorkerError if one failed."""
         if self.jobs:  # no fork: drawn here
             from ssmr_codegen.report.figures import write_figures
 
@@ -241,10 +245,11 @@ class Renderer:
             answer = _read_message(drawer.answers)
             if answer is None:
                 why = f" ({self.errors[0]})" if self.errors else ""
-                raise RuntimeError(f"a figure worker stopped before it drew its figures{why}")
+                raise FigureWorkerError(f"a figure worker stopped before it drew its figures{why}")
             key, files, error = answer
             if error is not None:
-                raise RuntimeError(f"drawing the figures failed:\n{error}")
+                last = str(error).strip().splitlines()[-1:] or ["?"]
+                raise FigureWorkerError(f"drawing the figures failed ({last[0]})")
             self.pending.pop(key, None)
             self.answered += 1
             self.files += [Path(f) for f in files]
