@@ -56,6 +56,15 @@ def check_path_text(flag: str, raw: str) -> None:
             )
 
 
+def renamed_flag(exc: Exception, flag: str) -> Exception:
+    """A ConfigError about ``--config`` told under the command's own flag name."""
+    from ssmr_codegen.runtime.config import ConfigError
+
+    if isinstance(exc, ConfigError) and exc.file == "--config":
+        return ConfigError(flag, exc.key, exc.value, exc.allowed)
+    return exc
+
+
 def describe_os_error(exc: OSError) -> str:
     """``strerror``, and the file it concerns if known."""
     what = exc.strerror or str(exc) or type(exc).__name__
@@ -217,31 +226,44 @@ class OutputSession:
         self.close()
 
 
-def write_file_atomically(
-    flag: str, raw: str, data: bytes, ours: Callable[[bytes], bool], what: str
-) -> Path:
-    """Write one output file (``--out FILE``) through a temporary file and a rename.
-
-    An existing file is replaced only if it is a regular file whose contents ``ours``
-    recognises as this tool's; a folder, a link, a FIFO or another file is refused."""
+def check_target_file(flag: str, raw: str, ours: Callable[[bytes], bool], what: str) -> Path:
+    """Refuse an output file (``--out FILE``) that may not be replaced: a folder, a link,
+    a FIFO or device, or a regular file whose contents ``ours`` does not recognise as this
+    tool's. Returns the path."""
     check_path_text(flag, raw)
-    path = Path(raw).expanduser()
-    if raw.strip() in ("", ".") or raw.endswith("/"):
+    if raw.strip() in ("", ".", "..") or raw.endswith("/"):
         raise CommandError(f"{flag} {raw!r}: name a file")
-    if os.path.lexists(path):
-        if path.is_symlink() or not fsutil.is_regular_file(path):
+    path = Path(raw).expanduser()
+    try:
+        exists = os.path.lexists(path)
+        if exists and (path.is_symlink() or not fsutil.is_regular_file(path)):
             raise CommandError(
                 f"{flag} {raw}: exists and is not a regular file; it is not replaced"
             )
-        try:
+        if exists:
             head = fsutil.read_small_file(path, 64 * 2**20, what)
-        except (OSError, ValueError) as exc:
-            raise CommandError(f"{flag} {raw}: exists and cannot be read ({exc})") from None
-        if not ours(head):
-            raise CommandError(
-                f"{flag} {raw}: exists and is not {what}; it is not replaced: name a new "
-                "file, or remove it yourself"
-            )
+            if not ours(head):
+                raise CommandError(
+                    f"{flag} {raw}: exists and is not {what}; it is not replaced: name a new "
+                    "file, or remove it yourself"
+                )
+        parent = path.parent
+        while not os.path.lexists(parent) and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise CommandError(f"{flag} {raw}: {parent} is not a folder")
+    except (OSError, ValueError) as exc:
+        detail = describe_os_error(exc) if isinstance(exc, OSError) else str(exc)
+        raise CommandError(f"{flag} {raw}: cannot be used ({detail})") from None
+    return path
+
+
+def write_file_atomically(
+    flag: str, raw: str, data: bytes, ours: Callable[[bytes], bool], what: str
+) -> Path:
+    """Write one output file (``--out FILE``) through a temporary file and a rename, after
+    :func:`check_target_file` (an existing file must be this tool's)."""
+    path = check_target_file(flag, raw, ours, what)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fsutil.atomic_write_bytes(path, data)

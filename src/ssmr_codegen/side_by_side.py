@@ -11,7 +11,7 @@ writes nothing unless ``--out`` / ``--figures`` are given.
 
 from __future__ import annotations
 
-import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
@@ -323,32 +323,97 @@ def path_figure(run: Run, title: str) -> Any:
     return fig
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m ssmr_codegen.side_by_side", description=__doc__
+#: the figures --figures writes, by (scenario, design)
+FIGURES = {
+    (sc, design): (
+        f"path_{sc}_{design.replace(' ', '').replace('+', '_')}.png",
+        f"lyapunov_parts_{sc}_{design.replace(' ', '').replace('+', '_')}.png",
     )
-    parser.add_argument("--out", type=Path, help="write the Markdown table to this file")
-    parser.add_argument("--figures", type=Path, help="write the Lyapunov-parts PNGs here")
-    args = parser.parse_args(argv)
-    lib = build.load()
-    runs = run_all(lib)
-    text = document(runs)
-    sys.stdout.write(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text, encoding="utf-8")
-    if args.figures:
-        args.figures.mkdir(parents=True, exist_ok=True)
-        for sc, design in (("paper", "printed"), ("paper", "corrected")):
-            run = runs[(sc, design)]
-            tag = design.replace(" ", "").replace("+", "_")
-            path_figure(run, f"{sc}: {design}").savefig(
-                args.figures / f"path_{sc}_{tag}.png", dpi=110
+    for sc, design in (("paper", "printed"), ("paper", "corrected"))
+}
+#: the first line of every document written with --out
+DOCUMENT_HEAD = HEADER.splitlines()[0].split("--out")[0].encode()
+
+
+def _ours_document(data: bytes) -> bool:
+    return data.startswith(DOCUMENT_HEAD)
+
+
+def _ours_figure(data: bytes) -> bool:
+    """A PNG drawn by matplotlib (as every figure of this command is)."""
+    from ssmr_codegen import fsutil
+
+    head = data[:256]
+    return head.startswith(fsutil.PNG_MAGIC) and (
+        b"Software\x00Matplotlib" in head or b"Software\x00ssmr-codegen" in head
+    )
+
+
+def _check_targets(args: Any) -> None:
+    """Refuse, before the runs, targets that would not be written (see _write)."""
+    from ssmr_codegen import session
+
+    if args.out is not None:
+        session.check_target_file("--out", args.out, _ours_document, "a side_by_side document")
+    if args.figures is not None:
+        session.check_path_text("--figures", args.figures)
+        folder = Path(args.figures)
+        if os.path.lexists(folder) and (folder.is_symlink() or not folder.is_dir()):
+            raise session.CommandError(f"--figures {args.figures}: exists and is not a folder")
+        for names in FIGURES.values():
+            for name in names:
+                session.check_target_file(
+                    "--figures", str(folder / name), _ours_figure, "a figure of side_by_side"
+                )
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ssmr_codegen import cli, session
+
+    parser = cli.Parser(prog="python -m ssmr_codegen.side_by_side", description=__doc__)
+    parser.add_argument(
+        "--out",
+        help="write the Markdown table to this file (an existing file is replaced only if "
+        "this command wrote it)",
+    )
+    parser.add_argument("--figures", help="write the Lyapunov-parts PNGs into this folder")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+    def body() -> int:
+        import io
+
+        _check_targets(args)
+        try:
+            lib = build.load()
+        except (build.BuildError, OSError) as exc:
+            raise session.CommandError(str(exc).splitlines()[0], cli.EXIT_BUILD) from None
+        runs = run_all(lib)
+        text = document(runs)
+        sys.stdout.write(text)
+        if args.out:
+            session.write_file_atomically(
+                "--out", args.out, text.encode("utf-8"), _ours_document, "a side_by_side document"
             )
-            lyapunov_parts_figure(run, f"{sc}: {design}").savefig(
-                args.figures / f"lyapunov_parts_{sc}_{tag}.png", dpi=110
-            )
-    return 0
+        if args.figures:
+            folder = Path(args.figures)
+            for (sc, design), (path_png, parts_png) in FIGURES.items():
+                run = runs[(sc, design)]
+                for name, fig in (
+                    (path_png, path_figure(run, f"{sc}: {design}")),
+                    (parts_png, lyapunov_parts_figure(run, f"{sc}: {design}")),
+                ):
+                    buf = io.BytesIO()
+                    fig.savefig(buf, format="png", dpi=110)
+                    session.write_file_atomically(
+                        "--figures", str(folder / name), buf.getvalue(), _ours_figure,
+                        "a figure of side_by_side",
+                    )  # fmt: skip
+        return 0
+
+    return session.run_command(body)
 
 
 if __name__ == "__main__":

@@ -95,12 +95,30 @@ def tune(law: str, s: config.Scenario, target: float, lib: build.Library,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ssmr_codegen.tuning", description=__doc__)
-    ap.add_argument("--config", default="paper")
+    """One-line errors: exit 2 for a bad input, 4 without the compiled library, 130/143
+    when interrupted; it writes no file."""
+    from ssmr_codegen import cli, session
+
+    ap = cli.Parser(prog="python -m ssmr_codegen.tuning", description=__doc__)
+    ap.add_argument("--config", default="paper", help="shipped scenario name or TOML file")
     ap.add_argument("--check", action="store_true", help="peaks with the declared defaults")
-    args = ap.parse_args(argv)
-    lib = build.load()
-    s = config.load(args.config)
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+    def body() -> int:
+        s = config.load(args.config)  # a bad --config first, before the library loads
+        try:
+            lib = build.load()
+        except (build.BuildError, OSError) as exc:
+            raise session.CommandError(str(exc).splitlines()[0], cli.EXIT_BUILD) from None
+        return _run(args, s, lib)
+
+    return session.run_command(body)
+
+
+def _run(args: argparse.Namespace, s: config.Scenario, lib: build.Library) -> int:
     target = peak_torque(with_law(s, DEFAULT), lib)
     print(f"{DEFAULT}: peak torque {target:.6g} N m (the target)")
     if args.check:

@@ -5,30 +5,40 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ssmr_codegen import build, cli
+from ssmr_codegen import build, cli, session
 from ssmr_codegen.firmware import transform
 from ssmr_codegen.fmu import writer
-from ssmr_codegen.runtime import config
 
 
 def main(argv: list[str] | None = None) -> int:
     """Write both FMUs; one-line errors: exit 2 for the input or a missing FMPy, 4 when the
-    binary does not build."""
+    binary does not build, 130/143 when interrupted (nothing written)."""
     ap = cli.Parser(prog="python -m ssmr_codegen.fmu", description=writer.__doc__)
     ap.add_argument("--config", default="paper", help="shipped scenario name or TOML file")
-    ap.add_argument("--out", type=Path, default=writer.DIST_DIR, help="output folder")
-    a = ap.parse_args(argv)
+    ap.add_argument(
+        "--out",
+        default=None,
+        help=f"output folder (default {writer.DIST_DIR}); an existing one is replaced only "
+        "if it is empty or holds earlier FMUs of this tool",
+    )
     try:
-        paths = writer.write(a.out, a.config)
-    except (config.ConfigError, transform.TransformError, writer.FmuError) as exc:
-        cli.error(str(exc))
-        return cli.EXIT_CONFIG
-    except build.BuildError as exc:
-        cli.error(str(exc))
-        return cli.EXIT_BUILD
-    for p in paths:
-        print(f"wrote {p}")
-    return 0
+        a = ap.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+    def body() -> int:
+        out = Path(a.out) if a.out is not None else writer.DIST_DIR
+        try:
+            paths = writer.write(out, a.config, a.out)
+        except (transform.TransformError, writer.FmuError) as exc:
+            raise session.CommandError(str(exc)) from None
+        except build.BuildError as exc:
+            raise session.CommandError(str(exc).splitlines()[0], cli.EXIT_BUILD) from None
+        for p in paths:
+            print(f"wrote {p}")
+        return 0
+
+    return session.run_command(body)
 
 
 if __name__ == "__main__":

@@ -557,30 +557,74 @@ def compile_binary(f: Fmu, src: Path, out: Path) -> None:
         raise build.BuildError(f"building {f.model}.so failed ({' '.join(cmd)}): {first}")
 
 
-def write(out: Path = DIST_DIR, scenario: str = "paper") -> list[Path]:
-    """Render, compile and zip both FMUs into ``out``; returns the .fmu paths."""
+#: the files an FMU folder holds, exactly
+FILES = ("ssmr_plant.fmu", "ssmr_controller.fmu")
+#: the folder's marker: it says the folder holds FMUs of this tool
+MARKER = "ssmr_fmu.json"
+TOOL, KIND = "ssmr-codegen", "fmu"
+
+
+def is_fmu_folder(folder: Path) -> tuple[bool, str]:
+    """Whether ``folder`` may be replaced: empty, or an FMU folder of this tool holding only
+    its two FMUs (zip files) and its marker. A folder written before the marker existed
+    is recognised when it holds nothing but the two FMUs."""
+    from ssmr_codegen import fsutil
+
+    def belongs(p: Path) -> bool:
+        if p.name == MARKER:
+            return fsutil.is_regular_file(p)
+        return p.name in FILES and fsutil.is_regular_file(p, fsutil.ZIP_MAGIC)
+
+    what = f"{TOOL} FMUs"
+    entries = list(folder.iterdir())
+    if entries and not (folder / MARKER).exists():
+        if all(belongs(e) for e in entries):
+            return True, what
+        return False, f"it has no {MARKER} of {what}"
+    return fsutil.replaceable_folder(
+        folder,
+        MARKER,
+        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
+        belongs,
+        what,
+    )
+
+
+def write(out: Path = DIST_DIR, scenario: str = "paper", raw: str | None = None) -> list[Path]:
+    """Render, compile and zip both FMUs into a staging folder that then replaces ``out``
+    (empty, missing or an earlier FMU folder: :func:`is_fmu_folder`); returns the .fmu
+    paths. ``raw`` is the --out text as typed."""
+    from ssmr_codegen import session
+
     fmi_headers()  # fail early and clearly without FMPy
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for f in render(scenario):
-        with tempfile.TemporaryDirectory() as tmp:
-            root = Path(tmp)
-            for name, text in f.files.items():
-                p = root / name
-                p.parent.mkdir(parents=True, exist_ok=True)
-                p.write_text(text, encoding="utf-8")
-            lib = root / "binaries" / PLATFORM / f"{f.model}.so"
-            lib.parent.mkdir(parents=True)
-            compile_binary(f, root / "sources", lib)
-            target = out / f"{f.model}.fmu"
-            tmp_zip = root / "out.fmu"
-            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as z:
-                names = [*sorted(f.files), f"binaries/{PLATFORM}/{f.model}.so"]
-                for name in names:
-                    info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
-                    info.compress_type = zipfile.ZIP_DEFLATED
-                    info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
-                    z.writestr(info, (root / name).read_bytes())
-            shutil.move(str(tmp_zip), target)
-        paths.append(target)
-    return paths
+    fmus = render(scenario)
+    names = []
+    with session.OutputSession(raw, out, is_fmu_folder) as ses:
+        staging = ses.staging
+        assert staging is not None
+        for f in fmus:
+            with tempfile.TemporaryDirectory() as tmp:
+                root = Path(tmp)
+                for name, text in f.files.items():
+                    p = root / name
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    p.write_text(text, encoding="utf-8")
+                lib = root / "binaries" / PLATFORM / f"{f.model}.so"
+                lib.parent.mkdir(parents=True)
+                compile_binary(f, root / "sources", lib)
+                target = staging / f"{f.model}.fmu"
+                tmp_zip = root / "out.fmu"
+                with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as z:
+                    entries = [*sorted(f.files), f"binaries/{PLATFORM}/{f.model}.so"]
+                    for name in entries:
+                        info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+                        info.compress_type = zipfile.ZIP_DEFLATED
+                        info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
+                        z.writestr(info, (root / name).read_bytes())
+                shutil.move(str(tmp_zip), target)
+                target.chmod(0o644)
+            names.append(target.name)
+        marker = {"tool": TOOL, "kind": KIND, "scenario": scenario, "files": names}
+        (staging / MARKER).write_text(json.dumps(marker, indent=2) + "\n", encoding="utf-8")
+        folder = ses.commit()
+    return [folder / n for n in names]
