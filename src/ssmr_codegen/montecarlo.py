@@ -31,15 +31,14 @@ import json
 import logging
 import math
 import os
-import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import build, cli, fsutil
-from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_SIGINT, EXIT_SIGTERM
+from ssmr_codegen import build, cli, fsutil, session
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG
 from ssmr_codegen.compare import WITHOUT_SURFACE
 from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.report import study as out_files
@@ -140,17 +139,12 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """The settings that define a study (stored in study.json; --resume reuses them)."""
     if args.resume is not None:
         folder = Path(args.resume)
-        try:
-            stored = json.loads((folder / out_files.STUDY).read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            raise cli.RefusedError(
-                f"--resume {folder}: no {out_files.STUDY} of a study there"
-            ) from None
-        if stored.get("tool") != out_files.TOOL or stored.get("kind") != out_files.KIND:
-            raise cli.RefusedError(f"--resume {folder}: not a study of {out_files.TOOL}")
+        stored = _read_study(folder, args.resume)
         for flag in ("config", "n", "seed", "controllers", "out"):
             if getattr(args, flag) is not None:
                 raise cli.RefusedError(f"--resume takes the study's own settings; drop --{flag}")
+        if not isinstance(stored.get("settings"), dict):
+            raise cli.RefusedError(f"--resume {folder}: its {out_files.STUDY} has no settings")
         return dict(stored["settings"])
     n = 1000 if args.n is None else args.n
     if n < 1:
@@ -173,6 +167,25 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "seed": seed,
         "controllers": controllers,
     }
+
+
+def _read_study(folder: Path, raw: str) -> dict[str, Any]:
+    """The study.json of ``folder`` (a regular file of a study of this tool), or a
+    one-line refusal naming --resume."""
+    session.check_path_text("--resume", raw)
+    try:
+        stored = json.loads(
+            fsutil.read_small_file(folder / out_files.STUDY, fsutil.MARKER_LIMIT, "study.json")
+        )
+    except (OSError, ValueError):
+        raise cli.RefusedError(f"--resume {raw}: no {out_files.STUDY} of a study there") from None
+    if (
+        not isinstance(stored, dict)
+        or stored.get("tool") != out_files.TOOL
+        or stored.get("kind") != out_files.KIND
+    ):
+        raise cli.RefusedError(f"--resume {raw}: not a study of {out_files.TOOL}")
+    return stored
 
 
 def _presets(controllers: list[str]) -> dict[str, list[str]]:
@@ -283,20 +296,40 @@ def _batches(runs: list[Run], size: int, workers: int) -> list[list[Run]]:
 
 
 def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
-    for r in rows:
-        log.write(json.dumps(out_files.strict_row(r)) + "\n")
-    log.flush()
-    os.fsync(log.fileno())
+    """Append whole lines, or nothing: a write that fails (a full disk) is cut back to the
+    last complete line, so that runs.jsonl never ends in a partial row."""
+    data = "".join(json.dumps(out_files.strict_row(r)) + "\n" for r in rows).encode("utf-8")
+    fd = log.fileno()
+    start = os.lseek(fd, 0, os.SEEK_END)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+        os.fsync(fd)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, start)
+        raise
+
+
+#: the largest runs.jsonl read on --resume (a row is about 1 kB)
+RUNS_LOG_LIMIT = 2**31
 
 
 def _read_log(path: Path) -> dict[Run, dict[str, Any]]:
     done: dict[Run, dict[str, Any]] = {}
     if not path.exists():
         return done
-    for line in path.read_text(encoding="utf-8").splitlines():
+    try:
+        text = fsutil.read_small_file(path, RUNS_LOG_LIMIT, "runs.jsonl")
+    except ValueError as exc:
+        raise cli.RefusedError(f"{path}: {exc}") from None
+    for line in text.decode("utf-8", errors="replace").splitlines():
         try:
             row = json.loads(line)
         except ValueError:  # a line cut short by a kill: that run is redone
+            continue
+        if not isinstance(row, dict) or not isinstance(row.get("index"), int):
             continue
         # rows of studies older than --controllers have no controller: they ran ntsmc
         row = {"index": row["index"], "controller": row.get("controller", "ntsmc"), **row}
@@ -327,7 +360,9 @@ def _cluster(args: argparse.Namespace, info: dict[str, Any], client: Any = None)
             }
             if forked:
                 settings["distributed.worker.multiprocessing-method"] = "forkserver"
-            with dask.config.set(settings):
+            # spawned workers inherit an ignored SIGINT (forked ones have it from the server)
+            spawned = contextlib.nullcontext() if forked else session.sigint_ignored()
+            with dask.config.set(settings), spawned:
                 cluster = LocalCluster(
                     n_workers=workers,
                     threads_per_worker=1,
@@ -568,7 +603,31 @@ def _write_marker(
         "settings": settings,
         "scenario_sha256": digest,
     }
-    fsutil.atomic_write_text(folder / out_files.STUDY, json.dumps(marker, indent=2) + "\n")
+    text = json.dumps(marker, indent=2)
+    # "running" leaves room (JSON allows trailing blanks) for a later status to be written
+    # over it in place, which needs no new disk space when the disk is full
+    text += " " * MARKER_RESERVE if status == "running" else ""
+    path = folder / out_files.STUDY
+    try:
+        fsutil.atomic_write_text(path, text + "\n")
+    except OSError:
+        data = (text.rstrip() + "\n").encode()
+        fd = os.open(path, os.O_WRONLY | os.O_NOFOLLOW)
+        try:
+            size = os.fstat(fd).st_size
+            if len(data) > size:
+                raise
+            os.pwrite(fd, data[:-1].ljust(size - 1) + b"\n", 0)
+        finally:
+            os.close(fd)
+
+
+#: blanks after a "running" study.json (bytes)
+MARKER_RESERVE = 256
+
+
+def _any_folder(folder: Path) -> tuple[bool, str]:
+    return True, "a study"
 
 
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
@@ -576,7 +635,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     try:
         settings = _settings(args)
         if args.workers != 0 and args.scheduler is None:
-            _start_fork_server()
+            with session.sigint_ignored():  # workers forked from it ignore Ctrl-C
+                _start_fork_server()
         bases, spec, digest = _load(settings)
         scenario = bases[settings["controllers"][0]]
         if args.keep < 0:
@@ -589,8 +649,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             raise cli.RefusedError(f"--batch-size {args.batch_size}: must be >= 1")
         if args.resume is not None:
             folder = Path(args.resume).resolve()
-            stored = json.loads((folder / out_files.STUDY).read_text())
-            if stored["scenario_sha256"] != digest:
+            stored = _read_study(folder, args.resume)
+            if stored.get("scenario_sha256") != digest:
                 raise cli.RefusedError(
                     f"--resume {args.resume}: the scenario changed since the "
                     "study started; start a new study instead"
@@ -601,24 +661,21 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             if settings["overrides"]:
                 name += f"-{cli.overrides_tag(settings['overrides'])}"
             out = Path(raw) if raw is not None else Path("results") / name
-            folder = cli.check_out(raw, out, out_files.is_study_folder)
             settings["out"] = str(out)
         client = _connect(args.scheduler) if args.scheduler else None
     except (config.ConfigError, cli.RefusedError) as exc:
         cli.error(str(exc))
         return EXIT_CONFIG
-    try:
-        folder.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        cli.error(f"--out {folder}: cannot create its parent folder ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    lock = fsutil.FolderLock(folder)
-    try:
-        lock.acquire()
-    except fsutil.FolderInUseError as exc:
-        cli.error(f"{folder}: in use by another run (pid {exc}); wait for it or choose another")
-        return EXIT_CONFIG
-    state["lock"] = lock
+    if args.resume is not None:
+        # the study's own folder, written in place: locked, nothing replaced
+        ses = session.OutputSession(None, folder, _any_folder, flag="--resume", staging=False)
+    else:
+        ses = session.OutputSession(args.out, out, out_files.is_study_folder, staging=False)
+    state["session"] = ses
+    if client is not None:
+        state["client"] = client
+    ses.open()
+    folder = ses.out
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
@@ -626,9 +683,10 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         return EXIT_BUILD
     log_path = folder / out_files.RUNS_LOG
     if args.resume is None:
-        if folder.exists():
-            shutil.rmtree(folder)  # checked above: empty, or an earlier study's files only
-        folder.mkdir(mode=fsutil.umask_mode(0o777))
+        # an earlier study there is replaced by an empty folder, checked again right before
+        ses.clear()
+    else:
+        ses.keep()
     done = _read_log(log_path)
     controllers = settings["controllers"]
     done = {k: r for k, r in done.items() if k[0] < settings["n"] and k[1] in controllers}
@@ -652,7 +710,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             pool = stack.enter_context(_cluster(args, info, client))
         elif client is not None:
             stack.callback(client.close)
-        with log_path.open("a", encoding="utf-8") as log:
+        with log_path.open("ab", buffering=0) as log:
             run_seconds = [0.0, 0.0]  # wall, CPU
             warm: list[Any] = []
 
@@ -720,31 +778,35 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
-    try:
-        with cli.sigterm_as_exception():
-            try:
-                return _run(args, state)
-            finally:
-                lock = state.get("lock")
-                if lock is not None:
-                    lock.release()
-    except (KeyboardInterrupt, cli.Terminated) as exc:
+
+    def body() -> int:
+        try:
+            return _run(args, state)
+        finally:
+            if state.get("client") is not None:
+                with contextlib.suppress(Exception):
+                    state["client"].close()
+            if state.get("session") is not None:
+                state["session"].close()
+
+    def saved() -> str:
         folder, done = state.get("folder"), state.get("done", {})
+        if folder is None or state.get("complete"):
+            return "nothing was written"
+        total = state["settings"]["n"] * len(state["settings"]["controllers"])
+        return f"{len(done)} of {total} runs are saved in {folder}; resume with --resume {folder}"
+
+    def on_error(exc: BaseException) -> None:
+        # the study stops here: its study.json must not stay at "running"
+        folder = state.get("folder")
         if folder is not None and not state.get("complete"):
+            done = state.get("done", {})
             _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
-            tail = (
-                f"{len(done)} of {state['settings']['n'] * len(state['settings']['controllers'])}"
-                f" runs are saved in {folder}; "
-                f"resume with --resume {folder}"
-            )
-        else:
-            tail = "nothing was written"
-        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
-        print(f"\nerror: interrupted ({name}); {tail}", file=sys.stderr)
-        return EXIT_SIGTERM if isinstance(exc, cli.Terminated) else EXIT_SIGINT
-    except BrokenPipeError:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+
+    def interrupted() -> str:
+        return saved()
+
+    return session.run_command(body, interrupted, on_error)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -276,19 +277,21 @@ def write_file_atomically(
 
 # --- running a command ---------------------------------------------------------------------
 @contextmanager
-def sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked in this thread while worker processes are started: they (and the
-    threads started meanwhile) inherit the blocked signal, so a Ctrl-C at the terminal,
-    which reaches the whole process group, stops only this process, which then stops them.
-    A Ctrl-C that arrives meanwhile is delivered when this block ends."""
-    if not hasattr(signal, "pthread_sigmask"):
+def sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while worker processes (or the fork server they come from) start: an
+    ignored signal stays ignored in a child, across exec too, and Python (and asyncio, which
+    Dask's workers run) then installs no handler of its own. A Ctrl-C at the terminal
+    reaches the whole process group; this way it stops only this process, which then stops
+    the workers, and no worker prints a KeyboardInterrupt traceback. Keep the block short:
+    a Ctrl-C that arrives inside it is lost."""
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_command(
@@ -350,13 +353,13 @@ def run_command(
         return 0
     except OSError as exc:
         note(exc)
-        cli.error(f"{describe_os_error(exc)}; the output was not completed")
+        cli.error(f"{describe_os_error(exc)}; {tail()}")
         return io_code(exc)
     except Exception as exc:
         from ssmr_codegen.report.render import FigureWorkerError
 
         if isinstance(exc, FigureWorkerError) or type(exc).__name__ == "KilledWorker":
             note(exc)
-            cli.error(f"{exc}; no results were written")
+            cli.error(f"{exc}; {tail()}")
             return EXIT_IO
         raise
