@@ -484,16 +484,44 @@ def _fork_server_started() -> bool:
     return running
 
 
+#: the address schemes --scheduler takes (Dask's comm backends that need no extra package)
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
+
+
 def _connect(address: str) -> Any:
-    """A client of an existing scheduler; a one-line error if it cannot be reached."""
+    """A client of an existing scheduler; a one-line error if it cannot be reached or the
+    address cannot be used."""
     from dask.distributed import Client
 
+    scheme = address.split("://", 1)[0].lower() if "://" in address else "tcp"
+    if scheme == "ucx":
+        raise cli.RefusedError(
+            f"--scheduler {address}: UCX is not supported here (it needs the ucxx packages "
+            "and an InfiniBand or NVLink setup); use a tcp:// or tls:// address"
+        )
+    if scheme not in SCHEDULER_SCHEMES:
+        raise cli.RefusedError(
+            f"--scheduler {address}: unknown address scheme {scheme!r}; use "
+            + " or ".join(f"{s}://HOST:PORT" for s in SCHEDULER_SCHEMES)
+        )
     try:
         return Client(address, timeout=SCHEDULER_TIMEOUT_S)
+    except TypeError as exc:
+        if scheme in ("tls", "wss"):
+            raise cli.RefusedError(
+                f"--scheduler {address}: a {scheme}:// scheduler needs Dask's TLS settings "
+                "(distributed.comm.tls.ca-file, .client.cert and .client.key in the Dask "
+                "configuration or DASK_DISTRIBUTED__COMM__TLS__* variables)"
+            ) from None
+        raise cli.RefusedError(f"--scheduler {address}: cannot be used ({exc})") from None
     except (OSError, TimeoutError, ValueError) as exc:
         raise cli.RefusedError(
             f"--scheduler {address}: cannot reach it within {SCHEDULER_TIMEOUT_S} s "
             f"({type(exc).__name__})"
+        ) from None
+    except Exception as exc:  # any other failure of Dask's client, in one line
+        raise cli.RefusedError(
+            f"--scheduler {address}: cannot connect ({type(exc).__name__}: {exc})"
         ) from None
 
 

@@ -9,8 +9,11 @@ exact and much cheaper than re-evaluating the schedules.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import shutil
+import stat
 import tempfile
 import time
 from dataclasses import dataclass
@@ -230,15 +233,33 @@ _WORKER_CACHE: dict[str, tuple[build.Library, list[BaseSignals]]] = {}
 
 
 def library_from_bytes(data: bytes, digest: str) -> build.Library:
-    """Load a shipped copy of the compiled library (a ctypes handle cannot be pickled)."""
-    folder = Path(tempfile.gettempdir()) / f"ssmr-worker-{os.getuid()}"
-    folder.mkdir(exist_ok=True)
-    path = folder / f"libssmr-{digest[:16]}.so"
-    if not path.exists():
-        tmp = folder / f".{path.name}.{os.getpid()}"
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    return build.Library(path)
+    """Load a shipped copy of the compiled library (a ctypes handle cannot be pickled).
+
+    The bytes must hash to ``digest`` (the full sha256); they are written into a private
+    folder made for this load (``mkdtemp``: mode 0700, a name no one can predict), opened
+    from there and then removed. Nothing at a predictable path is ever loaded, so a
+    library planted in the temporary folder by someone else cannot run in a worker.
+    """
+    got = hashlib.sha256(data).hexdigest()
+    if len(digest) != 64 or got != digest:
+        raise ValueError(
+            f"the shipped library does not match its sha256 (expected {digest}, got {got})"
+        )
+    folder = Path(tempfile.mkdtemp(prefix="ssmr-worker-"))
+    try:
+        st = os.lstat(folder)
+        if st.st_uid != os.getuid() or stat.S_IMODE(st.st_mode) & 0o077:
+            raise PermissionError(f"{folder}: not a private folder of this user")
+        path = folder / f"libssmr-{digest[:16]}.so"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o700)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        # what is loaded is what was checked: read back through the private path
+        if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+            raise PermissionError(f"{path}: changed after it was written")
+        return build.Library(path)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)  # the loaded mapping stays valid
 
 
 def _signals(cache: list[BaseSignals], s: Scenario) -> BaseSignals:
