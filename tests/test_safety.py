@@ -311,7 +311,9 @@ def test_help_is_plain_text_and_says_what_out_replaces(capsys: pytest.CaptureFix
 
 def test_is_results_folder_accepts_format_1_results(tmp_path: Path) -> None:
     (tmp_path / "summary.json").write_text(json.dumps({"tool_versions": {"ssmr-codegen": "0.1"}}))
-    (tmp_path / "timeseries.npz").write_bytes(b"")
+    import numpy as np
+
+    np.savez(tmp_path / "timeseries.npz", t=np.zeros(3))  # format 1 wrote NPZ (a zip)
     assert outputs.is_results_folder(tmp_path)[0]
     (tmp_path / "summary.json").write_text(json.dumps({"tool_versions": {}}))
     assert not outputs.is_results_folder(tmp_path)[0]

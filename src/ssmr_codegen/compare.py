@@ -204,30 +204,39 @@ def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) ->
         plt.close(fig)
 
 
+#: the files of a comparison folder, exactly, each with its first bytes
+COMPARISON_FILES = {
+    MARKER: b"",
+    "comparison.md": b"",
+    "comparison.csv": b"",
+    "position_error.png": fsutil.PNG_MAGIC,
+    "torque.png": fsutil.PNG_MAGIC,
+    "path.png": fsutil.PNG_MAGIC,
+}
+
+
 def is_comparison_folder(folder: Path) -> tuple[bool, str]:
     """Whether ``folder`` may be replaced: empty, or a comparison holding only its tables,
-    figures and the controllers' results folders."""
+    figures (exact names, regular files) and one results folder per controller it names."""
     from ssmr_codegen.report.outputs import is_results_folder
 
-    known = {
-        MARKER,
-        "comparison.md",
-        "comparison.csv",
-        "position_error.png",
-        "torque.png",
-        "path.png",
-    }
+    marker: dict[str, Any] = {}
+
+    def ours(m: object) -> bool:
+        if isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND:
+            marker.update(m)
+            return True
+        return False
 
     def belongs(p: Path) -> bool:
-        return p.name in known or (p.is_dir() and not p.is_symlink() and is_results_folder(p)[0])
+        if p.name in COMPARISON_FILES:
+            return fsutil.is_regular_file(p, COMPARISON_FILES[p.name])
+        names = marker.get("controllers")
+        if not isinstance(names, list) or p.name not in names:
+            return False
+        return p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]
 
-    return fsutil.replaceable_folder(
-        folder,
-        MARKER,
-        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
-        belongs,
-        f"a {TOOL} comparison",
-    )
+    return fsutil.replaceable_folder(folder, MARKER, ours, belongs, f"a {TOOL} comparison")
 
 
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:

@@ -301,15 +301,16 @@ def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
     data = "".join(json.dumps(out_files.strict_row(r)) + "\n" for r in rows).encode("utf-8")
     fd = log.fileno()
     start = os.lseek(fd, 0, os.SEEK_END)
+    written = 0
     try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-        os.fsync(fd)
+        while written < len(data):
+            written += os.write(fd, data[written:])
     except BaseException:
-        with contextlib.suppress(OSError):
-            os.ftruncate(fd, start)
+        if written < len(data):  # a partial batch (full disk, signal): cut back to whole lines
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, start)
         raise
+    os.fsync(fd)
 
 
 #: the largest runs.jsonl read on --resume (a row is about 1 kB)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import ctypes
 import json
 import math
-import re
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,14 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.fsutil import atomic_write_text, replaceable_folder
+from ssmr_codegen.fsutil import (
+    HDF5_MAGIC,
+    PNG_MAGIC,
+    ZIP_MAGIC,
+    atomic_write_text,
+    is_regular_file,
+    replaceable_folder,
+)
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -35,10 +41,14 @@ FORMAT_VERSION = 2
 SERIES_CSV = "timeseries.csv"
 SERIES_HDF5 = "timeseries.h5"
 SUMMARY = "summary.json"
-#: names a results folder may hold (figures are matched by pattern)
-RESULT_FILES = re.compile(
-    r"^(summary\.json|timeseries\.(csv|h5|npz)|fig\d+_[a-z_]+\.png|lyapunov[a-z_]*\.png)$"
-)
+#: the data files a results folder may hold, exactly, each with its first bytes (the figures
+#: are :data:`FIGURE_FILES`); timeseries.npz is format 1's
+DATA_FILES = {
+    SUMMARY: b"",
+    SERIES_CSV: b"",
+    SERIES_HDF5: HDF5_MAGIC,
+    "timeseries.npz": ZIP_MAGIC,
+}
 BUFFER_ROWS = 16_384
 #: rows formatted at once for the CSV (at most 25 bytes a value: about 2.9 MB of text)
 CSV_FORMAT_ROWS = 4_096
@@ -381,6 +391,19 @@ def is_results_folder(folder: Path) -> tuple[bool, str]:
             or (isinstance(m.get("tool_versions"), dict) and TOOL in m["tool_versions"])
         )
 
-    return replaceable_folder(
-        folder, SUMMARY, ours, lambda p: bool(RESULT_FILES.match(p.name)), f"{TOOL} results"
-    )
+    return replaceable_folder(folder, SUMMARY, ours, is_result_file, f"{TOOL} results")
+
+
+def figure_files() -> frozenset[str]:
+    """The names of every figure simulate draws (report/figures.FIGURES)."""
+    from ssmr_codegen.report.render import LYAPUNOV, SPLIT
+
+    return frozenset().union(*SPLIT, LYAPUNOV)
+
+
+def is_result_file(p: Path) -> bool:
+    """``p`` is a file simulate writes: one of its exact names, a regular file (not a
+    folder, link, FIFO or device) that starts as such a file does (PNG, HDF5, zip)."""
+    if p.name in DATA_FILES:
+        return is_regular_file(p, DATA_FILES[p.name])
+    return p.name in figure_files() and is_regular_file(p, PNG_MAGIC)

@@ -35,10 +35,9 @@ MAIN_METRICS = (
     "max_abs_torque_after_transient_Nm",
     "chattering_index_left_Nm_per_s",
 )
-STUDY_FILES = re.compile(
-    r"^(study\.json|runs\.(jsonl|csv)|summary\.json|worst_run(_[a-z0-9_]+)?\.toml|kept"
-    r"|[a-z0-9_]+\.png)$"
-)
+#: the data files of a study folder, exactly (worst_run*.toml, the figures and kept/ are
+#: named after the study's controllers and runs: see :func:`study_entry_checker`)
+STUDY_FILES = (STUDY, RUNS_LOG, RUNS_CSV, SUMMARY)
 
 
 def worst_toml(tag: str = "") -> str:
@@ -278,14 +277,65 @@ def figure_png(
 
 def is_study_folder(folder: Path) -> tuple[bool, str]:
     """Whether ``folder`` may be replaced by a new study: empty, or a study of this tool
-    holding only study files."""
-    return replaceable_folder(
-        folder,
-        STUDY,
-        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
-        lambda p: bool(STUDY_FILES.match(p.name)),
-        f"a {TOOL} study",
-    )
+    holding only the files it writes: exact names, each of its type (see
+    :func:`study_entry_checker`)."""
+    marker: dict[str, Any] = {}
+
+    def ours(m: object) -> bool:
+        if isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND:
+            marker.update(m)
+            return True
+        return False
+
+    def belongs(p: Path) -> bool:
+        return study_entry_checker(marker)(p)
+
+    return replaceable_folder(folder, STUDY, ours, belongs, f"a {TOOL} study")
+
+
+def study_entry_checker(marker: dict[str, Any]) -> Callable[[Path], bool]:
+    """Whether an entry of a study folder is one the study wrote, given its study.json: the
+    data files, the figures (PNG), worst_run.toml (worst_run_CONTROLLER.toml for each of
+    several controllers) and kept/, which may hold only run_I[_CONTROLLER].toml files and
+    the results folders simulate wrote next to them."""
+    from ssmr_codegen.fsutil import PNG_MAGIC, is_regular_file
+    from ssmr_codegen.report.outputs import is_results_folder
+
+    settings = marker.get("settings") if isinstance(marker.get("settings"), dict) else {}
+    controllers = settings.get("controllers") or ["ntsmc"]
+    if not isinstance(controllers, list) or not all(isinstance(c, str) for c in controllers):
+        controllers = ["ntsmc"]
+    tags = [""] if len(controllers) == 1 else [f"_{c}" for c in controllers]
+    # studies written before --controllers named one controller's files without a tag
+    tags = list(dict.fromkeys(["", *tags]))
+    tag_re = "|".join(re.escape(t) for t in tags)
+    kept_re = re.compile(rf"^run_(0|[1-9][0-9]{{0,8}})(?:{tag_re})(?P<toml>\.toml)?$")
+    pngs = {f"{kind}.png" for kind in FIGURES}
+    worst = {worst_toml(t) for t in tags}
+
+    def kept_entry(p: Path) -> bool:
+        m = kept_re.match(p.name)
+        if m is None:
+            return False
+        if m["toml"]:
+            return is_regular_file(p)
+        return p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]
+
+    def belongs(p: Path) -> bool:
+        if p.name in STUDY_FILES or p.name in worst:
+            return is_regular_file(p)
+        if p.name in pngs:
+            return is_regular_file(p, PNG_MAGIC)
+        if p.name == KEPT:
+            if p.is_symlink() or not p.is_dir():
+                return False
+            try:
+                return all(kept_entry(e) for e in p.iterdir())
+            except OSError:
+                return False
+        return False
+
+    return belongs
 
 
 def strict_row(row: dict[str, Any]) -> dict[str, Any]:
