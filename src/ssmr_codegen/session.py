@@ -128,6 +128,13 @@ class OutputSession:
             out.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             self.created = [p for p in self.created if p.is_dir()]
+            blocker = next(
+                (p for p in out.parents if os.path.lexists(p) and not p.is_dir()), None
+            )
+            if blocker is not None:
+                raise CommandError(
+                    f"{flag} {shown}: {blocker} is a file, not a folder; name another folder"
+                ) from None
             raise CommandError(
                 f"{flag} {shown}: cannot create its parent folder ({describe_os_error(exc)})"
             ) from None

@@ -47,9 +47,20 @@ def _parse_toml(text: str) -> dict[str, Any]:
         raise tomllib.TOMLDecodeError("values nested too deeply") from None
 
 
+#: the largest scenario file read (a shipped one is a few kB)
+MAX_FILE_BYTES = 4 * 2**20
+
+
 def _read_toml(path: Path, shown: str) -> dict[str, Any]:
+    from ssmr_codegen.fsutil import read_small_file
+
+    if "\0" in str(path):
+        raise ConfigError(shown, "(file)", str(path), "a path cannot hold a NUL byte")
     try:
-        text = path.read_text(encoding="utf-8")
+        # a FIFO, a device or a huge file is refused without reading it
+        text = read_small_file(path, MAX_FILE_BYTES, "scenario file").decode("utf-8")
+    except ValueError as exc:  # not a regular file, too big, or not UTF-8
+        raise ConfigError(shown, "(file)", str(path), f"cannot be read: {exc}") from None
     except FileNotFoundError:
         raise ConfigError(
             shown,
@@ -82,6 +93,8 @@ def _load_raw(path: Path, shown: str, chain: tuple[str, ...] = ()) -> dict[str, 
         return data
     if not isinstance(base, str) or not base:
         raise ConfigError(shown, "base", base, "a shipped scenario name or a path to a TOML file")
+    if "\0" in base:
+        raise ConfigError(shown, "base", base, "a path or name cannot hold a NUL byte")
     is_path = base.endswith(".toml")
     candidate = (path.parent / base) if is_path else _scenario_path(base)
     if not is_path and base not in shipped_scenarios():
