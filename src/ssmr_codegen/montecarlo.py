@@ -305,10 +305,12 @@ def _append_rows(log: Any, rows: list[dict[str, Any]]) -> None:
     try:
         while written < len(data):
             written += os.write(fd, data[written:])
-    except BaseException:
+    except BaseException as exc:
         if written < len(data):  # a partial batch (full disk, signal): cut back to whole lines
             with contextlib.suppress(OSError):
                 os.ftruncate(fd, start)
+        if isinstance(exc, OSError) and exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, str(log.name)) from None
         raise
     os.fsync(fd)
 
