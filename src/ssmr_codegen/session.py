@@ -133,7 +133,8 @@ class OutputSession:
             )
             if blocker is not None:
                 raise CommandError(
-                    f"{flag} {shown}: {blocker} is a file, not a folder; name another folder"
+                    f"{flag} {shown}: cannot create its parent folder: {blocker} is a file, "
+                    "not a folder; name another folder"
                 ) from None
             raise CommandError(
                 f"{flag} {shown}: cannot create its parent folder ({describe_os_error(exc)})"
