@@ -33,3 +33,24 @@ def numeric(expr: sp.Basic) -> Callable[[Mapping[sp.Symbol, float]], np.ndarray]
         return np.asarray(f(*[values[s] for s in syms]), dtype=float)
 
     return call
+
+
+def pytest_terminal_summary(terminalreporter: object) -> None:
+    """`make fuzz` (and any run of tests/test_fuzz.py): the cases run and their outcomes."""
+    outcomes = next(
+        (
+            m.FUZZ_OUTCOMES
+            for name, m in list(sys.modules.items())
+            if name.endswith("test_fuzz") and getattr(m, "FUZZ_OUTCOMES", None)
+        ),
+        None,
+    )
+    if not outcomes:
+        return
+    write = terminalreporter.write_line  # type: ignore[attr-defined]
+    total = sum(outcomes.values())
+    write(f"fuzz: {total} cases")
+    for command in sorted({c for c, _ in outcomes}):
+        codes = {code: n for (c, code), n in outcomes.items() if c == command}
+        shown = ", ".join(f"exit {code}: {n}" for code, n in sorted(codes.items()))
+        write(f"  {command:<20} {sum(codes.values()):>5} cases ({shown})")

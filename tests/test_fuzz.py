@@ -1,7 +1,12 @@
-"""Fuzzing the CLI with hostile input: no traceback, exit 0/2/3, nothing outside --out touched.
+"""Fuzzing every command with hostile input: no traceback, exit 0/2/3, one-line errors,
+nothing outside --out touched, no hang on a FIFO or a device.
 
-CI runs a derandomized share; ``make fuzz`` runs ``SSMR_FUZZ_EXAMPLES`` (2000) in-process
-cases and a tenth of that through a real subprocess, with random seeds.
+Scenario values and names, --set, --out (folders, files, FIFOs, links to devices, names
+over 255 bytes, folders with a planted marker) and file inputs (--config/--scenario and
+--resume: FIFOs, devices, huge, non-UTF-8, NUL bytes, folders). CI runs a derandomized
+share; ``make fuzz`` runs ``SSMR_FUZZ_EXAMPLES`` (2000) in-process simulate cases, a tenth
+of that through a real subprocess and a tenth for each other command, with random seeds,
+and prints the case count and the outcomes by exit code.
 """
 
 from __future__ import annotations
@@ -10,12 +15,17 @@ import contextlib
 import io
 import os
 import shutil
+import signal
+import stat
 import subprocess
 import sys
 import tempfile
 import tomllib
+from collections import Counter
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -153,7 +163,16 @@ def snapshot(root: Path, skip: Path | None) -> dict[str, tuple[str, bytes]]:
     for p in sorted(root.rglob("*")):
         if skip is not None and (p == skip or skip in p.parents):
             continue
-        out[str(p.relative_to(root))] = ("d", b"") if p.is_dir() else ("f", p.read_bytes())
+        if p.is_symlink():
+            entry = ("l", os.readlink(p).encode())
+        elif p.is_dir():
+            entry = ("d", b"")
+        elif stat.S_ISREG(p.lstat().st_mode):
+            st = p.lstat()  # huge files by size and head only
+            entry = ("f", p.read_bytes() if st.st_size < 2**20 else str(st.st_size).encode())
+        else:
+            entry = ("o", b"")  # a FIFO: never read
+        out[str(p.relative_to(root))] = entry
     return out
 
 
@@ -171,6 +190,10 @@ class Sandbox:
 
     def close(self) -> None:
         shutil.rmtree(self.root, ignore_errors=True)
+
+
+#: outcomes of every fuzz case: (command, exit status) -> count, printed by `make fuzz`
+FUZZ_OUTCOMES: Counter[tuple[str, int]] = Counter()
 
 
 def _check_outcome(code: int, err: str, box: Sandbox, out: Path | None, before: dict) -> None:
@@ -225,10 +248,10 @@ def test_hostile_input_never_shows_a_traceback_nor_touches_other_files(
     cwd = Path.cwd()
     real_swap = fsutil.swap_in
 
-    def guarded_swap(staging: Path, out: Path) -> None:
+    def guarded_swap(staging: Path, out: Path, *a: object) -> None:
         # a bug in the safeguards must fail the test, not delete files outside the sandbox
         assert box.root in out.resolve().parents, out
-        real_swap(staging, out)
+        real_swap(staging, out, *a)  # type: ignore[arg-type]
 
     fsutil.swap_in = guarded_swap  # type: ignore[assignment]
     try:
@@ -247,6 +270,7 @@ def test_hostile_input_never_shows_a_traceback_nor_touches_other_files(
             out = (box.work / out_arg).resolve() if out_arg not in ("", "~") else None
         before = snapshot(box.root, None)
         code, err = _in_process(args)
+        FUZZ_OUTCOMES["simulate", code] += 1
         written = out
         if code == 0 and out is None:
             written = next((box.work / "results").iterdir())
@@ -278,6 +302,7 @@ def test_hostile_input_through_a_real_process(changes: list, out_arg: str | None
             text=True,
             timeout=120,
         )
+        FUZZ_OUTCOMES["simulate (process)", proc.returncode] += 1
         out = None
         if proc.returncode == 0:
             out = (
@@ -288,3 +313,215 @@ def test_hostile_input_through_a_real_process(changes: list, out_arg: str | None
         _check_outcome(proc.returncode, proc.stderr, box, out, before)
     finally:
         box.close()
+
+
+# --- every command, hostile files ----------------------------------------------------------
+OTHER_EXAMPLES = max(8, EXAMPLES // 10)
+#: hostile file inputs, made in the sandbox by _make_inputs (name -> what it is)
+FILE_INPUTS = (
+    "good.toml",  # a valid scenario (base paper_mc: every command can run it)
+    "fifo.toml",  # a FIFO: reading it would block forever
+    "zero.toml",  # a link to /dev/zero: endless
+    "null.toml",  # a link to /dev/null: a device
+    "huge.toml",  # 64 MB (sparse)
+    "latin1.toml",  # not UTF-8
+    "nul.toml",  # NUL bytes in the text
+    "nulbase.toml",  # base = "...\u0000..."
+    "folder.toml",  # a folder
+    "missing.toml",  # no such file
+    "paper",  # a shipped name
+    "nope",  # not a shipped name
+)
+#: hostile --out values beyond those of simulate's fuzzing
+HOSTILE_OUTS = (
+    "fifo_out",  # a FIFO where the folder would go
+    "zero_link",  # a link to /dev/zero
+    "mine_link",  # a link to the user's folder
+    "planted",  # a folder whose marker files are FIFOs
+    "planted_zero",  # a folder whose marker files link to /dev/zero
+    "mine/thesis.tex/x",  # under a file
+    "n" * 300,  # a name over 255 bytes
+)
+MARKERS = ("summary.json", "comparison.json", "study.json", "ssmr_firmware.json", "ssmr_fmu.json")
+
+
+def _make_inputs(box: Sandbox) -> None:
+    w = box.work
+    (w / "good.toml").write_text('base = "paper_mc"\nname = "fz"\n')
+    os.mkfifo(w / "fifo.toml")
+    (w / "zero.toml").symlink_to("/dev/zero")
+    (w / "null.toml").symlink_to("/dev/null")
+    with (w / "huge.toml").open("wb") as fh:
+        fh.truncate(64 * 2**20)
+    (w / "latin1.toml").write_bytes(b'name = "caf\xe9"\n')
+    (w / "nul.toml").write_bytes(b'base = "paper"\nname = "a\x00b"\n')
+    (w / "nulbase.toml").write_text('base = "pa\\u0000per.toml"\n')
+    (w / "folder.toml").mkdir()
+    os.mkfifo(w / "fifo_out")
+    (w / "zero_link").symlink_to("/dev/zero")
+    (w / "mine_link").symlink_to(w / "mine")
+    for folder, how in (("planted", "fifo"), ("planted_zero", "zero")):
+        (w / folder).mkdir()
+        for m in MARKERS:
+            if how == "fifo":
+                os.mkfifo(w / folder / m)
+            else:
+                (w / folder / m).symlink_to("/dev/zero")
+    # a study to resume whose files are hostile: study.json a FIFO, runs.jsonl a device
+    (w / "bad_study").mkdir()
+    os.mkfifo(w / "bad_study" / "study.json")
+    (w / "dev_study").mkdir()
+    (w / "dev_study" / "study.json").symlink_to("/dev/zero")
+    (w / "junk_study").mkdir()
+    (w / "junk_study" / "study.json").write_bytes(b'{"tool": "ssmr-codegen", "kind": "mo\xff\x00')
+
+
+@contextlib.contextmanager
+def _deadline(seconds: int) -> Iterator[None]:
+    """Fail a case that hangs (a FIFO read) instead of hanging the test run."""
+
+    def hung(signum: int, frame: object) -> None:
+        raise AssertionError(f"the command hung for {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _command_main(command: str) -> Callable[[list[str]], int]:
+    import importlib
+
+    if command == "fmu":
+        from ssmr_codegen.fmu.__main__ import main as fmu_main
+
+        return fmu_main
+    if command == "firmware":
+        from ssmr_codegen.firmware.writer import main as fw_main
+
+        return fw_main
+    return importlib.import_module(f"ssmr_codegen.{command}").main  # type: ignore[no-any-return]
+
+
+def _cheap(command: str) -> contextlib.ExitStack:
+    """Stand-ins for the slow parts the fuzzing does not test (the C compiler of the FMU,
+    the full-length runs of side_by_side and tuning): the command shells stay real."""
+    stack = contextlib.ExitStack()
+    mp = stack.enter_context(pytest.MonkeyPatch.context())
+    if command == "fmu":
+        from ssmr_codegen.fmu import writer as fmu_writer
+
+        mp.setattr(fmu_writer, "compile_binary", lambda f, src, lib: lib.write_bytes(b"\x7fELF"))
+    elif command == "side_by_side":
+        from ssmr_codegen import side_by_side
+
+        mp.setattr(side_by_side, "run_all", lambda lib: {})
+        mp.setattr(side_by_side, "document", lambda runs: side_by_side.HEADER + "| t |\n")
+        mp.setattr(side_by_side, "FIGURES", {})
+    elif command == "tuning":
+        from ssmr_codegen import tuning
+
+        mp.setattr(tuning, "_run", lambda args, s, lib: 0)
+    return stack
+
+
+SHORT_RUN = ["--set", "simulation.T=0.02"]
+
+
+def _argv(command: str, cfg: str, out: str | None, flag: str, number: int) -> list[str]:
+    """The command line of one case."""
+    o = [] if out is None else ["--out", out]
+    if command == "simulate":
+        return ["--config", cfg, "--no-plots", *SHORT_RUN, *o]
+    if command == "compare":
+        ctrl = ("ntsmc", "smc", "ntsmc,kanayama_pi", "bogus", "")[number % 5]
+        return ["--config", cfg, "--controllers", ctrl, "--no-plots", *SHORT_RUN, *o]
+    if command == "montecarlo":
+        if flag == "resume":
+            study = ("bad_study", "dev_study", "junk_study", "mine", "fifo_out", cfg)[number % 6]
+            return ["--resume", study, "--workers", "0"]
+        n = (1, 2, 0, -1)[number % 4]
+        return ["--config", cfg, "--n", str(n), "--workers", "0", *SHORT_RUN, *o]
+    if command == "firmware":
+        return ["--scenario", cfg, "--out", out or "fw"]
+    if command == "fmu":
+        return ["--config", cfg, "--out", out or "fm"]
+    if command == "side_by_side":
+        target = out or "s.md"
+        return ["--out", target] if flag != "figures" else ["--figures", target]
+    if command == "tuning":
+        return ["--config", cfg, *(["--check"] if number % 2 else [])]
+    raise AssertionError(command)
+
+
+COMMANDS = ("compare", "montecarlo", "firmware", "fmu", "side_by_side", "tuning", "simulate")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+@settings(max_examples=OTHER_EXAMPLES, deadline=None)
+@given(
+    st.sampled_from(FILE_INPUTS),
+    st.one_of(outs, st.sampled_from(HOSTILE_OUTS)),
+    st.sampled_from(["", "resume", "figures"]),
+    st.integers(0, 59),
+)
+def test_every_command_with_hostile_files(
+    command: str, cfg: str, out_arg: str | None, flag: str, number: int
+) -> None:
+    box = Sandbox()
+    cwd = Path.cwd()
+    real_swap = fsutil.swap_in
+
+    def guarded_swap(staging: Path, out: Path, *a: object) -> None:
+        assert box.root in out.resolve().parents, out
+        real_swap(staging, out, *a)  # type: ignore[arg-type]
+
+    fsutil.swap_in = guarded_swap  # type: ignore[assignment]
+    try:
+        _make_inputs(box)
+        os.chdir(box.work)
+        args = _argv(command, cfg, out_arg, flag, number)
+        before = snapshot(box.root, None)
+        err = io.StringIO()
+        with (
+            _cheap(command),
+            _deadline(120),
+            contextlib.redirect_stdout(io.StringIO()),
+            contextlib.redirect_stderr(err),
+        ):
+            code = _command_main(command)(args)
+        FUZZ_OUTCOMES[command, code] += 1
+        message = err.getvalue()
+        assert "Traceback" not in message, message
+        assert code in (0, 2, 3), (args, code, message)
+        if code != 0:
+            assert message.startswith("error: ") and message.count("\n") == 1, (args, message)
+            assert snapshot(box.root, None) == before, args
+            return
+        # a success wrote its own output only: the folder (or file) and the folders on the
+        # way to it, nothing else
+        written = _written(command, args, box)
+        after = snapshot(box.root, written)
+        before = {k: v for k, v in before.items() if not _inside(box.root / k, written)}
+        after = {k: v for k, v in after.items() if (box.root / k) not in written.parents}
+        before = {k: v for k, v in before.items() if (box.root / k) not in written.parents}
+        assert after == before, (args, sorted(set(after) ^ set(before)))
+    finally:
+        os.chdir(cwd)
+        fsutil.swap_in = real_swap  # type: ignore[assignment]
+        box.close()
+
+
+def _written(command: str, args: list[str], box: Sandbox) -> Path:
+    """Where a successful case wrote."""
+    if "--resume" in args:
+        return (box.work / args[args.index("--resume") + 1]).resolve()
+    for flag in ("--out", "--figures"):
+        if flag in args:
+            return (box.work / args[args.index(flag) + 1]).resolve()
+    if command == "tuning":
+        return box.work / "nothing"
+    return next((box.work / "results").iterdir()).resolve()

@@ -562,9 +562,6 @@ def _png(path: Path) -> None:
 
 def test_results_folder_names_are_exact(tmp_path: Path) -> None:
     """Only the names simulate writes, each of its type: not every fig*.png or lyapunov*."""
-    from ssmr_codegen.report import figures
-
-    assert outputs.figure_files() == set(figures.FIGURES)
     folder = tmp_path / "r"
     folder.mkdir()
     (folder / "summary.json").write_text(json.dumps({"tool": "ssmr-codegen"}))
@@ -585,6 +582,9 @@ def test_results_folder_names_are_exact(tmp_path: Path) -> None:
     (folder / "fig7_torque.png").rmdir()
     (folder / "fig6_path.png").symlink_to(folder / "lyapunov.png")  # a link
     assert not outputs.is_results_folder(folder)[0]
+    from ssmr_codegen.report import figures
+
+    assert outputs.figure_files() == set(figures.FIGURES)  # the list the drawers use
 
 
 def test_study_folder_names_are_exact_and_kept_is_checked(tmp_path: Path) -> None:
