@@ -5,8 +5,8 @@ comparison folder); comparison.md and comparison.csv hold one row per controller
 overlay figures show the position error (log scale), the torques and the paths. A
 controller that diverges gets a row that says so; the comparison still finishes.
 
-Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
-interrupted (nothing written).
+Exit status: 0 done, 1 a full disk or a killed figure worker (nothing written), 2 bad
+input (nothing written), 4 no compiled library, 130/143 interrupted (nothing written).
 """
 
 from __future__ import annotations

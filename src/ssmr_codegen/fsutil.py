@@ -332,6 +332,26 @@ def remove_stale_locks(parent: Path) -> list[Path]:
     return removed
 
 
+def is_own_leftover(p: Path) -> bool:
+    """``p`` is what a killed run of this tool leaves beside its output folder: its lock
+    file, or a staging or replaced folder carrying :data:`STAGING_MARK`."""
+    if _LOCK_RE.match(p.name):
+        try:
+            fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
+        except OSError:
+            return False
+        try:
+            return _own_lock_file(fd)
+        finally:
+            os.close(fd)
+    return bool(
+        _STAGING_RE.match(p.name)
+        and p.is_dir()
+        and not p.is_symlink()
+        and is_regular_file(p / STAGING_MARK)
+    )
+
+
 def read_small_file(path: Path, limit: int, what: str = "file") -> bytes:
     """The bytes of the regular file ``path``, refusing (ValueError, one line) a FIFO, a
     device, a folder or a file over ``limit`` bytes, without blocking on any of them."""

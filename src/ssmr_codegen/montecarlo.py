@@ -17,8 +17,9 @@ meeting the criterion, rank correlations per controller under by_controller, the
 controller's also at the top; provenance), figures (one curve per controller), and
 worst_run.toml (worst_run_CONTROLLER.toml with several), which simulate re-runs exactly.
 
-Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
-interrupted (finished runs kept; resume with --resume).
+Exit status: 0 done, 1 a full disk (finished runs kept, whole lines only; resume with
+--resume), 2 bad input (nothing written), 4 no compiled library, 130/143 interrupted
+(finished runs kept; resume with --resume).
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ used, HASH naming the overrides). An existing folder is replaced only if it is e
 holds the results of an earlier run (its summary.json says so); anything else is refused.
 Files appear all at once: the run writes into a staging folder that replaces the old one.
 
-Exit status: 0 success, 2 bad input (nothing written), 3 the run diverged (nothing
+Exit status: 0 success, 1 the machine failed the run (a full disk, a killed figure
+worker; nothing written), 2 bad input (nothing written), 3 the run diverged (nothing
 written), 4 the compiled library is missing and cannot be built, 130/143 interrupted by
 SIGINT/SIGTERM (nothing written).
 """

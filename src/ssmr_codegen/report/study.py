@@ -298,10 +298,11 @@ def study_entry_checker(marker: dict[str, Any]) -> Callable[[Path], bool]:
     data files, the figures (PNG), worst_run.toml (worst_run_CONTROLLER.toml for each of
     several controllers) and kept/, which may hold only run_I[_CONTROLLER].toml files and
     the results folders simulate wrote next to them."""
-    from ssmr_codegen.fsutil import PNG_MAGIC, is_regular_file
+    from ssmr_codegen.fsutil import PNG_MAGIC, is_own_leftover, is_regular_file
     from ssmr_codegen.report.outputs import is_results_folder
 
-    settings = marker.get("settings") if isinstance(marker.get("settings"), dict) else {}
+    raw = marker.get("settings")
+    settings: dict[str, Any] = raw if isinstance(raw, dict) else {}
     controllers = settings.get("controllers") or ["ntsmc"]
     if not isinstance(controllers, list) or not all(isinstance(c, str) for c in controllers):
         controllers = ["ntsmc"]
@@ -315,8 +316,8 @@ def study_entry_checker(marker: dict[str, Any]) -> Callable[[Path], bool]:
 
     def kept_entry(p: Path) -> bool:
         m = kept_re.match(p.name)
-        if m is None:
-            return False
+        if m is None:  # what a kept run killed meanwhile left (its lock, its staging)
+            return is_own_leftover(p)
         if m["toml"]:
             return is_regular_file(p)
         return p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]
