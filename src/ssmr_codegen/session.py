@@ -75,7 +75,13 @@ def describe_os_error(exc: OSError) -> str:
 
 def io_code(exc: OSError) -> int:
     """The exit status of an OSError: 1 for the machine's (full disk), 2 for the input's."""
-    return EXIT_IO if exc.errno in IO_ERRNOS else EXIT_CONFIG
+    if exc.errno in IO_ERRNOS:
+        return EXIT_IO
+    # h5py reports a failed write as an OSError without errno, quoting the C library's
+    text = str(exc)
+    if "errno = 28" in text or "No space left" in text or "Disk quota" in text:
+        return EXIT_IO
+    return EXIT_CONFIG
 
 
 class OutputSession:
