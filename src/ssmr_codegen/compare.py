@@ -5,8 +5,8 @@ comparison folder); comparison.md and comparison.csv hold one row per controller
 overlay figures show the position error (log scale), the torques and the paths. A
 controller that diverges gets a row that says so; the comparison still finishes.
 
-Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
-interrupted (nothing written).
+Exit status: 0 done, 1 a full disk or a killed figure worker (nothing written), 2 bad
+input (nothing written), 4 no compiled library, 130/143 interrupted (nothing written).
 """
 
 from __future__ import annotations
@@ -17,13 +17,12 @@ import csv
 import io
 import json
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import cli, fsutil, simulate
+from ssmr_codegen import cli, fsutil, session, simulate
 from ssmr_codegen.cli import EXIT_CONFIG
 from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.runtime import config
@@ -205,30 +204,39 @@ def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) ->
         plt.close(fig)
 
 
+#: the files of a comparison folder, exactly, each with its first bytes
+COMPARISON_FILES = {
+    MARKER: b"",
+    "comparison.md": b"",
+    "comparison.csv": b"",
+    "position_error.png": fsutil.PNG_MAGIC,
+    "torque.png": fsutil.PNG_MAGIC,
+    "path.png": fsutil.PNG_MAGIC,
+}
+
+
 def is_comparison_folder(folder: Path) -> tuple[bool, str]:
     """Whether ``folder`` may be replaced: empty, or a comparison holding only its tables,
-    figures and the controllers' results folders."""
+    figures (exact names, regular files) and one results folder per controller it names."""
     from ssmr_codegen.report.outputs import is_results_folder
 
-    known = {
-        MARKER,
-        "comparison.md",
-        "comparison.csv",
-        "position_error.png",
-        "torque.png",
-        "path.png",
-    }
+    marker: dict[str, Any] = {}
+
+    def ours(m: object) -> bool:
+        if isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND:
+            marker.update(m)
+            return True
+        return False
 
     def belongs(p: Path) -> bool:
-        return p.name in known or (p.is_dir() and not p.is_symlink() and is_results_folder(p)[0])
+        if p.name in COMPARISON_FILES:
+            return fsutil.is_regular_file(p, COMPARISON_FILES[p.name])
+        names = marker.get("controllers")
+        if not isinstance(names, list) or p.name not in names:
+            return False
+        return p.is_dir() and not p.is_symlink() and is_results_folder(p)[0]
 
-    return fsutil.replaceable_folder(
-        folder,
-        MARKER,
-        lambda m: isinstance(m, dict) and m.get("tool") == TOOL and m.get("kind") == KIND,
-        belongs,
-        f"a {TOOL} comparison",
-    )
+    return fsutil.replaceable_folder(folder, MARKER, ours, belongs, f"a {TOOL} comparison")
 
 
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
@@ -256,24 +264,13 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         if args.overrides:
             name += "-" + cli.overrides_tag(args.overrides)
         out = Path(args.out) if args.out is not None else Path("results") / name
-        folder = cli.check_out(args.out, out, is_comparison_folder)
     except (config.ConfigError, cli.RefusedError) as exc:
         cli.error(str(exc))
         return EXIT_CONFIG
-    try:
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        lock = fsutil.FolderLock(folder)
-        lock.acquire()
-    except fsutil.FolderInUseError as exc:
-        cli.error(f"--out {out}: in use by another run (pid {exc}); wait for it or choose another")
-        return EXIT_CONFIG
-    except OSError as exc:
-        cli.error(f"--out {out}: cannot write there ({exc.strerror or exc})")
-        return EXIT_CONFIG
-    state["lock"] = lock
-    fsutil.remove_stale_staging(folder.parent)
-    staging = fsutil.make_staging(folder)
-    state["staging"] = staging
+    ses = state["session"] = session.OutputSession(args.out, out, is_comparison_folder)
+    ses.open()
+    folder, staging = ses.out, ses.staging
+    assert staging is not None
     rows = []
     t0 = time.perf_counter()
     for n in names:
@@ -320,9 +317,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         "seconds": time.perf_counter() - t0,
     }
     fsutil.atomic_write_text(staging / MARKER, json.dumps(marker, indent=2, default=str) + "\n")
-    cli.raise_if_terminated()
-    fsutil.swap_in(staging, folder)
-    state["staging"] = None
+    ses.commit()
     print(f"comparison of {', '.join(names)} on {scenario.name}: {out}/comparison.md")
     print((folder / "comparison.md").read_text())
     return 0
@@ -334,20 +329,15 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     state: dict[str, Any] = {}
-    try:
-        with cli.sigterm_as_exception():
+
+    def body() -> int:
+        try:
             return _run(args, state)
-    except (KeyboardInterrupt, cli.Terminated) as exc:
-        name = "SIGTERM" if isinstance(exc, cli.Terminated) else "SIGINT"
-        print(f"\nerror: interrupted ({name}); no results were written", file=sys.stderr)
-        return cli.EXIT_SIGTERM if isinstance(exc, cli.Terminated) else cli.EXIT_SIGINT
-    except BrokenPipeError:
-        return 0
-    finally:
-        if state.get("staging") is not None:
-            shutil.rmtree(state["staging"], ignore_errors=True)
-        if state.get("lock") is not None:
-            state["lock"].release()
+        finally:
+            if state.get("session") is not None:
+                state["session"].close()
+
+    return session.run_command(body)
 
 
 if __name__ == "__main__":
