@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, cli, layout, paths
 from ssmr_codegen.runtime import config, engine
 
-REPO = build.REPO_ROOT
+REPO = paths.default_root()
 TARGETS = {
     "controller_c_ns": 100.0,
     "controller_python_us": 5.0,
@@ -583,7 +583,7 @@ def table(results: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ssmr_codegen.bench", description=__doc__)
+    ap = argparse.ArgumentParser(prog=cli.prog("python -m ssmr_codegen.bench"), description=__doc__)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument(
         "--horizon", type=float, default=2.0, help="seconds simulated by the slow baselines"

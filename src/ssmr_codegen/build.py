@@ -23,20 +23,23 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import layout
+from ssmr_codegen import layout, paths
 from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-GENERATED_DIR = REPO_ROOT / "generated"
-BUILD_DIR = REPO_ROOT / "build"
+#: generated/ of a checkout, or the generated C shipped in the wheel (see paths.py)
+GENERATED_DIR = paths.generated_dir()
+#: build/ of a checkout, or the per-user cache folder for this version of the generated code
+BUILD_DIR = paths.build_dir()
 LIB_NAME = "libssmr.so"
 # -fno-semantic-interposition: the exported rk4_step* may then be inlined into the C step
 # loops of the same file (arguments known non-null): 10-15% faster loops, identical results
@@ -47,7 +50,13 @@ BASE_CFLAGS = (
 MARCH_ENV = "SSMR_MARCH"
 
 
-HARNESS_SOURCE = REPO_ROOT / "harness" / "ssmr_harness.c"
+#: the C harness of the benchmarks and the valgrind test (a checkout's harness/, or the
+#: copy shipped in the wheel)
+HARNESS_SOURCE = (
+    paths.default_root() / "harness" / "ssmr_harness.c"
+    if paths.is_checkout()
+    else paths.package_data("_generated", "harness", "ssmr_harness.c")
+)
 HARNESS_NAME = "ssmr_harness"
 # -O3 as for the library, so its instruction counts are those of the shipped code
 HARNESS_CFLAGS = ("-std=c99", "-O3", "-g", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -96,13 +105,14 @@ def compiler_command() -> list[str]:
 
 
 #: hand-written C compiled into the same library (report/csv_rows.c: the CSV rows)
-NATIVE_SOURCES = (Path(__file__).resolve().parent / "report" / "csv_rows.c",)
+NATIVE_SOURCES = (paths.package_data("report", "csv_rows.c"),)
 
 
 def sources(generated: Path = GENERATED_DIR) -> list[Path]:
     found = sorted(generated.glob("*.c"))
     if not found:
-        raise BuildError(f"no generated C in {generated}: run `make generate`")
+        how = "run `make generate`" if paths.is_checkout() else "reinstall ssmr-codegen"
+        raise BuildError(f"no generated C in {generated}: {how}")
     return found + list(NATIVE_SOURCES)
 
 
@@ -126,7 +136,23 @@ def build_library(
         return lib
     build.mkdir(parents=True, exist_ok=True)
     cc = compiler_command()
-    with tempfile.TemporaryDirectory(dir=build) as tmp:
+    # the one line a user sees during the 5-10 s of a first use (or after an upgrade)
+    print(f"compiling the generated C into {lib} (once per version) ...", end="", file=sys.stderr,
+          flush=True)  # fmt: skip
+    t0 = time.perf_counter()
+    try:
+        _compile_and_link(cc, generated, lib)
+    except BaseException:
+        print(" failed", file=sys.stderr, flush=True)
+        raise
+    print(f" done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    atomic_write_text(build / (LIB_NAME + ".sha256"), source_hash(generated) + "\n")
+    return lib
+
+
+def _compile_and_link(cc: list[str], generated: Path, lib: Path) -> None:
+    """One object per source, compiled in parallel, linked into ``lib`` (replaced at once)."""
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         objs, procs = [], []
         for src in sources(generated):
             obj = Path(tmp) / (src.stem + ".o")
@@ -155,8 +181,6 @@ def build_library(
         if link.returncode != 0:
             raise BuildError(f"linking {LIB_NAME} failed:\n{link.stdout}{link.stderr}")
         os.replace(tmp_lib, lib)
-    atomic_write_text(build / (LIB_NAME + ".sha256"), source_hash(generated) + "\n")
-    return lib
 
 
 _int = ctypes.c_longlong
@@ -447,7 +471,8 @@ def load(generated: Path = GENERATED_DIR, build: Path = BUILD_DIR, rebuild: bool
     """
     if not is_current(generated, build):
         if not rebuild:
-            raise BuildError(f"{build / LIB_NAME} is missing or stale: run `make generate`")
+            how = "run `make generate`" if paths.is_checkout() else "run any ssmr command once"
+            raise BuildError(f"{build / LIB_NAME} is missing or stale: {how}")
         build_library(generated, build)
     return Library(build / LIB_NAME)
 

@@ -13,11 +13,20 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, NoReturn
 
-from ssmr_codegen import build
+from ssmr_codegen import paths
 from ssmr_codegen.runtime.config import one_line
 
 EXIT_CONFIG, EXIT_FAULT, EXIT_BUILD = 2, 3, 4
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+
+#: the command name of usage lines, set by the ``ssmr`` console script (e.g. "ssmr simulate")
+PROG: str | None = None
+
+
+def prog(module_form: str) -> str:
+    """The program name for argparse: ``ssmr <command>`` when run through the console
+    script, else the ``python -m ssmr_codegen.<module>`` form it was started with."""
+    return PROG or module_form
 
 
 def add_overrides(p: argparse.ArgumentParser, help: str) -> None:
@@ -105,7 +114,7 @@ def check_out(
         )
     resolved = out.expanduser().resolve()
     cwd = Path.cwd().resolve()
-    protected = {Path("/"), Path.home().resolve(), build.REPO_ROOT.resolve()}
+    protected = {Path("/"), Path.home().resolve(), paths.default_root().resolve()}
     if resolved in protected or resolved == cwd or resolved in cwd.parents:
         raise RefusedError(
             f"{flag} {out}: refusing to replace {resolved} (the root, home, repository or "

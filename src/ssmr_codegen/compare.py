@@ -79,7 +79,7 @@ COLUMNS = (
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = cli.Parser(
-        prog="python -m ssmr_codegen.compare",
+        prog=cli.prog("python -m ssmr_codegen.compare"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -14,10 +14,11 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+from ssmr_codegen import cli, paths
 from ssmr_codegen.fsutil import hash_files, write_if_changed
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-REPO_ROOT = PACKAGE_DIR.parents[1]
+REPO_ROOT = paths.default_root()
 
 #: Source files whose content determines generated/ (the C): the model, control and law
 #: stages, the layout and the code generator. paper/ is not among them.
@@ -110,7 +111,9 @@ def write_sampled(root: Path) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ssmr_codegen.generate", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog=cli.prog("python -m ssmr_codegen.generate"), description=__doc__
+    )
     parser.add_argument("--out", type=Path, default=REPO_ROOT, help="root to write into")
     parser.add_argument("--force", action="store_true", help="regenerate even if up to date")
     parser.add_argument("--no-build", action="store_true", help="skip compiling build/")

@@ -71,7 +71,7 @@ BATCH_SIZE = 25
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = cli.Parser(
-        prog="python -m ssmr_codegen.montecarlo",
+        prog=cli.prog("python -m ssmr_codegen.montecarlo"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

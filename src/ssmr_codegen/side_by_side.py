@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, cli, layout
 from ssmr_codegen.runtime import analysis, config, engine, tracking
 
 # named column ranges of the state x (layout.STATE)
@@ -325,7 +325,7 @@ def path_figure(run: Run, title: str) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m ssmr_codegen.side_by_side", description=__doc__
+        prog=cli.prog("python -m ssmr_codegen.side_by_side"), description=__doc__
     )
     parser.add_argument("--out", type=Path, help="write the Markdown table to this file")
     parser.add_argument("--figures", type=Path, help="write the Lyapunov-parts PNGs here")

@@ -66,7 +66,7 @@ class _KeptBlocks:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = cli.Parser(
-        prog="python -m ssmr_codegen.simulate",
+        prog=cli.prog("python -m ssmr_codegen.simulate"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, cli
 from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.runtime import config, engine
 
@@ -95,7 +95,9 @@ def tune(law: str, s: config.Scenario, target: float, lib: build.Library,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ssmr_codegen.tuning", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog=cli.prog("python -m ssmr_codegen.tuning"), description=__doc__
+    )
     ap.add_argument("--config", default="paper")
     ap.add_argument("--check", action="store_true", help="peaks with the declared defaults")
     args = ap.parse_args(argv)

@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmr_codegen import layout
+from ssmr_codegen import cli, layout
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.fsutil import atomic_write_text
+from ssmr_codegen.paths import dist_dir, generated_dir
 from ssmr_codegen.runtime import config
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
-GENERATED_DIR = REPO_ROOT / "generated"
-DIST_DIR = REPO_ROOT / "dist" / "firmware"
+GENERATED_DIR = generated_dir()
+DIST_DIR = dist_dir("firmware")
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 PACKAGE = Path(__file__).resolve().parent
 
@@ -326,7 +326,9 @@ def write(out: Path = DIST_DIR, scenario_name: str = "paper") -> Firmware:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ssmr_codegen.firmware", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog=cli.prog("python -m ssmr_codegen.firmware"), description=__doc__
+    )
     ap.add_argument("--scenario", default="paper", help="shipped scenario name or TOML file")
     ap.add_argument("--out", type=Path, default=DIST_DIR, help="output folder")
     a = ap.parse_args(argv)

@@ -14,7 +14,7 @@ from ssmr_codegen.runtime import config
 def main(argv: list[str] | None = None) -> int:
     """Write both FMUs; one-line errors: exit 2 for the input or a missing FMPy, 4 when the
     binary does not build."""
-    ap = cli.Parser(prog="python -m ssmr_codegen.fmu", description=writer.__doc__)
+    ap = cli.Parser(prog=cli.prog("python -m ssmr_codegen.fmu"), description=writer.__doc__)
     ap.add_argument("--config", default="paper", help="shipped scenario name or TOML file")
     ap.add_argument("--out", type=Path, default=writer.DIST_DIR, help="output folder")
     a = ap.parse_args(argv)

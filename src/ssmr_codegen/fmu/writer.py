@@ -26,12 +26,13 @@ from xml.sax.saxutils import escape
 from ssmr_codegen import build, layout
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import writer as fw
+from ssmr_codegen.paths import dist_dir
 from ssmr_codegen.runtime import config
 
 PACKAGE = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE / "templates"
 GENERATED_DIR = build.GENERATED_DIR
-DIST_DIR = build.REPO_ROOT / "dist" / "fmu"
+DIST_DIR = dist_dir("fmu")
 PLATFORM = "linux64"
 #: flags of the FMU binary: -ffp-contract=off so that no FMA changes a result against the
 #: toolkit's library; hidden visibility so that only the fmi2* functions are exported and
