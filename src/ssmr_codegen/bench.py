@@ -593,6 +593,15 @@ def main(argv: list[str] | None = None) -> int:
         "--quick", action="store_true", help="skip the whole-command, memory and Monte Carlo rows"
     )
     args = ap.parse_args(argv)
+    if not paths.is_checkout():
+        # the rows compare the compiled code with the repository's independent oracle
+        # (tests/hand.py) and its C harness, which a wheel does not ship
+        print(
+            "error: the benchmarks run from a clone of the source repository (`make bench`), "
+            "where the independent reference formulas they compare against live",
+            file=sys.stderr,
+        )
+        return 2
     lib = build.load()
     s = config.load("paper")
     results: dict[str, Any] = {}
