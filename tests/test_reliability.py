@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
@@ -357,7 +358,8 @@ def test_output_series_choice(series: str, files: list[str], tmp_path: Path) -> 
 def test_large_output_says_its_size_first(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import ssmr_codegen.simulate as cli
+    # the command module (the package's own `simulate` is the API function)
+    cli = importlib.import_module("ssmr_codegen.simulate")
 
     monkeypatch.setattr(cli, "LARGE_OUTPUT_BYTES", 1000)
     code, _, err = run_cli(

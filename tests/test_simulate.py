@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import json
 from functools import cache
@@ -216,7 +217,8 @@ def test_kept_run_writes_what_the_streamed_second_pass_writes(
     """A run that fits in memory is not run a second time; its files are the same bytes."""
     import h5py
 
-    from ssmr_codegen import simulate
+    # the command module (the package's own `simulate` is the API function)
+    simulate = importlib.import_module("ssmr_codegen.simulate")
 
     args = ["--config", name, "--set", "simulation.T=2.5", "--set", "output.every=3"]
     kept, streamed = tmp_path / "kept", tmp_path / "streamed"

@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import tarfile
 import zipfile
 from functools import cache
 from pathlib import Path
@@ -155,9 +156,8 @@ def test_installed_package_exports_firmware_and_fmus(installed: tuple[Path, Path
 
 
 def test_sdist_carries_what_a_wheel_needs(installed: tuple[Path, Path, Path]) -> None:
-    _, work, wheel = installed
+    _, _, wheel = installed
     (sdist,) = wheel.parent.glob("*.tar.gz")
-    import tarfile
 
     with tarfile.open(sdist) as t:
         names = {Path(n).relative_to(Path(n).parts[0]).as_posix() for n in t.getnames()}

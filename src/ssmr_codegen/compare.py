@@ -23,10 +23,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import cli, fsutil, simulate
+from ssmr_codegen import cli, fsutil
 from ssmr_codegen.cli import EXIT_CONFIG
 from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.runtime import config
+from ssmr_codegen.simulate import main as simulate_main
 
 TOOL, KIND, FORMAT_VERSION = "ssmr-codegen", "compare", 1
 MARKER = "comparison.json"
@@ -296,11 +297,11 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             *(["--no-plots"] if args.no_plots else []),
         ]
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-            code = simulate.main(argv)
+            code = simulate_main(argv)
         if code == 0:
             summary = json.loads((staging / n / "summary.json").read_text())
             rows.append(row_from(n, summary, ""))
-        elif code == simulate.EXIT_FAULT:
+        elif code == cli.EXIT_FAULT:
             rows.append(row_from(n, None, err.getvalue().strip().removeprefix("error: ")))
         else:
             print(err.getvalue(), end="", file=sys.stderr)

@@ -471,7 +471,7 @@ def _keep(
     tag: str,
 ) -> tuple[list[int], list[int]]:
     """Full results of the runs ``worst`` of one controller in kept/; (kept, diverged)."""
-    from ssmr_codegen import simulate
+    from ssmr_codegen.simulate import main as simulate_main
 
     kept: list[int] = []
     kept_diverged: list[int] = []
@@ -489,7 +489,7 @@ def _keep(
             contextlib.redirect_stdout(io.StringIO()),
             contextlib.redirect_stderr(io.StringIO()),
         ):
-            code = simulate.main(argv)
+            code = simulate_main(argv)
         # a diverged run keeps its TOML only (simulate writes nothing for it)
         (kept if code == 0 else kept_diverged).append(r["index"])
     return kept, kept_diverged
