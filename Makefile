@@ -12,23 +12,27 @@ ifneq ($(strip $(MARCH)),)
 export SSMR_MARCH := $(MARCH)
 endif
 
-.PHONY: setup generate build test lint typecheck pytest simulate bench fuzz compare montecarlo clean
+.PHONY: setup generate build test lint typecheck pytest docs simulate bench fuzz compare montecarlo clean
 
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
 $(STAMP): pyproject.toml
+	@echo "setup: creating $(VENV) and installing ssmr-codegen with its dev extra (about 2 min the first time):"
+	@echo "  the pinned generator toolchain (sympy, casadi), numpy, matplotlib, h5py, dask,"
+	@echo "  and for CI: pytest, hypothesis, ruff, mypy, scipy, fmpy, mkdocs, nbclient"
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	@$(PY) -m pip install --quiet --upgrade pip
+	@$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
+	@echo "setup: done ($$($(PY) -m pip list --format=freeze 2>/dev/null | wc -l) packages in $(VENV))"
 
 # Derive, write derivations/, generate generated/, compile build/. A no-op when nothing changed.
 generate: setup
 	$(PY) -m ssmr_codegen.generate
 
 lint: setup
-	$(PY) -m ruff check src tests
-	$(PY) -m ruff format --check src tests
+	$(PY) -m ruff check src tests docs
+	$(PY) -m ruff format --check src tests docs
 
 typecheck: setup
 	$(PY) -m mypy
@@ -36,15 +40,20 @@ typecheck: setup
 pytest: setup
 	$(PY) -m pytest
 
+# The documentation site (mkdocs + material + mkdocstrings) into site/, warnings as errors.
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict --quiet --site-dir site
+
 # Everything CI checks.
-test: setup lint typecheck pytest
+test: setup lint typecheck pytest docs
 
 simulate: setup
 	$(PY) -m ssmr_codegen.simulate
 
-# Timings and instruction counts. The Numba and JAX rows need the bench extra:
-# `.venv/bin/pip install -e '.[dev,bench]'` (rows are skipped without it).
+# Timings and instruction counts, each row marked met or missed against its target. The
+# Numba and JAX rows need the bench extra, installed here on first use.
 bench: setup
+	@$(PY) -c "import numba, jax" 2>/dev/null || { echo "bench: installing the bench extra (numba, jax) for the Numba and JAX rows"; $(PY) -m pip install --quiet -e '.[dev,bench]'; }
 	$(PY) -m ssmr_codegen.bench
 
 # Every controller on the paper scenario, its |sin| reading and the realistic robot.
@@ -63,7 +72,7 @@ fuzz: setup
 	SSMR_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/test_fuzz.py -q -p no:cacheprovider
 
 clean:
-	rm -rf build results bench.json .pytest_cache .mypy_cache .ruff_cache .hypothesis
+	rm -rf build results bench.json site .pytest_cache .mypy_cache .ruff_cache .hypothesis
 
 # The controller as a standalone C library in dist/firmware/ (git-ignored): general and
 # frozen builds, example, Makefile/CMakeLists, README. SCENARIO picks the defaults and the
@@ -78,5 +87,5 @@ firmware: setup
 # for the FMI headers); installed here on first use. SCENARIO picks the start values.
 .PHONY: fmu
 fmu: setup
-	@$(PY) -c "import fmpy" 2>/dev/null || $(PY) -m pip install --quiet -e '.[dev,fmu]'
+	@$(PY) -c "import fmpy" 2>/dev/null || { echo "fmu: installing the fmu extra (FMPy, for the FMI headers)"; $(PY) -m pip install --quiet -e '.[dev,fmu]'; }
 	$(PY) -m ssmr_codegen.fmu --config $(SCENARIO) --out dist/fmu

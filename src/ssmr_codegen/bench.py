@@ -27,29 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, cli, layout, paths
+from ssmr_codegen import bench_targets, build, cli, layout, paths
 from ssmr_codegen.runtime import config, engine
 
 REPO = paths.default_root()
-TARGETS = {
-    "controller_c_ns": 100.0,
-    "controller_python_us": 5.0,
-    "sim_loop_ms": 50.0,
-    "simulate_command_s": 1.0,
-    "speedup_vs_numpy": 300.0,
-    "generate_noop_s": 1.0,
-    "generate_clean_s": 20.0,
-    "rk4_step_instructions": 8000.0,
-    "rk4_step_instructions_fast": 4000.0,
-    "controller_instructions_fast": 900.0,
-    "fast_vs_generic_position_m": 1e-9,
-    "long_run_peak_rss_mb": 400.0,
-    "montecarlo_s": 12.0,
-    "montecarlo_parallel_speedup": 1.8,
-    "montecarlo_overhead_share": 0.1,
-    "runtime_loop_vs_harness": 1.1,
-    "baseline_final_error_agreement_m": 1e-6,
-}
+#: the targets of the table (bench_targets.py: also rendered by the documentation)
+TARGETS = bench_targets.TARGETS
 
 
 def median_time(fn: Callable[[], object], repeat: int, number: int = 1) -> float:
@@ -401,6 +384,18 @@ def bench_generate(repeat: int) -> dict[str, float]:
     return {"generate_noop_s": noop, "generate_clean_s": median_time(clean, max(1, repeat // 2))}
 
 
+#: the table row that shows each target (its label up to a parenthesis)
+_ROW_TARGET = {
+    "controller, compiled C (C harness)": "controller_c_ns",
+    "controller, C from Python (copies)": "controller_python_us",
+    "50 s scenario, compiled runtime loop": "sim_loop_ms",
+    "50 s scenario, NumPy RK4 loop*": "speedup_vs_numpy",
+    "python -m ssmr_codegen.simulate": "simulate_command_s",
+    "make generate, nothing changed": "generate_noop_s",
+    "make generate, from clean": "generate_clean_s",
+}
+
+
 def table(results: dict[str, Any]) -> str:
     r = results
     rows = [
@@ -521,10 +516,13 @@ def table(results: dict[str, Any]) -> str:
         ("make generate, nothing changed", f"{r['generate_noop_s']:.2f} s", "<= 1 s", float("nan")),
         ("make generate, from clean", f"{r['generate_clean_s']:.1f} s", "<= 20 s", float("nan")),
     ]
-    lines = [f"{'what':<40} {'median':>12} {'target':>15} {'x compiled':>11}", "-" * 81]
+    status = {t.key: t.status for t in bench_targets.targets(r)}
+    lines = [f"{'what':<40} {'median':>12} {'target':>15} {'x compiled':>11}  status", "-" * 88]
     for what, val, target, ratio in rows:
         rs = "" if ratio != ratio else f"{ratio:.1f}"
-        lines.append(f"{what:<40} {val:>12} {target:>15} {rs:>11}")
+        key = _ROW_TARGET.get(what.split(" (")[0])
+        mark = status.get(key, "") if target and key else ""
+        lines.append(f"{what:<40} {val:>12} {target:>15} {rs:>11}  {mark}".rstrip())
     lines.append(
         f"* measured over the first {r['slow_alternatives_horizon_s']:g} s and scaled to 50 s"
     )
@@ -579,6 +577,7 @@ def table(results: dict[str, Any]) -> str:
                 f" compiled {r['compiled_final_position_error_m']:.9g} m:"
                 f" {'agrees' if r[key + '_agrees'] else 'DISAGREES'} (1e-6 m)"
             )
+    lines += ["", *bench_targets.table_lines(r)]
     return "\n".join(lines)
 
 
@@ -613,6 +612,16 @@ def main(argv: list[str] | None = None) -> int:
 
         results |= bench_system.bench_command(3)
         results |= bench_system.bench_sampled(3)
+        from ssmr_codegen.report import outputs
+
+        long_run = config.load("paper", ["simulation.T=3600"])
+        size = sum(outputs.estimate_bytes(long_run).values())
+        print(
+            f"note: the memory row simulates 3600 s and writes up to {size / 2**30:.1f} GB of "
+            f"temporary files under {tempfile.gettempdir()} (removed afterwards)",
+            file=sys.stderr,
+            flush=True,
+        )
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
         results |= bench_system.bench_firmware()

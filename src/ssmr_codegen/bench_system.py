@@ -45,7 +45,7 @@ def bench_command(repeat: int) -> dict[str, Any]:
 
 
 def bench_sampled(repeat: int) -> dict[str, Any]:
-    """Issue 13: ``simulate --no-plots`` of paper and paper_realistic, interleaved in the
+    """Sampled mode: ``simulate --no-plots`` of paper and paper_realistic, interleaved in the
     same bench run (target: paper_realistic within 1.5x of paper), wall-time medians."""
     walls: dict[str, list[float]] = {"paper": [], "paper_realistic": []}
     with tempfile.TemporaryDirectory() as tmp:

@@ -98,7 +98,7 @@ def write_generated(root: Path, digest: str) -> list[Path]:
 
 
 def write_sampled(root: Path) -> list[Path]:
-    """generated/ssmr_sampled.c: the firmware step in the sampled-data loop (issue 13). It
+    """generated/ssmr_sampled.c: the firmware step in the sampled-data loop. It
     is rendered from generated/ (cheap), so it is rewritten whenever its text changes."""
     from ssmr_codegen.firmware import sampled
 

@@ -1,12 +1,13 @@
 """The paper's design as printed against the corrected one, side by side.
 
-Usage: ``python -m ssmr_codegen.side_by_side [--out FILE.md] [--figures DIR]``
+Usage: ``ssmr side-by-side [--out FILE.md] [--figures DIR]`` (or ``python -m
+ssmr_codegen.side_by_side``)
 
 Runs the ``paper`` and ``paper_sin`` scenarios with the printed design, with the ICR-point
 loop alone, and with the corrected design (the controller options of
-``scenarios/corrected.toml``), and prints one Markdown table of the metrics the issue asks
-for. Uses only the existing engine and analysis APIs plus :mod:`ssmr_codegen.runtime.tracking`;
-writes nothing unless ``--out`` / ``--figures`` are given.
+``scenarios/corrected.toml``), and prints one Markdown table: tracking error after the
+transient and after reaching, final error, torque, chattering, reaching time and the fitted
+uncertainty bounds. Writes nothing unless ``--out`` / ``--figures`` are given.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """generated/ssmr_sampled.c: the sampled-data closed loop around the firmware step.
 
-Issue 13. The firmware's discrete controller step (``ssmr_step`` of the general build,
+The firmware's discrete controller step (``ssmr_step`` of the general build,
 rendered by :mod:`ssmr_codegen.firmware.writer` from generated/ssmr_control.c) is embedded
 verbatim, so the simulation runs exactly the code the robot runs. Around it, in C with no
 Python in the inner loop, every plant step dt:
@@ -369,7 +369,7 @@ def render(generated: Path, versions: dict[str, str]) -> str:
             f" * inputs sha256: {h}",
             " * tools: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())),
             " * Regenerate with `make generate`. Written by src/ssmr_codegen/firmware/sampled.py.",
-            " * The sampled-data closed loop (issue 13): the firmware's discrete step ssmr_step",
+            " * The sampled-data closed loop: the firmware's discrete step ssmr_step",
             " * (general build, embedded verbatim below: ssmr_controller.h, then",
             " * ssmr_controller.c without its #include) inside a C loop of plant RK4 steps.",
             " * ssmr_sampled_loop: 0 SX instructions of its own (calls the generated plant).",

@@ -1,4 +1,4 @@
-"""Run the FMUs with FMPy against the toolkit: the checks of issue 17 (and an example).
+"""Run the FMUs with FMPy against the toolkit: the checks of the FMU tests, and an example.
 
 Three closed loops of a scenario, each comparable with the toolkit's sampled-data run
 ``ssmr_codegen.firmware.native.closed_loop`` (control every T_c on the exact state, torque
