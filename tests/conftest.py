@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Callable, Mapping
@@ -19,6 +20,15 @@ settings.register_profile(
 # `make fuzz` explores with fresh random seeds; CI stays derandomized and repeatable
 settings.register_profile("fuzz", deadline=None, suppress_health_check=list(HealthCheck))
 settings.load_profile("fuzz" if os.environ.get("SSMR_FUZZ_EXAMPLES") else "ci")
+
+
+def pytest_sessionstart(session: object) -> None:
+    """Compile the library once before any test: its one-line "compiling" notice then never
+    lands in the stderr of a command that a test checks line by line."""
+    from ssmr_codegen import build
+
+    with contextlib.suppress(build.BuildError):  # the tests that need the library report it
+        build.build_library()
 
 
 def numeric(expr: sp.Basic) -> Callable[[Mapping[sp.Symbol, float]], np.ndarray]:
