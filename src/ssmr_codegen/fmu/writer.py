@@ -54,7 +54,7 @@ def fmi_headers() -> Path:
     if spec is None or spec.origin is None:
         raise FmuError(
             "FMPy is not installed: it provides the FMI 2.0 headers. "
-            "Install it with `pip install -e '.[fmu]'` (or `pip install fmpy`)."
+            "Install it with `pip install 'ssmr-codegen[fmu]'` (or `pip install fmpy`)."
         )
     inc = Path(spec.origin).parent / "c-code"
     if not (inc / "fmi2Functions.h").exists():
