@@ -17,7 +17,7 @@ endif
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
 $(STAMP): pyproject.toml
-	@echo "setup: creating $(VENV) and installing ssmr-codegen with its dev extra (about 2 min the first time):"
+	@echo "setup: installing ssmr-codegen and its dev extra into $(VENV) (about 2 min the first time):"
 	@echo "  the pinned generator toolchain (sympy, casadi), numpy, matplotlib, h5py, dask,"
 	@echo "  and for CI: pytest, hypothesis, ruff, mypy, scipy, fmpy, mkdocs, nbclient"
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
