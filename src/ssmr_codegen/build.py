@@ -36,6 +36,9 @@ from ssmr_codegen import layout, paths
 from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
+#: the checkout, or the current folder for an installed wheel (paths.default_root(); kept
+#: for callers that name it: new code asks paths.py)
+REPO_ROOT = paths.default_root()
 #: generated/ of a checkout, or the generated C shipped in the wheel (see paths.py)
 GENERATED_DIR = paths.generated_dir()
 #: build/ of a checkout, or the per-user cache folder for this version of the generated code
