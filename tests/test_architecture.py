@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "ssmr_codegen"
 
 #: the floors, bottom first: a unit may import the units of its own floor's predecessors
 FLOORS: tuple[tuple[str, ...], ...] = (
-    ("blocks", "provenance", "templates"),
+    ("blocks", "provenance", "templates", "paths", "bench_targets"),
     ("fsutil",),
     ("options",),
     ("model",),
@@ -38,7 +38,9 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("simulate",),
     ("compare",),
     ("montecarlo",),
-    ("bench", "__init__"),
+    ("api",),
+    ("bench", "__main__"),
+    ("__init__",),
 )
 FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}
 

@@ -71,7 +71,7 @@ BATCH_SIZE = 25
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = cli.Parser(
-        prog="python -m ssmr_codegen.montecarlo",
+        prog=cli.prog("python -m ssmr_codegen.montecarlo"),
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -538,7 +538,7 @@ def _keep(
     tag: str,
 ) -> tuple[list[int], list[int]]:
     """Full results of the runs ``worst`` of one controller in kept/; (kept, diverged)."""
-    from ssmr_codegen import simulate
+    from ssmr_codegen.simulate import main as simulate_main
 
     kept: list[int] = []
     kept_diverged: list[int] = []
@@ -556,7 +556,7 @@ def _keep(
             contextlib.redirect_stdout(io.StringIO()),
             contextlib.redirect_stderr(io.StringIO()),
         ):
-            code = simulate.main(argv)
+            code = simulate_main(argv)
         # a diverged run keeps its TOML only (simulate writes nothing for it)
         (kept if code == 0 else kept_diverged).append(r["index"])
     return kept, kept_diverged

@@ -64,7 +64,9 @@ def tracked_point_x(kinematics: Kinematics, scenario: Any) -> float:
     return 0.0
 
 
-@dataclass(frozen=True)
+# eq=False: a Spec is built once per scenario (Spec.of), so identity is equality, and
+# its NumPy vectors have no boolean ==
+@dataclass(frozen=True, eq=False)
 class Spec:
     """One scenario, made consistent.
 

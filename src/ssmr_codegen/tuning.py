@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, cli
 from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.runtime import config, engine
 
@@ -97,9 +97,9 @@ def tune(law: str, s: config.Scenario, target: float, lib: build.Library,
 def main(argv: list[str] | None = None) -> int:
     """One-line errors: exit 2 for a bad input, 4 without the compiled library, 130/143
     when interrupted; it writes no file."""
-    from ssmr_codegen import cli, session
+    from ssmr_codegen import session
 
-    ap = cli.Parser(prog="python -m ssmr_codegen.tuning", description=__doc__)
+    ap = cli.Parser(prog=cli.prog("python -m ssmr_codegen.tuning"), description=__doc__)
     ap.add_argument("--config", default="paper", help="shipped scenario name or TOML file")
     ap.add_argument("--check", action="store_true", help="peaks with the declared defaults")
     try:

@@ -13,7 +13,7 @@ from ssmr_codegen.fmu import writer
 def main(argv: list[str] | None = None) -> int:
     """Write both FMUs; one-line errors: exit 2 for the input or a missing FMPy, 4 when the
     binary does not build, 130/143 when interrupted (nothing written)."""
-    ap = cli.Parser(prog="python -m ssmr_codegen.fmu", description=writer.__doc__)
+    ap = cli.Parser(prog=cli.prog("python -m ssmr_codegen.fmu"), description=writer.__doc__)
     ap.add_argument("--config", default="paper", help="shipped scenario name or TOML file")
     ap.add_argument(
         "--out",

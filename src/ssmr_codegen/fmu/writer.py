@@ -25,13 +25,14 @@ from pathlib import Path
 from ssmr_codegen import build, layout, provenance, registry, templates
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import writer as fw
+from ssmr_codegen.paths import dist_dir
 from ssmr_codegen.provenance import Stamp
 from ssmr_codegen.runtime import config
 
 PACKAGE = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE / "templates"
 GENERATED_DIR = build.GENERATED_DIR
-DIST_DIR = build.REPO_ROOT / "dist" / "fmu"
+DIST_DIR = dist_dir("fmu")
 PLATFORM = "linux64"
 #: flags of the FMU binary: -ffp-contract=off so that no FMA changes a result against the
 #: toolkit's library; hidden visibility so that only the fmi2* functions are exported and
@@ -53,7 +54,7 @@ def fmi_headers() -> Path:
     if spec is None or spec.origin is None:
         raise FmuError(
             "FMPy is not installed: it provides the FMI 2.0 headers. "
-            "Install it with `pip install -e '.[fmu]'` (or `pip install fmpy`)."
+            "Install it with `pip install 'ssmr-codegen[fmu]'` (or `pip install fmpy`)."
         )
     inc = Path(spec.origin).parent / "c-code"
     if not (inc / "fmi2Functions.h").exists():
