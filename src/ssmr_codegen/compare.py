@@ -85,7 +85,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--config", default="paper", help="scenario name or TOML path (default paper)")
     p.add_argument("--controllers", default="all", help="all, or a comma-separated list")
-    p.add_argument("--out", default=None, help="comparison folder; default results/compare-NAME")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="comparison folder; default results/compare-NAME, "
+        "then -A+B with --controllers A,B, then the --set hash",
+    )
     cli.add_overrides(p, "override a scenario value for every controller (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="skip all figures")
     return p.parse_args(argv)
@@ -231,6 +236,17 @@ def is_comparison_folder(folder: Path) -> tuple[bool, str]:
     )
 
 
+def default_name(scenario: str, names: list[str], default: list[str], overrides: list[str]) -> str:
+    """compare-NAME: with the controllers when they are not the default set (so a run of a
+    few laws never replaces the five-law results), and the overrides' tag, as simulate."""
+    name = f"compare-{scenario}"
+    if names != default:
+        name += "-" + "+".join(names)
+    if overrides:
+        name += "-" + cli.overrides_tag(overrides)
+    return name
+
+
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     presets = controller_presets()
     names = list(presets) if args.controllers == "all" else args.controllers.split(",")
@@ -252,9 +268,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                 if args.controllers != "all":
                     raise
                 skipped[n] = f"not applicable: {exc.key} {exc.allowed}"
-        name = f"compare-{scenario.name}"
-        if args.overrides:
-            name += "-" + cli.overrides_tag(args.overrides)
+        name = default_name(scenario.name, names, list(presets), args.overrides)
         out = Path(args.out) if args.out is not None else Path("results") / name
         folder = cli.check_out(args.out, out, is_comparison_folder)
     except (config.ConfigError, cli.RefusedError) as exc:

@@ -17,8 +17,15 @@ meeting the criterion, rank correlations per controller under by_controller, the
 controller's also at the top; provenance), figures (one curve per controller), and
 worst_run.toml (worst_run_CONTROLLER.toml with several), which simulate re-runs exactly.
 
-Exit status: 0 done, 2 bad input (nothing written), 4 no compiled library, 130/143
-interrupted (finished runs kept; resume with --resume).
+The study folder's name has the controllers when they are not ntsmc alone, and the hash
+of the --set overrides. study.json records the compiled library's sha256: a resume with
+another library is refused. In sampled mode, run i's sensor noise is seeded by (--seed,
+i) and the scenario's [sensor] seed; the seed is written into its TOML, which re-runs it
+with the same noise. Every TOML is checked to load back as its run.
+
+Exit status: 0 done, 2 bad input (nothing written), 3 a kept run or a run's TOML did not
+re-run as in the study (study.json says "failed"), 4 no compiled library, 130/143
+interrupted, also while the kept runs re-run (finished runs kept; resume with --resume).
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmr_codegen import build, cli, fsutil
-from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_SIGINT, EXIT_SIGTERM
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.compare import WITHOUT_SURFACE
 from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.report import study as out_files
@@ -67,6 +74,15 @@ WORKER_ENVIRON = {
 FORK_SERVER_PRELOAD = ["distributed", "ssmr_codegen.runtime.batch", "matplotlib.pyplot"]
 #: runs per task at most (tasks shrink towards the end of a study)
 BATCH_SIZE = 25
+#: (flag, argparse dest) of the settings stored in study.json, which --resume reuses
+RESUME_IGNORES = (
+    ("--config", "config"),
+    ("--n", "n"),
+    ("--seed", "seed"),
+    ("--controllers", "controllers"),
+    ("--out", "out"),
+    ("--set", "overrides"),
+)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -148,9 +164,14 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             ) from None
         if stored.get("tool") != out_files.TOOL or stored.get("kind") != out_files.KIND:
             raise cli.RefusedError(f"--resume {folder}: not a study of {out_files.TOOL}")
-        for flag in ("config", "n", "seed", "controllers", "out"):
-            if getattr(args, flag) is not None:
-                raise cli.RefusedError(f"--resume takes the study's own settings; drop --{flag}")
+        # every flag that defines a study: a resume takes the stored ones, so a given one
+        # would be ignored
+        for flag, dest in RESUME_IGNORES:
+            if getattr(args, dest) not in (None, []):
+                raise cli.RefusedError(
+                    f"--resume takes the study's own settings; drop {flag} "
+                    "(start a new study to change it)"
+                )
         return dict(stored["settings"])
     n = 1000 if args.n is None else args.n
     if n < 1:
@@ -195,6 +216,7 @@ def _load(
     spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
     sampling.check_support(scenario.source, spec, scenario)
     _check_combined(scenario, spec)
+    _check_composable(scenario, spec)
     bases = {}
     for c in controllers:
         try:
@@ -215,6 +237,27 @@ def _load(
         json.dumps([what, extras.get("montecarlo")], sort_keys=True, default=str).encode()
     ).hexdigest()
     return bases, spec, digest
+
+
+def _check_composable(s: config.Scenario, spec: sampling.StudySpec) -> None:
+    """Refuse a study whose runs' schedules (the sampled offset in front of the scenario's
+    schedule) would be too long to load back: worst_run.toml must always re-run."""
+    from ssmr_codegen.runtime import expr
+
+    for d in spec.distributions:
+        section, name = d.name.split(".")
+        field = {"mu_x": "delta_mu_x", "mu_y": "delta_mu_y", "x_icr": "delta_x_icr"}.get(name)
+        if section != "plant" or field is None:
+            continue
+        text = sampling.composed(-1.0, getattr(s.uncertainty, field))
+        if len(text) - 4 + sampling.OFFSET_CHARS > expr.MAX_LENGTH:
+            raise config.ConfigError(
+                s.source,
+                f"uncertainty.{field}",
+                getattr(s.uncertainty, field),
+                f"too long to sample {d.name} on top of it: a run's schedule would exceed "
+                f"{expr.MAX_LENGTH} characters; shorten it",
+            )
 
 
 def _check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
@@ -476,23 +519,40 @@ def _keep(
     kept: list[int] = []
     kept_diverged: list[int] = []
     for r in worst:
-        a = sampling.apply(base, sampling.draw(spec, seed, r["index"]))
-        toml = folder / out_files.KEPT / f"run_{r['index']}{tag}.toml"
+        i = r["index"]
+        a = sampling.apply(base, sampling.draw(spec, seed, i), (seed, i))
+        toml = folder / out_files.KEPT / f"run_{i}{tag}.toml"
         toml.parent.mkdir(exist_ok=True)
-        toml.write_text(
-            out_files.scenario_toml(
-                a.scenario, f"{base.name}_mc{r['index']}{tag}", f"run {r['index']} of the study"
-            )
-        )
+        _write_run_toml(toml, a.scenario, base.name, f"_mc{i}{tag}", f"run {i} of the study")
         argv = ["--config", str(toml), "--no-plots", "--out", str(toml.with_suffix(""))]
-        with (
-            contextlib.redirect_stdout(io.StringIO()),
-            contextlib.redirect_stderr(io.StringIO()),
-        ):
+        err = io.StringIO()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
             code = simulate.main(argv)
+        # simulate handles the signal itself (and says nothing here): it is the study's
+        if code == EXIT_SIGINT:
+            raise KeyboardInterrupt
+        if code == EXIT_SIGTERM:
+            raise cli.Terminated
+        if code not in (0, EXIT_FAULT):
+            why = err.getvalue().strip().splitlines()[-1:] or [f"exit {code}"]
+            raise out_files.RerunError(f"kept run {i}{tag} did not re-run: {why[0]}")
+        if (code == EXIT_FAULT) != bool(r["diverged"]):
+            raise out_files.RerunError(
+                f"kept run {i}{tag} {'diverged' if code else 'finished'} when re-run, but "
+                f"{'diverged' if r['diverged'] else 'finished'} in the study"
+            )
         # a diverged run keeps its TOML only (simulate writes nothing for it)
-        (kept if code == 0 else kept_diverged).append(r["index"])
+        (kept if code == 0 else kept_diverged).append(i)
     return kept, kept_diverged
+
+
+def _write_run_toml(
+    path: Path, s: config.Scenario, base_name: str, suffix: str, description: str
+) -> None:
+    """One run's scenario as a standalone TOML file, checked to load back as that run."""
+    name = out_files.derived_name(base_name, suffix)
+    fsutil.atomic_write_text(path, out_files.scenario_toml(s, name, description))
+    out_files.check_reruns(path, s, name)
 
 
 def _finish(
@@ -517,16 +577,15 @@ def _finish(
         w = worst[0]
         # one controller: the file names of a study without --controllers
         tag = "" if len(controllers) == 1 else f"_{c}"
-        applied = sampling.apply(base, sampling.draw(spec, seed, w["index"]))
+        applied = sampling.apply(base, sampling.draw(spec, seed, w["index"]), (seed, w["index"]))
         toml = out_files.worst_toml(tag)
-        fsutil.atomic_write_text(
+        _write_run_toml(
             folder / toml,
-            out_files.scenario_toml(
-                applied.scenario,
-                f"{base.name}_mc{w['index']}{tag}",
-                f"run {w['index']} of the study (seed {seed}), worst by {args.keep_by}"
-                + (f" under {c}" if tag else ""),
-            ),
+            applied.scenario,
+            base.name,
+            f"_mc{w['index']}{tag}",
+            f"run {w['index']} of the study (seed {seed}), worst by {args.keep_by}"
+            + (f" under {c}" if tag else ""),
         )
         summ["worst_run"] = {
             "index": w["index"],
@@ -557,7 +616,12 @@ def _finish(
 
 
 def _write_marker(
-    folder: Path, settings: dict[str, Any], digest: str, status: str, done: int
+    folder: Path,
+    settings: dict[str, Any],
+    digest: str,
+    status: str,
+    done: int,
+    library: str | None = None,
 ) -> None:
     marker = {
         "tool": out_files.TOOL,
@@ -567,6 +631,8 @@ def _write_marker(
         "runs_done": done,
         "settings": settings,
         "scenario_sha256": digest,
+        # the compiled library the runs ran on: a resume must use the same one
+        "library_sha256": library,
     }
     fsutil.atomic_write_text(folder / out_files.STUDY, json.dumps(marker, indent=2) + "\n")
 
@@ -598,6 +664,9 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         else:
             raw = args.out
             name = f"{scenario.name}-mc-n{settings['n']}-s{settings['seed']}"
+            if settings["controllers"] != ["ntsmc"]:
+                # another set of laws is another study: never the default one's folder
+                name += "-" + "+".join(settings["controllers"])
             if settings["overrides"]:
                 name += f"-{cli.overrides_tag(settings['overrides'])}"
             out = Path(raw) if raw is not None else Path("results") / name
@@ -621,9 +690,20 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     state["lock"] = lock
     try:
         lib = build.load()
+        library = hashlib.sha256(Path(lib.path).read_bytes()).hexdigest()
     except (build.BuildError, OSError) as exc:
         cli.error(str(exc).splitlines()[0])
         return EXIT_BUILD
+    if args.resume is not None:
+        ran_on = json.loads((folder / out_files.STUDY).read_text()).get("library_sha256")
+        if ran_on != library:
+            then = f"library {ran_on[:12]}" if ran_on else "a library it did not record"
+            cli.error(
+                f"--resume {args.resume}: the study ran on {then}, this is library "
+                f"{library[:12]} (other compiler flags or regenerated code); its runs would "
+                "mix two builds: start a new study instead"
+            )
+            return EXIT_CONFIG
     log_path = folder / out_files.RUNS_LOG
     if args.resume is None:
         if folder.exists():
@@ -632,8 +712,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     done = _read_log(log_path)
     controllers = settings["controllers"]
     done = {k: r for k, r in done.items() if k[0] < settings["n"] and k[1] in controllers}
-    _write_marker(folder, settings, digest, "running", len(done))
-    state.update(folder=folder, settings=settings, digest=digest, done=done)
+    _write_marker(folder, settings, digest, "running", len(done), library)
+    state.update(folder=folder, settings=settings, digest=digest, done=done, library=library)
     # every controller runs sample i right after the others: its signals are reused
     todo_runs = [(i, c) for i in range(settings["n"]) for c in controllers if (i, c) not in done]
     total = settings["n"] * len(controllers)
@@ -691,8 +771,14 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         )
         rows = [done[(i, c)] for i in range(settings["n"]) for c in controllers]
         draw = _draw_on(pool, warm) if pool is not None else None
-        summ = _finish(folder, settings, spec, bases, rows, info, args, draw)
-    _write_marker(folder, settings, digest, "complete", len(rows))
+        try:
+            summ = _finish(folder, settings, spec, bases, rows, info, args, draw)
+        except out_files.RerunError as exc:
+            # not a divergence: the study cannot vouch for the files it wrote
+            _write_marker(folder, settings, digest, "failed", len(rows), library)
+            cli.error(f"{folder}: {exc}; summary.json was not written")
+            return EXIT_FAULT
+    _write_marker(folder, settings, digest, "complete", len(rows), library)
     state["complete"] = True
     wall = time.perf_counter() - t_start
     per = summ["by_controller"]
@@ -731,7 +817,14 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, cli.Terminated) as exc:
         folder, done = state.get("folder"), state.get("done", {})
         if folder is not None and not state.get("complete"):
-            _write_marker(folder, state["settings"], state["digest"], "interrupted", len(done))
+            _write_marker(
+                folder,
+                state["settings"],
+                state["digest"],
+                "interrupted",
+                len(done),
+                state.get("library"),
+            )
             tail = (
                 f"{len(done)} of {state['settings']['n'] * len(state['settings']['controllers'])}"
                 f" runs are saved in {folder}; "

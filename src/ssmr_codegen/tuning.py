@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, cli
 from ssmr_codegen.controllers import BASELINES, DEFAULT
 from ssmr_codegen.runtime import config, engine
 
@@ -42,6 +42,25 @@ def with_law(s: config.Scenario, law: str, gains: Gains | None = None) -> config
     """``s`` run by ``law``, with ``gains`` (field -> two channels) replacing the defaults."""
     g = dataclasses.replace(s.gains, **(gains or {}))  # type: ignore[arg-type]
     return dataclasses.replace(s, gains=g, controller=dataclasses.replace(s.controller, type=law))
+
+
+def runnable_by_every_law(name: str) -> config.Scenario:
+    """The scenario ``name``, if every baseline really runs on it (each loaded as the
+    scenario with its controller.type, so by the loader's rules: a sampled scenario, for
+    one, runs the NTSMC firmware step whatever the type); ConfigError otherwise."""
+    s = config.load(name)
+    for law in BASELINES:
+        try:
+            config.load(name, [f'controller.type="{law}"'])
+        except config.ConfigError as exc:
+            raise config.ConfigError(
+                s.source,
+                "controller.type",
+                law,
+                f"does not run on {s.name} ({exc.key}: {exc.allowed}); the baselines' gains are "
+                "tuned on a scenario every law runs on (e.g. paper)",
+            ) from None
+    return s
 
 
 def peak_torque(s: config.Scenario, lib: build.Library) -> float:
@@ -99,8 +118,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="paper")
     ap.add_argument("--check", action="store_true", help="peaks with the declared defaults")
     args = ap.parse_args(argv)
+    try:
+        s = runnable_by_every_law(args.config)
+    except config.ConfigError as exc:
+        cli.error(str(exc))
+        return cli.EXIT_CONFIG
     lib = build.load()
-    s = config.load(args.config)
     target = peak_torque(with_law(s, DEFAULT), lib)
     print(f"{DEFAULT}: peak torque {target:.6g} N m (the target)")
     if args.check:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import re
 from collections.abc import Callable
@@ -13,10 +12,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from ssmr_codegen.fsutil import atomic_write_bytes, replaceable_folder
 from ssmr_codegen.runtime.batch import METRICS, OUTCOME
-from ssmr_codegen.runtime.config import SECTIONS, Scenario
+from ssmr_codegen.runtime.config import NAME_PATTERN, SECTIONS, Scenario
+
+#: the longest scenario name (config.NAME_RULE)
+NAME_MAX = 100
 
 TOOL = "ssmr-codegen"
 KIND = "montecarlo"
@@ -130,33 +133,45 @@ def worst(rows: list[dict[str, Any]], metric: str, k: int = 1) -> list[dict[str,
     return sorted(rows, key=badness, reverse=True)[:k]
 
 
-def _toml(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v))
-    if isinstance(v, str):
-        return json.dumps(v)  # a TOML basic string is a JSON string
-    if isinstance(v, tuple | list):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
-    raise TypeError(v)
+def derived_name(base: str, suffix: str) -> str:
+    """``base + suffix`` (e.g. NAME_mc12_smc) within the scenario name rule: ``base`` is cut
+    so the whole stays within 100 characters (the suffix, which tells runs apart, is kept)."""
+    name = base[: max(1, NAME_MAX - len(suffix))] + suffix
+    assert NAME_PATTERN.fullmatch(name), name
+    return name
 
 
 def scenario_toml(s: Scenario, name: str, description: str) -> str:
-    """A standalone scenario file that ``simulate`` runs exactly as ``s``."""
-    lines = [
-        "# Written by ssmr-codegen montecarlo: one sample of a study, standalone.",
-        f"name = {_toml(name)}",
-        f"description = {_toml(description)}",
-    ]
+    """A standalone scenario file that ``simulate`` runs exactly as ``s``, written with a
+    TOML writer: any string a scenario may hold (comments in a schedule, emoji, quotes,
+    control characters) is quoted correctly."""
+    doc: dict[str, Any] = {"name": name, "description": description}
     for section in SECTIONS:
-        lines.append(f"\n[{section}]")
         sec = getattr(s, section)
-        for f in fields(sec):
-            v = getattr(sec, f.name)
-            whole = isinstance(v, int) and not isinstance(v, bool)  # [output] every
-            lines.append(f"{f.name} = {v if whole else _toml(v)}")
-    return "\n".join(lines) + "\n"
+        doc[section] = {f.name: getattr(sec, f.name) for f in fields(sec)}
+    head = "# Written by ssmr-codegen montecarlo: one sample of a study, standalone.\n"
+    return head + tomli_w.dumps(doc)
+
+
+class RerunError(RuntimeError):
+    """A written scenario does not load back as the run it records (a bug, not bad input)."""
+
+
+def check_reruns(path: Path, s: Scenario, name: str) -> None:
+    """Load ``path`` back and check it is ``s`` (named ``name``); RerunError otherwise."""
+    from ssmr_codegen.runtime.config import ConfigError, as_dict, load
+
+    try:
+        back = load(str(path))
+    except ConfigError as exc:
+        raise RerunError(f"{path.name} does not load back: {exc}") from None
+    want = {**as_dict(s), "name": name, "source": str(path)}
+    got = as_dict(back)
+    for key in ("description",):
+        want.pop(key), got.pop(key)
+    if got != want:
+        diff = [k for k in want if want[k] != got.get(k)]
+        raise RerunError(f"{path.name} loads back as another run (differs in {', '.join(diff)})")
 
 
 #: the study's figures, each drawn by :func:`figure_png`

@@ -256,7 +256,7 @@ def run_one(
 ) -> dict[str, Any]:
     """One sample of the study under one controller: parameters, metrics, outcome, as a row."""
     values = sampling.draw(study.spec, study.seed, index)
-    applied = sampling.apply(study.base(controller), values)
+    applied = sampling.apply(study.base(controller), values, (study.seed, index))
     row: dict[str, Any] = {"index": index, "controller": controller, **values}
     metrics = analysis.Metrics(applied.scenario, full=False)  # only what a row keeps
     try:

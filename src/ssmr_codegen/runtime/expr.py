@@ -256,3 +256,10 @@ def parse(source: str | float | int) -> Schedule:
     sched = Schedule(text, tree)
     sched(np.array([0.0, 1.0]))  # reject disallowed constructs now, not mid-run
     return sched
+
+
+def canonical(source: str) -> str:
+    """A valid schedule printed back from its syntax tree: the same expression (the same
+    tree, so the same floating-point operations) without comments, line breaks or extra
+    spaces, safe to embed in a larger expression."""
+    return ast.unparse(parse(source).tree)

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import layout
+from ssmr_codegen.runtime import expr
 from ssmr_codegen.runtime.config import ConfigError, Scenario
 from ssmr_codegen.runtime.loading import number
 
@@ -332,11 +333,35 @@ class Applied:
     disturbance: tuple[float, float, float] | None  # amplitude, start, duration
 
 
-def apply(base: Scenario, values: dict[str, float]) -> Applied:
+#: longest repr of a float offset written in front of a schedule (e.g. -1.2345678901234567e-300)
+OFFSET_CHARS = 24
+
+
+def composed(offset: float, schedule: str) -> str:
+    """``offset + (schedule)``: the schedule in its canonical form (its syntax tree printed
+    back, so the same operations in the same order), without the comments and line breaks
+    that would otherwise swallow the closing parenthesis."""
+    return f"{offset!r} + ({expr.canonical(schedule)})"
+
+
+def sensor_seed(study_seed: int, index: int, base_seed: int) -> int:
+    """The [sensor] seed of run ``index``: a function of (study seed, index) and the
+    scenario's own seed, so runs draw different noise, written into the run's scenario so
+    that its TOML re-runs with the same noise. In [0, 2^63)."""
+    state = np.random.SeedSequence([base_seed, study_seed, index]).generate_state(1, np.uint64)
+    return int(state[0]) >> 1
+
+
+def apply(base: Scenario, values: dict[str, float], run: tuple[int, int] | None = None) -> Applied:
     """The scenario of one sample. True-plant values become constant offsets added to the
     exogenous rows (the scenario's own schedule still applies on top of them); the true mass
-    and inertia replace plant.mass and plant.inertia (the controller keeps robot.m, robot.I)."""
+    and inertia replace plant.mass and plant.inertia (the controller keeps robot.m, robot.I).
+    ``run`` = (study seed, index): in sampled mode the sensor noise is seeded by it
+    (:func:`sensor_seed`)."""
     s = base
+    if run is not None and s.simulation.control == "sampled":
+        seed = sensor_seed(run[0], run[1], s.sensor.seed)
+        s = replace(s, sensor=replace(s.sensor, seed=seed))
     plant = s.plant
     if "plant.mass" in values:
         plant = replace(plant, mass=values["plant.mass"])
@@ -387,6 +412,6 @@ def apply(base: Scenario, values: dict[str, float]) -> Applied:
     u = s.uncertainty
     for name, field in (("mu_x", "delta_mu_x"), ("mu_y", "delta_mu_y"), ("x_icr", "delta_x_icr")):
         if name in offsets:
-            u = replace(u, **{field: f"{offsets[name]!r} + ({getattr(u, field)})"})
+            u = replace(u, **{field: composed(offsets[name], getattr(u, field))})
     s = replace(s, uncertainty=u)
     return Applied(s, offsets, disturbance)

@@ -395,6 +395,13 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
         not_whole = f"must divide T = {sim.T:g} s into a whole number of steps"
     need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
+    # no series, no rows: a thinning would be ignored and recorded
+    need(
+        s.output.series != "none" or s.output.every == Output.every,
+        "output.every",
+        s.output.every,
+        'thins the recorded series; with output.series = "none" nothing is recorded (drop it)',
+    )
     check_sampled(s, need)
 
 
@@ -410,6 +417,14 @@ def check_sampled(s: Scenario, need: Any) -> None:
         f"must satisfy 0 < tau_max <= {NO_TAU_LIMIT:g} (N m per side)",
     )
     if sim.control != "sampled":
+        # the control rate, like [actuator] and [sensor], means something in sampled mode
+        # only: accepted here, it would be ignored and still recorded in summary.json
+        need(
+            sim.control_rate == Simulation.control_rate,
+            "simulation.control_rate",
+            sim.control_rate,
+            'needs simulation.control = "sampled" (the continuous law has no rate)',
+        )
         for name, sec, default in (("actuator", act, Actuator()), ("sensor", sen, Sensor())):
             for f in fields(sec):
                 value = getattr(sec, f.name)
