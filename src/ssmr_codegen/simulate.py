@@ -124,15 +124,14 @@ def print_summary(
         ("chattering index TV(tau)/T [N m/s]", m["chattering_index_Nm_per_s"]),
         ("control energy int tau^T tau dt [N^2 m^2 s]", m["control_energy_N2m2s"]),
         ("reaching time |S_i| < tol [s]", m["reaching_time_s"]),
-        ("bounds (22): b0", lyap["bounds"]["b0"]),
-        ("bounds (22): b1", lyap["bounds"]["b1"]),
-        ("share of time with V_dot <= 0", lyap["share_V_dot_nonpositive"]),
+        ("Lyapunov (32)", lyap["verdict"]["statement"]),
+        ("  with b fitted on this run's M0^-1 rho: b0", lyap["bounds"]["b0"]),
+        ("  b1", lyap["bounds"]["b1"]),
         ("share of time with S^T S_dot <= 0", lyap["share_S_S_dot_nonpositive"]),
         ("b_hat <= b throughout (assumed in (36))", lyap["b_hat_below_b_throughout"]),
         (
             "worst V_dot [1/s] at t [s]",
-            ", ".join(f"{e['V_dot']:.3g} at {e['t_s']:.3f}" for e in worst)
-            or "none (V_dot <= 0 throughout)",
+            ", ".join(f"{e['V_dot']:.3g} at {e['t_s']:.3f}" for e in worst) or "none",
         ),
         ("observed reaching time [s]", lyap["reaching_time_observed_s"]),
         (
@@ -154,6 +153,8 @@ def print_summary(
     print(f"scenario {name}: results in {out}")
     for k, v in rows:
         print(f"  {k:<{width}}  {_fmt(v)}")
+    if lyap["verdict"]["control_periods_V_rises"] is not None:  # sampled mode
+        print(f"  note: {lyap['verdict']['meaning']}")
     if "note" in lyap:
         print(f"  note: {lyap['note']}")
 
@@ -250,7 +251,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run,
     # and the data of Figures 3-8, which are drawn while the second pass runs
     metrics = analysis.Metrics(scenario)
-    fit = analysis.BoundsFit(scenario.n_steps + 1)
+    fit = analysis.BoundsFit(scenario.n_steps + 1, analysis.m0_diag(scenario))
     trajectory = None if renderer is None else FigureCollector(scenario)
     kept = _KeptBlocks(scenario)
 
@@ -281,7 +282,9 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
 
         def draw_lyapunov() -> None:
             if renderer is not None and lyap_fig is not None:
-                d = dataclasses.replace(lyap_fig.result(), windows=windows)
+                d = dataclasses.replace(
+                    lyap_fig.result(), windows=windows, verdict=second.verdict()
+                )
                 renderer.submit(d, staging, render.LYAPUNOV, render.LYAPUNOV_DRAWER)
 
         def again(b: engine.Block) -> tuple[np.ndarray, np.ndarray]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -47,12 +48,23 @@ def _finish(fig: Figure, path: Path, **margins: float) -> None:
     fig.savefig(path, dpi=110)
 
 
-def figure_data(s: Scenario, r: Result, V: np.ndarray | None = None) -> FigureData:
-    """:class:`FigureData` of a run kept in memory (V (N+1,) optional)."""
+def figure_data(
+    s: Scenario,
+    r: Result,
+    V: np.ndarray | None = None,
+    V_dot: np.ndarray | None = None,
+    verdict: dict[str, Any] | None = None,
+) -> FigureData:
+    """:class:`FigureData` of a run kept in memory (V, V_dot (N+1,) and the Lyapunov
+    verdict optional)."""
     c = FigureCollector(s)
     for b in r.blocks():
-        c.update(b, None if V is None else V[b.k0 : b.k0 + b.t.size])
-    return c.result()
+        sl = slice(b.k0, b.k0 + b.t.size)
+        c.update(b, None if V is None else V[sl], None if V_dot is None else V_dot[sl])
+    d = c.result()
+    if verdict is not None:
+        d.verdict = verdict
+    return d
 
 
 #: the figures, in the order write_figures draws them
@@ -185,36 +197,65 @@ def _path(d: FigureData, out: Path, files: list[Path]) -> None:
 
 
 def _lyapunov(d: FigureData, out: Path, files: list[Path]) -> None:
+    """V of (32) (its parts faint) and V_dot itself, the samples that break the verdict
+    marked in red: V_dot > 0, and where the recorded V rises. The title is the run's one
+    verdict (analysis.LyapunovPass.verdict) and the bound it assumes."""
     win = d.windows
-    fig = _figure(7, 3.6)
-    ax = fig.subplots()
+    fig = _figure(7, 5.2)
+    ax, ax_d = fig.subplots(2, 1, sharex=True)
     _shade(ax, win)
-    if d.parts:
-        # V of (32) is dominated by its estimation part: draw the parts, not the sum
-        labels = {
-            "surface": "½ SᵀS",
-            "estimation": "½ α₀|b̂₀ − b₀|² + ½ α₁|b̂₁ − b₁|²",
-            "kinematic": "V_k = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y",
-        }
-        for key, label in labels.items():
-            ax.semilogy(*d.parts[key], lw=1.1, label=label)
-    else:
-        ax.semilogy(*d.V, lw=1.2, label="V(t)")
-    if d.V_dot_positive_count:
-        lo = ax.get_ylim()[0]
+    labels = {
+        "surface": "½ SᵀS",
+        "estimation": "½ α₀|b̂₀ − b₀|² + ½ α₁|b̂₁ − b₁|²",
+        "kinematic": "V_k = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y",
+    }
+    for key, label in labels.items():
+        if key in d.parts:
+            ax.semilogy(*d.parts[key], lw=0.8, alpha=0.45, label=label)
+    if d.V[0].size:
+        ax.semilogy(*d.V, lw=1.3, color="k", label="V(t) of (32)")
+    if d.V_rise_count:
         ax.plot(
-            d.V_dot_positive_t,
-            np.full(d.V_dot_positive_t.size, lo),
+            d.V_rise_t,
+            np.full(d.V_rise_t.size, 0.04),
             "|",
-            color="k",
-            ms=8,
+            color="tab:red",
+            ms=6,
+            transform=ax.get_xaxis_transform(),
+            label=f"V rises ({d.V_rise_count} steps)",
+        )
+    ax.set_ylabel("V")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=5.5, loc="center right", ncol=2, framealpha=0.8)
+    for name, a, b_ in win:
+        ax_d.axvspan(a, b_, color=WINDOW_COLORS[name], alpha=0.12, lw=0)
+    if d.V_dot[0].size:
+        ax_d.plot(*d.V_dot, lw=0.9, color="tab:blue", label="V̇ of (32)")
+    if d.V_dot_positive_count:
+        tv, vv = d.V_dot
+        ax_d.plot(
+            tv[vv > 0],
+            vv[vv > 0],
+            "o",
+            color="tab:red",
+            ms=3,
             label=f"V̇ > 0 ({d.V_dot_positive_count} samples)",
         )
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("V parts")
-    title = "Lyapunov function (32), by parts"
-    ax.set_title(title if d.V_dot_positive_count else title + "; V̇ ≤ 0 throughout")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="upper right")
+    ax_d.axhline(0.0, color="k", lw=0.6)
+    # symmetric log: the decrease spans decades, and the few positive samples stay visible
+    ax_d.set_yscale("symlog", linthresh=1e-3)
+    ax_d.set_xlabel("t [s]")
+    ax_d.set_ylabel("V̇ [1/s]" if not d.sampled else "V̇ (continuous-time expr.)")
+    ax_d.grid(alpha=0.3, which="both")
+    ax_d.legend(fontsize=6, loc="upper right")
+    v = d.verdict
+    title = "Lyapunov function (32)"
+    if v:
+        title += ": " + v["statement"]
+        sub = f"b of (22) fitted on this run's M0⁻¹ρ: b0 = {v['b0']}, b1 = {v['b1']}"
+        if d.sampled:
+            sub += "; sampled mode: the verdict is on V, V̇ is not dV/dt"
+        ax.set_title(sub, fontsize=7)
+    fig.suptitle(title, fontsize=9)
     files.append(out / "lyapunov.png")
-    _finish(fig, out / "lyapunov.png")
+    _finish(fig, out / "lyapunov.png", top=0.9, bottom=0.09, hspace=0.25)

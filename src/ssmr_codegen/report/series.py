@@ -8,10 +8,11 @@ k-th sample; nothing here grows with the run length.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from ssmr_codegen.runtime.analysis import wrap
+from ssmr_codegen.runtime.analysis import rises, wrap
 from ssmr_codegen.runtime.config import Scenario
 from ssmr_codegen.runtime.engine import Block
 
@@ -148,9 +149,17 @@ class FigureData:
     windows: list[tuple[str, float, float]] = field(default_factory=list)
     #: 1/2 S^T S, the estimation part of (32), V_k of the tracked point (decimated)
     parts: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-    #: times at which V_dot > 0 (at most MAX_POINTS of them) and how many there were
+    #: V_dot of (32) (decimated: each bucket's min and max, so a positive sample shows)
+    V_dot: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+    #: times at which V_dot > 0, one per bucket of the decimation that has any, and how many
+    #: samples there were
     V_dot_positive_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     V_dot_positive_count: int = 0
+    #: times at which the recorded V rises (one per bucket that has any), and how many steps
+    V_rise_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    V_rise_count: int = 0
+    #: the run's Lyapunov verdict (analysis.LyapunovPass.verdict), drawn as the title
+    verdict: dict[str, Any] = field(default_factory=dict)
     tracked_point: str = "com"
     #: sampled mode: also draw commanded vs applied torque and measurement vs truth
     sampled: bool = False
@@ -176,6 +185,11 @@ class FigureCollector:
         n = s.n_steps + 1
         self.lines = Decimator(n, tuple(name for name, _, _ in LINES))
         self.V = Decimator(n, ("V",))
+        self.V_dot = Decimator(n, ("V_dot",))
+        # 0/1 flags through a decimator: a flagged sample shows wherever it is in the run
+        self.flags = Decimator(n, ("rise", "positive"))
+        self.V_last = np.full(1, np.nan)
+        self.rise_count = 0
         self.bounds = bounds
         self.parts = Decimator(n, PARTS)
         self.positive_t: list[np.ndarray] = []
@@ -193,11 +207,15 @@ class FigureCollector:
         if V is not None:
             # a log axis: V is >= 0, clip so that exact zeros still plot
             self.V.update(b.t, np.maximum(V, 1e-12)[:, None])
+            up = rises(np.concatenate([self.V_last, V]))
+            self.V_last = V[-1:].copy()
+            self.rise_count += int(up.sum())
         if V_dot is not None:
+            self.V_dot.update(b.t, V_dot[:, None])
             pos = V_dot > 0
             self.positive_count += int(pos.sum())
-            if sum(a.size for a in self.positive_t) < MAX_POINTS:
-                self.positive_t.append(b.t[pos][:MAX_POINTS].copy())
+            if V is not None:
+                self.flags.update(b.t, np.column_stack([up, pos]).astype(float))
         if self.bounds is not None:
             self.parts.update(b.t, self._parts(b))
 
@@ -250,14 +268,20 @@ class FigureCollector:
         return np.maximum(parts, 1e-300)  # a log axis: exact zeros still plot
 
     def result(self) -> FigureData:
+        flagged = {"rise": np.zeros(0), "positive": np.zeros(0)}
+        if self.flags.seen:
+            flagged = {k: np.unique(t[y > 0.5]) for k, (t, y) in self.flags.result().items()}
         return FigureData(
             lines=self.lines.result() if self.trajectory else {},
             V=self.V.result()["V"] if self.V.seen else (np.zeros(0), np.zeros(0)),
             path={k: np.concatenate(v) for k, v in self.path.items()} if self.trajectory else {},
             windows=self.windows.result(),
             parts=self.parts.result() if self.bounds is not None else {},
-            V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
+            V_dot=self.V_dot.result()["V_dot"] if self.V_dot.seen else (np.zeros(0), np.zeros(0)),
+            V_dot_positive_t=flagged["positive"],
             V_dot_positive_count=self.positive_count,
+            V_rise_t=flagged["rise"],
+            V_rise_count=self.rise_count,
             tracked_point=self.s.controller.kinematics,
             sampled=self.s.simulation.control == "sampled",
         )

@@ -18,12 +18,22 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.runtime.config import Scenario
-from ssmr_codegen.runtime.engine import Block, Result, lyapunov_block
+from ssmr_codegen.runtime.engine import Block, Result, lyapunov_block, period_steps
 
 #: ratios |rho_i|/|eta_i| kept to choose the b1 candidates; past this a stride subsample
 MAX_RATIO_SAMPLES = 250_000
 #: positive V_dot samples kept to find the largest separated peaks
 MAX_PEAK_CANDIDATES = 5_000
+#: V counts as rising from one sample to the next when it grows by more than this share of
+#: its value: far above the rounding of its sum (a few ulp), far below any real rise seen
+V_RISE_RTOL = 64 * float(np.finfo(float).eps)
+
+
+def m0_diag(s: Scenario) -> np.ndarray:
+    """The diagonal of the nominal M0 of (21), [m, I + m x_icr0^2] (kg, kg m^2): M~ is
+    diagonal, for the derived and the printed nominal model alike."""
+    r = s.robot
+    return np.array([r.m, r.I + r.m * s.nominal.x_icr0**2])
 
 
 def wrap(angle: np.ndarray) -> np.ndarray:
@@ -215,7 +225,9 @@ class Metrics:
 
 class BoundsFit:
     """Streaming fit of the bounds (22): smallest (b0_i, b1_i) >= 0 on a grid with
-    |rho_i| <= b0_i + |eta_i| b1_i at every sample.
+    |u_i| <= b0_i + |eta_i| b1_i at every sample, u = M0^-1 rho when ``m0`` (the diagonal of
+    M0, :func:`m0_diag`) is given (what the check uses: b_hat enters (30) beside z_c_ddot, so
+    it estimates a bound on M0^-1 rho, in m/s^2 and rad/s^2), else u = rho.
 
     (22) as printed is one-sided; the two-sided form is what a Lyapunov argument needs and
     implies the printed one. The grid (41 quantiles of |rho_i|/|eta_i|, and 0) minimises the
@@ -225,14 +237,15 @@ class BoundsFit:
     same as over the whole series, bit for bit.
     """
 
-    def __init__(self, n_samples: int) -> None:
+    def __init__(self, n_samples: int, m0: np.ndarray | None = None) -> None:
         """``n_samples``: samples the whole run will hand in (N + 1), for the ratio stride."""
+        self.scale = None if m0 is None else 1.0 / np.asarray(m0, dtype=float)
         self.stride = max(1, math.ceil(n_samples / MAX_RATIO_SAMPLES))
         self.front = [np.zeros((0, 2)) for _ in range(2)]
         self.ratios: list[list[np.ndarray]] = [[], []]
         self.sum_eta = np.zeros(2)
         self.n = 0
-        self.max_rho = np.zeros(2)
+        self.max_rho = np.zeros(2)  # of what is fitted: M0^-1 rho when m0 is given
         sig = layout.SIGNALS
         self.i_rho = [sig.index("rho_1"), sig.index("rho_2")]
         self.i_eta = [layout.STATE.index("v"), layout.STATE.index("omega")]
@@ -247,7 +260,10 @@ class BoundsFit:
         return p[keep]
 
     def update(self, b: Block) -> None:
-        self.add(b.k0, np.abs(b.y[:, self.i_rho]), np.abs(b.x[:, self.i_eta]))
+        r_abs = np.abs(b.y[:, self.i_rho])
+        if self.scale is not None:
+            r_abs = r_abs * self.scale
+        self.add(b.k0, r_abs, np.abs(b.x[:, self.i_eta]))
 
     def add(self, k0: int, r_abs: np.ndarray, e_abs: np.ndarray) -> None:
         """Samples k0, k0 + 1, ... of |rho| and |eta|, each (m, 2)."""
@@ -415,6 +431,15 @@ class LyapunovPass:
         self.n = 0
         self.n_vdot_nonpos = 0
         self.n_ssdot_nonpos = 0
+        # the recorded V itself: rises from one sample to the next, and (sampled mode) from
+        # one control instant to the next
+        self.sampled = s.simulation.control == "sampled"
+        self.period = period_steps(s) if self.sampled else 1
+        self.V_prev = math.nan
+        self.n_rises = 0
+        self.V_prev_instant = math.nan
+        self.n_instants = 0
+        self.n_instant_rises = 0
         self.b_hat_ok = True
         self.V0 = self.V_final = math.nan
         self.eta_min = math.inf
@@ -436,6 +461,13 @@ class LyapunovPass:
         self.V_final = float(V[-1])
         self.n += b.t.size
         self.n_vdot_nonpos += int(np.sum(V_dot <= 0))
+        self.n_rises += int(np.sum(rises(np.concatenate([[self.V_prev], V]))))
+        self.V_prev = float(V[-1])
+        at = V[(np.arange(b.k0, b.k0 + V.size) % self.period) == 0]
+        if at.size:
+            self.n_instant_rises += int(np.sum(rises(np.concatenate([[self.V_prev_instant], at]))))
+            self.V_prev_instant = float(at[-1])
+            self.n_instants += at.size
         # the surface part alone: V_dot minus the estimation-error terms
         self.n_ssdot_nonpos += int(np.sum(np.sum(S * S_dot, axis=1) <= 0))
         self.b_hat_ok = bool(
@@ -453,6 +485,52 @@ class LyapunovPass:
         self.rises.update(b.t, V)
         return V, V_dot
 
+    def verdict(self) -> dict[str, Any]:
+        """The one Lyapunov verdict of a run (summary.json, the printed summary, lyapunov.png
+        and side_by_side all show this): whether it holds, what it says, on which bound."""
+        n, pos = self.n, self.n - self.n_vdot_nonpos
+        b = f"b0 = {_vec(self.b0)}, b1 = {_vec(self.b1)}"
+        assumption = (
+            f"V of (32) with b the smallest two-sided bound (22) on M0^-1 rho fitted on this "
+            f"run's rho ({b}; b0 in m/s^2 and rad/s^2, b1 in 1/s, as b_hat)"
+        )
+        if not self.sampled:
+            holds = pos == 0
+            statement = (
+                f"V_dot <= 0 at all {n} samples"
+                if holds
+                else f"V_dot > 0 at {pos} of {n} samples (V rises at {self.n_rises} steps)"
+            )
+            meaning = "V_dot of (32) is dV/dt along the run (S_dot and b_hat_dot as integrated)"
+        else:
+            holds = self.n_rises == 0
+            statement = (
+                f"the recorded V rises at {self.n_rises} of {n - 1} steps "
+                f"({self.n_instant_rises} of {max(self.n_instants - 1, 0)} control periods)"
+                if not holds
+                else f"the recorded V does not rise at any of the {n - 1} steps"
+            )
+            meaning = (
+                "sampled mode: the verdict is on V itself. V_dot of (32) is the continuous-"
+                "time expression at the true state with the controller state the firmware "
+                "holds (S_dot as the continuous law would make it, b_hat_dot the adaptation "
+                "rate), not the derivative of the recorded V, which the held and saturated "
+                "torque, the noisy, delayed measurement and the adaptation's steps at the "
+                f"control instants move; it is <= 0 at {self.n_vdot_nonpos} of {n} samples"
+            )
+        return {
+            "holds": holds,
+            "statement": statement,
+            "assumption": assumption,
+            "b0": _vec(self.b0),
+            "b1": _vec(self.b1),
+            "meaning": meaning,
+            "samples": n,
+            "samples_V_dot_positive": pos,
+            "steps_V_rises": self.n_rises,
+            "control_periods_V_rises": self.n_instant_rises if self.sampled else None,
+        }
+
     def result(self) -> dict[str, Any]:
         eta_min, V0 = self.eta_min, self.V0
         if eta_min > 0:
@@ -467,11 +545,14 @@ class LyapunovPass:
                 "(it vanishes whenever v, omega, S_i or e_z_dot_i does)"
             )
         return {
+            "verdict": self.verdict(),
             "bounds": {
                 "b0": self.b0.tolist(),
                 "b1": self.b1.tolist(),
-                "rule": "|rho_i| <= b0_i + |eta_i| b1_i at every sample (two-sided (22))",
-                "max_abs_rho": self.max_rho.tolist(),
+                "rule": "|(M0^-1 rho)_i| <= b0_i + |eta_i| b1_i at every sample (two-sided "
+                "(22) on M0^-1 rho, the quantity b_hat estimates), smallest mean bound",
+                "m0_diag": m0_diag(self.s).tolist(),
+                "max_abs_M0inv_rho": self.max_rho.tolist(),
             },
             "share_V_dot_nonpositive": self.n_vdot_nonpos / self.n,
             "share_S_S_dot_nonpositive": self.n_ssdot_nonpos / self.n,
@@ -487,6 +568,18 @@ class LyapunovPass:
             "eta_min_over_reaching_phase": eta_min,
             "eta_at_t0": self.eta_t0,
         }
+
+
+def rises(V: np.ndarray) -> np.ndarray:
+    """Where V grows from one sample to the next by more than its rounding (V_RISE_RTOL),
+    (len(V) - 1,) booleans; a NaN first entry (no previous sample) never counts."""
+    d = np.diff(V)
+    with np.errstate(invalid="ignore"):
+        return d > V_RISE_RTOL * np.maximum(np.abs(V[1:]), np.abs(V[:-1]))
+
+
+def _vec(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
 
 
 def observed_reaching_time(reach: list[float | None]) -> float | None:
@@ -516,7 +609,8 @@ class LyapunovCheck:
 def lyapunov_check(s: Scenario, r: Result, lib: build.Library | None = None) -> LyapunovCheck:
     """rho, the bounds (22), V and V_dot along a kept run, and the reaching-time bound (48)."""
     lib = lib or build.load()
-    fit, reach = BoundsFit(s.n_steps + 1), _Reaching(2, s.simulation.reaching_tolerance)
+    fit = BoundsFit(s.n_steps + 1, m0_diag(s))
+    reach = _Reaching(2, s.simulation.reaching_tolerance)
     blocks = r.blocks()
     for b in blocks:
         fit.update(b)
