@@ -107,12 +107,11 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
     t, x, sim = r.t, r.x, s.simulation
     after = t >= sim.transient
     err = tracking.position_errors(x[:, _Q], x[:, _Q_REF], _tracked_offset(s))
-    # bounds on M0^-1 rho, the quantity b_hat estimates (M~ is diagonal)
-    m0 = np.array([s.robot.m, s.robot.m * s.nominal.x_icr0**2 + s.robot.I])
-    u_rho = tracking.virtual_uncertainty(_signals(r, "rho_1", "rho_2"), m0)
-    b0, b1 = analysis.fit_bounds(u_rho, np.abs(x[:, _ETA]))
+    # the check's own bounds (22) on M0^-1 rho and its V_dot: the one verdict of simulate
+    u_rho = tracking.virtual_uncertainty(_signals(r, "rho_1", "rho_2"), analysis.m0_diag(s))
+    b0, b1 = np.array(lyap["bounds"]["b0"]), np.array(lyap["bounds"]["b1"])
     alpha = (s.gains.alpha0, s.gains.alpha1)
-    _, V_dot = engine.lyapunov(r, b0, b1, alpha, lib)
+    V_dot = check.V_dot
     S = _signals(r, "S_1", "S_2")
     S_dot = _signals(r, "S_1_dot", "S_2_dot")
     t_reach = lyap["reaching_time_observed_s"]
@@ -139,12 +138,9 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
         "share S^T S_dot <= 0 after reaching": tracking.share(
             np.sum(S * S_dot, axis=1) <= 0, reached
         ),
-        "share V_dot <= 0, b on M0^-1 rho": tracking.share(V_dot <= 0),
-        "samples with V_dot > 0, b on M0^-1 rho": int(np.sum(V_dot > 0)),
-        "share V_dot <= 0, b on rho (summary.json)": lyap["share_V_dot_nonpositive"],
-        "samples with V_dot > 0, b on rho": int(np.sum(check.V_dot > 0)),
-        "b_hat <= b, b on M0^-1 rho": tracking.estimates_below(x[:, _B_HAT], b0, b1),
-        "b_hat <= b, b on rho (summary.json)": lyap["b_hat_below_b_throughout"],
+        "Lyapunov verdict (summary.json)": lyap["verdict"]["statement"],
+        "samples with V_dot > 0": lyap["verdict"]["samples_V_dot_positive"],
+        "b_hat <= b": lyap["b_hat_below_b_throughout"],
         "b_hat <= b for b0 = max|M0^-1 rho|, b1 = max b1_hat": tracking.estimates_below(
             x[:, _B_HAT], np.abs(u_rho).max(axis=0), x[:, _B1_HAT].max(axis=0)
         ),
@@ -205,10 +201,10 @@ paper's design); `printed + icr_point` changes only `kinematics`; `corrected` is
 controller of `scenarios/corrected.toml` (ICR point, `sign` compensation, laws (38)-(41));
 `corrected, saturation` swaps in sat(S/phi); the last design also starts b0_hat at a bound
 on |M0^-1 rho|. "After 5 s" is after `simulation.transient`; "after reaching" is after every
-|S_i| stays below `reaching_tolerance`. Bounds b are fitted along each run as in
-summary.json (smallest mean two-sided bound, `analysis.fit_bounds`), on M0^-1 rho (what
-b_hat estimates) and, for comparison, on rho as summary.json does. The argument behind each
-row is in derivations/control.md, "The corrected design".
+|S_i| stays below `reaching_tolerance`. The Lyapunov rows are summary.json's verdict: V and
+V_dot of (32) with b the smallest mean two-sided bound (22) on M0^-1 rho (what b_hat
+estimates) fitted along each run. The argument behind each row is in
+derivations/control.md, "The corrected design".
 """
 
 
@@ -218,7 +214,7 @@ def notes(runs: dict[tuple[str, str], Run]) -> str:
     c, b = runs[("paper", "corrected")].row, runs[("paper", "corrected, b0_hat(0) = bound")].row
     sat = runs[("paper", "corrected, saturation")].row
     pk = "peak |tau| (N m)"
-    vp, vc = (r["samples with V_dot > 0, b on M0^-1 rho"] for r in (p, c))
+    vp, vc = (r["samples with V_dot > 0"] for r in (p, c))
     e = "final position error, tracked point (m)"
     h = "final heading error (rad)"
     d = "final distance reference - centre of mass (m)"
@@ -235,9 +231,9 @@ def notes(runs: dict[tuple[str, str], Run]) -> str:
   loop cannot remove (`kinematic_lyapunov.icr_point_mismatch`); the error is in the
   micrometre range again from about 35 s. On `paper_sin` the mu_x uncertainty keeps varying
   to the end, so the final error is larger than on `paper`.
-* V_dot <= 0 (b on M0^-1 rho) fails at {vp} samples of the printed design on `paper` and
-  at {vc} of the corrected one, and holds at every sample with b on rho (summary.json): it
-  discriminates little, because where b_hat < b the estimation term alpha (b_hat - b)^T
+* V_dot <= 0 fails at {vp} samples of the printed design on `paper` and at {vc} of the
+  corrected one: it discriminates little, because where b_hat < b the estimation term
+  alpha (b_hat - b)^T
   b_hat_dot <= 0 dominates (b_hat_dot >= 0), and where b_hat >= b the compensation does.
   S^T S_dot <= 0 is the informative part: {p[ss]:.3g} (printed), {c[ss]:.3g} (corrected),
   {b[ss]:.3g} with b0_hat started at a bound on |M0^-1 rho| (the `sign` compensation then

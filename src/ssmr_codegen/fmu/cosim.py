@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build
+from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import config, expr
 
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[int, np.ndarray]]
@@ -170,7 +170,9 @@ def plant_fmu_loop(
     s = config.load(scenario)
     n = round(T / T_c)
     smp = samples(s, n, T_c)
-    p = open_fmu(plant, kind, "plant")
+    # the scenario's own friction model, also in model exchange (whose default regularises)
+    friction = float(s.params()[layout.PARAMS.index("plant_friction")])
+    p = open_fmu(plant, kind, "plant", {"friction": friction})
     xs = np.empty((n + 1, 5))
     taus = np.empty((n, 2))
     status = np.empty(n, dtype=int)

@@ -128,6 +128,10 @@ def _param(name: str, kind: str, start: float, unit: str, doc: str) -> Var:
 TRUE_PLANT = {"m": "plant_m", "I": "plant_I"}
 
 
+#: the plant FMU's friction = 2: the scenario's sign in co-simulation, tanh in model exchange
+FRICTION_AUTO = 2
+
+
 def plant_variables(s: config.Scenario) -> list[Var]:
     """The plant FMU's variables, start values from the scenario (SI units)."""
     p = [float(x) for x in s.params()]
@@ -152,8 +156,12 @@ def plant_variables(s: config.Scenario) -> list[Var]:
                f"plant (without delta_mu_y), [{mu_y[0]:g}, {mu_y[1]:g}]"),
         _param("X_ICR", "Real", n.x_icr0, "m", "ICR offset along body x of the true plant "
                "(without delta_X_ICR), in (-a, b)"),
-        _param("friction", "Integer", fric[0], "", "plant friction model: 0 sign (exact "
-               "sgn), 1 tanh(v/epsilon)"),
+        _param("friction", "Integer", FRICTION_AUTO if fric[0] == 0 else fric[0], "",
+               "plant friction model: 0 sign (exact sgn), 1 tanh(v/epsilon), 2 sign in "
+               "co-simulation (its fixed-step RK4 passes the switches) and tanh(v/epsilon) in "
+               "model exchange, where a variable-step solver stalls at the switches of sgn "
+               "(the default of a sign-friction scenario; set 0 for the exact sgn in model "
+               "exchange with a fixed-step solver)"),
         _param("epsilon", "Real", fric[1], "m/s", "tanh width of the plant friction "
                f"(friction = 1), [{eps[0]:g}, {eps[1]:g}]"),
         _param("dt", "Real", s.simulation.dt, "s", "co-simulation: largest internal RK4 step; "
@@ -477,7 +485,9 @@ def render(scenario: str = "paper", generated: Path = GENERATED_DIR) -> list[Fmu
             vs,
             digest,
             "Skid-steer mobile robot plant (Teji, Zou, Zeleke 2024, derived and corrected "
-            "model of ssmr_codegen): torques in, pose and velocities out",
+            "model of ssmr_codegen): torques in, pose and velocities out. Model exchange "
+            "regularises the friction by default (friction = 2: tanh(v/epsilon) there, the "
+            "exact sgn in co-simulation), so variable-step solvers integrate it",
             True,
             s.simulation.dt,
             float(s.simulation.T),
