@@ -411,6 +411,9 @@ def run_sampled(
     k = 0
     t_start = time.perf_counter()
     for W in w_blocks:
+        # the sampled loop reads W column-major only (unlike the checked loop, which takes a
+        # stride): a row-major block, as a Monte Carlo study's are, is copied, not misread
+        W = np.asfortranarray(W)
         steps = W.shape[1] // 3
         # control instants k = 0, m, 2m, ... that fall in [k, k + steps)
         count = -(-(k + steps) // m) - (-(-k // m))
