@@ -165,7 +165,9 @@ def test_lyapunov_check_reports_consistent_numbers() -> None:
     check = analysis.lyapunov_check(s, r)
     lyap = check.summary
     b0, b1 = np.array(lyap["bounds"]["b0"]), np.array(lyap["bounds"]["b1"])
-    rho = np.abs(np.stack([r.signal("rho_1"), r.signal("rho_2")], axis=1))
+    # (22) on M0^-1 rho, the quantity b_hat estimates (m/s^2, rad/s^2)
+    m0 = np.array([s.robot.m, s.robot.I + s.robot.m * s.nominal.x_icr0**2])
+    rho = np.abs(np.stack([r.signal("rho_1"), r.signal("rho_2")], axis=1)) / m0
     eta_abs = np.abs(np.stack([r.state("v"), r.state("omega")], axis=1))
     assert np.all(rho <= b0 + eta_abs * b1 + 1e-9)  # the bounds satisfy (22) over the run
     V = check.V
@@ -178,8 +180,9 @@ def test_lyapunov_check_reports_consistent_numbers() -> None:
         + 0.5 * 22 * (bb[:, 2:] ** 2).sum(1)
     )
     np.testing.assert_allclose(V, expected, rtol=1e-12)
-    # the share is the fraction of samples with V_dot <= 0; measured: all of them
-    assert lyap["share_V_dot_nonpositive"] == float(np.mean(check.V_dot <= 0)) == 1.0
+    # the share is the fraction of samples with V_dot <= 0; measured: all but 10 (the start)
+    assert lyap["share_V_dot_nonpositive"] == float(np.mean(check.V_dot <= 0)) == 1 - 10 / 50001
+    assert lyap["verdict"]["samples_V_dot_positive"] == 10 and not lyap["verdict"]["holds"]
 
 
 def test_command_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -226,7 +226,8 @@ def _lyapunov(d: FigureData, out: Path, files: list[Path]) -> None:
         )
     ax.set_ylabel("V")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=5.5, loc="center right", ncol=2, framealpha=0.8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=5.5, loc="center right", ncol=2, framealpha=0.8)
     for name, a, b_ in win:
         ax_d.axvspan(a, b_, color=WINDOW_COLORS[name], alpha=0.12, lw=0)
     if d.V_dot[0].size:
@@ -247,7 +248,8 @@ def _lyapunov(d: FigureData, out: Path, files: list[Path]) -> None:
     ax_d.set_xlabel("t [s]")
     ax_d.set_ylabel("V̇ [1/s]" if not d.sampled else "V̇ (continuous-time expr.)")
     ax_d.grid(alpha=0.3, which="both")
-    ax_d.legend(fontsize=6, loc="upper right")
+    if ax_d.get_legend_handles_labels()[0]:
+        ax_d.legend(fontsize=6, loc="upper right")
     v = d.verdict
     title = "Lyapunov function (32)"
     if v:
