@@ -100,6 +100,20 @@ def test_a_kept_run_that_fails_to_re_run_is_an_error_not_a_divergence(
     assert not (out / "summary.json").exists()  # nothing claims the run diverged
 
 
+def test_kept_runs_that_diverged_re_run_as_diverged(tmp_path: Path) -> None:
+    cfg = tmp_path / "mc.toml"
+    cfg.write_text(
+        'base = "paper_mc"\nname = "mc"\n[simulation]\nT = 2.0\n[montecarlo.parameters]\n'
+        '"reference.v_ref" = { dist = "choice", values = [0.5, 5.0] }\n'  # 5 m/s diverges
+    )
+    out = tmp_path / "mc"
+    assert run_study(["--config", str(cfg), "--n", "6", "--out", str(out), "--keep", "6"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    diverged = sorted(summary["kept_runs_diverged"])
+    assert diverged and len(diverged) == summary["diverged"]
+    assert len(summary["kept_runs"]) + len(diverged) == 6
+
+
 # --- 8: signals in the keep phase ----------------------------------------------------------
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_a_signal_while_runs_are_kept_interrupts_the_study(

@@ -533,16 +533,21 @@ def _keep(
             raise KeyboardInterrupt
         if code == EXIT_SIGTERM:
             raise cli.Terminated
-        if code not in (0, EXIT_FAULT):
+        # a divergence: exit 3, or a closed loop that is not finite at its first step
+        # (simulate calls that bad input; the study, a run that diverged at t = 0)
+        diverged = code == EXIT_FAULT or (
+            code == EXIT_CONFIG and "not finite at the first step" in err.getvalue()
+        )
+        if code != 0 and not diverged:
             why = err.getvalue().strip().splitlines()[-1:] or [f"exit {code}"]
             raise out_files.RerunError(f"kept run {i}{tag} did not re-run: {why[0]}")
-        if (code == EXIT_FAULT) != bool(r["diverged"]):
+        if diverged != bool(r["diverged"]):
             raise out_files.RerunError(
-                f"kept run {i}{tag} {'diverged' if code else 'finished'} when re-run, but "
-                f"{'diverged' if r['diverged'] else 'finished'} in the study"
+                f"kept run {i}{tag} {'diverged' if diverged else 'finished'} when re-run, "
+                f"but {'diverged' if r['diverged'] else 'finished'} in the study"
             )
         # a diverged run keeps its TOML only (simulate writes nothing for it)
-        (kept if code == 0 else kept_diverged).append(i)
+        (kept_diverged if diverged else kept).append(i)
     return kept, kept_diverged
 
 

@@ -138,8 +138,8 @@ def evaluate(s: config.Scenario, lib: build.Library | None = None) -> Run:
         "share S^T S_dot <= 0 after reaching": tracking.share(
             np.sum(S * S_dot, axis=1) <= 0, reached
         ),
-        "Lyapunov verdict (summary.json)": lyap["verdict"]["statement"],
         "samples with V_dot > 0": lyap["verdict"]["samples_V_dot_positive"],
+        "steps at which V rises": lyap["verdict"]["steps_V_rises"],
         "b_hat <= b": lyap["b_hat_below_b_throughout"],
         "b_hat <= b for b0 = max|M0^-1 rho|, b1 = max b1_hat": tracking.estimates_below(
             x[:, _B_HAT], np.abs(u_rho).max(axis=0), x[:, _B1_HAT].max(axis=0)
