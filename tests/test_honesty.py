@@ -287,8 +287,25 @@ def test_the_bound_is_fitted_on_what_b_hat_estimates(
     assert np.all(u <= b0 + eta * b1 + 1e-12)  # (22) on M0^-1 rho, m/s^2 and rad/s^2
     v = lyap["verdict"]
     assert v["samples_V_dot_positive"] == int(np.sum(check.V_dot > 0)) == 10
-    assert v["holds"] is False and v["statement"].startswith("V_dot > 0 at 10 of 50001")
+    assert v["holds"] is False
+    assert (
+        v["statement"]
+        == "V_dot > 0 at 10 of 50001 samples; the recorded V rises at 9 of 50000 steps"
+    )
     assert "M0^-1 rho" in v["assumption"] and v["b0"] in v["assumption"]
+
+
+def test_v_rising_between_samples_breaks_the_continuous_verdict() -> None:
+    """The corrected design started at a bound: V_dot < 0 at every sample, yet the sign
+    compensation chatters and V rises at most steps; the verdict says both."""
+    from ssmr_codegen import side_by_side
+
+    s = config.load("paper", side_by_side.DESIGNS["corrected, b0_hat(0) = bound"]())
+    check = analysis.lyapunov_check(s, engine.simulate(s))
+    v = check.summary["verdict"]
+    assert check.V_dot.max() < 0 and v["samples_V_dot_positive"] == 0
+    assert v["steps_V_rises"] == int(np.sum(analysis.rises(check.V))) > 10_000
+    assert v["holds"] is False and "but the recorded V rises at" in v["statement"]
 
 
 def test_side_by_side_reports_the_same_verdict(

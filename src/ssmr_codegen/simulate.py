@@ -153,8 +153,11 @@ def print_summary(
     print(f"scenario {name}: results in {out}")
     for k, v in rows:
         print(f"  {k:<{width}}  {_fmt(v)}")
-    if lyap["verdict"]["control_periods_V_rises"] is not None:  # sampled mode
-        print(f"  note: {lyap['verdict']['meaning']}")
+    verdict = lyap["verdict"]
+    if verdict["control_periods_V_rises"] is not None or (
+        verdict["steps_V_rises"] and not verdict["samples_V_dot_positive"]
+    ):  # sampled mode, or V rising where V_dot says it falls: what V_dot means here
+        print(f"  note: {verdict['meaning']}")
     if "note" in lyap:
         print(f"  note: {lyap['note']}")
 

@@ -495,13 +495,21 @@ class LyapunovPass:
             f"run's rho ({b}; b0 in m/s^2 and rad/s^2, b1 in 1/s, as b_hat)"
         )
         if not self.sampled:
-            holds = pos == 0
-            statement = (
-                f"V_dot <= 0 at all {n} samples"
-                if holds
-                else f"V_dot > 0 at {pos} of {n} samples (V rises at {self.n_rises} steps)"
+            # both: V_dot at the samples, and V itself from one sample to the next
+            holds = pos == 0 and self.n_rises == 0
+            rising = f"the recorded V rises at {self.n_rises} of {n - 1} steps"
+            if holds:
+                statement = f"V_dot <= 0 at all {n} samples and V never rises"
+            elif pos == 0:
+                statement = f"V_dot <= 0 at all {n} samples, but {rising}"
+            else:
+                statement = f"V_dot > 0 at {pos} of {n} samples; {rising}"
+            meaning = (
+                "V_dot of (32) is dV/dt along the run at the samples (S_dot and b_hat_dot as "
+                "integrated); where V rises although V_dot <= 0 at both ends of a step, the "
+                "motion switches within the step (sgn of S or of the friction): V_dot at the "
+                "samples does not bound the change over the step, the chattering does"
             )
-            meaning = "V_dot of (32) is dV/dt along the run (S_dot and b_hat_dot as integrated)"
         else:
             holds = self.n_rises == 0
             statement = (
