@@ -28,8 +28,11 @@ def test_paper_through_the_api_is_the_command_s_run() -> None:
     direct = engine.simulate(config.load("paper"))
     np.testing.assert_array_equal(res.series["X"], direct.state("X"))
     assert res.metrics == analysis.metrics(config.load("paper"), direct)
-    assert res.lyapunov is not None and res.lyapunov.holds  # V_dot <= 0 throughout
-    assert res.lyapunov.share_nonincreasing == 1.0
+    # the one verdict of the toolkit (summary.json lyapunov.verdict): on the paper's run
+    # V_dot > 0 at 10 samples near t = 0.16 s with b fitted on M0^-1 rho, so it does not hold
+    assert res.lyapunov is not None and not res.lyapunov.holds
+    assert res.lyapunov.holds is res.lyapunov.summary["verdict"]["holds"]
+    assert 0.999 < res.lyapunov.share_nonincreasing < 1.0
     n = res.spec.n_steps + 1
     assert res.series["t"].shape == res.series["V"].shape == (n,)
     assert set(layout.STATE) | set(layout.SIGNALS) | set(layout.EXOGENOUS) <= set(res.series)

@@ -186,8 +186,10 @@ class Lyapunov:
 
     @property
     def holds(self) -> bool:
-        """True if V_dot <= 0 at every sample of the run."""
-        return self.share_nonincreasing == 1.0
+        """The toolkit's one Lyapunov verdict (``summary.json`` ``lyapunov.verdict``, whose
+        ``statement`` and ``assumption`` say on what it rests): in continuous mode, V_dot <= 0
+        at every sample and the recorded V never rises; in sampled mode, V never rises."""
+        return bool(self.summary["verdict"]["holds"])
 
 
 class Series(Mapping[str, np.ndarray]):

@@ -44,6 +44,25 @@ def with_law(s: config.Scenario, law: str, gains: Gains | None = None) -> config
     return dataclasses.replace(s, gains=g, controller=dataclasses.replace(s.controller, type=law))
 
 
+def runnable_by_every_law(name: str) -> config.Scenario:
+    """The scenario ``name``, if every baseline really runs on it (each loaded as the
+    scenario with its controller.type, so by the loader's rules: a sampled scenario, for
+    one, runs the NTSMC firmware step whatever the type); ConfigError otherwise."""
+    s = config.load(name)
+    for law in BASELINES:
+        try:
+            config.load(name, [f'controller.type="{law}"'])
+        except config.ConfigError as exc:
+            raise config.ConfigError(
+                s.source,
+                "controller.type",
+                law,
+                f"does not run on {s.name} ({exc.key}: {exc.allowed}); the baselines' gains are "
+                "tuned on a scenario every law runs on (e.g. paper)",
+            ) from None
+    return s
+
+
 def peak_torque(s: config.Scenario, lib: build.Library) -> float:
     """max_t |tau| (N m) over both sides; inf if the run diverges."""
     try:
@@ -108,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
 
     def body() -> int:
-        s = config.load(args.config)  # a bad --config first, before the library loads
+        s = runnable_by_every_law(args.config)  # a bad --config first, before the library
         try:
             lib = build.load()
         except (build.BuildError, OSError) as exc:
