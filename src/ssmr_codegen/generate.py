@@ -23,7 +23,7 @@ REPO_ROOT = PACKAGE_DIR.parents[1]
 #: stages, the layout and the code generator. paper/ is not among them.
 INPUT_GLOBS = (
     "model.py", "printed_model.py", "control.py", "layout.py", "blocks.py",
-    "controllers/*.py", "controllers/*/*.py", "codegen/*.py",
+    "controllers/*.py", "controllers/*/*.py", "codegen/*.py", "plants/*.py", "plants/*/*.py",
 )  # fmt: skip
 #: ... and derivations/ (the reports), which also read paper/ and their renderer.
 DERIVATION_GLOBS = (*INPUT_GLOBS, "paper/*.py", "generate.py")
@@ -75,6 +75,8 @@ GENERATED_FILES = (
     "ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast",
     # one set per baseline law (codegen/baselines.py)
     "ssmr_kanayama_pi", "ssmr_computed_torque", "ssmr_smc",
+    # the slip plant's closed loops (codegen/slip.py)
+    "ssmr_slip",
 )  # fmt: skip
 
 
@@ -85,10 +87,10 @@ def generated_outputs(root: Path) -> list[Path]:
 
 def write_generated(root: Path, digest: str) -> list[Path]:
     """Build the CasADi Functions and write generated/*.c, *.h. Returns files written."""
-    from ssmr_codegen.codegen import baselines, emit, functions
+    from ssmr_codegen.codegen import baselines, emit, functions, slip
 
     written = []
-    for gset in [*functions.all_sets(), *baselines.baseline_sets()]:
+    for gset in [*functions.all_sets(), *baselines.baseline_sets(), slip.generated_set()]:
         for name, text in emit.emit_set(gset, digest, tool_versions()).items():
             path = root / "generated" / name
             if write_if_changed(path, text):

@@ -282,6 +282,9 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
     body, decl = provenance_function(gset.file, input_hash, versions)
     c_code = _insert_before_extern_end(c_code, body)
     h_code = _insert_before_extern_end(h_code, decl)
+    for body, decl in gset.loops:
+        c_code = _insert_before_extern_end(c_code, body)
+        h_code = _insert_before_extern_end(h_code, decl)
     if gset.file in STEP_LOOPS:
         loop, step = STEP_LOOPS[gset.file]
         step_fn = next(f for f in gset.functions if f.name() == step)

@@ -178,6 +178,8 @@ class GeneratedSet:
     functions: tuple[ca.Function, ...]
     note: str = ""  # extra header lines
     defines: str = ""  # extra index constants for the .h (a baseline's own gains)
+    #: extra C functions appended to the file: (definition, header declaration) pairs
+    loops: tuple[tuple[str, str], ...] = ()
 
 
 def plant_functions(

@@ -1,0 +1,236 @@
+"""The slip plant's generated set (generated/ssmr_slip.c): CasADi Functions from
+:mod:`ssmr_codegen.plants.slip.model`, the closed loop with the paper's controller, and a
+checked C loop over its RK4 step.
+
+One closed loop per friction law (plants.slip.Tyre, decided at generation time); every
+number, the drive and the source of the lateral and rolling coefficients are inputs:
+``ps`` (plants.slip.PARAMS). The controller is the generic one of ssmr_control.c (every
+option a run-time input), reading the measured (q, eta) with eta = [v_x, omega].
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import sympy as sp
+
+from ssmr_codegen import layout
+from ssmr_codegen import model as mdl
+from ssmr_codegen.codegen import functions as fn
+from ssmr_codegen.codegen.emit import _sane_test, _work_arrays
+from ssmr_codegen.codegen.translate import Translator
+from ssmr_codegen.plants import slip as decl
+from ssmr_codegen.plants.slip import model as sm
+
+NX0 = len(layout.STATE)
+NXS = len(decl.STATES)
+NX = NX0 + NXS
+NZ = len(decl.OUTPUTS)
+_ETA = layout.STATE_BLOCK.slice(*fn.ETA)
+
+
+def _plant_core(
+    tyre: sm.TyreKind,
+    xs: ca.SX,
+    tau: ca.SX,
+    tau_d: ca.SX,
+    world: ca.SX,
+    robot: ca.SX,
+    plant: ca.SX,
+    ps: ca.SX,
+) -> tuple[ca.SX, ca.SX]:
+    """(xs_dot (7), outputs (21)) of the slip plant as SX, in stages: the
+    per-load forces, the normal loads from them, then the accelerations."""
+    P = decl.PARAMS
+    robot_syms = fn.block_symbols(layout.ROBOT_BLOCK)
+    table: dict[sp.Basic, ca.SX] = {s: xs[i] for i, s in enumerate(sm.STATE)}
+    table |= {s: robot[i] for i, s in enumerate(robot_syms) if s not in (mdl.m, mdl.I)}
+    table |= {sm.tau_left: tau[0], sm.tau_right: tau[1], sm.tau_d[0]: tau_d[0],
+              sm.tau_d[1]: tau_d[1], sm.m: plant[2], sm.I: plant[3]}  # fmt: skip
+    at = {n: ps[P.index(n)] for n in P.names}
+    # the lateral and rolling coefficients: the world's mu_y(t), mu_x(t) (the scenario's
+    # nominal values plus their uncertainty schedules) unless the scenario sets them
+    # (a blend, exact for the flags 0 and 1)
+    lat, rol = at["lateral_from_world"], at["rolling_from_world"]
+    table[sm.mu_l] = lat * world[1] + (1 - lat) * at["mu_lateral"]
+    table[sm.rolling] = rol * world[0] + (1 - rol) * at["rolling"]
+    for s, name in ((sm.mu_t, "mu_traction"), (sm.h, "com_height"), (sm.J, "wheel_inertia"),
+                    (sm.v_s, "slip_velocity"), (sm.drive, "drive")):  # fmt: skip
+        table[s] = at[name]
+    plant_sym = sm.slip_plant(tyre)
+    tr = Translator(table)
+    phi = tr.matrix(plant_sym.phi)
+    tr2 = Translator(table | {s: phi[i] for i, s in enumerate([*sm.phi_x, *sm.phi_y])})
+    loads = tr2.matrix(plant_sym.loads)
+    tr3 = Translator(
+        table
+        | {s: phi[i] for i, s in enumerate([*sm.phi_x, *sm.phi_y])}
+        | {s: loads[i] for i, s in enumerate(sm.N)}
+    )
+    return tr3.matrix(plant_sym.xs_dot), tr3.matrix(plant_sym.outputs)
+
+
+def plant_function(tyre: sm.TyreKind) -> ca.Function:
+    """slip_plant_<tyre>: (xs[7], tau[2], tau_d[2], world[4], robot[7], plant[4], ps[9]) ->
+    (xs_dot[7], z[21]); xs = [v_x, v_y, omega, spin_1..4], z in plants.slip.OUTPUTS order."""
+    ins = [ca.SX.sym(n, k) for n, k in (("xs", 7), ("tau", 2), ("tau_d", 2), ("world", 4),
+           ("robot", len(layout.ROBOT_BLOCK)), ("plant", len(layout.PLANT_BLOCK)),
+           ("ps", len(decl.PARAMS)))]  # fmt: skip
+    xs_dot, z = _plant_core(tyre, *ins)
+    return ca.Function(
+        "slip_plant_" + tyre,
+        ins,
+        [xs_dot, z],
+        ["xs", "tau", "tau_d", "world", "robot", "plant", "ps"],
+        ["xs_dot", "z"],
+        {"cse": True},
+    )
+
+
+def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
+    """slip_closed_loop_<tyre> (x[19], w[10], p, ps) -> (x_dot, y, z) and
+    slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start).
+
+    x = [layout.STATE, plants.slip.STATES]; the wiring is that of
+    functions.simulation_functions with the slip plant in place of the constrained one.
+    """
+    law = fn.law()
+    control = fn.control_functions()
+    funcs = {f.name(): f for f in control}
+    nw, np_ = len(layout.EXOGENOUS), len(layout.PARAMS)
+    x, w = ca.SX.sym("x", NX), ca.SX.sym("w", nw)
+    p, ps = ca.SX.sym("p", np_), ca.SX.sym("ps", len(decl.PARAMS))
+    S, W_, P = layout.STATE_BLOCK, layout.EXOGENOUS_BLOCK, layout.PARAMS_BLOCK
+    env: dict[str, ca.SX] = {
+        "q": fn._at(x, S, fn.Q), "q_ref": fn._at(x, S, fn.Q_REF), "eta": fn._at(x, S, fn.ETA),
+        "xc": fn._at(x, S, fn.XC), "robot": fn._at(p, P, layout.ROBOT),
+        "nominal": fn._at(p, P, layout.NOMINAL), "gains": fn._at(p, P, layout.GAINS),
+        "options": fn._at(p, P, layout.OPTIONS), "plant": fn._at(p, P, layout.PLANT_BLOCK.names),
+        "world": fn._at(w, W_, fn.WORLD), "tau_d": fn._at(w, W_, fn.TAU_D),
+        "ref": fn._at(w, W_, fn.REF), "x_icr": w[W_.index("x_icr")],
+    }  # fmt: skip
+    q_meas, eta_meas = fn.sensor()(env["q"], env["eta"])
+    measured = env | {"q": q_meas, "eta": eta_meas}
+    ctrl = funcs["controller"]
+    outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in ctrl.name_in()]), strict=True))
+    tau = fn.actuator()(outs["tau"])
+    env["tau"] = tau
+    v_y = x[NX0]
+    xs = ca.vertcat(env["eta"][0], v_y, env["eta"][1], x[NX0 + 1 : NX])
+    core_in = [ca.SX.sym("xs", 7), ca.SX.sym("tau", 2), ca.SX.sym("tau_d", 2),
+               ca.SX.sym("world", 4), ca.SX.sym("robot", len(layout.ROBOT_BLOCK)),
+               ca.SX.sym("plant", len(layout.PLANT_BLOCK)), ca.SX.sym("ps", len(decl.PARAMS))]  # fmt: skip
+    core = ca.Function("slip_core", core_in, list(_plant_core(tyre, *core_in)))
+    xs_dot, z = core(xs, tau, env["tau_d"], env["world"], env["robot"], env["plant"], ps)
+    theta, vx, om = env["q"][2], env["eta"][0], env["eta"][1]
+    q_dot = ca.vertcat(ca.cos(theta) * vx - ca.sin(theta) * v_y,
+                       ca.sin(theta) * vx + ca.cos(theta) * v_y, om)  # fmt: skip
+    ref = fn.sx_function(
+        "reference", [*fn.sig("q_ref"), ("ref", (fn.ctl.v_ref, fn.ctl.omega_ref))],
+        [("q_ref_dot", fn.ctl.reference_rates())],
+    )  # fmt: skip
+    q_ref_dot = ref(env["q_ref"], fn._at(w, W_, fn.REF[:2]))
+    eta_dot = ca.vertcat(xs_dot[0], xs_dot[2])
+    env["eta_dot"] = eta_dot
+
+    def call(name: str) -> dict[str, ca.SX]:
+        f = funcs[name]
+        return dict(zip(f.name_out(), f.call([env[n] for n in f.name_in()]), strict=True))
+
+    results = {"controller": outs}
+    for name in {src[0] for src in law.signals.values()} - {"controller"}:
+        results[name] = call(name)
+    rho = call("lumped_uncertainty")["rho"]
+    z_c_dot, e = outs["z_c_dot"], outs["e"]
+    value = {
+        "tau_left": tau[0], "tau_right": tau[1], "rho_1": rho[0], "rho_2": rho[1],
+        "v_c": z_c_dot[0], "omega_c": z_c_dot[1], "e_x": e[0], "e_y": e[1], "e_theta": e[2],
+        "v_dot": eta_dot[0], "omega_dot": eta_dot[1],
+    }  # fmt: skip
+    value |= {n: results[f][o][i] for n, (f, o, i) in law.signals.items()}
+    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"], xs_dot[1], xs_dot[3:7])
+    y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
+    tag = "_" + tyre
+    closed = ca.Function(
+        "slip_closed_loop" + tag, [x, w, p, ps], [x_dot, y, z],
+        ["x", "w", "p", "ps"], ["x_dot", "y", "z"], {"cse": True},
+    )  # fmt: skip
+    W = ca.SX.sym("W", nw, layout.RK4_SAMPLES)
+    hh = ca.SX.sym("h")
+    k1, y0, z0 = closed(x, W[:, 0], p, ps)
+    k2, _, _ = closed(x + hh / 2 * k1, W[:, 1], p, ps)
+    k3, _, _ = closed(x + hh / 2 * k2, W[:, 1], p, ps)
+    k4, _, _ = closed(x + hh * k3, W[:, 2], p, ps)
+    x_next = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function(
+        "slip_rk4_step" + tag, [x, W, hh, p, ps], [x_next, y0, z0],
+        ["x", "W", "h", "p", "ps"], ["x_next", "y", "z"], {"cse": True},
+    )  # fmt: skip
+    return [closed, step]
+
+
+def checked_loop(tyre: sm.TyreKind, step: ca.Function) -> tuple[str, str]:
+    """``slip_loop_<tyre>``: n RK4 steps of the slip closed loop, stopping at the first
+    whose state, signals or plant outputs are not finite or exceed layout.DIVERGENCE_BOUNDS
+    (definition, header declaration)."""
+    nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
+    name = f"{decl.LOOP}_{tyre}"
+    sane = f"{name}_sane"
+    doc = (
+        f"/* {name}: n steps of {step.name()} from x0[{NX}] with W[{nw}x3n] (the RK4 samples\n"
+        f" * of w per step, column-major), h[1], p[{len(layout.PARAMS)}] and ps[{len(decl.PARAMS)}];"
+        f" writes X[{NX}xn] (state\n"
+        f" * after each step), Y[{ny}xn] and Z[{NZ}xn] (signals and plant outputs at its start).\n"
+        " * Stops after the first step k whose X[:, k], Y[:, k] or Z[:, k] is not finite or\n"
+        " * exceeds the divergence bounds of sim_loop_checked: returns 0 when all n steps\n"
+        " * passed, k + 1 when step k failed, -1 on an evaluation error or n > 2147483646. */\n"
+    )
+    proto = (
+        f"int {name}(const casadi_real* x0, const casadi_real* W, const casadi_real* h,\n"
+        "    const casadi_real* p, const casadi_real* ps, casadi_int n, casadi_real* X,\n"
+        "    casadi_real* Y, casadi_real* Z)"
+    )
+    body = (
+        f"static int {sane}(const casadi_real* x, const casadi_real* y, const casadi_real* z) {{\n"
+        "  casadi_real a0 = 0.0, a1 = 0.0;\n"
+        "  int i;\n"
+        f"  for (i = 0; i < {NZ}; ++i) a0 += z[i] - z[i];\n"
+        + _sane_test(NX, ny)
+        + "}\n\n"
+        + doc
+        + "CASADI_SYMBOL_EXPORT "
+        + proto
+        + " {\n"
+        + _work_arrays(step)
+        + "  casadi_int k;\n"
+        + "  arg[0] = x0;\n  arg[2] = h;\n  arg[3] = p;\n  arg[4] = ps;\n"
+        + "  if (n > 2147483646) return -1;\n"
+        + "  for (k = 0; k < n; ++k) {\n"
+        + f"    arg[1] = W + {3 * nw} * k;\n"
+        + f"    res[0] = X + {NX} * k;\n"
+        + f"    res[1] = Y + {ny} * k;\n"
+        + f"    res[2] = Z + {NZ} * k;\n"
+        + f"    if ({step.name()}(arg, res, iw, w, 0)) return -1;\n"
+        + f"    if (!{sane}(res[0], res[1], res[2])) return (int)(k + 1);\n"
+        + "    arg[0] = res[0];\n"
+        + "  }\n"
+        + "  return 0;\n"
+        + "}\n"
+    )
+    return body, doc + proto + ";\n"
+
+
+NOTE = (
+    "The slip plant (src/ssmr_codegen/plants/slip/model.py) in closed loop with the\n"
+    "generic controller: slip_closed_loop_<tyre>, slip_rk4_step_<tyre>, slip_plant_<tyre>\n"
+    "for tyre = ellipse, pacejka; slip_loop_<tyre>: checked C loops of the RK4 steps."
+)
+
+
+def generated_set() -> fn.GeneratedSet:
+    """generated/ssmr_slip.c: for each friction law its plant, closed loop and RK4 step."""
+    functions: list[ca.Function] = []
+    for tyre in sm.TYRES:
+        functions += [plant_function(tyre), *closed_loop_functions(tyre)]
+    steps = {f.name(): f for f in functions}
+    loops = tuple(checked_loop(t, steps[f"slip_rk4_step_{t}"]) for t in sm.TYRES)
+    return fn.GeneratedSet(decl.GENERATED, tuple(functions), NOTE, loops=loops)
