@@ -52,16 +52,21 @@ class _KeptBlocks:
         width = 1 + len(layout.STATE) + len(layout.SIGNALS) + len(layout.EXOGENOUS)
         if s.simulation.control == "sampled":
             width += len(engine.EXTRA)
+        if s.plant.model == "slip":
+            width += len(engine.PLANT_COLUMNS)
         fits = 8 * width * (s.n_steps + 1) <= KEEP_BYTES
         self.blocks: list[engine.Block] | None = [] if fits else None
 
     def keep(self, b: engine.Block) -> None:
         if self.blocks is not None:
             z = None if b.z is None else b.z.copy()
+            extra = None if b.plant is None else b.plant.copy()
             # the same shapes and element order as the engine's views: every reduction
             # over a kept block adds in the same order as over the block itself (b.t is
             # made anew for each block)
-            self.blocks.append(engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z))
+            self.blocks.append(
+                engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z, extra)
+            )
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

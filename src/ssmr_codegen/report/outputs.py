@@ -24,6 +24,7 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.fsutil import atomic_write_text, replaceable_folder
+from ssmr_codegen.plants import slip as slip_decl
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -123,6 +124,10 @@ UNITS = {
     "v_meas": "m/s",
     "omega_meas": "rad/s",
 }
+#: the slip plant adds its states and outputs (per-wheel normal force, slip velocities,
+#: ground forces and the emergent X_ICR)
+SLIP_COLUMNS = slip_decl.STATES.names + slip_decl.OUTPUTS.names
+UNITS |= {e.name: e.unit for block in (slip_decl.STATES, slip_decl.OUTPUTS) for e in block}
 WRAPPED = ("theta", "theta_ref", "e_theta", "theta_meas")
 #: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
 CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
@@ -131,8 +136,12 @@ HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
-    sampled mode."""
-    return COLUMNS + (SAMPLED_COLUMNS if s.simulation.control == "sampled" else ())
+    sampled mode, plus the slip plant's states and outputs (:data:`SLIP_COLUMNS`)."""
+    return (
+        COLUMNS
+        + (SAMPLED_COLUMNS if s.simulation.control == "sampled" else ())
+        + (SLIP_COLUMNS if s.plant.model == "slip" else ())
+    )
 
 
 def table(

@@ -22,6 +22,7 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.firmware import sampled as sampled_c
+from ssmr_codegen.plants import slip as slip_decl
 from ssmr_codegen.runtime.config import (
     SAMPLE_BLOCK_STEPS,
     Scenario,
@@ -62,11 +63,16 @@ class Block:
     #: sampled mode: (m, len(EXTRA)) rows of :data:`EXTRA`; None in continuous mode,
     #: where the command is the applied torque and the measurement the true state
     z: np.ndarray | None = None
+    #: the slip plant (``[plant] model = "slip"``): (m, len(PLANT_COLUMNS)) rows of its
+    #: states and outputs (runtime/slip.py COLUMNS); None for the constrained plant
+    plant: np.ndarray | None = None
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
+        if self.plant is not None and name in PLANT_COLUMNS:
+            return self.plant[:, PLANT_COLUMNS.index(name)]
         if name in EXTRA:
             if self.z is not None:
                 return self.z[:, EXTRA.index(name)]
@@ -82,6 +88,8 @@ class Block:
 
 #: the extra signals of sampled mode (firmware/sampled.py EXTRA)
 EXTRA = sampled_c.EXTRA
+#: the slip plant's states and outputs a block carries in ``plant`` (runtime/slip.py)
+PLANT_COLUMNS = slip_decl.STATES.names + slip_decl.OUTPUTS.names
 #: what each extra signal equals in continuous mode (status and saturated are 0)
 _IDEAL = {
     "tau_cmd_left": "tau_left", "tau_cmd_right": "tau_right",
@@ -119,12 +127,13 @@ class Result:
     timings: dict[str, float] = field(default_factory=dict)
     z: np.ndarray | None = None  # sampled mode: (N+1, len(EXTRA)) rows of EXTRA
     sampled: dict[str, Any] | None = None  # sampled mode: RunInfo.sampled
+    plant: np.ndarray | None = None  # slip plant: (N+1, len(PLANT_COLUMNS))
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        return Block(0, self.t, self.x, self.y, self.w, self.z).signal(name)
+        return Block(0, self.t, self.x, self.y, self.w, self.z, self.plant).signal(name)
 
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
@@ -268,6 +277,10 @@ def run(
     own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
+    if scenario.plant.model == "slip":
+        from ssmr_codegen.runtime import slip
+
+        return slip.run(scenario, lib, on_block, on_progress, signals)
     if scenario.simulation.control == "sampled":
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
@@ -488,16 +501,19 @@ def simulate(
     w = np.empty((n + 1, len(layout.EXOGENOUS)))
 
     z = np.empty((n + 1, len(EXTRA))) if scenario.simulation.control == "sampled" else None
+    extra = np.empty((n + 1, len(PLANT_COLUMNS))) if scenario.plant.model == "slip" else None
 
     def keep(b: Block) -> None:
         end = b.k0 + b.t.size
         x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
         if z is not None and b.z is not None:
             z[b.k0 : end] = b.z
+        if extra is not None and b.plant is not None:
+            extra[b.k0 : end] = b.plant
 
     info = run(scenario, lib, keep, variant=variant)
     t = np.arange(n + 1) * scenario.simulation.dt
-    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled)
+    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled, extra)
 
 
 def lyapunov_block(

@@ -18,6 +18,8 @@ import numpy as np
 
 from ssmr_codegen import layout
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+from ssmr_codegen.plants import DEFAULT_PLANT, declarations
+from ssmr_codegen.plants import slip as slip_plant
 
 #: the step cap; output is streamed, so nothing proportional to T stays in memory
 MAX_STEPS = 100_000_000
@@ -138,12 +140,27 @@ class Controller:
 class Plant:
     """The true plant where it differs from [robot] and [nominal]: friction model, tanh width
     (m/s), mass (kg) and yaw inertia (kg m^2). mass and inertia are optional in a file and
-    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers."""
+    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers.
+
+    ``model`` picks the simulated plant (ssmr_codegen.plants): "constrained" (the paper's) or
+    "slip". The slip plant's own keys (ssmr_codegen.plants.slip.PARAMS): mu_traction,
+    mu_lateral and rolling (None: the world's mu_y(t), mu_x(t)), com_height (m),
+    wheel_inertia (kg m^2, resolved to 0.5 * 5 kg * r^2), tyre, slip_velocity (m/s), drive.
+    friction and epsilon belong to the constrained plant only."""
 
     friction: str
     epsilon: float
     mass: float | None = None
     inertia: float | None = None
+    model: str = DEFAULT_PLANT
+    mu_traction: float = 1.0
+    mu_lateral: float | None = None
+    rolling: float | None = None
+    com_height: float = 0.0
+    wheel_inertia: float | None = None
+    tyre: str = "ellipse"
+    slip_velocity: float = slip_plant.SLIP_VELOCITY
+    drive: str = "side"
 
 
 @dataclass(frozen=True)
@@ -258,7 +275,10 @@ def resolve_plant(s: Scenario) -> Scenario:
     p = s.plant
     mass = s.robot.m if p.mass is None else p.mass
     inertia = s.robot.I if p.inertia is None else p.inertia
-    return replace(s, plant=replace(p, mass=mass, inertia=inertia))
+    wheel = p.wheel_inertia
+    if wheel is None and p.model == "slip":  # a solid disc of 5 kg and the wheel radius
+        wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
+    return replace(s, plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel))
 
 
 SECTIONS: dict[str, type] = {
@@ -294,6 +314,9 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("output", "series")] = SERIES_CHOICES
     out[("simulation", "control")] = CONTROL_CHOICES
     out[("actuator", "anti_windup")] = ("on", "off")
+    out[("plant", "model")] = tuple(declarations())
+    out[("plant", "tyre")] = slip_plant.Tyre.labels()
+    out[("plant", "drive")] = slip_plant.Drive.labels()
     return out
 
 
@@ -396,6 +419,49 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
     need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
     check_sampled(s, need)
+    check_plant(s, need)
+
+
+#: the slip plant's numeric keys: their ranges (plants.slip.PARAMS) and their defaults
+SLIP_KEYS = ("mu_traction", "mu_lateral", "rolling", "com_height", "wheel_inertia",
+             "slip_velocity")  # fmt: skip
+
+
+def check_plant(s: Scenario, need: Any) -> None:
+    """[plant] model: the slip plant's keys within their ranges, and only with the slip
+    plant; the slip plant runs the default law in continuous mode."""
+    p = s.plant
+    default = Plant(p.friction, p.epsilon)
+    if p.model != "slip":
+        for name in (*SLIP_KEYS, "tyre", "drive"):
+            value = getattr(p, name)
+            need(
+                value == getattr(default, name),
+                f"plant.{name}",
+                value,
+                'needs plant.model = "slip"',
+            )
+        return
+    for name in SLIP_KEYS:
+        value = getattr(p, name)
+        if value is None:
+            continue
+        e = slip_plant.PARAMS.entry(name)
+        assert e.lo is not None and e.hi is not None
+        need(e.lo <= value <= e.hi, f"plant.{name}", value, _fmt_range(e.lo, e.hi, e.unit))
+    need(
+        s.simulation.control == "continuous",
+        "simulation.control",
+        s.simulation.control,
+        'plant.model = "slip" runs in continuous mode only (the sampled loop is built on '
+        "the constrained plant)",
+    )
+    need(
+        s.controller.type == DEFAULT,
+        "controller.type",
+        s.controller.type,
+        f'plant.model = "slip" runs the default law "{DEFAULT}" only',
+    )
 
 
 def check_sampled(s: Scenario, need: Any) -> None:
