@@ -361,3 +361,107 @@ def baseline_rk4_step(law, x, W, h, p):
     k3, _ = baseline_closed_loop(law, x + h / 2 * k2, W[:, 1], p)
     k4, _ = baseline_closed_loop(law, x + h * k3, W[:, 2], p)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), y
+
+
+# --- the slip plant (plants/slip) ----------------------------------------------------------------
+#: Pacejka shape of the slip plant: D = 1, C = 1.9, E = 0.97, B = 1/C
+PAC_C, PAC_E = 1.9, 0.97
+
+
+def slip_friction(s_x, s_y, mu_t, mu_l, v_s, tyre="ellipse"):
+    """Ground force on a wheel per unit normal load from its slip velocity (s_x, s_y)."""
+    ux, uy = s_x / v_s, s_y / v_s
+    if tyre == "ellipse":
+        k = 1.0 / np.sqrt(1.0 + ux * ux + uy * uy)
+    else:
+        rho = np.sqrt(ux * ux + uy * uy + 1e-18)
+        z = rho / PAC_C
+        k = np.sin(PAC_C * np.arctan(z - PAC_E * (z - np.arctan(z)))) / rho
+    return -mu_t * ux * k, -mu_l * uy * k
+
+
+def slip_loads(phi_x, phi_y, robot, m, h):
+    """Normal loads (4,) from vertical, roll and pitch balance about the CoM at height h,
+    with F_i = N_i phi_i and equal diagonal sums (no warp), solved numerically."""
+    a, b, c, _r, _m, _I, g = robot
+    xs = np.array([-a, b, b, -a])
+    ys = np.array([c, c, -c, -c])
+    A = np.array([
+        np.ones(4),
+        ys + h * phi_y,             # roll: sum (y_i N_i + h F_yi) = 0
+        xs + h * phi_x,             # pitch: sum (x_i N_i + h F_xi) = 0
+        [1.0, -1.0, 1.0, -1.0],     # N1 + N3 = N2 + N4
+    ])  # fmt: skip
+    return np.linalg.solve(A, np.array([m * g, 0.0, 0.0, 0.0]))
+
+
+def slip_plant(xs, tau, tau_d, robot, m, I, sp, tyre="ellipse"):
+    """xs_dot (7) and outputs (21: N, s_x, s_y, F_x, F_y, x_icr) of the slip plant.
+
+    xs = [v_x, v_y, omega, spin_1..4]; sp = dict(mu_t, mu_l, rolling, h, J, v_s, drive).
+    """
+    a, b, c, r = robot[:4]
+    vx, vy, w = xs[:3]
+    spin = np.asarray(xs[3:7], dtype=float)
+    xw = np.array([-a, b, b, -a])
+    yw = np.array([c, c, -c, -c])
+    # contact point velocity: v + omega x r_i
+    cvx = vx - w * yw
+    cvy = vy + w * xw
+    s_x = cvx - r * spin
+    s_y = cvy
+    phi_x, phi_y = slip_friction(s_x, s_y, sp["mu_t"], sp["mu_l"], sp["v_s"], tyre)
+    N = slip_loads(phi_x, phi_y, robot, m, sp["h"])
+    Fx, Fy = N * phi_x, N * phi_y
+    vx_dot = (Fx.sum() - tau_d[0]) / m + w * vy
+    vy_dot = Fy.sum() / m - w * vx
+    w_dot = ((xw * Fy - yw * Fx).sum() - tau_d[1]) / I
+    roll = r * sp["rolling"] * N * (r * spin) / np.sqrt((r * spin) ** 2 + sp["v_s"] ** 2)
+    resist = r * Fx + roll
+    J = sp["J"]
+    spin_dot = np.empty(4)
+    for (i, j), ts in (((0, 1), tau[0]), ((2, 3), tau[1])):
+        if sp["drive"] == "side":
+            spin_dot[i] = spin_dot[j] = (ts - resist[i] - resist[j]) / (2 * J)
+        else:
+            spin_dot[i] = (ts / 2 - resist[i]) / J
+            spin_dot[j] = (ts / 2 - resist[j]) / J
+    x_icr = -vy * w / (w * w + 1e-6)
+    out = np.concatenate([N, s_x, s_y, Fx, Fy, [x_icr]])
+    return np.concatenate([[vx_dot, vy_dot, w_dot], spin_dot]), out
+
+
+def slip_closed_loop(x, w, p, sp, tyre="ellipse"):
+    """The closed loop on the slip plant: x (19) = [x of closed_loop (14), v_y, spin_1..4];
+    returns x_dot (19), y (15 signals as closed_loop), z (21 plant outputs)."""
+    robot, nominal, gains, options, plant = split_params(p)
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
+    vy, spins = x[14], x[15:19]
+    mu_x, mu_y, _x_icr, _x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
+    sp = dict(sp)
+    sp.setdefault("mu_l", mu_y)
+    sp.setdefault("rolling", mu_x)
+    ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
+    c = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options)
+    tau = c["tau"]
+    xs = np.array([eta[0], vy, eta[1], *spins])
+    xs_dot, z = slip_plant(xs, tau, (td1, td2), robot, plant[2], plant[3], sp, tyre)
+    etad = np.array([xs_dot[0], xs_dot[2]])
+    th = q[2]
+    qd = np.array([np.cos(th) * eta[0] - np.sin(th) * vy, np.sin(th) * eta[0] + np.cos(th) * vy,
+                   eta[1]])  # fmt: skip
+    qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
+    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    # the law's S_dot along the true motion: the tracked point's lateral slip from v_y
+    offset = nominal[2] if tracks_icr_point(options) else 0.0
+    zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, -vy - offset * eta[1])[3]
+    beta, gam = gains[3:5], gains[5:7]
+    wz = c["e_z_dot"]
+    S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)
+    x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"], [xs_dot[1]],
+                            xs_dot[3:7]])  # fmt: skip
+    y = np.concatenate(
+        [tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, c["b0_hat_dot"], c["b1_hat_dot"]]
+    )
+    return x_dot, y, z

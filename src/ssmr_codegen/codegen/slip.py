@@ -18,6 +18,7 @@ from ssmr_codegen import model as mdl
 from ssmr_codegen.codegen import functions as fn
 from ssmr_codegen.codegen.emit import _sane_test, _work_arrays
 from ssmr_codegen.codegen.translate import Translator
+from ssmr_codegen.controllers.base import FunctionSpec
 from ssmr_codegen.plants import slip as decl
 from ssmr_codegen.plants.slip import model as sm
 
@@ -86,6 +87,21 @@ def plant_function(tyre: sm.TyreKind) -> ca.Function:
     )
 
 
+def true_motion_function(spec: FunctionSpec) -> ca.Function:
+    """A law function of the true motion with X_ICR = -v_y / omega: its ``x_icr`` input
+    becomes ``v_y``. X_ICR enters the constrained kinematics only as -X_ICR omega, so after
+    expansion no division by omega is left (checked)."""
+    swap = {mdl.x_icr: -sm.v_y / mdl.omega}
+    outputs = []
+    for name, expr in spec.outputs:
+        e = expr.xreplace(swap).applyfunc(sp.expand)
+        if any(sp.denom(sp.together(z)).has(mdl.omega) for z in e):
+            raise AssertionError(f"{spec.name}: X_ICR does not enter as X_ICR omega")
+        outputs.append((name, e))
+    inputs = [("v_y", (sm.v_y,)) if n == "x_icr" else (n, fn.args()[n]) for n in spec.inputs]
+    return fn.sx_function(f"{spec.name}_slip", inputs, outputs)
+
+
 def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
     """slip_closed_loop_<tyre> (x[19], w[10], p, ps) -> (x_dot, y, z) and
     slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start).
@@ -131,6 +147,11 @@ def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
     q_ref_dot = ref(env["q_ref"], fn._at(w, W_, fn.REF[:2]))
     eta_dot = ca.vertcat(xs_dot[0], xs_dot[2])
     env["eta_dot"] = eta_dot
+
+    env["v_y"] = v_y
+    # the law's functions of the true motion (S_dot along it) read the constrained plant's
+    # X_ICR, which enters only as the lateral velocity -X_ICR omega: here it is v_y itself
+    funcs |= {f.name: true_motion_function(f) for f in law.functions if "x_icr" in f.inputs}
 
     def call(name: str) -> dict[str, ca.SX]:
         f = funcs[name]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sympy as sp
 
 from ssmr_codegen import model as mdl
-from ssmr_codegen.paper import control_checks, model_checks
+from ssmr_codegen.paper import control_checks, icr_checks, model_checks
 from ssmr_codegen.paper.render import latex, markdown_report, verdict_entries, verdicts_json
 
 MODEL_INTRO = """\
@@ -55,7 +55,13 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
         ("Controller options and the stability argument", control_checks.OPTIONS),
     ]
     claims = control_checks.icr_point_claims()
-    entries = verdict_entries(model) | verdict_entries(control) | verdict_entries(claims)
+    icr = icr_checks.x_icr_claims()
+    entries = (
+        verdict_entries(model)
+        | verdict_entries(control)
+        | verdict_entries(claims)
+        | verdict_entries(icr)
+    )
     return {
         "derivations/model.md": markdown_report(
             "SSMR model: derivation vs. paper",
@@ -64,6 +70,9 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
             digest,
             versions,
             model_sections,
+            claims=icr,
+            claims_heading="Beyond the paper: where the model's friction puts X_ICR",
+            claims_intro=icr_checks.__doc__ or "",
         ),
         "derivations/control.md": markdown_report(
             "Backstepping + adaptive NTSMC: derivation vs. paper",

@@ -427,6 +427,10 @@ SLIP_KEYS = ("mu_traction", "mu_lateral", "rolling", "com_height", "wheel_inerti
              "slip_velocity")  # fmt: skip
 
 
+#: the real stability interval of classical RK4, |h lambda| <= 2.785 (rounded down)
+RK4_STABLE = 2.78
+
+
 def check_plant(s: Scenario, need: Any) -> None:
     """[plant] model: the slip plant's keys within their ranges, and only with the slip
     plant; the slip plant runs the default law in continuous mode."""
@@ -449,6 +453,25 @@ def check_plant(s: Scenario, need: Any) -> None:
         e = slip_plant.PARAMS.entry(name)
         assert e.lo is not None and e.hi is not None
         need(e.lo <= value <= e.hi, f"plant.{name}", value, _fmt_range(e.lo, e.hi, e.unit))
+    # RK4's real stability interval is |h lambda| <= 2.785; the stiffest mode of the slip
+    # plant is a wheel's spin against its contact's regularised friction:
+    # lambda = -r^2 mu_t N / (J v_s), with the larger static wheel load N (per wheel drive;
+    # a coupled side averages its two wheels' loads and inertias)
+    r = s.robot
+    wheel_n = p.mass * r.g * max(r.a, r.b) / (2 * (r.a + r.b))  # type: ignore[operator]
+    if p.drive == "side":
+        wheel_n = p.mass * r.g / 4  # type: ignore[operator]
+    rate = r.r**2 * p.mu_traction * wheel_n / (p.wheel_inertia * p.slip_velocity)  # type: ignore[operator]
+    limit = RK4_STABLE / rate
+    need(
+        s.simulation.dt <= limit,
+        "simulation.dt",
+        s.simulation.dt,
+        f"must be <= {limit:.3g} s with the slip plant: its wheel-spin mode has the time "
+        f"constant J v_s / (r^2 mu_traction N) = {1 / rate:.3g} s and RK4 is stable for "
+        f"dt <= {RK4_STABLE} times it (raise plant.slip_velocity or plant.wheel_inertia, or "
+        "lower dt)",
+    )
     need(
         s.simulation.control == "continuous",
         "simulation.control",
