@@ -246,3 +246,43 @@ def test_the_constrained_plant_is_untouched() -> None:
     assert len(s.params()) == len(layout.PARAMS)
     r = engine.simulate(config.load("paper", ["simulation.T=0.5"]), lib())
     assert r.plant is None
+
+
+def test_fast_variant_closed_loop_matches_the_hand_closed_loop() -> None:
+    """The paper scenario's options are the fast variant's: its slip closed loop (the fast
+    controller) agrees with the hand formulas, and a run with it with the generic one."""
+    s = config.load("paper", SLIP)
+    p, ps = s.params(), slip.slip_params(s)
+    assert build.select_variant(p) == "fast"
+    f = lib().function("slip_closed_loop_ellipse_fast")
+    sp_ = dict(mu_t=1.0, h=0.0, J=s.plant.wheel_inertia, v_s=0.05, drive="side")
+    rng = np.random.default_rng(12)
+    for _ in range(10):
+        x = slip.initial_state(s) + rng.normal(0.0, 0.3, slip.NX)
+        w = np.array([0.15, 0.35, -0.18, 0.0, 1.0, -2.0, 0.5, 0.2, 0.0, 0.0])
+        x_dot, y, z = (a.copy() for a in f(x, w, p, ps))
+        hx, hy, hz = hand.slip_closed_loop(x, w, p, sp_)
+        np.testing.assert_allclose(x_dot, hx, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(y, hy, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(z, hz, rtol=1e-10, atol=1e-10)
+    short = config.load("paper", [*SLIP, "initial.q=[0, 0, 0]", "simulation.T=2"])
+    fast = engine.simulate(short, lib())
+    generic = engine.simulate(short, lib(), variant="generic")
+    assert np.abs(fast.x - generic.x).max() < 1e-9
+
+
+def test_on_plant_shows_the_paper_law_and_the_corrected_design(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from ssmr_codegen import on_plant
+
+    out = tmp_path / "runs.json"
+    assert on_plant.main(["--T", "6", "--json", str(out)]) == 0
+    rows = {(r["scenario"], r["start"]): r for r in json.loads(out.read_text())}
+    assert len(rows) == 4
+    paper = rows[("paper", "paper")]
+    # the law asks for far more than a side transmits at t = 0 (about -2000 / +400 N m)
+    assert abs(paper["tau_at_start_Nm"][0]) > 10 * paper["side_traction_limit_Nm"]
+    assert paper["side_traction_limit_Nm"] == pytest.approx(116 * 9.81 / 2 * 0.2)
+    assert paper["stopped_at_s"] is not None  # diverges
+    assert "paper" in capsys.readouterr().out

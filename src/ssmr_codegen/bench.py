@@ -49,6 +49,7 @@ TARGETS = {
     "montecarlo_overhead_share": 0.1,
     "runtime_loop_vs_harness": 1.1,
     "baseline_final_error_agreement_m": 1e-6,
+    "slip_step_vs_constrained": 2.0,
 }
 
 
@@ -383,6 +384,33 @@ def bench_loops(s: config.Scenario, lib: build.Library, repeat: int) -> dict[str
     return out
 
 
+def bench_slip(lib: build.Library, repeat: int) -> dict[str, float]:
+    """Per-step cost of the slip plant's closed loop against the constrained plant's, the
+    same 10 s of the paper scenario from a start on the reference (from the paper's start
+    the paper's law diverges on the slip plant), engine.run's loop time, interleaved."""
+    base = ["initial.q=[0, 0, 0]", "simulation.T=10"]
+    slip = [*base, 'plant.model="slip"']
+    runs = {
+        "constrained_generic": (config.load("paper", base), "generic"),
+        "constrained_fast": (config.load("paper", base), "fast"),
+    }
+    for tyre in ("ellipse", "pacejka"):
+        s = config.load("paper", [*slip, f'plant.tyre="{tyre}"'])
+        runs |= {f"slip_{tyre}_generic": (s, "generic"), f"slip_{tyre}_fast": (s, "fast")}
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(max(repeat, 5)):
+        for k, (scenario, variant) in runs.items():
+            info = engine.run(scenario, lib, lambda b: None, variant=variant)
+            times[k].append(info.loop_seconds / scenario.n_steps)
+    out = {f"{k}_step_ns": 1e9 * statistics.median(v) for k, v in times.items()}
+    for tyre in ("ellipse", "pacejka"):
+        for v in ("generic", "fast"):
+            out[f"slip_{tyre}_vs_{v}"] = (
+                out[f"slip_{tyre}_{v}_step_ns"] / out[f"constrained_{v}_step_ns"]
+            )
+    return out
+
+
 def bench_generate(repeat: int) -> dict[str, float]:
     py = sys.executable
     noop = median_time(
@@ -518,6 +546,17 @@ def table(results: dict[str, Any]) -> str:
             "<= 1 s",
             float("nan"),
         ),
+        *[
+            (
+                f"slip plant ({tyre}), {ref} controller, per RK4 step",
+                f"{r[f'slip_{tyre}_{ref}_step_ns']:.0f} ns",
+                "<= 2x constrained",
+                r[f"slip_{tyre}_vs_{ref}"],
+            )
+            for tyre in ("ellipse", "pacejka")
+            for ref in ("generic", "fast")
+            if f"slip_{tyre}_{ref}_step_ns" in r
+        ],
         ("make generate, nothing changed", f"{r['generate_noop_s']:.2f} s", "<= 1 s", float("nan")),
         ("make generate, from clean", f"{r['generate_clean_s']:.1f} s", "<= 20 s", float("nan")),
     ]
@@ -598,6 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {}
     results |= bench_controller(s, lib, args.repeat)
     results |= bench_simulation(s, lib, args.repeat, args.horizon)
+    results |= bench_slip(lib, args.repeat)
     results |= bench_generate(max(3, args.repeat // 2))
     if not args.quick:
         from ssmr_codegen import bench_system

@@ -40,7 +40,8 @@ def _plant_core(
     ps: ca.SX,
 ) -> tuple[ca.SX, ca.SX]:
     """(xs_dot (7), outputs (21)) of the slip plant as SX, in stages: the
-    per-load forces, the normal loads from them, then the accelerations."""
+    per-load forces, the axle and side load sums from them, the wheel loads, then the
+    accelerations."""
     P = decl.PARAMS
     robot_syms = fn.block_symbols(layout.ROBOT_BLOCK)
     table: dict[sp.Basic, ca.SX] = {s: xs[i] for i, s in enumerate(sm.STATE)}
@@ -60,13 +61,12 @@ def _plant_core(
     plant_sym = sm.slip_plant(tyre)
     tr = Translator(table)
     phi = tr.matrix(plant_sym.phi)
-    tr2 = Translator(table | {s: phi[i] for i, s in enumerate([*sm.phi_x, *sm.phi_y])})
-    loads = tr2.matrix(plant_sym.loads)
-    tr3 = Translator(
-        table
-        | {s: phi[i] for i, s in enumerate([*sm.phi_x, *sm.phi_y])}
-        | {s: loads[i] for i, s in enumerate(sm.N)}
-    )
+    table |= {s: phi[i] for i, s in enumerate([*sm.phi_x, *sm.phi_y])}
+    sums = Translator(table).matrix(plant_sym.sums)
+    table |= {sm.N_front: sums[0], sm.N_left: sums[1]}
+    loads = Translator(table).matrix(plant_sym.loads)
+    table |= {s: loads[i] for i, s in enumerate(sm.N)}
+    tr3 = Translator(table)
     return tr3.matrix(plant_sym.xs_dot), tr3.matrix(plant_sym.outputs)
 
 
@@ -87,7 +87,7 @@ def plant_function(tyre: sm.TyreKind) -> ca.Function:
     )
 
 
-def true_motion_function(spec: FunctionSpec) -> ca.Function:
+def true_motion_function(spec: FunctionSpec, fast: bool = False) -> ca.Function:
     """A law function of the true motion with X_ICR = -v_y / omega: its ``x_icr`` input
     becomes ``v_y``. X_ICR enters the constrained kinematics only as -X_ICR omega, so after
     expansion no division by omega is left (checked)."""
@@ -99,19 +99,23 @@ def true_motion_function(spec: FunctionSpec) -> ca.Function:
             raise AssertionError(f"{spec.name}: X_ICR does not enter as X_ICR omega")
         outputs.append((name, e))
     inputs = [("v_y", (sm.v_y,)) if n == "x_icr" else (n, fn.args()[n]) for n in spec.inputs]
-    return fn.sx_function(f"{spec.name}_slip", inputs, outputs)
+    fixed = fn.fast_fixed() if fast else None
+    return fn.sx_function(f"{spec.name}_slip", inputs, outputs, fixed)
 
 
-def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
+def closed_loop_functions(tyre: sm.TyreKind, fast: bool = False) -> list[ca.Function]:
     """slip_closed_loop_<tyre> (x[19], w[10], p, ps) -> (x_dot, y, z) and
-    slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start).
+    slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start);
+    ``fast``: the same with the controller of the fast variant (layout.FAST_FIXED; names
+    end in ``_fast``), for the scenarios build.select_variant gives "fast".
 
     x = [layout.STATE, plants.slip.STATES]; the wiring is that of
     functions.simulation_functions with the slip plant in place of the constrained one.
     """
     law = fn.law()
-    control = fn.control_functions()
-    funcs = {f.name(): f for f in control}
+    suffix = fn.FAST_SUFFIX if fast else ""
+    control = fn.control_functions(fn.fast_fixed() if fast else None, suffix)
+    funcs = {f.name().removesuffix(suffix): f for f in control}
     nw, np_ = len(layout.EXOGENOUS), len(layout.PARAMS)
     x, w = ca.SX.sym("x", NX), ca.SX.sym("w", nw)
     p, ps = ca.SX.sym("p", np_), ca.SX.sym("ps", len(decl.PARAMS))
@@ -151,7 +155,7 @@ def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
     env["v_y"] = v_y
     # the law's functions of the true motion (S_dot along it) read the constrained plant's
     # X_ICR, which enters only as the lateral velocity -X_ICR omega: here it is v_y itself
-    funcs |= {f.name: true_motion_function(f) for f in law.functions if "x_icr" in f.inputs}
+    funcs |= {f.name: true_motion_function(f, fast) for f in law.functions if "x_icr" in f.inputs}
 
     def call(name: str) -> dict[str, ca.SX]:
         f = funcs[name]
@@ -170,7 +174,7 @@ def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
     value |= {n: results[f][o][i] for n, (f, o, i) in law.signals.items()}
     x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"], xs_dot[1], xs_dot[3:7])
     y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
-    tag = "_" + tyre
+    tag = "_" + tyre + suffix
     closed = ca.Function(
         "slip_closed_loop" + tag, [x, w, p, ps], [x_dot, y, z],
         ["x", "w", "p", "ps"], ["x_dot", "y", "z"], {"cse": True},
@@ -189,8 +193,8 @@ def closed_loop_functions(tyre: sm.TyreKind) -> list[ca.Function]:
     return [closed, step]
 
 
-def checked_loop(tyre: sm.TyreKind, step: ca.Function) -> tuple[str, str]:
-    """``slip_loop_<tyre>``: n RK4 steps of the slip closed loop, stopping at the first
+def checked_loop(tyre: str, step: ca.Function) -> tuple[str, str]:
+    """``slip_loop_<tyre>`` (tyre with its variant suffix): n RK4 steps of the slip closed loop, stopping at the first
     whose state, signals or plant outputs are not finite or exceed layout.DIVERGENCE_BOUNDS
     (definition, header declaration)."""
     nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
@@ -243,7 +247,8 @@ def checked_loop(tyre: sm.TyreKind, step: ca.Function) -> tuple[str, str]:
 NOTE = (
     "The slip plant (src/ssmr_codegen/plants/slip/model.py) in closed loop with the\n"
     "generic controller: slip_closed_loop_<tyre>, slip_rk4_step_<tyre>, slip_plant_<tyre>\n"
-    "for tyre = ellipse, pacejka; slip_loop_<tyre>: checked C loops of the RK4 steps."
+    "for tyre = ellipse, pacejka; the same with the fast variant's controller (names end\n"
+    "in _fast, layout.py FAST_FIXED); slip_loop_<tyre>[_fast]: checked C loops of the steps."
 )
 
 
@@ -252,6 +257,11 @@ def generated_set() -> fn.GeneratedSet:
     functions: list[ca.Function] = []
     for tyre in sm.TYRES:
         functions += [plant_function(tyre), *closed_loop_functions(tyre)]
+        functions += closed_loop_functions(tyre, fast=True)
     steps = {f.name(): f for f in functions}
-    loops = tuple(checked_loop(t, steps[f"slip_rk4_step_{t}"]) for t in sm.TYRES)
+    loops = tuple(
+        checked_loop(t + suffix, steps[f"slip_rk4_step_{t}{suffix}"])
+        for t in sm.TYRES
+        for suffix in ("", fn.FAST_SUFFIX)
+    )
     return fn.GeneratedSet(decl.GENERATED, tuple(functions), NOTE, loops=loops)

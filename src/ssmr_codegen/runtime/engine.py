@@ -280,7 +280,7 @@ def run(
     if scenario.plant.model == "slip":
         from ssmr_codegen.runtime import slip
 
-        return slip.run(scenario, lib, on_block, on_progress, signals)
+        return slip.run(scenario, lib, on_block, on_progress, signals, variant)
     if scenario.simulation.control == "sampled":
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt

@@ -107,22 +107,28 @@ def run(
     on_block: Callable[[engine.Block], None],
     on_progress: Callable[[int, int], None] | None = None,
     signals: tuple[Iterable[np.ndarray], np.ndarray] | None = None,
+    variant: str | None = None,
 ) -> engine.RunInfo:
     """engine.run for the slip plant: the same blocks, each with ``plant`` (m, len(COLUMNS)).
 
-    One C call per block (``slip_loop_<tyre>``), which stops at the first step that is not
+    One C call per block (``slip_loop_<tyre>``, ``_fast`` with the fast variant's
+    controller: ``variant``, by default build.select_variant's choice), which stops at the first step that is not
     finite or exceeds the divergence bounds; a wheel that leaves the ground stops the run
     too. Raises engine.SimulationFaultError.
     """
     h = scenario.simulation.dt
     n = scenario.n_steps
-    tyre = _tyre(scenario)
+    p = scenario.params()
+    # the fast variant's controller where the scenario's options are those it fixes
+    variant = variant or build.select_variant(p)
+    if variant not in build.VARIANTS:
+        raise ValueError(f"variant {variant!r}: the slip plant has {', '.join(build.VARIANTS)}")
+    tyre = _tyre(scenario) + ("_fast" if variant == "fast" else "")
     loop = lib.c_function(f"{decl.LOOP}_{tyre}")
     ptr = ctypes.c_void_p
     loop.restype = ctypes.c_int
     loop.argtypes = [ptr] * 5 + [ctypes.c_longlong] + [ptr] * 3
     closed = lib.function(f"slip_closed_loop_{tyre}")
-    p = scenario.params()
     ps = slip_params(scenario)
     hh = np.array([h])
     w_blocks, w_end = engine._exogenous(scenario, signals)

@@ -22,7 +22,8 @@ Derivation steps (each a function below):
                 ellipse law; peak 1 at |u| = 3.4, 0.988 as |u| -> oo).
 5. Normal loads: vertical force balance, roll and pitch moment balance about the CoM at
    height h with the ground forces F_i = N_i phi_i, and a rigid chassis on equally stiff
-   wheels (no warp: N_1 + N_3 = N_2 + N_4); solved exactly for N (:func:`normal_loads`).
+   wheels (no warp: N_1 + N_3 = N_2 + N_4); solved exactly, through the front-axle and
+   left-side sums (:func:`axle_side_loads`, :func:`load_split`, :func:`normal_loads`).
    With h = 0 these are the static loads of ssmr_codegen.model.wheel_loads.
 6. Wheel spin: J spin_i_dot = tau_i - r F_xi - r rolling N_i sat(r spin_i) with
    sat(x) = x / sqrt(x^2 + v_s^2) (rolling resistance as a moment on the wheel). Side drive:
@@ -161,22 +162,52 @@ def force_per_load(tyre: TyreKind = "ellipse") -> sp.Matrix:
     return sp.Matrix(rows)
 
 
+#: axle and side sums of the normal loads, an intermediate stage: front axle N_2 + N_3,
+#: left side N_1 + N_2
+N_front, N_left = sp.symbols("N_front N_left", real=True)
+
+
 @cache
-def normal_loads() -> sp.Matrix:
-    """N_1..N_4 (N) in terms of the per-load forces phi (the symbols :data:`phi_x`,
-    :data:`phi_y`): vertical, roll and pitch balance about the CoM at height h, no warp.
+def load_split() -> sp.Matrix:
+    """N_1..N_4 (N) from the front-axle and left-side sums (:data:`N_front`,
+    :data:`N_left`), the total m g and a chassis without warp (N_1 + N_3 = N_2 + N_4)."""
+    loads = list(N)
+    sol = sp.solve(
+        [sp.Eq(sum(loads), m * g), sp.Eq(loads[1] + loads[2], N_front),
+         sp.Eq(loads[0] + loads[1], N_left), sp.Eq(loads[0] + loads[2], loads[1] + loads[3])],
+        loads, dict=True,
+    )[0]  # fmt: skip
+    return sp.Matrix([sol[n] for n in loads])
+
+
+@cache
+def axle_side_loads() -> sp.Matrix:
+    """[N_front, N_left] (N) in terms of the per-load forces phi (the symbols :data:`phi_x`,
+    :data:`phi_y`): roll and pitch balance about the CoM at height h.
 
     The moment of the contact force (F_x, F_y, N) at (x_i, y_i, -h) about the CoM is
-    (y_i N + h F_y, -h F_x - x_i N, .); the chassis neither rolls nor pitches."""
-    loads = list(N)
-    eqs = [
-        sp.Eq(sum(loads), m * g),
-        sp.Eq(sum(y * n + h * n * f for (_, y), n, f in zip(WHEELS, loads, phi_y, strict=True)), 0),
-        sp.Eq(sum(-h * n * f - x * n for (x, _), n, f in zip(WHEELS, loads, phi_x, strict=True)), 0),
-        sp.Eq(loads[0] + loads[2] - loads[1] - loads[3], 0),
-    ]  # fmt: skip
-    sol = sp.solve(eqs, loads, dict=True)[0]
-    return sp.Matrix([sp.factor(sp.cancel(sol[n])) for n in loads])
+    (y_i N + h F_y, -h F_x - x_i N, .); the chassis neither rolls nor pitches. With
+    F_i = N_i phi_i and the loads of :func:`load_split` these are two linear equations in
+    (N_front, N_left), solved exactly (one common determinant)."""
+    loads = load_split()
+    roll = sum(y * n + h * n * f for (_, y), n, f in zip(WHEELS, loads, phi_y, strict=True))
+    pitch = sum(-h * n * f - x * n for (x, _), n, f in zip(WHEELS, loads, phi_x, strict=True))
+    A, rhs = sp.linear_eq_to_matrix([sp.expand(roll), sp.expand(pitch)], [N_front, N_left])
+    A = A.applyfunc(sp.factor_terms)
+    rhs = rhs.applyfunc(sp.factor_terms)
+    # Cramer's rule on the 2x2 as it stands (expanding it would multiply the operations)
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    return sp.Matrix(
+        [(A[1, 1] * rhs[0] - A[0, 1] * rhs[1]) / det, (A[0, 0] * rhs[1] - A[1, 0] * rhs[0]) / det]
+    )
+
+
+@cache
+def normal_loads() -> sp.Matrix:
+    """N_1..N_4 (N) in terms of the per-load forces phi: :func:`load_split` of
+    :func:`axle_side_loads` (vertical, roll and pitch balance, no warp)."""
+    sums = axle_side_loads()
+    return load_split().xreplace({N_front: sums[0], N_left: sums[1]}).applyfunc(sp.cancel)
 
 
 def sat(x: sp.Expr) -> sp.Expr:
@@ -204,13 +235,15 @@ class SlipPlant:
     """The slip plant in stages: each stage's symbols are defined from the previous ones.
 
     phi : 8x1 [phi_x1..4, phi_y1..4] from the state (:func:`force_per_load`).
-    loads : 4x1 N_1..4 from phi (:func:`normal_loads`).
+    sums : 2x1 [N_front, N_left] from phi (:func:`axle_side_loads`).
+    loads : 4x1 N_1..4 from the sums (:func:`load_split`).
     xs_dot : 7x1 [v_x_dot, v_y_dot, omega_dot, spin_1..4_dot] from state, phi and N.
     q_dot : 3x1 [X_dot, Y_dot, theta_dot] from the state.
     outputs : 21x1 [N, slip_x, slip_y, F_x, F_y, x_icr] (plants.slip.OUTPUTS order).
     """
 
     phi: sp.Matrix
+    sums: sp.Matrix
     loads: sp.Matrix
     xs_dot: sp.Matrix
     q_dot: sp.Matrix
@@ -241,12 +274,14 @@ def slip_plant(tyre: TyreKind = "ellipse") -> SlipPlant:
     )  # fmt: skip
     x_icr = -v_y * omega / (omega**2 + OMEGA_0**2)
     outputs = sp.Matrix([*N, *s[:, 0], *s[:, 1], *Fx, *Fy, x_icr])
-    return SlipPlant(sp.Matrix([*phi[:, 0], *phi[:, 1]]), normal_loads(), xs_dot, q_dot, outputs)
+    phis = sp.Matrix([*phi[:, 0], *phi[:, 1]])
+    return SlipPlant(phis, axle_side_loads(), load_split(), xs_dot, q_dot, outputs)
 
 
 def inline(expr: sp.Matrix, tyre: TyreKind = "ellipse") -> sp.Matrix:
     """``expr`` with the stage symbols (N, phi) replaced by their definitions."""
     plant = slip_plant(tyre)
     phis = dict(zip([*phi_x, *phi_y], plant.phi, strict=True))
-    loads = {n: e.xreplace(phis) for n, e in zip(N, plant.loads, strict=True)}
-    return expr.xreplace(loads).xreplace(phis)
+    sums = {N_front: plant.sums[0], N_left: plant.sums[1]}
+    loads = {n: e.xreplace(sums) for n, e in zip(N, plant.loads, strict=True)}
+    return expr.xreplace(loads).xreplace(sums).xreplace(phis)
