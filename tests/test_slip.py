@@ -5,6 +5,7 @@ against its steady circling, and its scenario keys' one-line errors."""
 from __future__ import annotations
 
 import json
+import re
 from functools import cache
 from pathlib import Path
 
@@ -122,7 +123,8 @@ def test_friction_only_dissipates_and_respects_the_ellipse(tyre: sm.TyreKind) ->
     assert np.all(fx * sx + fy * sy <= 0)
     assert np.all((fx / 1.0) ** 2 + (fy / 0.35) ** 2 <= 1 + 1e-12)
     f = sp.lambdify([*sm.STATE], list(sm.force_per_load(tyre)[0, :].xreplace(
-        {sm.a: 0.5, sm.c: 0.3, sm.r: 0.2, sm.mu_t: 1.0, sm.mu_l: 0.35, sm.v_s: 0.05})), "numpy")  # fmt: skip
+        {sm.a: 0.5, sm.c: 0.3, sm.r: 0.2, sm.mu_t: 1.0, sm.mu_l: 0.35, sm.v_s: 0.05})),
+        "numpy")  # fmt: skip
     # wheel 1 at (-a, c) with omega = 0: slip (v_x - r spin_1, v_y)
     got = f(0.3, 0.1, 0.0, 1.0, 0, 0, 0)
     want = hand.slip_friction(0.3 - 0.2, 0.1, 1.0, 0.35, 0.05, tyre)
@@ -233,7 +235,9 @@ def test_bad_slip_input_is_one_line(
 
 
 def test_slip_keys_need_the_slip_plant() -> None:
-    with pytest.raises(config.ConfigError, match='plant.mu_traction = 2.0: needs plant.model = "slip"'):
+    with pytest.raises(
+        config.ConfigError, match=re.escape('plant.mu_traction = 2.0: needs plant.model = "slip"')
+    ):
         config.load("paper", ["plant.mu_traction=2"])
     with pytest.raises(config.ConfigError, match="continuous mode only"):
         config.load("paper_sampled", SLIP)

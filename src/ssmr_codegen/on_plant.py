@@ -57,7 +57,9 @@ def run_one(scenario: str, start: str, plant: str, T: float, extra: list[str],
     tau = np.concatenate([np.stack([b.signal("tau_left"), b.signal("tau_right")], 1)
                           for b in kept])  # fmt: skip
     after = t >= s.simulation.transient
-    out["rms_error_after_transient_m"] = float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else math.nan
+    out["rms_error_after_transient_m"] = (
+        float(np.sqrt(np.mean(err[after] ** 2))) if after.any() else math.nan
+    )
     out["final_error_m"] = float(err[-1])
     out["tau_at_start_Nm"] = [float(tau[0, 0]), float(tau[0, 1])]
     out["max_abs_tau_Nm"] = float(np.abs(tau).max())
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plant", default="slip", help='[plant] model (default "slip")')
     ap.add_argument("--T", type=float, default=50.0, help="seconds per run (default 50)")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
-    cli.add_overrides(ap, "extra scenario overrides for every run, e.g. plant.tyre=\"pacejka\"")
+    cli.add_overrides(ap, 'extra scenario overrides for every run, e.g. plant.tyre="pacejka"')
     args = ap.parse_args(argv)
     try:
         lib = build.load()

@@ -138,7 +138,8 @@ def closed_loop_functions(tyre: sm.TyreKind, fast: bool = False) -> list[ca.Func
     xs = ca.vertcat(env["eta"][0], v_y, env["eta"][1], x[NX0 + 1 : NX])
     core_in = [ca.SX.sym("xs", 7), ca.SX.sym("tau", 2), ca.SX.sym("tau_d", 2),
                ca.SX.sym("world", 4), ca.SX.sym("robot", len(layout.ROBOT_BLOCK)),
-               ca.SX.sym("plant", len(layout.PLANT_BLOCK)), ca.SX.sym("ps", len(decl.PARAMS))]  # fmt: skip
+               ca.SX.sym("plant", len(layout.PLANT_BLOCK)),
+               ca.SX.sym("ps", len(decl.PARAMS))]  # fmt: skip
     core = ca.Function("slip_core", core_in, list(_plant_core(tyre, *core_in)))
     xs_dot, z = core(xs, tau, env["tau_d"], env["world"], env["robot"], env["plant"], ps)
     theta, vx, om = env["q"][2], env["eta"][0], env["eta"][1]
@@ -194,15 +195,16 @@ def closed_loop_functions(tyre: sm.TyreKind, fast: bool = False) -> list[ca.Func
 
 
 def checked_loop(tyre: str, step: ca.Function) -> tuple[str, str]:
-    """``slip_loop_<tyre>`` (tyre with its variant suffix): n RK4 steps of the slip closed loop, stopping at the first
-    whose state, signals or plant outputs are not finite or exceed layout.DIVERGENCE_BOUNDS
-    (definition, header declaration)."""
+    """``slip_loop_<tyre>`` (tyre with its variant suffix): n RK4 steps of the slip closed
+    loop, stopping at the first whose state, signals or plant outputs are not finite or
+    exceed layout.DIVERGENCE_BOUNDS (definition, header declaration)."""
     nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
     name = f"{decl.LOOP}_{tyre}"
     sane = f"{name}_sane"
     doc = (
         f"/* {name}: n steps of {step.name()} from x0[{NX}] with W[{nw}x3n] (the RK4 samples\n"
-        f" * of w per step, column-major), h[1], p[{len(layout.PARAMS)}] and ps[{len(decl.PARAMS)}];"
+        f" * of w per step, column-major), h[1], p[{len(layout.PARAMS)}] and "
+        f"ps[{len(decl.PARAMS)}];"
         f" writes X[{NX}xn] (state\n"
         f" * after each step), Y[{ny}xn] and Z[{NZ}xn] (signals and plant outputs at its start).\n"
         " * Stops after the first step k whose X[:, k], Y[:, k] or Z[:, k] is not finite or\n"

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from functools import cache
 
-import numpy as np
 import sympy as sp
 from scipy.optimize import fsolve
 
@@ -48,7 +47,9 @@ def _lateral_terms() -> list[tuple[sp.Expr, sp.Expr, sp.Expr]]:
     kin = mdl.kinematics()
     return [
         (x_i, n_i, kin.wheel_velocities[i, 1].subs(mdl.x_icr, X))
-        for i, ((x_i, _), n_i) in enumerate(zip(mdl.WHEEL_POSITIONS, mdl.wheel_loads(), strict=True))
+        for i, ((x_i, _), n_i) in enumerate(
+            zip(mdl.WHEEL_POSITIONS, mdl.wheel_loads(), strict=True)
+        )
     ]
 
 
@@ -150,16 +151,19 @@ def slip_steady_state(
     sol, _, ok, msg = fsolve(lambda z: f(*z), guess, xtol=1e-13, full_output=True)
     if ok != 1:
         raise RuntimeError(f"steady state not found: {msg}")
-    return {"v_y": float(sol[0]), "x_icr": float(-sol[0] / omega), "spin_left": float(sol[1]),
-            "spin_right": float(sol[2]), "tau_left": float(sol[3]), "tau_right": float(sol[4])}  # fmt: skip
+    names = ("v_y", "spin_left", "spin_right", "tau_left", "tau_right")
+    out = {n: float(x) for n, x in zip(names, sol, strict=True)}
+    return out | {"x_icr": -out["v_y"] / omega}
 
 
 @cache
 def verdict_numbers() -> dict[str, float]:
     """The admitted X_ICR at the paper's operating point, by friction law (m)."""
     sign = admitted_x_icr_sign().subs(PAPER).subs({mdl.v: V_PAPER, mdl.omega: OMEGA_PAPER})
-    closed = tanh_front_axle().subs(PAPER).subs(
-        {mdl.v: V_PAPER, mdl.omega: OMEGA_PAPER, mdl.eps: EPSILON_PAPER}
+    closed = (
+        tanh_front_axle()
+        .subs(PAPER)
+        .subs({mdl.v: V_PAPER, mdl.omega: OMEGA_PAPER, mdl.eps: EPSILON_PAPER})
     )
     out = {
         "sign": float(sign),
@@ -183,22 +187,22 @@ SLIP_WIDTHS = (0.02, 0.01, 0.005)
 
 NOTE = """\
 With the model's own per-wheel Coulomb friction and static load split, steady turning admits
-no X_ICR inside (-a, b): there every wheel slides, the lateral forces are fixed at
-mu_y g m (b - a)/(a + b) sgn(omega), and the centripetal force m v omega can equal that only
-on a set of measure zero. The balance holds when one axle sticks and carries the lateral
-force that is missing; the front axle can do so for -mu_y g (a - b)/(a + b) <= v omega <=
-mu_y g (omega > 0), the rear only for v omega <= -mu_y g (a - b)/(a + b) < 0 (reversing
-into the turn). For the paper's robot (front axle 60 % of the weight, a > b) turning
-forwards, the no-slip point is the front axle, X_ICR = b = +0.37 m, for every lateral
-acceleration up to mu_y g; the printed X_ICR0 = -0.18 m (behind the CoM) is not admitted
-by any of them. Regularised friction moves it only by the width of the regularisation:
-tanh(v_iy/epsilon) gives b - (epsilon/omega) atanh(b/a - v omega (a + b)/(mu_y g a)). The
-slip plant (forces from combined slip in a friction ellipse, wheel spin) puts it further
-behind the front axle the wider its regularisation slip_velocity is compared with the
-lateral slip speeds omega (x_i - X_ICR) of the turn (a few cm/s at the paper's 0.2 rad/s),
-and tends to b as slip_velocity shrinks; it stays ahead of the centre of mass. The yaw balance does not constrain X_ICR: it fixes the side
-torque difference. MuJoCo (the robot of [robot] with mu_y0 lateral friction) measured
-about +0.34 m."""
+no X_ICR inside (-a, b): there every wheel slides, the lateral forces are fixed at mu_y g m
+(b - a)/(a + b) sgn(omega), and the centripetal force m v omega can equal that for one value
+of v omega only. The balance holds when one axle sticks and carries the lateral force that
+is missing; the front axle can do so for -mu_y g (a - b)/(a + b) <= v omega <= mu_y g (omega
+> 0), the rear only for v omega <= -mu_y g (a - b)/(a + b) < 0 (reversing into the turn).
+For the paper's robot (front axle 60 % of the weight, a > b) turning forwards, the no-slip
+point is the front axle, X_ICR = b = +0.37 m, for every lateral acceleration up to mu_y g;
+the printed X_ICR0 = -0.18 m (behind the CoM) is admitted by none of them. Regularised
+friction moves it only by the width of the regularisation: tanh(v_iy/epsilon) gives b -
+(epsilon/omega) atanh(b/a - v omega (a + b)/(mu_y g a)). The slip plant (forces from
+combined slip in a friction ellipse, wheel spin) puts it further behind the front axle the
+wider its regularisation slip_velocity is compared with the lateral slip speeds omega (x_i -
+X_ICR) of the turn (a few cm/s at the paper's 0.2 rad/s), and tends to b as slip_velocity
+shrinks; it stays ahead of the centre of mass. The yaw balance does not constrain X_ICR: it
+fixes the side torque difference. MuJoCo (the robot of [robot] with mu_y0 lateral friction)
+measured about +0.34 m."""
 
 
 def x_icr_claims() -> list[Comparison]:

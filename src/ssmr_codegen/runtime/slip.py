@@ -90,7 +90,7 @@ def _fault(X: np.ndarray, Y: np.ndarray, Z: np.ndarray, t0: float, h: float) -> 
 def _lift_off(Z: np.ndarray, t0: float, h: float) -> None:
     """A wheel whose normal load is negative has left the ground: the planar plant no longer
     describes the robot (it would pull on the ground). Raise at the first such sample."""
-    loads = Z[: 4]
+    loads = Z[:4]
     if loads.min() >= 0.0:
         return
     k = int(np.argmax((loads < 0).any(axis=0)))
@@ -112,9 +112,9 @@ def run(
     """engine.run for the slip plant: the same blocks, each with ``plant`` (m, len(COLUMNS)).
 
     One C call per block (``slip_loop_<tyre>``, ``_fast`` with the fast variant's
-    controller: ``variant``, by default build.select_variant's choice), which stops at the first step that is not
-    finite or exceeds the divergence bounds; a wheel that leaves the ground stops the run
-    too. Raises engine.SimulationFaultError.
+    controller: ``variant``, by default build.select_variant's choice), which stops at the
+    first step that is not finite or exceeds the divergence bounds; a wheel that leaves the
+    ground stops the run too. Raises engine.SimulationFaultError.
     """
     h = scenario.simulation.dt
     n = scenario.n_steps
@@ -147,7 +147,8 @@ def run(
         sampling += t_loop - t_start
         steps = W.shape[1] // 3
         rc = loop(X[:, 0].ctypes.data, W.ctypes.data, hh.ctypes.data, p.ctypes.data,
-                  ps.ctypes.data, steps, X[:, 1:].ctypes.data, Y.ctypes.data, Z.ctypes.data)  # fmt: skip
+                  ps.ctypes.data, steps, X[:, 1:].ctypes.data, Y.ctypes.data,
+                  Z.ctypes.data)  # fmt: skip
         if rc < 0:
             raise RuntimeError(f"{decl.LOOP}_{tyre} returned an error")
         done = steps if rc == 0 else rc
@@ -165,7 +166,7 @@ def run(
             on_progress(k, n)
     if k != n:
         raise ValueError(f"the exogenous blocks cover {k} of {n} steps")
-    x_dot, y_end, z_end = closed(X[:, 0], w_end.ravel(), p, ps)
+    _, y_end, z_end = closed(X[:, 0], w_end.ravel(), p, ps)
     y1, z1 = y_end.reshape(-1, 1), z_end.reshape(-1, 1)
     engine._check(X[:NX0, 0:1], y1, n * h, h)
     _lift_off(z1, n * h, h)
@@ -264,7 +265,7 @@ def steady_circling(
     wheels rolling; after T seconds the last ``window`` gives the means. Both plants of a
     cross-validation run this at the same (v, omega) and compare x_icr and tau.
     """
-    a, b, c, r = setup.robot[:4]
+    c, r = setup.robot[2:4]
     stepper = PlantStepper(setup, lib)
     xs = np.concatenate([[0.0, 0.0, 0.0], rolling_spins(0.0, 0.0, c, r)])
     iv = iw = 0.0

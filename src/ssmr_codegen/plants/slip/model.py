@@ -94,12 +94,16 @@ _Y = sp.Function("Y", real=True)(_t)
 
 def _body_frame(expr: sp.Matrix) -> sp.Matrix:
     """Substitute the time functions' derivatives and values by the plain symbols."""
-    return expr.subs(
-        {
-            sp.Derivative(_X, _t): sp.cos(_th) * _vx - sp.sin(_th) * _vy,
-            sp.Derivative(_Y, _t): sp.sin(_th) * _vx + sp.cos(_th) * _vy,
-        }
-    ).subs({sp.Derivative(_th, _t): omega}).subs({_vx: v_x, _vy: v_y, _th: mdl.theta})
+    return (
+        expr.subs(
+            {
+                sp.Derivative(_X, _t): sp.cos(_th) * _vx - sp.sin(_th) * _vy,
+                sp.Derivative(_Y, _t): sp.sin(_th) * _vx + sp.cos(_th) * _vy,
+            }
+        )
+        .subs({sp.Derivative(_th, _t): omega})
+        .subs({_vx: v_x, _vy: v_y, _th: mdl.theta})
+    )
 
 
 @cache
