@@ -53,6 +53,11 @@ compare: setup
 	$(PY) -m ssmr_codegen.compare --config paper_sin
 	$(PY) -m ssmr_codegen.compare --config paper_realistic
 
+# The paper's law and the corrected design on the slip plant (docs/slip-plant.md).
+.PHONY: on-plant
+on-plant: setup
+	$(PY) -m ssmr_codegen.on_plant --plant slip
+
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup
 	$(PY) -m ssmr_codegen.montecarlo --config paper_mc --n 1000 --seed 1

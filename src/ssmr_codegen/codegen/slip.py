@@ -266,4 +266,20 @@ def generated_set() -> fn.GeneratedSet:
         for t in sm.TYRES
         for suffix in ("", fn.FAST_SUFFIX)
     )
-    return fn.GeneratedSet(decl.GENERATED, tuple(functions), NOTE, loops=loops)
+    return fn.GeneratedSet(decl.GENERATED, tuple(functions), NOTE, defines(), loops)
+
+
+def defines(prefix: str = "SSMR") -> str:
+    """Index constants of ps, the extra states (after layout.STATE in x; SSMR_N_SLIP_STATE
+    is the length of x) and z."""
+    lines = ["/* Index constants of the slip plant (src/ssmr_codegen/plants/slip). */"]
+    for tag, block, offset in (("SLIP", decl.PARAMS, 0), ("SLIP_STATE", decl.STATES, NX0),
+                               ("SLIP_OUT", decl.OUTPUTS, 0)):  # fmt: skip
+        lines.append(f"#define {prefix}_N_{tag} {offset + len(block)}")
+        for i, e in enumerate(block):
+            unit = f"  /* {e.unit} */" if e.unit else ""
+            lines.append(f"#define {prefix}_{tag}_{e.c_name} {offset + i}{unit}")
+    for option in (decl.Drive, decl.Tyre):
+        for m in option:
+            lines.append(f"#define {prefix}_{option.__name__.upper()}_{m.name} {m.value}")
+    return "\n".join(lines) + "\n"

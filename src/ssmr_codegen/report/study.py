@@ -154,6 +154,8 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
         sec = getattr(s, section)
         for f in fields(sec):
             v = getattr(sec, f.name)
+            if v is None:  # an optional key left unset (e.g. [plant] mu_lateral): absent
+                continue
             whole = isinstance(v, int) and not isinstance(v, bool)  # [output] every
             lines.append(f"{f.name} = {v if whole else _toml(v)}")
     return "\n".join(lines) + "\n"

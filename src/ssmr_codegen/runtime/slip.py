@@ -204,6 +204,16 @@ class PlantSetup:
         world = np.array([s.nominal.mu_x0, s.nominal.mu_y0, s.nominal.x_icr0, 0.0])
         return cls(robot, plant, slip_params(s), world, _tyre(s))
 
+    def stable_step(self) -> float:
+        """The largest RK4 step (s) for the stiffest mode, a wheel spinning against its
+        contact (time constant J v_s / (r^2 mu_t N), N the larger static wheel load), with
+        a margin: 2 of RK4's 2.78 time constants."""
+        a, b, _c, r, _m, _I, g = self.robot
+        ps = dict(zip(decl.PARAMS.names, self.ps, strict=True))
+        n_max = self.plant[2] * g * max(a, b) / (2 * (a + b))
+        rate = r**2 * ps["mu_traction"] * n_max / (ps["wheel_inertia"] * ps["slip_velocity"])
+        return float(2.0 / rate)
+
 
 class PlantStepper:
     """RK4 on the compiled plant alone: xs = [v_x, v_y, omega, spin_1..4]."""
@@ -254,7 +264,7 @@ def steady_circling(
     *,
     gains: Sequence[float] = (400.0, 4000.0, 200.0, 2000.0),
     T: float = 20.0,
-    h: float = 1e-3,
+    h: float | None = None,
     window: float = 2.0,
     lib: build.Library | None = None,
 ) -> Circling:
@@ -263,8 +273,10 @@ def steady_circling(
     A PI loop on the body velocities (gains [kp_v N s/m, ki_v N/m, kp_w N m s/rad, ki_w
     N m/rad]) sets the side torques tau_L,R = (F r / 2) -/+ (M r / (2 c)), from rest with the
     wheels rolling; after T seconds the last ``window`` gives the means. Both plants of a
-    cross-validation run this at the same (v, omega) and compare x_icr and tau.
+    cross-validation run this at the same (v, omega) and compare x_icr and tau. ``h``
+    defaults to 1 ms or :meth:`PlantSetup.stable_step`, whichever is smaller.
     """
+    h = min(1e-3, setup.stable_step()) if h is None else h
     c, r = setup.robot[2:4]
     stepper = PlantStepper(setup, lib)
     xs = np.concatenate([[0.0, 0.0, 0.0], rolling_spins(0.0, 0.0, c, r)])
@@ -316,10 +328,12 @@ def torque_step(
     tau_left: float,
     tau_right: float,
     T: float = 5.0,
-    h: float = 1e-3,
+    h: float | None = None,
     lib: build.Library | None = None,
 ) -> StepResponse:
-    """Constant side torques from rest (wheels at rest) for T seconds, sampled every h."""
+    """Constant side torques from rest (wheels at rest) for T seconds, sampled every h
+    (default: 1 ms or :meth:`PlantSetup.stable_step`, whichever is smaller)."""
+    h = min(1e-3, setup.stable_step()) if h is None else h
     stepper = PlantStepper(setup, lib)
     xs = np.zeros(7)
     tau = np.array([tau_left, tau_right], dtype=float)
