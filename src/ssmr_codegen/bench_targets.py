@@ -32,6 +32,7 @@ TARGETS = {
     "baseline_final_error_agreement_m": 1e-6,
     "firmware_instructions_frozen_double": 900.0,
     "firmware_instructions_general_double": 1800.0,
+    "slip_step_vs_constrained": 2.0,
 }
 #: targets that are lower bounds (speed-ups); every other target is an upper bound
 HIGHER_IS_BETTER = frozenset({"speedup_vs_numpy", "montecarlo_parallel_speedup"})
