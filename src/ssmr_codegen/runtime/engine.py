@@ -62,11 +62,16 @@ class Block:
     #: sampled mode: (m, len(EXTRA)) rows of :data:`EXTRA`; None in continuous mode,
     #: where the command is the applied torque and the measurement the true state
     z: np.ndarray | None = None
+    #: a plug-in plant's own rows (m, len(plant_names)), e.g. MuJoCo's tilt and loads
+    plant: np.ndarray | None = None
+    plant_names: tuple[str, ...] = ()
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
+        if self.plant is not None and name in self.plant_names:
+            return self.plant[:, self.plant_names.index(name)]
         if name in EXTRA:
             if self.z is not None:
                 return self.z[:, EXTRA.index(name)]
@@ -101,6 +106,8 @@ class RunInfo:
     variant: str = "generic"  # the generated code that ran
     #: sampled mode: control rate, counts of limited and rejected periods, seed
     sampled: dict[str, Any] | None = None
+    #: a plug-in plant's own summary (plants/), e.g. MuJoCo's tilt, loads, emergent X_ICR
+    plant: dict[str, Any] | None = None
 
 
 @dataclass
@@ -119,12 +126,16 @@ class Result:
     timings: dict[str, float] = field(default_factory=dict)
     z: np.ndarray | None = None  # sampled mode: (N+1, len(EXTRA)) rows of EXTRA
     sampled: dict[str, Any] | None = None  # sampled mode: RunInfo.sampled
+    plant: np.ndarray | None = None  # a plug-in plant's rows (N+1, len(plant_names))
+    plant_names: tuple[str, ...] = ()
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        return Block(0, self.t, self.x, self.y, self.w, self.z).signal(name)
+        return Block(
+            0, self.t, self.x, self.y, self.w, self.z, self.plant, self.plant_names
+        ).signal(name)
 
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
@@ -268,6 +279,17 @@ def run(
     own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
+    if scenario.plant.model != "constrained":
+        # a plug-in plant (plants/): imported here, it builds on this module
+        import importlib
+
+        from ssmr_codegen.plants import DECLARATIONS
+
+        runner = DECLARATIONS[scenario.plant.model].runner
+        assert runner is not None
+        module = importlib.import_module(runner)
+        info: RunInfo = module.run(scenario, lib, on_block, on_progress, signals, variant)
+        return info
     if scenario.simulation.control == "sampled":
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
@@ -487,17 +509,25 @@ def simulate(
     y = np.empty((n + 1, len(layout.SIGNALS)))
     w = np.empty((n + 1, len(layout.EXOGENOUS)))
 
-    z = np.empty((n + 1, len(EXTRA))) if scenario.simulation.control == "sampled" else None
+    sampled = scenario.simulation.control == "sampled" or scenario.plant.model != "constrained"
+    z = np.empty((n + 1, len(EXTRA))) if sampled else None
+    kept: dict[str, Any] = {}
 
     def keep(b: Block) -> None:
         end = b.k0 + b.t.size
         x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
         if z is not None and b.z is not None:
             z[b.k0 : end] = b.z
+        if b.plant is not None:
+            if "rows" not in kept:
+                kept["rows"] = np.full((n + 1, len(b.plant_names)), np.nan)
+                kept["names"] = b.plant_names
+            kept["rows"][b.k0 : end] = b.plant
 
     info = run(scenario, lib, keep, variant=variant)
     t = np.arange(n + 1) * scenario.simulation.dt
-    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled)
+    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled,
+                  kept.get("rows"), kept.get("names", ()))  # fmt: skip
 
 
 def lyapunov_block(

@@ -59,6 +59,14 @@ class ConfigError(ValueError):
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+Vec5 = tuple[float, float, float, float, float]
+
+#: [plant] model: the paper's plant (X_ICR imposed), or MuJoCo (X_ICR emerges from contact)
+PLANT_MODELS = ("constrained", "mujoco")
+#: [plant] drive: front and rear wheels of a side coupled (the paper), or each on its own
+DRIVE_CHOICES = ("side", "wheel")
+#: [plant] wheel_inertia when absent: a 5 kg disc of the paper's r = 0.2 m, 0.5 m r^2
+WHEEL_INERTIA = 0.1
 
 
 @dataclass(frozen=True)
@@ -144,6 +152,19 @@ class Plant:
     epsilon: float
     mass: float | None = None
     inertia: float | None = None
+    #: which plant runs: the paper's "constrained" model, or an independent engine
+    model: str = "constrained"
+    #: the friction keys shared by the plants that model wheel-ground contact (not read by
+    #: the constrained plant): traction limit (longitudinal mu), lateral Coulomb mu (absent:
+    #: [nominal] mu_y0, plus delta_mu_y(t)), rolling-resistance coefficient (absent:
+    #: [nominal] mu_x0, plus delta_mu_x(t)), CoM height (m; 0 = no load transfer), wheel
+    #: spin inertia (kg m^2 per wheel), drive coupling
+    mu_traction: float = 1.0
+    mu_lateral: float | None = None
+    rolling: float | None = None
+    com_height: float = 0.0
+    wheel_inertia: float = WHEEL_INERTIA
+    drive: str = "side"
 
 
 @dataclass(frozen=True)
@@ -208,6 +229,31 @@ class Sensor:
 
 
 @dataclass(frozen=True)
+class Mujoco:
+    """[mujoco]: the MuJoCo plant's contact geometry, solver and limits (docs/mujoco.md).
+
+    timestep (s) must divide the recording step dt (and so the control period); solref =
+    [time constant s, damping ratio], solimp = [d0, dwidth, width m, midpoint, power] of
+    every wheel-ground contact; wheel_width (m) is the capsule's length (two contact points
+    per wheel); wheel_mass (kg, part of robot.m); max_tilt (deg) and airborne (s) stop a run
+    that tips over or leaves the ground (exit 3)."""
+
+    timestep: float = 0.001
+    integrator: str = "implicitfast"
+    cone: str = "elliptic"
+    impratio: float = 1.0
+    solver: str = "Newton"
+    iterations: int = 100
+    tolerance: float = 1e-8
+    solref: Vec2 = (0.02, 1.0)
+    solimp: Vec5 = (0.9, 0.95, 0.001, 0.5, 2.0)
+    wheel_width: float = 0.05
+    wheel_mass: float = 2.0
+    max_tilt: float = 10.0
+    airborne: float = 0.02
+
+
+@dataclass(frozen=True)
 class Output:
     """What the time series output holds; metrics always use every step."""
 
@@ -232,6 +278,7 @@ class Scenario:
     source: str = ""
     actuator: Actuator = Actuator()
     sensor: Sensor = Sensor()
+    mujoco: Mujoco = Mujoco()
 
     @property
     def n_steps(self) -> int:
@@ -274,6 +321,7 @@ SECTIONS: dict[str, type] = {
     "output": Output,
     "actuator": Actuator,
     "sensor": Sensor,
+    "mujoco": Mujoco,
 }
 
 # The typed [gains] section must hold exactly the fields the layout's gain entries read.
@@ -294,6 +342,11 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("output", "series")] = SERIES_CHOICES
     out[("simulation", "control")] = CONTROL_CHOICES
     out[("actuator", "anti_windup")] = ("on", "off")
+    out[("plant", "model")] = PLANT_MODELS
+    out[("plant", "drive")] = DRIVE_CHOICES
+    out[("mujoco", "integrator")] = ("implicitfast", "Euler", "implicit", "RK4")
+    out[("mujoco", "cone")] = ("elliptic", "pyramidal")
+    out[("mujoco", "solver")] = ("Newton", "CG", "PGS")
     return out
 
 
@@ -327,6 +380,19 @@ def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
         ("sensor", "counts_per_rev"): (0, 1e9, "counts", False),
         ("sensor", "delay"): (0, MAX_DELAY_PERIODS, "periods", False),
         ("sensor", "seed"): (0, 2**63 - 1, "", False),
+        # the shared contact keys: a coefficient of friction above 5 is no wheel on a floor
+        ("plant", "mu_traction"): (1e-3, 5.0, "", False),
+        ("plant", "com_height"): (0.0, 10.0, "m", False),
+        ("plant", "wheel_inertia"): (1e-6, 100.0, "kg m^2", False),
+        # MuJoCo's own limits (mjMINVAL, mjMINIMP..mjMAXIMP) and what a 1 kHz loop needs
+        ("mujoco", "timestep"): (1e-6, 0.01, "s", False),
+        ("mujoco", "impratio"): (1e-3, 1e3, "", False),
+        ("mujoco", "iterations"): (1, 10_000, "", False),
+        ("mujoco", "tolerance"): (0.0, 1e-2, "", False),
+        ("mujoco", "wheel_width"): (1e-3, 1.0, "m", False),
+        ("mujoco", "wheel_mass"): (1e-3, 1e3, "kg", False),
+        ("mujoco", "max_tilt"): (0.1, 90.0, "deg", False),
+        ("mujoco", "airborne"): (0.0, 10.0, "s", False),
     }
     return out
 
@@ -396,6 +462,55 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
     need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
     check_sampled(s, need)
+    check_contact(s, need)
+
+
+def check_contact(s: Scenario, need: Any) -> None:
+    """The optional plant keys: a lateral and rolling coefficient in range; the [mujoco]
+    section only with plant.model = "mujoco", its timestep dividing dt (and so the control
+    period), its soft-contact parameters inside what MuJoCo accepts."""
+    p = s.plant
+    if p.mu_lateral is not None:
+        need(1e-3 <= p.mu_lateral <= 5.0, "plant.mu_lateral", p.mu_lateral,
+             "must lie in [0.001, 5]")  # fmt: skip
+    if p.rolling is not None:
+        need(0.0 <= p.rolling <= 1.0, "plant.rolling", p.rolling, "must lie in [0, 1]")
+    mj = s.mujoco
+    if p.model != "mujoco":
+        for f in fields(mj):
+            value = getattr(mj, f.name)
+            need(value == getattr(Mujoco(), f.name), f"mujoco.{f.name}", list(value)
+                 if isinstance(value, tuple) else value, 'needs plant.model = "mujoco"')  # fmt: skip
+        return
+    dt = s.simulation.dt
+    sub = dt / mj.timestep
+    need(
+        sub >= 1 - 1e-9 and abs(sub - round(sub)) <= 1e-9 * sub,
+        "mujoco.timestep",
+        mj.timestep,
+        f"must divide simulation.dt = {dt:g} s (and so the control period) into a whole "
+        "number of MuJoCo steps",
+    )
+    tc, damp = mj.solref
+    need(tc >= 2 * mj.timestep and damp > 0, "mujoco.solref", list(mj.solref),
+         f"needs a time constant >= 2 timestep = {2 * mj.timestep:g} s (MuJoCo clamps a "
+         "smaller one) and a damping ratio > 0")  # fmt: skip
+    d0, dwidth, width, mid, power = mj.solimp
+    need(0.0001 <= d0 <= dwidth <= 0.9999 and width > 0 and 0 < mid < 1 and power >= 1,
+         "mujoco.solimp", list(mj.solimp), "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, "
+         "width > 0, 0 < midpoint < 1, power >= 1")  # fmt: skip
+    r = s.robot
+    need(4 * mj.wheel_mass < r.m, "mujoco.wheel_mass", mj.wheel_mass,
+         f"four wheels must weigh less than robot.m = {r.m:g} kg")  # fmt: skip
+    need(s.controller.type == "ntsmc", "controller.type", s.controller.type,
+         'plant.model = "mujoco" runs the firmware step, which implements "ntsmc" only')  # fmt: skip
+    need(s.actuator.motor_lag == 0, "actuator.motor_lag", s.actuator.motor_lag,
+         'must be 0 with plant.model = "mujoco" (the lag is not modelled there)')  # fmt: skip
+    if s.simulation.control != "sampled":
+        per = 1.0 / (s.simulation.control_rate * dt)
+        need(per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
+             "simulation.control_rate", s.simulation.control_rate,
+             f"1/control_rate must be a whole number of steps dt = {dt:g} s")  # fmt: skip
 
 
 def check_sampled(s: Scenario, need: Any) -> None:
@@ -454,6 +569,8 @@ def as_dict(s: Scenario) -> dict[str, Any]:
     """The scenario as plain data (for summary.json)."""
     out: dict[str, Any] = {"name": s.name, "description": s.description, "source": s.source}
     for name in SECTIONS:
+        if name == "mujoco" and s.plant.model != "mujoco":
+            continue  # the section is only allowed (and only means anything) with that plant
         sec = getattr(s, name)
         out[name] = {
             f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v)
