@@ -33,6 +33,7 @@ import numpy as np
 from ssmr_codegen import build, cli, fsutil, layout
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine
 
@@ -50,18 +51,24 @@ class _KeptBlocks:
 
     def __init__(self, s: config.Scenario) -> None:
         width = 1 + len(layout.STATE) + len(layout.SIGNALS) + len(layout.EXOGENOUS)
-        if s.simulation.control == "sampled":
+        plant = PLANTS[s.plant.model]
+        if s.simulation.control == "sampled" or plant.sampled:
             width += len(engine.EXTRA)
+        width += len(plant.signals)
         fits = 8 * width * (s.n_steps + 1) <= KEEP_BYTES
         self.blocks: list[engine.Block] | None = [] if fits else None
 
     def keep(self, b: engine.Block) -> None:
         if self.blocks is not None:
             z = None if b.z is None else b.z.copy()
+            plant = None if b.plant is None else b.plant.copy()
             # the same shapes and element order as the engine's views: every reduction
             # over a kept block adds in the same order as over the block itself (b.t is
             # made anew for each block)
-            self.blocks.append(engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z))
+            self.blocks.append(
+                engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z, plant,
+                             b.plant_names)  # fmt: skip
+            )
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -354,6 +361,8 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
                 "(saturation duty 1.0); the run finished, see summary.json run.sampled",
                 file=sys.stderr,
             )
+    if info1.plant is not None:
+        run_info["plant"] = info1.plant
     if renderer is not None:
         renderer.wait()
     timings["total_s"] = time.perf_counter() - t_start
@@ -376,7 +385,22 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             f"{sm['saturation_duty_right']:.4f}), rejected periods {sm['rejected_periods']}, "
             f"seed {sm['seed']}"
         )
+    if info1.plant is not None:
+        print_plant(info1.plant)
     return 0
+
+
+def print_plant(pl: dict[str, Any]) -> None:
+    """The plug-in plant's own summary lines (MuJoCo: tilt, loads, emergent X_ICR)."""
+    icr = pl.get("x_icr_emergent_median_m")
+    print(
+        f"  {pl['model']} plant: max tilt {pl['max_tilt_deg']:.3g} deg at "
+        f"t = {pl['t_max_tilt_s']:.4g} s; emergent X_ICR after transient (median) "
+        + ("n/a (|omega| too small)" if icr is None else f"{icr:+.4f} m")
+    )
+    if "normal_force_mean_N" in pl:
+        loads = ", ".join(f"{k} {v:.0f}" for k, v in pl["normal_force_mean_N"].items())
+        print(f"  mean normal force per wheel after transient [N]: {loads}")
 
 
 def _cleanup(state: dict[str, Any]) -> None:

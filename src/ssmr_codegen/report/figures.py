@@ -139,7 +139,38 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
              ("omega_meas", "ω measured", "."), ("omega", "ω", "-")],
             "fig10_measurement.png",
         )  # fmt: skip
+    if d.plant and wanted(CONTACT_FIGURE):
+        _contact(d, out, files)
     return files
+
+
+#: a plant with contact (MuJoCo): tilt, normal forces and the emergent X_ICR
+CONTACT_FIGURE = "fig11_contact.png"
+
+
+def _contact(d: FigureData, out: Path, files: list[Path]) -> None:
+    fig = _figure(7, 7.2)
+    axes = fig.subplots(3, 1, sharex=True)
+    for key, label in (("roll", "roll"), ("pitch", "pitch"), ("tilt", "tilt")):
+        t, y = d.plant[key]
+        axes[0].plot(t, np.degrees(y), label=label, lw=1.0)
+    axes[0].set_ylabel("angle [deg]")
+    axes[0].set_title("Chassis tilt, wheel loads and the emergent X_ICR")
+    for key in sorted(k for k in d.plant if k.startswith("N_")):
+        axes[1].plot(*d.plant[key], label=key, lw=0.8)
+    axes[1].set_ylabel("normal force [N]")
+    t, y = d.plant["x_icr_emergent"]
+    axes[2].plot(t, y, ".", ms=1.5, label="X_ICR = -v_y/ω")
+    axes[2].axhline(d.x_icr0, color="k", ls=":", lw=1.0, label="X_ICR0 (controller)")
+    axes[2].set_ylim(-1.0, 1.0)
+    axes[2].set_ylabel("X_ICR [m]")
+    axes[2].set_xlabel("t [s]")
+    for ax in axes:
+        _shade(ax, d.windows)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    files.append(out / CONTACT_FIGURE)
+    _finish(fig, out / CONTACT_FIGURE)
 
 
 def _pose(d: FigureData, out: Path, files: list[Path]) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.fsutil import atomic_write_text, replaceable_folder
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -123,6 +124,8 @@ UNITS = {
     "v_meas": "m/s",
     "omega_meas": "rad/s",
 }
+# a plug-in plant's own rows (plants/), e.g. MuJoCo's tilt, normal forces, slip
+UNITS.update({n: u for d in PLANTS.values() for n, u, _ in d.signals})
 WRAPPED = ("theta", "theta_ref", "e_theta", "theta_meas")
 #: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
 CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
@@ -131,8 +134,10 @@ HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
-    sampled mode."""
-    return COLUMNS + (SAMPLED_COLUMNS if s.simulation.control == "sampled" else ())
+    sampled mode (and on a plant that runs the firmware step), plus the plant's own rows."""
+    plant = PLANTS[s.plant.model]
+    sampled = s.simulation.control == "sampled" or plant.sampled
+    return COLUMNS + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names
 
 
 def table(

@@ -36,7 +36,15 @@ from ssmr_codegen.report.series import FigureData
 #: drawing jobs go to the drawer with less to draw; these are the first pass's figures of
 #: each, balanced by drawing time (fig5 has three axes); lyapunov.png goes to the second
 SPLIT = (
-    frozenset({"fig5_pose.png", "fig6_path.png", "fig3_velocity.png", "fig9_torque_commanded.png"}),
+    frozenset(
+        {
+            "fig5_pose.png",
+            "fig6_path.png",
+            "fig3_velocity.png",
+            "fig9_torque_commanded.png",
+            "fig11_contact.png",
+        }
+    ),
     frozenset(
         {
             "fig4_angular_velocity.png",

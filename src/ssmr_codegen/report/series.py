@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario
 from ssmr_codegen.runtime.engine import Block
@@ -154,6 +155,9 @@ class FigureData:
     tracked_point: str = "com"
     #: sampled mode: also draw commanded vs applied torque and measurement vs truth
     sampled: bool = False
+    #: a plug-in plant's own rows (decimated), e.g. MuJoCo's tilt, loads, X_ICR
+    plant: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    x_icr0: float = 0.0  # the controller's nominal X_ICR, m (drawn with the emergent one)
 
 
 class FigureCollector:
@@ -184,6 +188,9 @@ class FigureCollector:
         self.path_every = max(1, n // (4 * MAX_POINTS))  # a path has no spikes to preserve
         self.path: dict[str, list[np.ndarray]] = {k: [] for k in PATH}
         self.windows = _Windows(WINDOW_NAMES)
+        self.plant_decl = PLANTS[s.plant.model]
+        names = self.plant_decl.signal_names
+        self.plant = Decimator(n, names) if names and trajectory else None
 
     def update(
         self, b: Block, V: np.ndarray | None = None, V_dot: np.ndarray | None = None
@@ -214,6 +221,8 @@ class FigureCollector:
             else:
                 cols.append(wrap(b.state(src)))
         self.lines.update(b.t, np.column_stack(cols))
+        if self.plant is not None and b.plant is not None:
+            self.plant.update(b.t, b.plant)
         sel = (np.arange(b.k0, b.k0 + b.t.size) % self.path_every) == 0
         theta = b.state("theta")[sel]
         for k in PATH[:4]:
@@ -259,5 +268,7 @@ class FigureCollector:
             V_dot_positive_t=np.concatenate([np.zeros(0), *self.positive_t])[:MAX_POINTS],
             V_dot_positive_count=self.positive_count,
             tracked_point=self.s.controller.kinematics,
-            sampled=self.s.simulation.control == "sampled",
+            sampled=self.s.simulation.control == "sampled" or self.plant_decl.sampled,
+            plant=self.plant.result() if self.plant is not None and self.plant.seen else {},
+            x_icr0=self.s.nominal.x_icr0,
         )

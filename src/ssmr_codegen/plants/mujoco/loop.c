@@ -75,7 +75,8 @@ static void mjl_normals(const mjl_ctx *L, double *N) {
 }
 
 /* The measured state x[0..7] (X, Y, theta, X_ref, Y_ref, theta_ref, v, omega) and, if P
- * is not NULL, the plant rows (SIGNALS). Updates the unwrapped heading. */
+ * is not NULL, the plant rows (SIGNALS; the normal forces L->normal of the last step).
+ * Updates the unwrapped heading. */
 static void mjl_measure(mjl_ctx *L, double *x, double *P) {
   const mjData *d = L->d;
   const mjtNum *q = d->qpos + L->qadr, *qd = d->qvel + L->dadr;
@@ -108,7 +109,7 @@ static void mjl_measure(mjl_ctx *L, double *x, double *P) {
   P[2] = acos(fmax(-1.0, fmin(1.0, R[8])));  /* tilt */
   P[3] = vy;
   P[4] = fabs(wz) > 1e-3 ? -vy / wz : NAN;   /* X_ICR = -v_y / omega */
-  mjl_normals(L, P + 5);
+  for (w = 0; w < MJL_NW; ++w) P[5 + w] = L->normal[w]; /* from the last mj_step */
   for (w = 0; w < MJL_NW; ++w) {
     const mjtNum *pw = d->xpos + 3 * L->wb[w];
     double rel[3], vc[3], lat;

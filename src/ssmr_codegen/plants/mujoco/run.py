@@ -140,13 +140,13 @@ def _fault(s: Scenario, code: int, t: float, value: float, first: bool) -> engin
     mj = s.mujoco
     if code == _TILT:
         return engine.SimulationFaultError(
-            t, "tilt", math.degrees(value),
-            f"deg: the robot tips over, past mujoco.max_tilt = {mj.max_tilt:g} deg", False,
+            t, "tilt [deg]", math.degrees(value),
+            f"the robot tips over: past mujoco.max_tilt = {mj.max_tilt:g} deg", False,
         )  # fmt: skip
     if code == _AIRBORNE:
         return engine.SimulationFaultError(
-            t, "time off the ground", value,
-            f"s: the robot left the ground, every wheel more than {LIFT * 1e3:g} mm above the "
+            t, "time off the ground [s]", value,
+            f"the robot left the ground: every wheel more than {LIFT * 1e3:g} mm above the "
             f"floor for longer than mujoco.airborne = {mj.airborne:g} s", False,
         )  # fmt: skip
     return engine.SimulationFaultError(
