@@ -604,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
 
         results |= bench_system.bench_command(3)
         results |= bench_system.bench_sampled(3)
+        results |= bench_system.bench_mujoco(3)
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
         results |= bench_system.bench_firmware()

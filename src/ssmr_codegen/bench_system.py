@@ -61,6 +61,36 @@ def bench_sampled(repeat: int) -> dict[str, Any]:
     }
 
 
+def bench_mujoco(repeat: int) -> dict[str, Any]:
+    """A 50 s run on the MuJoCo plant at 1 kHz control (``engine.run`` of
+    paper_mujoco_rest: one C call per block of the firmware step and mj_step), interleaved
+    with the same firmware step on the paper's plant (paper_sampled); wall and CPU medians
+    (target: at most 2 s for the MuJoCo run)."""
+    from ssmr_codegen import build
+    from ssmr_codegen.runtime import config, engine
+
+    lib = build.load()
+    runs = {"mujoco": config.load("paper_mujoco_rest"), "sampled": config.load("paper_sampled")}
+    for s in runs.values():  # warm: the MuJoCo loop's library is compiled on first use
+        engine.run(config.load(s.source.removeprefix("scenarios/").removesuffix(".toml"),
+                               ["simulation.T=0.01"]), lib, lambda b: None)  # fmt: skip
+    wall: dict[str, list[float]] = {k: [] for k in runs}
+    cpu: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(repeat):
+        for name, s in runs.items():
+            c0, w0 = time.process_time(), time.perf_counter()
+            engine.run(s, lib, lambda b: None)
+            wall[name].append(time.perf_counter() - w0)
+            cpu[name].append(time.process_time() - c0)
+    mj, sp = statistics.median(wall["mujoco"]), statistics.median(wall["sampled"])
+    return {
+        "mujoco_run_50s_wall_s": mj,
+        "mujoco_run_50s_cpu_s": statistics.median(cpu["mujoco"]),
+        "sampled_run_50s_wall_s": sp,
+        "mujoco_vs_sampled": mj / sp,
+    }
+
+
 def bench_memory() -> dict[str, Any]:
     """A 3600 s run with the default output (CSV + HDF5 + figures): peak memory and bytes."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -140,6 +170,13 @@ def table_lines(r: dict[str, Any]) -> list[str]:
         out.append(
             f"simulate command, paper scenario with plots: {r['simulate_command_s']:.2f} s"
             " (target <= 1 s)"
+        )
+    if "mujoco_run_50s_wall_s" in r:
+        out.append(
+            f"MuJoCo plant, 50 s at 1 kHz control (engine.run): {r['mujoco_run_50s_wall_s']:.2f} s"
+            f" wall, {r['mujoco_run_50s_cpu_s']:.2f} s CPU (target <= 2 s);"
+            f" {r['mujoco_vs_sampled']:.1f}x the firmware step on the paper's plant"
+            f" ({r['sampled_run_50s_wall_s']:.2f} s)"
         )
     if "long_run_peak_rss_mb" in r:
         out.append(

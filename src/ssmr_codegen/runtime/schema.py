@@ -246,7 +246,7 @@ class Mujoco:
     iterations: int = 100
     tolerance: float = 1e-8
     solref: Vec2 = (0.02, 1.0)
-    solimp: Vec5 = (0.9, 0.95, 0.001, 0.5, 2.0)
+    solimp: Vec5 = (0.0001, 0.95, 0.001, 0.5, 2.0)
     wheel_width: float = 0.05
     wheel_mass: float = 2.0
     max_tilt: float = 10.0
