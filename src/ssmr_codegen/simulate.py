@@ -66,8 +66,7 @@ class _KeptBlocks:
             # over a kept block adds in the same order as over the block itself (b.t is
             # made anew for each block)
             self.blocks.append(
-                engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z, plant,
-                             b.plant_names)  # fmt: skip
+                engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z, plant, b.plant_names)
             )
 
 

@@ -241,7 +241,7 @@ class Mujoco:
     timestep: float = 0.001
     integrator: str = "implicitfast"
     cone: str = "elliptic"
-    impratio: float = 1.0
+    impratio: float = 10.0
     solver: str = "Newton"
     iterations: int = 100
     tolerance: float = 1e-8
@@ -471,16 +471,21 @@ def check_contact(s: Scenario, need: Any) -> None:
     period), its soft-contact parameters inside what MuJoCo accepts."""
     p = s.plant
     if p.mu_lateral is not None:
-        need(1e-3 <= p.mu_lateral <= 5.0, "plant.mu_lateral", p.mu_lateral,
-             "must lie in [0.001, 5]")  # fmt: skip
+        need(
+            1e-3 <= p.mu_lateral <= 5.0, "plant.mu_lateral", p.mu_lateral, "must lie in [0.001, 5]"
+        )
     if p.rolling is not None:
         need(0.0 <= p.rolling <= 1.0, "plant.rolling", p.rolling, "must lie in [0, 1]")
     mj = s.mujoco
     if p.model != "mujoco":
         for f in fields(mj):
             value = getattr(mj, f.name)
-            need(value == getattr(Mujoco(), f.name), f"mujoco.{f.name}", list(value)
-                 if isinstance(value, tuple) else value, 'needs plant.model = "mujoco"')  # fmt: skip
+            need(
+                value == getattr(Mujoco(), f.name),
+                f"mujoco.{f.name}",
+                list(value) if isinstance(value, tuple) else value,
+                'needs plant.model = "mujoco"',
+            )
         return
     dt = s.simulation.dt
     sub = dt / mj.timestep
@@ -492,25 +497,47 @@ def check_contact(s: Scenario, need: Any) -> None:
         "number of MuJoCo steps",
     )
     tc, damp = mj.solref
-    need(tc >= 2 * mj.timestep and damp > 0, "mujoco.solref", list(mj.solref),
-         f"needs a time constant >= 2 timestep = {2 * mj.timestep:g} s (MuJoCo clamps a "
-         "smaller one) and a damping ratio > 0")  # fmt: skip
+    need(
+        tc >= 2 * mj.timestep and damp > 0,
+        "mujoco.solref",
+        list(mj.solref),
+        f"needs a time constant >= 2 timestep = {2 * mj.timestep:g} s (MuJoCo clamps a "
+        "smaller one) and a damping ratio > 0",
+    )
     d0, dwidth, width, mid, power = mj.solimp
-    need(0.0001 <= d0 <= dwidth <= 0.9999 and width > 0 and 0 < mid < 1 and power >= 1,
-         "mujoco.solimp", list(mj.solimp), "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, "
-         "width > 0, 0 < midpoint < 1, power >= 1")  # fmt: skip
+    need(
+        0.0001 <= d0 <= dwidth <= 0.9999 and width > 0 and 0 < mid < 1 and power >= 1,
+        "mujoco.solimp",
+        list(mj.solimp),
+        "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, width > 0, 0 < midpoint < 1, power >= 1",
+    )
     r = s.robot
-    need(4 * mj.wheel_mass < r.m, "mujoco.wheel_mass", mj.wheel_mass,
-         f"four wheels must weigh less than robot.m = {r.m:g} kg")  # fmt: skip
-    need(s.controller.type == "ntsmc", "controller.type", s.controller.type,
-         'plant.model = "mujoco" runs the firmware step, which implements "ntsmc" only')  # fmt: skip
-    need(s.actuator.motor_lag == 0, "actuator.motor_lag", s.actuator.motor_lag,
-         'must be 0 with plant.model = "mujoco" (the lag is not modelled there)')  # fmt: skip
+    need(
+        4 * mj.wheel_mass < r.m,
+        "mujoco.wheel_mass",
+        mj.wheel_mass,
+        f"four wheels must weigh less than robot.m = {r.m:g} kg",
+    )
+    need(
+        s.controller.type == "ntsmc",
+        "controller.type",
+        s.controller.type,
+        'plant.model = "mujoco" runs the firmware step, which implements "ntsmc" only',
+    )
+    need(
+        s.actuator.motor_lag == 0,
+        "actuator.motor_lag",
+        s.actuator.motor_lag,
+        'must be 0 with plant.model = "mujoco" (the lag is not modelled there)',
+    )
     if s.simulation.control != "sampled":
         per = 1.0 / (s.simulation.control_rate * dt)
-        need(per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
-             "simulation.control_rate", s.simulation.control_rate,
-             f"1/control_rate must be a whole number of steps dt = {dt:g} s")  # fmt: skip
+        need(
+            per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
+            "simulation.control_rate",
+            s.simulation.control_rate,
+            f"1/control_rate must be a whole number of steps dt = {dt:g} s",
+        )
 
 
 def check_sampled(s: Scenario, need: Any) -> None:

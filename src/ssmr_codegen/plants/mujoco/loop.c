@@ -58,6 +58,12 @@ static double mjl_wrap(double a) {
   return a;
 }
 
+/* MuJoCo's count of bad qpos, qvel and qacc so far. */
+static int mjl_bad(const mjData *d) {
+  return d->warning[mjWARN_BADQPOS].number + d->warning[mjWARN_BADQVEL].number +
+         d->warning[mjWARN_BADQACC].number;
+}
+
 /* Normal force on each wheel (sum over its contact points), N. */
 static void mjl_normals(const mjl_ctx *L, double *N) {
   int i, w;
@@ -126,7 +132,7 @@ static void mjl_measure(mjl_ctx *L, double *x, double *P) {
 
 /* ref0: X_ref, Y_ref, theta_ref at t = 0 and the initial heading theta (unwrapped).
  * cfg: sub, dt, r, mu_lateral, rolling, mu_x0, mu_y0, max_tilt (rad), airborne (s),
- * half the capsule length (m), then int-valued: qadr, dadr, body, wq[4], wd[4], wb[4], wg[4], pair[4].
+ * half the capsule length (m), the static loads (4, N), then int-valued: qadr, dadr, body, wq[4], wd[4], wb[4], wg[4], pair[4].
  * p: layout.PARAMS; s: sampled SETTINGS; xc0 (6); ref0: reference pose (3).
  * The model's initial state must be set (mj_forward done) before. Returns 0 or 1. */
 MJL_EXPORT int mjl_init(mjl_ctx *L, mjModel *m, mjData *d, const double *cfg, const double *p,
@@ -147,7 +153,7 @@ MJL_EXPORT int mjl_init(mjl_ctx *L, mjModel *m, mjData *d, const double *cfg, co
   L->max_tilt = cfg[7];
   L->airborne = cfg[8];
   L->half = cfg[9];
-  k = 10;
+  k = 14; /* cfg[10..13]: the static loads, the rolling resistance's until contact forms */
   L->qadr = (int)cfg[k++];
   L->dadr = (int)cfg[k++];
   L->body = (int)cfg[k++];
@@ -162,8 +168,10 @@ MJL_EXPORT int mjl_init(mjl_ctx *L, mjModel *m, mjData *d, const double *cfg, co
   L->ref[0] = ref0[0];
   L->ref[1] = ref0[1];
   L->ref[2] = ref0[2];
-  L->warned = d->warning[mjWARN_BADQACC].number;
+  L->warned = mjl_bad(d);
   mjl_normals(L, L->normal);
+  if (L->normal[0] + L->normal[1] + L->normal[2] + L->normal[3] <= 0.0)
+    for (w = 0; w < MJL_NW; ++w) L->normal[w] = cfg[10 + w];
   return 0;
 }
 
@@ -259,7 +267,8 @@ MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *no
     d->xfrc_applied[6 * L->body + 5] = -w0[5];
     for (s = 0; s < L->sub; ++s) {
       mj_step(m, d);
-      if (d->warning[mjWARN_BADQACC].number != L->warned || !mjl_finite(L)) {
+      /* MuJoCo resets a state with a bad number and only warns: any new warning stops */
+      if (mjl_bad(d) != L->warned || !mjl_finite(L)) {
         L->fault_step = j;
         L->fault_value = NAN;
         return MJL_NONFINITE;

@@ -18,6 +18,9 @@ from dataclasses import dataclass
 from ssmr_codegen.plants.mujoco import WHEELS
 from ssmr_codegen.runtime.schema import ConfigError, Scenario
 
+#: impedance of the axle's dry friction (rolling resistance): near-hard, so that a robot
+#: held by rolling resistance creeps by less than a millimetre per second
+AXLE_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 #: thickness of the chassis plate, m, for its roll and pitch inertia (yaw is robot.I)
 CHASSIS_HEIGHT = 0.2
 
@@ -60,7 +63,9 @@ def geometry(s: Scenario, file: str = "") -> Geometry:
     mw = mj.wheel_mass
     mc = m - 4 * mw
     if mc <= 0:
-        raise ConfigError(where, "mujoco.wheel_mass", mw, f"four wheels outweigh the robot ({m:g} kg)")
+        raise ConfigError(
+            where, "mujoco.wheel_mass", mw, f"four wheels outweigh the robot ({m:g} kg)"
+        )
     zw = r.r - h
     # the chassis' CoM balances the wheels' about the robot's CoM (the frame origin)
     com = (-mw * sum(x for x, _ in xy) / mc, 0.0, -4 * mw * zw / mc)
@@ -70,9 +75,11 @@ def geometry(s: Scenario, file: str = "") -> Geometry:
     izc = inertia - mc * com[0] ** 2 - sum(perp + mw * (x * x + y * y) for x, y in xy)
     if izc <= 1e-6:
         raise ConfigError(
-            where, "mujoco.wheel_mass", mw,
+            where,
+            "mujoco.wheel_mass",
+            mw,
             f"the wheels alone exceed the yaw inertia {inertia:g} kg m^2; lighter wheels",
-        )  # fmt: skip
+        )
     length, width = r.a + r.b, 2 * r.c
     flat = mc * CHASSIS_HEIGHT**2 / 12
     ixx = izc * width**2 / (length**2 + width**2) + flat
@@ -80,10 +87,18 @@ def geometry(s: Scenario, file: str = "") -> Geometry:
     front, rear = r.a / (r.a + r.b), r.b / (r.a + r.b)
     load = tuple(m * r.g * f / 2 for f in (front, front, rear, rear))
     return Geometry(
-        com_height=h, wheel_xy=xy, wheel_z=zw, chassis_mass=mc, chassis_com=com,
-        chassis_inertia=(ixx, iyy, izc), wheel_mass=mw, wheel_inertia=(perp, spin, perp),
-        static_load=load, mu_lateral=lateral_mu(s), rolling=rolling_mu(s),
-    )  # fmt: skip
+        com_height=h,
+        wheel_xy=xy,
+        wheel_z=zw,
+        chassis_mass=mc,
+        chassis_com=com,
+        chassis_inertia=(ixx, iyy, izc),
+        wheel_mass=mw,
+        wheel_inertia=(perp, spin, perp),
+        static_load=load,
+        mu_lateral=lateral_mu(s),
+        rolling=rolling_mu(s),
+    )
 
 
 def _num(*v: float) -> str:
@@ -101,47 +116,108 @@ def build(s: Scenario) -> str:
     root = ET.Element("mujoco", model=f"ssmr_{s.name}")
     _sub(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
     _sub(
-        root, "option", timestep=_num(mj.timestep), gravity=_num(0, 0, -r.g),
-        integrator=mj.integrator, cone=mj.cone, impratio=_num(mj.impratio),
-        solver=mj.solver, iterations=str(mj.iterations), tolerance=_num(mj.tolerance),
-    )  # fmt: skip
+        root,
+        "option",
+        timestep=_num(mj.timestep),
+        gravity=_num(0, 0, -r.g),
+        integrator=mj.integrator,
+        cone=mj.cone,
+        impratio=_num(mj.impratio),
+        solver=mj.solver,
+        iterations=str(mj.iterations),
+        tolerance=_num(mj.tolerance),
+    )
     world = _sub(root, "worldbody")
     # contype/conaffinity 0 everywhere: the only contacts are the explicit pairs below
-    _sub(world, "geom", name="floor", type="plane", size=_num(0, 0, 1), contype="0",
-         conaffinity="0")  # fmt: skip
+    _sub(
+        world, "geom", name="floor", type="plane", size=_num(0, 0, 1), contype="0", conaffinity="0"
+    )
     x0, y0, th0 = s.initial.q
     chassis = _sub(
-        world, "body", name="chassis", pos=_num(x0, y0, g.com_height),
+        world,
+        "body",
+        name="chassis",
+        pos=_num(x0, y0, g.com_height),
         quat=_num(math.cos(th0 / 2), 0, 0, math.sin(th0 / 2)),
-    )  # fmt: skip
+    )
     _sub(chassis, "freejoint", name="root")
-    _sub(chassis, "inertial", pos=_num(*g.chassis_com), mass=_num(g.chassis_mass),
-         diaginertia=_num(*g.chassis_inertia))  # fmt: skip
-    _sub(chassis, "geom", name="body", type="box", contype="0", conaffinity="0", group="1",
-         size=_num((r.a + r.b) / 2, r.c * 0.8, CHASSIS_HEIGHT / 4),
-         pos=_num((r.b - r.a) / 2, 0, 0))  # fmt: skip
+    _sub(
+        chassis,
+        "inertial",
+        pos=_num(*g.chassis_com),
+        mass=_num(g.chassis_mass),
+        diaginertia=_num(*g.chassis_inertia),
+    )
+    _sub(
+        chassis,
+        "geom",
+        name="body",
+        type="box",
+        contype="0",
+        conaffinity="0",
+        group="1",
+        size=_num((r.a + r.b) / 2, r.c * 0.8, CHASSIS_HEIGHT / 4),
+        pos=_num((r.b - r.a) / 2, 0, 0),
+    )
     half = mj.wheel_width / 2
     for name, (x, y), load in zip(WHEELS, g.wheel_xy, g.static_load, strict=True):
         wheel = _sub(chassis, "body", name=name, pos=_num(x, y, g.wheel_z))
         # rolling resistance mu_x N r as dry friction at the axle (the loop updates it
-        # with the wheel's measured normal force every step)
-        _sub(wheel, "joint", name=name, type="hinge", axis=_num(0, 1, 0),
-             frictionloss=_num(g.rolling * load * r.r))  # fmt: skip
-        _sub(wheel, "inertial", pos=_num(0, 0, 0), mass=_num(g.wheel_mass),
-             diaginertia=_num(*g.wheel_inertia))  # fmt: skip
-        _sub(wheel, "geom", name=name, type="capsule", size=_num(r.r),
-             fromto=_num(0, -half, 0, 0, half, 0), contype="0", conaffinity="0")  # fmt: skip
+        # with the wheel's measured normal force
+        # with every step), as stiff as the timestep allows: MuJoCo's dry friction is a soft
+        # constraint that creeps, the stiffest reference (2 timesteps) creeps ~50x less
+        _sub(
+            wheel,
+            "joint",
+            name=name,
+            type="hinge",
+            axis=_num(0, 1, 0),
+            frictionloss=_num(g.rolling * load * r.r),
+            solreffriction=_num(2 * mj.timestep, 1),
+            solimpfriction=_num(*AXLE_SOLIMP),
+        )
+        _sub(
+            wheel,
+            "inertial",
+            pos=_num(0, 0, 0),
+            mass=_num(g.wheel_mass),
+            diaginertia=_num(*g.wheel_inertia),
+        )
+        _sub(
+            wheel,
+            "geom",
+            name=name,
+            type="capsule",
+            size=_num(r.r),
+            fromto=_num(0, -half, 0, 0, half, 0),
+            contype="0",
+            conaffinity="0",
+        )
     contact = _sub(root, "contact")
     for name in WHEELS:
         # friction: [along the capsule = lateral, across it = traction, spin, roll, roll]
-        _sub(contact, "pair", name=name, geom1=name, geom2="floor", condim="3",
-             friction=_num(g.mu_lateral, p.mu_traction, 0, 0, 0),
-             solref=_num(*mj.solref), solimp=_num(*mj.solimp))  # fmt: skip
+        _sub(
+            contact,
+            "pair",
+            name=name,
+            geom1=name,
+            geom2="floor",
+            condim="3",
+            friction=_num(g.mu_lateral, p.mu_traction, 0, 0, 0),
+            solref=_num(*mj.solref),
+            solimp=_num(*mj.solimp),
+        )
     if p.drive == "side":  # front and rear wheels of a side turn together (a chain)
         eq = _sub(root, "equality")
         for front, rear in (("fl", "rl"), ("fr", "rr")):
-            _sub(eq, "joint", name=f"{front}_{rear}", joint1=front, joint2=rear,
-                 polycoef=_num(0, 1, 0, 0, 0))  # fmt: skip
+            _sub(
+                eq,
+                "joint",
+                name=f"{front}_{rear}",
+                joint1=front,
+                joint2=rear,
+                polycoef=_num(0, 1, 0, 0, 0),
+            )
     tendon = _sub(root, "tendon")
     for side, (front, rear) in (("left", ("fl", "rl")), ("right", ("fr", "rr"))):
         # a side's torque tau splits evenly: tau/2 on each of its wheels

@@ -26,7 +26,8 @@ def mujoco_dirs() -> tuple[Path, Path]:
     try:
         import mujoco
     except ImportError as exc:  # pragma: no cover - a dependency of the package
-        raise build.BuildError(f"the mujoco package is not installed ({exc}): run `make setup`")
+        msg = f"the mujoco package is not installed ({exc}): run `make setup`"
+        raise build.BuildError(msg) from None
     root = Path(mujoco.__file__).resolve().parent
     include = root / "include"
     if not (include / "mujoco" / "mujoco.h").exists() or not _libmujoco(root):
@@ -53,11 +54,16 @@ def library(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) 
     assert libmj is not None
     sampled = generated / "ssmr_sampled.c"
     digest = hash_files(
-        [LOOP_SOURCE, sampled, include / "mujoco" / "mujoco.h", include / "mujoco" / "mjdata.h",
-         include / "mujoco" / "mjmodel.h"],
+        [
+            LOOP_SOURCE,
+            sampled,
+            include / "mujoco" / "mujoco.h",
+            include / "mujoco" / "mjdata.h",
+            include / "mujoco" / "mjmodel.h",
+        ],
         None,
         [build.compiler(), *_flags(), mujoco.__version__, build.source_hash(generated)],
-    )  # fmt: skip
+    )
     lib = out / LIB_NAME
     stamp = out / (LIB_NAME + ".sha256")
     if lib.exists() and stamp.exists() and stamp.read_text().strip() == digest:
@@ -65,13 +71,25 @@ def library(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) 
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         tmp_lib = Path(tmp) / LIB_NAME
         cmd = [
-            *build.compiler_command(), *_flags(), "-shared", f"-I{generated}", f"-I{include}",
-            str(LOOP_SOURCE), "-o", str(tmp_lib), str(base), str(libmj),
-            f"-Wl,-rpath,{base.parent}", f"-Wl,-rpath,{root}", "-lm",
-        ]  # fmt: skip
+            *build.compiler_command(),
+            *_flags(),
+            "-shared",
+            f"-I{generated}",
+            f"-I{include}",
+            str(LOOP_SOURCE),
+            "-o",
+            str(tmp_lib),
+            str(base),
+            str(libmj),
+            f"-Wl,-rpath,{base.parent}",
+            f"-Wl,-rpath,{root}",
+            "-lm",
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise build.BuildError(f"compiling {LOOP_SOURCE.name} failed:\n{proc.stdout}{proc.stderr}")
+            raise build.BuildError(
+                f"compiling {LOOP_SOURCE.name} failed:\n{proc.stdout}{proc.stderr}"
+            )
         os.replace(tmp_lib, lib)
     atomic_write_text(stamp, digest + "\n")
     return lib

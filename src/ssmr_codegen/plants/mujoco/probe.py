@@ -70,7 +70,10 @@ class _Plant:
         self.qv = int(root.dofadr[0])
         self.body = self.m.body("chassis").id
         self.sub = 1
-        self.normal = np.zeros(len(WHEELS))
+        # the wheels start just touching (no force yet): the static split until they load
+        self.normal = self.normals()
+        if self.normal.sum() <= 0:
+            self.normal = np.array(g.static_load)
 
     def normals(self) -> np.ndarray:
         out = np.zeros(len(WHEELS))
@@ -144,14 +147,17 @@ def steady_circling(
             acc["N"] = acc["N"] + p.normal
     vm, vym, wm = acc["v"] / keep, acc["vy"] / keep, acc["w"] / keep
     return Circling(
-        v=vm, omega=wm, v_y=vym, x_icr=-vym / wm, tau=(acc["tl"] / keep, acc["tr"] / keep),
-        normal=tuple(float(x) for x in acc["N"] / keep), window=window,
-    )  # fmt: skip
+        v=vm,
+        omega=wm,
+        v_y=vym,
+        x_icr=-vym / wm,
+        tau=(acc["tl"] / keep, acc["tr"] / keep),
+        normal=tuple(float(x) for x in acc["N"] / keep),
+        window=window,
+    )
 
 
-def torque_step(
-    s: Scenario, tau: tuple[float, float], duration: float = 2.0
-) -> StepResponse:
+def torque_step(s: Scenario, tau: tuple[float, float], duration: float = 2.0) -> StepResponse:
     """Constant side torques ``tau`` (left, right; N m) from rest for ``duration`` s."""
     p = _Plant(s)
     n = round(duration / p.dt)

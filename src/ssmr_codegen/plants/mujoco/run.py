@@ -61,9 +61,19 @@ def _config(s: Scenario, m: Any) -> np.ndarray:
     ints += [m.geom(w).id for w in WHEELS]
     ints += [m.pair(w).id for w in WHEELS]
     sub = round(s.simulation.dt / s.mujoco.timestep)
-    head = [sub, s.simulation.dt, s.robot.r, g.mu_lateral, g.rolling, s.nominal.mu_x0,
-            s.nominal.mu_y0, math.radians(s.mujoco.max_tilt), s.mujoco.airborne,
-            s.mujoco.wheel_width / 2]  # fmt: skip
+    head = [
+        sub,
+        s.simulation.dt,
+        s.robot.r,
+        g.mu_lateral,
+        g.rolling,
+        s.nominal.mu_x0,
+        s.nominal.mu_y0,
+        math.radians(s.mujoco.max_tilt),
+        s.mujoco.airborne,
+        s.mujoco.wheel_width / 2,
+        *g.static_load,
+    ]
     return np.array(head + [float(i) for i in ints], dtype=float)
 
 
@@ -101,9 +111,7 @@ class PlantStats:
         normals = np.column_stack([col[f"N_{w}"][after] for w in WHEELS])
         self.n_min = np.minimum(self.n_min, normals.min(axis=0))
         self.n_sum += normals.sum(axis=0)
-        slips = np.column_stack(
-            [col[f"slip_{a}_{w}"][after] for a in ("x", "y") for w in WHEELS]
-        )
+        slips = np.column_stack([col[f"slip_{a}_{w}"][after] for a in ("x", "y") for w in WHEELS])
         self.slip_sq += (slips**2).sum(axis=0)
         self.count += sel.shape[0]
         icr = col["x_icr_emergent"][after]
@@ -136,24 +144,34 @@ class PlantStats:
         return out
 
 
-def _fault(s: Scenario, code: int, t: float, value: float, first: bool) -> engine.SimulationFaultError:
+def _fault(
+    s: Scenario, code: int, t: float, value: float, first: bool
+) -> engine.SimulationFaultError:
     mj = s.mujoco
     if code == _TILT:
         return engine.SimulationFaultError(
-            t, "tilt [deg]", math.degrees(value),
-            f"the robot tips over: past mujoco.max_tilt = {mj.max_tilt:g} deg", False,
-        )  # fmt: skip
+            t,
+            "tilt [deg]",
+            math.degrees(value),
+            f"the robot tips over: past mujoco.max_tilt = {mj.max_tilt:g} deg",
+            False,
+        )
     if code == _AIRBORNE:
         return engine.SimulationFaultError(
-            t, "time off the ground [s]", value,
+            t,
+            "time off the ground [s]",
+            value,
             f"the robot left the ground: every wheel more than {LIFT * 1e3:g} mm above the "
-            f"floor for longer than mujoco.airborne = {mj.airborne:g} s", False,
-        )  # fmt: skip
+            f"floor for longer than mujoco.airborne = {mj.airborne:g} s",
+            False,
+        )
     return engine.SimulationFaultError(
-        t, "MuJoCo acceleration", value,
-        "the solver's output is not finite; try a smaller mujoco.timestep or softer "
-        "mujoco.solref", first,
-    )  # fmt: skip
+        t,
+        "MuJoCo acceleration",
+        value,
+        "the solver's output is not finite; try a smaller mujoco.timestep or softer mujoco.solref",
+        first,
+    )
 
 
 def run(
@@ -185,8 +203,19 @@ def run(
     ref0 = np.array([*x[3:6], scenario.initial.q[2]])
     ctx = ctypes.create_string_buffer(int(c_loop.ctx_bytes()))
     ptr = ctypes.c_void_p
-    if c_loop.init(ctx, ptr(m._address), ptr(d._address), cfg.ctypes.data, p.ctypes.data,
-                   settings.ctypes.data, xc0.ctypes.data, ref0.ctypes.data) != 0:  # fmt: skip
+    if (
+        c_loop.init(
+            ctx,
+            ptr(m._address),
+            ptr(d._address),
+            cfg.ctypes.data,
+            p.ctypes.data,
+            settings.ctypes.data,
+            xc0.ctypes.data,
+            ref0.ctypes.data,
+        )
+        != 0
+    ):
         raise ValueError("mjl_init refused the settings")
     build_s = time.perf_counter() - t_build
     rng = np.random.default_rng(scenario.sensor.seed)
@@ -206,8 +235,18 @@ def run(
         noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), 5)))
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
-        code = c_loop.loop(ctx, x.ctypes.data, W.ctypes.data, noise.ctypes.data, p.ctypes.data,
-                           steps, X.ctypes.data, Y.ctypes.data, Z.ctypes.data, P.ctypes.data)  # fmt: skip
+        code = c_loop.loop(
+            ctx,
+            x.ctypes.data,
+            W.ctypes.data,
+            noise.ctypes.data,
+            p.ctypes.data,
+            steps,
+            X.ctypes.data,
+            Y.ctypes.data,
+            Z.ctypes.data,
+            P.ctypes.data,
+        )
         if code:
             step, value = ctypes.c_long(), ctypes.c_double()
             c_loop.fault(ctx, ctypes.byref(step), ctypes.byref(value))
@@ -220,8 +259,18 @@ def run(
         looping += time.perf_counter() - t_loop
         t = np.arange(k, k + steps) * h
         stats.update(t, P[:, 0:steps].T)
-        on_block(engine.Block(k, t, X[:, 0:steps].T, Y[:, 0:steps].T, W[:, 0 : 3 * steps : 3].T,
-                              Z[:, 0:steps].T, P[:, 0:steps].T, NAMES))  # fmt: skip
+        on_block(
+            engine.Block(
+                k,
+                t,
+                X[:, 0:steps].T,
+                Y[:, 0:steps].T,
+                W[:, 0 : 3 * steps : 3].T,
+                Z[:, 0:steps].T,
+                P[:, 0:steps].T,
+                NAMES,
+            )
+        )
         k += steps
         t_start = time.perf_counter()
         if on_progress is not None:
@@ -245,8 +294,18 @@ def run(
     engine._check(X[:, 0:1], Y[:, 0:1], n * h, h)
     stats.update(np.array([n * h]), P[:, 0:1].T)
     final = X[:, 0].copy()
-    on_block(engine.Block(n, np.array([n * h]), X[:, 0:1].T, Y[:, 0:1].T, w_end.reshape(1, -1),
-                          Z[:, 0:1].T, P[:, 0:1].T, NAMES))  # fmt: skip
+    on_block(
+        engine.Block(
+            n,
+            np.array([n * h]),
+            X[:, 0:1].T,
+            Y[:, 0:1].T,
+            w_end.reshape(1, -1),
+            Z[:, 0:1].T,
+            P[:, 0:1].T,
+            NAMES,
+        )
+    )
     c = np.zeros(5, dtype=np.int_)
     c_loop.counters(ctx, c.ctypes.data)
     periods = int(c[0])
