@@ -518,12 +518,25 @@ def check_contact(s: Scenario, need: Any) -> None:
         mj.wheel_mass,
         f"four wheels must weigh less than robot.m = {r.m:g} kg",
     )
-    need(
-        s.controller.type == "ntsmc",
-        "controller.type",
-        s.controller.type,
-        'plant.model = "mujoco" runs the firmware step, which implements "ntsmc" only',
-    )
+    if s.controller.type != "ntsmc":
+        # a baseline has no firmware step: its generated law runs sampled, measuring exactly
+        sen, act = s.sensor, s.actuator
+        for name, sec, default in (("sensor", sen, Sensor()),):
+            for f in fields(sec):
+                value = getattr(sec, f.name)
+                need(
+                    value == getattr(default, f.name),
+                    f"{name}.{f.name}",
+                    value,
+                    'needs controller.type = "ntsmc" on plant.model = "mujoco" (the sensor '
+                    "model is the firmware's)",
+                )
+        need(
+            act.tau_rate_max == 0,
+            "actuator.tau_rate_max",
+            act.tau_rate_max,
+            'needs controller.type = "ntsmc" on plant.model = "mujoco"',
+        )
     need(
         s.actuator.motor_lag == 0,
         "actuator.motor_lag",

@@ -104,7 +104,7 @@ class Loop:
         self.ctx_bytes = self._lib.mjl_ctx_bytes
         self.ctx_bytes.restype, self.ctx_bytes.argtypes = ctypes.c_long, []
         self.init = self._lib.mjl_init
-        self.init.restype, self.init.argtypes = ctypes.c_int, [ptr] * 8
+        self.init.restype, self.init.argtypes = ctypes.c_int, [ptr] * 9
         self.loop = self._lib.mjl_loop
         self.loop.restype = ctypes.c_int
         self.loop.argtypes = [ptr] * 5 + [ctypes.c_long] + [ptr] * 4

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.plants.mujoco import SIGNALS, WHEELS, mjcf, native
 from ssmr_codegen.runtime import engine
 from ssmr_codegen.runtime.config import SAMPLE_BLOCK_STEPS, Scenario
@@ -190,8 +191,16 @@ def run(
     n = scenario.n_steps
     period = engine.period_steps(scenario)
     nx, ny, nz, npl = len(layout.STATE), len(layout.SIGNALS), len(engine.EXTRA), len(NAMES)
-    p = scenario.params()
-    variant = variant or build.select_variant(p)
+    law = scenario.controller.type
+    law_ptr = None
+    if law in BASELINES:  # no firmware step for it: its generated closed loop, sampled
+        if variant not in (None, law):
+            raise ValueError(f"variant {variant!r} does not implement the law {law!r}")
+        p, variant = scenario.law_params(), law
+        law_ptr = ctypes.cast(lib.c_function(f"closed_loop_{law}"), ctypes.c_void_p)
+    else:
+        p = scenario.params()
+        variant = variant or build.select_variant(p)
     c_loop = native.load()
     closed_loop = lib.closed_loop_function(variant)
     t_build = time.perf_counter()
@@ -203,19 +212,11 @@ def run(
     ref0 = np.array([*x[3:6], scenario.initial.q[2]])
     ctx = ctypes.create_string_buffer(int(c_loop.ctx_bytes()))
     ptr = ctypes.c_void_p
-    if (
-        c_loop.init(
-            ctx,
-            ptr(m._address),
-            ptr(d._address),
-            cfg.ctypes.data,
-            p.ctypes.data,
-            settings.ctypes.data,
-            xc0.ctypes.data,
-            ref0.ctypes.data,
-        )
-        != 0
-    ):
+    pointers = (cfg, p, settings, xc0, ref0)
+    status = c_loop.init(
+        ctx, ptr(m._address), ptr(d._address), *(a.ctypes.data for a in pointers), law_ptr
+    )
+    if status != 0:
         raise ValueError("mjl_init refused the settings")
     build_s = time.perf_counter() - t_build
     rng = np.random.default_rng(scenario.sensor.seed)
