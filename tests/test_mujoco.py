@@ -314,3 +314,42 @@ def test_the_paper_plant_outputs_are_unchanged() -> None:
     assert s.plant.model == "constrained"
     assert outputs.columns(s) == outputs.COLUMNS
     assert "mujoco" not in config.as_dict(s)
+
+
+def test_a_baseline_runs_sampled_on_the_mujoco_plant(lib: build.Library) -> None:
+    """A baseline has no firmware step: its generated law runs at the control rate, the
+    torque held and saturated to tau_max between instants."""
+    s = config.load(
+        "paper_mujoco_rest",
+        ['controller.type="kanayama_pi"', "simulation.T=0.5", 'simulation.control="sampled"',
+         "simulation.control_rate=200", "actuator.tau_max=40"],
+    )  # fmt: skip
+    r = engine.simulate(s, lib)
+    tau = r.signal("tau_left")
+    assert np.abs(tau).max() <= 40.0 < np.abs(r.signal("tau_cmd_left")).max()
+    held = tau[:-1].reshape(-1, 5)  # 200 Hz: five 1 ms steps per period
+    assert (held == held[:, :1]).all()
+    assert r.sampled is not None and r.sampled["control_periods"] == 100
+
+
+def test_a_baseline_refuses_the_firmware_sensor_model() -> None:
+    with pytest.raises(config.ConfigError, match=r"sensor\.pos_noise"):
+        config.load(
+            "paper_mujoco_rest",
+            ['controller.type="smc"', 'simulation.control="sampled"', "sensor.pos_noise=0.01"],
+        )
+
+
+def test_a_study_sample_of_the_mujoco_plant_reloads_exactly(tmp_path: Path) -> None:
+    from ssmr_codegen.report import study
+
+    s = config.load("paper_mujoco_rest", ["mujoco.timestep=0.0005", "plant.mu_lateral=0.4"])
+    path = tmp_path / "one.toml"
+    path.write_text(study.scenario_toml(s, "one", "a sample"), encoding="utf-8")
+    again = config.load(str(path))
+    strip = {"name", "description", "source"}
+    a = {k: v for k, v in config.as_dict(s).items() if k not in strip}
+    b = {k: v for k, v in config.as_dict(again).items() if k not in strip}
+    assert a == b
+    paper = study.scenario_toml(config.load("paper"), "p", "")
+    assert "[mujoco]" not in paper and "mu_lateral" not in paper

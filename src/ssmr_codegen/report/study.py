@@ -150,10 +150,14 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
         f"description = {_toml(description)}",
     ]
     for section in SECTIONS:
+        if section == "mujoco" and s.plant.model != "mujoco":
+            continue  # only allowed with that plant (as_dict leaves it out likewise)
         lines.append(f"\n[{section}]")
         sec = getattr(s, section)
         for f in fields(sec):
             v = getattr(sec, f.name)
+            if v is None:  # an optional key left to its default (e.g. plant.mu_lateral)
+                continue
             whole = isinstance(v, int) and not isinstance(v, bool)  # [output] every
             lines.append(f"{f.name} = {v if whole else _toml(v)}")
     return "\n".join(lines) + "\n"

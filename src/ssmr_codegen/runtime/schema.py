@@ -575,9 +575,10 @@ def check_sampled(s: Scenario, need: Any) -> None:
                     'needs simulation.control = "sampled"',
                 )
         return
-    # the sampled loop runs the firmware's discrete step, which implements the NTSMC
+    # the sampled loop runs the firmware's discrete step, which implements the NTSMC (the
+    # MuJoCo plant runs a baseline's generated law sampled instead: check_contact)
     need(
-        s.controller.type == "ntsmc",
+        s.controller.type == "ntsmc" or s.plant.model == "mujoco",
         "controller.type",
         s.controller.type,
         'simulation.control = "sampled" runs the firmware step, which implements "ntsmc" only',
