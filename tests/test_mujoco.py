@@ -261,6 +261,7 @@ def test_non_finite_solver_state_is_a_fault_at_the_first_step(lib: build.Library
         ('controller.type="smc"', "controller.type"),
         ("simulation.control_rate=300", "simulation.control_rate"),
         ('mujoco.cone="round"', "mujoco.cone"),
+        ("plant.wheel_inertia=50", "plant.inertia"),  # the wheels leave the chassis nothing
     ],
 )
 def test_bad_mujoco_input_is_one_line_exit_2(

@@ -70,10 +70,10 @@ def bench_mujoco(repeat: int) -> dict[str, Any]:
     from ssmr_codegen.runtime import config, engine
 
     lib = build.load()
-    runs = {"mujoco": config.load("paper_mujoco_rest"), "sampled": config.load("paper_sampled")}
-    for s in runs.values():  # warm: the MuJoCo loop's library is compiled on first use
-        engine.run(config.load(s.source.removeprefix("scenarios/").removesuffix(".toml"),
-                               ["simulation.T=0.01"]), lib, lambda b: None)  # fmt: skip
+    names = {"mujoco": "paper_mujoco_rest", "sampled": "paper_sampled"}
+    runs = {k: config.load(n) for k, n in names.items()}
+    for n in names.values():  # warm: the MuJoCo loop's library is compiled on first use
+        engine.run(config.load(n, ["simulation.T=0.01"]), lib, lambda b: None)
     wall: dict[str, list[float]] = {k: [] for k in runs}
     cpu: dict[str, list[float]] = {k: [] for k in runs}
     for _ in range(repeat):

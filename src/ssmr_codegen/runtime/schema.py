@@ -462,13 +462,14 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
     need(steps <= MAX_STEPS, key, value, f"{too_many}; at most {MAX_STEPS:.0e} steps")
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
     check_sampled(s, need)
-    check_contact(s, need)
+    check_contact(s, need, file)
 
 
-def check_contact(s: Scenario, need: Any) -> None:
+def check_contact(s: Scenario, need: Any, file: str = "") -> None:
     """The optional plant keys: a lateral and rolling coefficient in range; the [mujoco]
     section only with plant.model = "mujoco", its timestep dividing dt (and so the control
-    period), its soft-contact parameters inside what MuJoCo accepts."""
+    period), its soft-contact parameters inside what MuJoCo accepts, and a model that the
+    mass distribution admits and MuJoCo's compiler accepts."""
     p = s.plant
     if p.mu_lateral is not None:
         need(
@@ -511,12 +512,12 @@ def check_contact(s: Scenario, need: Any) -> None:
         list(mj.solimp),
         "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, width > 0, 0 < midpoint < 1, power >= 1",
     )
-    r = s.robot
+    mass = p.mass if p.mass is not None else s.robot.m
     need(
-        4 * mj.wheel_mass < r.m,
+        4 * mj.wheel_mass < mass,
         "mujoco.wheel_mass",
         mj.wheel_mass,
-        f"four wheels must weigh less than robot.m = {r.m:g} kg",
+        f"four wheels must weigh less than the robot ({mass:g} kg)",
     )
     if s.controller.type != "ntsmc":
         # a baseline has no firmware step: its generated law runs sampled, measuring exactly
@@ -551,6 +552,15 @@ def check_contact(s: Scenario, need: Any) -> None:
             s.simulation.control_rate,
             f"1/control_rate must be a whole number of steps dt = {dt:g} s",
         )
+    # imported here: the plant plug-in builds on this module
+    from ssmr_codegen.plants.mujoco import mjcf
+
+    mjcf.geometry(s, file)  # the wheels leave the chassis a positive yaw inertia
+    try:
+        mjcf.compile_model(s)
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        need(False, "plant.model", "mujoco", f"MuJoCo does not accept the model: {first}")
 
 
 def check_sampled(s: Scenario, need: Any) -> None:

@@ -74,11 +74,13 @@ def geometry(s: Scenario, file: str = "") -> Geometry:
     # yaw inertia about the robot's CoM: the chassis' own, shifted, and the wheels'
     izc = inertia - mc * com[0] ** 2 - sum(perp + mw * (x * x + y * y) for x, y in xy)
     if izc <= 1e-6:
+        wheels = inertia - izc
         raise ConfigError(
             where,
-            "mujoco.wheel_mass",
-            mw,
-            f"the wheels alone exceed the yaw inertia {inertia:g} kg m^2; lighter wheels",
+            "plant.inertia",
+            inertia,
+            f"must exceed the wheels' own share of the yaw inertia, {wheels:.4g} kg m^2 "
+            "(from mujoco.wheel_mass and plant.wheel_inertia)",
         )
     length, width = r.a + r.b, 2 * r.c
     flat = mc * CHASSIS_HEIGHT**2 / 12
@@ -229,3 +231,10 @@ def build(s: Scenario) -> str:
         _sub(act, "motor", name=side, tendon=side, gear=_num(1))
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def compile_model(s: Scenario) -> object:
+    """The MjModel of :func:`build` (MuJoCo's compiler raises ValueError on a bad model)."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(build(s))

@@ -36,7 +36,7 @@ def model(s: Scenario) -> tuple[Any, Any]:
     """(MjModel, MjData) of the scenario's robot at its initial state (mj_forward done)."""
     import mujoco
 
-    m = mujoco.MjModel.from_xml_string(mjcf.build(s))
+    m: Any = mjcf.compile_model(s)
     d = mujoco.MjData(m)
     v, omega = s.initial.eta
     th = s.initial.q[2]
