@@ -258,7 +258,7 @@ def test_non_finite_solver_state_is_a_fault_at_the_first_step(lib: build.Library
         ("plant.rolling=2", "plant.rolling"),
         ("mujoco.wheel_mass=40", "mujoco.wheel_mass"),
         ("mujoco.max_tilt=0", "mujoco.max_tilt"),
-        ('controller.type="smc"', "controller.type"),
+        ("actuator.motor_lag=0.01", "actuator.motor_lag"),
         ("simulation.control_rate=300", "simulation.control_rate"),
         ('mujoco.cone="round"', "mujoco.cone"),
         ("plant.wheel_inertia=50", "plant.inertia"),  # the wheels leave the chassis nothing
