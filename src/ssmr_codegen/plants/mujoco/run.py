@@ -25,8 +25,6 @@ from ssmr_codegen.runtime import engine
 from ssmr_codegen.runtime.config import SAMPLE_BLOCK_STEPS, Scenario
 
 NAMES = tuple(s[0] for s in SIGNALS)
-#: |omega| below which X_ICR = -v_y/omega is not taken into the statistics, rad/s
-OMEGA_MIN = 0.05
 #: height of a wheel's lowest point above which it is off the floor, m (loop.c MJL_LIFT)
 LIFT = 0.01
 _TILT, _AIRBORNE, _NONFINITE = 1, 2, 3
