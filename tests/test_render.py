@@ -112,6 +112,6 @@ def test_without_fork_the_figures_are_drawn_in_process(
     assert not list(tmp_path.iterdir())  # drawn when waited for
     files = r.wait()
     r.close()
-    # fig9 is drawn in sampled mode only
-    want = (render.SPLIT[0] | render.LYAPUNOV) - {"fig9_torque_commanded.png"}
+    # fig9 is drawn in sampled mode only, fig11 on a plant with wheel contact (MuJoCo) only
+    want = (render.SPLIT[0] | render.LYAPUNOV) - {"fig9_torque_commanded.png", "fig11_contact.png"}
     assert [f.name for f in files] == sorted(want)
