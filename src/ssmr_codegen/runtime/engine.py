@@ -279,15 +279,15 @@ def run(
     own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
-    if scenario.plant.model != "constrained":
-        # a plug-in plant (plants/): imported here, it builds on this module
+    # a plug-in plant with a runner of its own (plants/): imported here, it builds on this
+    # module; a plant without one (the paper's) runs in the loops below
+    from ssmr_codegen.plants import DECLARATIONS
+
+    plant = DECLARATIONS.get(scenario.plant.model)
+    if plant is not None and plant.runner is not None:
         import importlib
 
-        from ssmr_codegen.plants import DECLARATIONS
-
-        runner = DECLARATIONS[scenario.plant.model].runner
-        assert runner is not None
-        module = importlib.import_module(runner)
+        module = importlib.import_module(plant.runner)
         info: RunInfo = module.run(scenario, lib, on_block, on_progress, signals, variant)
         return info
     if scenario.simulation.control == "sampled":
