@@ -633,6 +633,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
+        results |= bench_system.bench_mujoco(3)
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
         results |= bench_system.bench_firmware()

@@ -101,6 +101,18 @@ SETTINGS: tuple[Param, ...] = (
              "wheel encoder counts per revolution, 0 = exact velocities"),
     _setting("sensor.delay", "periods", 0, 1000, 0, "measurement delay in control periods"),
     _setting("sensor.seed", "", 0, 2**63 - 1, 0, "seed of the sensor noise"),
+    # the MuJoCo plant: MuJoCo's own limits (mjMINVAL, mjMINIMP..mjMAXIMP) and what a 1 kHz
+    # loop needs (docs/mujoco.md gives each default's reason)
+    _setting("mujoco.timestep", "s", 1e-6, 0.01, None, "MuJoCo step; divides dt"),
+    _setting("mujoco.impratio", "", 1e-3, 1e3, None,
+             "frictional-to-normal constraint impedance ratio (creep under a push)"),
+    _setting("mujoco.iterations", "", 1, 10_000, None, "solver iterations per step"),
+    _setting("mujoco.tolerance", "", 0.0, 1e-2, None, "solver tolerance"),
+    _setting("mujoco.wheel_width", "m", 1e-3, 1.0, None, "wheel capsule width"),
+    _setting("mujoco.wheel_mass", "kg", 1e-3, 1e3, None, "mass of each wheel (inside m)"),
+    _setting("mujoco.max_tilt", "deg", 0.1, 90.0, None, "tilt that ends a run as tipped"),
+    _setting("mujoco.airborne", "s", 0.0, 10.0, None,
+             "time every wheel may be off the ground before the run ends"),
 )  # fmt: skip
 
 

@@ -30,7 +30,7 @@ from ssmr_codegen.fsutil import (
     is_regular_file,
     replaceable_folder,
 )
-from ssmr_codegen.plants import slip as slip_decl
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -135,10 +135,8 @@ UNITS = {
     "v_meas": "m/s",
     "omega_meas": "rad/s",
 }
-#: the slip plant adds its states and outputs (per-wheel normal force, slip velocities,
-#: ground forces and the emergent X_ICR)
-SLIP_COLUMNS = slip_decl.STATES.names + slip_decl.OUTPUTS.names
-UNITS |= {e.name: e.unit for block in (slip_decl.STATES, slip_decl.OUTPUTS) for e in block}
+# a plug-in plant's own rows (plants/), e.g. MuJoCo's tilt, normal forces, slip
+UNITS.update({n: u for d in PLANTS.values() for n, u, _ in d.signals})
 WRAPPED = ("theta", "theta_ref", "e_theta", "theta_meas")
 #: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
 CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
@@ -147,12 +145,10 @@ HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
-    sampled mode, plus the slip plant's states and outputs (:data:`SLIP_COLUMNS`)."""
-    return (
-        COLUMNS
-        + (SAMPLED_COLUMNS if Spec.of(s).options.sampled else ())
-        + (SLIP_COLUMNS if s.plant.model == "slip" else ())
-    )
+    sampled mode (and on a plant that runs the firmware step), plus the plant's own rows."""
+    plant = PLANTS[s.plant.model]
+    sampled = Spec.of(s).options.sampled or plant.sampled
+    return COLUMNS + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names
 
 
 def table(

@@ -149,6 +149,8 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
         f"description = {_toml(description)}",
     ]
     for section in SECTIONS:
+        if section == "mujoco" and s.plant.model != "mujoco":
+            continue  # only allowed with that plant (as_dict leaves it out likewise)
         lines.append(f"\n[{section}]")
         sec = getattr(s, section)
         for f in fields(sec):

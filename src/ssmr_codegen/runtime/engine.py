@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
+from ssmr_codegen.plants import PlantDeclaration
 from ssmr_codegen.plants import slip as slip_decl
 from ssmr_codegen.runtime.config import (
     SAMPLE_BLOCK_STEPS,
@@ -63,16 +65,16 @@ class Block:
     #: sampled mode: (m, len(EXTRA)) rows of :data:`EXTRA`; None in continuous mode,
     #: where the command is the applied torque and the measurement the true state
     z: np.ndarray | None = None
-    #: the slip plant (``[plant] model = "slip"``): (m, len(PLANT_COLUMNS)) rows of its
-    #: states and outputs (runtime/slip.py COLUMNS); None for the constrained plant
+    #: a plug-in plant's own rows (m, len(plant_names)), e.g. MuJoCo's tilt and loads
     plant: np.ndarray | None = None
+    plant_names: tuple[str, ...] = ()
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        if self.plant is not None and name in PLANT_COLUMNS:
-            return self.plant[:, PLANT_COLUMNS.index(name)]
+        if self.plant is not None and name in self.plant_names:
+            return self.plant[:, self.plant_names.index(name)]
         if name in EXTRA:
             if self.z is not None:
                 return self.z[:, EXTRA.index(name)]
@@ -109,6 +111,8 @@ class RunInfo:
     variant: str = "generic"  # the generated code that ran
     #: sampled mode: control rate, counts of limited and rejected periods, seed
     sampled: dict[str, Any] | None = None
+    #: a plug-in plant's own summary (plants/), e.g. MuJoCo's tilt, loads, emergent X_ICR
+    plant: dict[str, Any] | None = None
 
 
 @dataclass
@@ -127,13 +131,16 @@ class Result:
     timings: dict[str, float] = field(default_factory=dict)
     z: np.ndarray | None = None  # sampled mode: (N+1, len(EXTRA)) rows of EXTRA
     sampled: dict[str, Any] | None = None  # sampled mode: RunInfo.sampled
-    plant: np.ndarray | None = None  # slip plant: (N+1, len(PLANT_COLUMNS))
+    plant: np.ndarray | None = None  # a plug-in plant's rows (N+1, len(plant_names))
+    plant_names: tuple[str, ...] = ()
 
     def state(self, name: str) -> np.ndarray:
         return self.x[:, layout.STATE.index(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        return Block(0, self.t, self.x, self.y, self.w, self.z, self.plant).signal(name)
+        return Block(
+            0, self.t, self.x, self.y, self.w, self.z, self.plant, self.plant_names
+        ).signal(name)
 
     def exogenous(self, name: str) -> np.ndarray:
         return self.w[:, layout.EXOGENOUS.index(name)]
@@ -277,10 +284,15 @@ def run(
     own set (variant = the law's name). Raises SimulationFaultError if the run diverges.
     ``[simulation] control = "sampled"`` runs :func:`run_sampled` instead.
     """
-    if scenario.plant.model == "slip":
-        from ssmr_codegen.runtime import slip
+    # a plug-in plant with a runner of its own (plants/): imported here, it builds on this
+    # module; a plant without one (the paper's) runs in the loops below
+    plant = _plant(scenario)
+    if plant.runner is not None:
+        import importlib
 
-        return slip.run(scenario, lib, on_block, on_progress, signals, variant)
+        module = importlib.import_module(plant.runner)
+        info: RunInfo = module.run(scenario, lib, on_block, on_progress, signals, variant)
+        return info
     if Spec.of(scenario).options.sampled:
         return run_sampled(scenario, lib, on_block, on_progress, signals, variant)
     h = scenario.simulation.dt
@@ -484,20 +496,30 @@ def simulate(
     y = np.empty((n + 1, len(layout.SIGNALS)))
     w = np.empty((n + 1, len(layout.EXOGENOUS)))
 
-    z = np.empty((n + 1, len(EXTRA))) if Spec.of(scenario).options.sampled else None
-    extra = np.empty((n + 1, len(PLANT_COLUMNS))) if scenario.plant.model == "slip" else None
+    sampled = Spec.of(scenario).options.sampled or _plant(scenario).sampled
+    z = np.empty((n + 1, len(EXTRA))) if sampled else None
+    kept: dict[str, Any] = {}
 
     def keep(b: Block) -> None:
         end = b.k0 + b.t.size
         x[b.k0 : end], y[b.k0 : end], w[b.k0 : end] = b.x, b.y, b.w
         if z is not None and b.z is not None:
             z[b.k0 : end] = b.z
-        if extra is not None and b.plant is not None:
-            extra[b.k0 : end] = b.plant
+        if b.plant is not None:
+            if "rows" not in kept:
+                kept["rows"] = np.full((n + 1, len(b.plant_names)), np.nan)
+                kept["names"] = b.plant_names
+            kept["rows"][b.k0 : end] = b.plant
 
     info = run(scenario, lib, keep, variant=variant)
     t = np.arange(n + 1) * scenario.simulation.dt
-    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled, extra)
+    return Result(t, x, y, w, info.loop_seconds, dict(info.timings), z, info.sampled,
+                  kept.get("rows"), kept.get("names", ()))  # fmt: skip
+
+
+def _plant(scenario: Scenario) -> PlantDeclaration:
+    """The declaration of the scenario's ``[plant] model``."""
+    return PLANTS[scenario.plant.model]
 
 
 def lyapunov_block(

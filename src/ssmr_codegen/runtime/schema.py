@@ -63,6 +63,9 @@ class ConfigError(ValueError):
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+Vec5 = tuple[float, float, float, float, float]
+
+#: [plant] model: the paper's plant (X_ICR imposed), or MuJoCo (X_ICR emerges from contact)
 
 
 @dataclass(frozen=True)
@@ -156,7 +159,14 @@ class Plant:
     epsilon: float
     mass: float | None = None
     inertia: float | None = None
+    #: which plant runs (ssmr_codegen.plants): the paper's "constrained" model, "slip", or
+    #: MuJoCo as an independent engine
     model: str = DEFAULT_PLANT
+    #: the friction keys shared by the plants that model wheel-ground contact (not read by
+    #: the constrained plant): traction limit (longitudinal mu), lateral Coulomb mu (absent:
+    #: [nominal] mu_y0, plus delta_mu_y(t)), rolling-resistance coefficient (absent:
+    #: [nominal] mu_x0, plus delta_mu_x(t)), CoM height (m; 0 = no load transfer), wheel
+    #: spin inertia (kg m^2 per wheel), drive coupling
     mu_traction: float = 1.0
     mu_lateral: float | None = None
     rolling: float | None = None
@@ -229,6 +239,31 @@ class Sensor:
 
 
 @dataclass(frozen=True)
+class Mujoco:
+    """[mujoco]: the MuJoCo plant's contact geometry, solver and limits (docs/mujoco.md).
+
+    timestep (s) must divide the recording step dt (and so the control period); solref =
+    [time constant s, damping ratio], solimp = [d0, dwidth, width m, midpoint, power] of
+    every wheel-ground contact; wheel_width (m) is the capsule's length (two contact points
+    per wheel); wheel_mass (kg, part of robot.m); max_tilt (deg) and airborne (s) stop a run
+    that tips over or leaves the ground (exit 3)."""
+
+    timestep: float = 0.001
+    integrator: str = "implicitfast"
+    cone: str = "elliptic"
+    impratio: float = 10.0
+    solver: str = "Newton"
+    iterations: int = 100
+    tolerance: float = 1e-8
+    solref: Vec2 = (0.02, 1.0)
+    solimp: Vec5 = (0.0001, 0.95, 0.001, 0.5, 2.0)
+    wheel_width: float = 0.05
+    wheel_mass: float = 2.0
+    max_tilt: float = 10.0
+    airborne: float = 0.02
+
+
+@dataclass(frozen=True)
 class Output:
     """What the time series output holds; metrics always use every step."""
 
@@ -253,6 +288,7 @@ class Scenario:
     source: str = ""
     actuator: Actuator = Actuator()
     sensor: Sensor = Sensor()
+    mujoco: Mujoco = Mujoco()
 
     @property
     def n_steps(self) -> int:
@@ -280,7 +316,7 @@ def resolve_plant(s: Scenario) -> Scenario:
     mass = s.robot.m if p.mass is None else p.mass
     inertia = s.robot.I if p.inertia is None else p.inertia
     wheel = p.wheel_inertia
-    if wheel is None and p.model == "slip":  # a solid disc of 5 kg and the wheel radius
+    if wheel is None and p.model != DEFAULT_PLANT:  # a solid 5 kg disc of the wheel radius
         wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
     return replace(s, plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel))
 
@@ -298,6 +334,7 @@ SECTIONS: dict[str, type] = {
     "output": Output,
     "actuator": Actuator,
     "sensor": Sensor,
+    "mujoco": Mujoco,
 }
 
 # The typed [gains] section must hold exactly the fields the layout's gain entries read.
@@ -321,6 +358,9 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("plant", "model")] = tuple(declarations())
     out[("plant", "tyre")] = slip_plant.Tyre.labels()
     out[("plant", "drive")] = slip_plant.Drive.labels()
+    out[("mujoco", "integrator")] = ("implicitfast", "Euler", "implicit", "RK4")
+    out[("mujoco", "cone")] = ("elliptic", "pyramidal")
+    out[("mujoco", "solver")] = ("Newton", "CG", "PGS")
     return out
 
 
@@ -393,6 +433,7 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
     need(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps), key, value, not_whole)
     check_sampled(s, need)
     check_plant(s, need)
+    check_contact(s, need, file)
 
 
 #: the slip plant's numeric keys: their ranges (plants.slip.PARAMS) and their defaults
@@ -410,14 +451,29 @@ def check_plant(s: Scenario, need: Any) -> None:
     p = s.plant
     default = Plant(p.friction, p.epsilon)
     if p.model != "slip":
-        for name in (*SLIP_KEYS, "tyre", "drive"):
+        # the shared contact keys belong to the slip and the MuJoCo plant, the tyre law and
+        # its regularisation to the slip plant alone
+        own = (
+            (*SLIP_KEYS, "tyre", "drive") if p.model == DEFAULT_PLANT else ("tyre", "slip_velocity")
+        )
+        for name in own:
             value = getattr(p, name)
             need(
                 value == getattr(default, name),
                 f"plant.{name}",
                 value,
-                'needs plant.model = "slip"',
+                'needs plant.model = "slip"'
+                + (' or "mujoco"' if name not in ("tyre", "slip_velocity") else ""),
             )
+        if p.model == DEFAULT_PLANT:
+            return
+        for name in SLIP_KEYS:
+            value = getattr(p, name)
+            if value is None or name == "slip_velocity":
+                continue
+            e = slip_plant.PARAMS.entry(name)
+            assert e.lo is not None and e.hi is not None
+            need(e.lo <= value <= e.hi, f"plant.{name}", value, _fmt_range(e.lo, e.hi, e.unit))
         return
     for name in SLIP_KEYS:
         value = getattr(p, name)
@@ -460,6 +516,104 @@ def check_plant(s: Scenario, need: Any) -> None:
     )
 
 
+def check_contact(s: Scenario, need: Any, file: str = "") -> None:
+    """The optional plant keys: a lateral and rolling coefficient in range; the [mujoco]
+    section only with plant.model = "mujoco", its timestep dividing dt (and so the control
+    period), its soft-contact parameters inside what MuJoCo accepts, and a model that the
+    mass distribution admits and MuJoCo's compiler accepts."""
+    p = s.plant
+    if p.mu_lateral is not None:
+        need(
+            1e-3 <= p.mu_lateral <= 5.0, "plant.mu_lateral", p.mu_lateral, "must lie in [0.001, 5]"
+        )
+    if p.rolling is not None:
+        need(0.0 <= p.rolling <= 1.0, "plant.rolling", p.rolling, "must lie in [0, 1]")
+    mj = s.mujoco
+    if p.model != "mujoco":
+        for f in fields(mj):
+            value = getattr(mj, f.name)
+            need(
+                value == getattr(Mujoco(), f.name),
+                f"mujoco.{f.name}",
+                list(value) if isinstance(value, tuple) else value,
+                'needs plant.model = "mujoco"',
+            )
+        return
+    dt = s.simulation.dt
+    sub = dt / mj.timestep
+    need(
+        sub >= 1 - 1e-9 and abs(sub - round(sub)) <= 1e-9 * sub,
+        "mujoco.timestep",
+        mj.timestep,
+        f"must divide simulation.dt = {dt:g} s (and so the control period) into a whole "
+        "number of MuJoCo steps",
+    )
+    tc, damp = mj.solref
+    need(
+        tc >= 2 * mj.timestep and damp > 0,
+        "mujoco.solref",
+        list(mj.solref),
+        f"needs a time constant >= 2 timestep = {2 * mj.timestep:g} s (MuJoCo clamps a "
+        "smaller one) and a damping ratio > 0",
+    )
+    d0, dwidth, width, mid, power = mj.solimp
+    need(
+        0.0001 <= d0 <= dwidth <= 0.9999 and width > 0 and 0 < mid < 1 and power >= 1,
+        "mujoco.solimp",
+        list(mj.solimp),
+        "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, width > 0, 0 < midpoint < 1, power >= 1",
+    )
+    mass = p.mass if p.mass is not None else s.robot.m
+    need(
+        4 * mj.wheel_mass < mass,
+        "mujoco.wheel_mass",
+        mj.wheel_mass,
+        f"four wheels must weigh less than the robot ({mass:g} kg)",
+    )
+    if not DECLARATIONS[s.controller.type].firmware:
+        # a baseline has no firmware step: its generated law runs sampled, measuring exactly
+        sen, act = s.sensor, s.actuator
+        for name, sec, default in (("sensor", sen, Sensor()),):
+            for f in fields(sec):
+                value = getattr(sec, f.name)
+                need(
+                    value == getattr(default, f.name),
+                    f"{name}.{f.name}",
+                    value,
+                    'needs controller.type = "ntsmc" on plant.model = "mujoco" (the sensor '
+                    "model is the firmware's)",
+                )
+        need(
+            act.tau_rate_max == 0,
+            "actuator.tau_rate_max",
+            act.tau_rate_max,
+            'needs controller.type = "ntsmc" on plant.model = "mujoco"',
+        )
+    need(
+        s.actuator.motor_lag == 0,
+        "actuator.motor_lag",
+        s.actuator.motor_lag,
+        'must be 0 with plant.model = "mujoco" (the lag is not modelled there)',
+    )
+    if s.simulation.control != "sampled":
+        per = 1.0 / (s.simulation.control_rate * dt)
+        need(
+            per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
+            "simulation.control_rate",
+            s.simulation.control_rate,
+            f"1/control_rate must be a whole number of steps dt = {dt:g} s",
+        )
+    # imported here: the plant plug-in builds on this module
+    from ssmr_codegen.plants.mujoco import mjcf
+
+    mjcf.geometry(s, file)  # the wheels leave the chassis a positive yaw inertia
+    try:
+        mjcf.compile_model(s)
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        need(False, "plant.model", "mujoco", f"MuJoCo does not accept the model: {first}")
+
+
 def check_sampled(s: Scenario, need: Any) -> None:
     """The rules of sampled mode: the period a whole number of dt, a positive limit, the
     motor lag 0 or at least dt (RK4 then keeps the lagged torque within the limit), a delay
@@ -485,7 +639,8 @@ def check_sampled(s: Scenario, need: Any) -> None:
     # the sampled loop runs the firmware's discrete step: only laws that declare one
     with_step = [n for n, d in DECLARATIONS.items() if d.firmware]
     need(
-        DECLARATIONS[s.controller.type].firmware,
+        # the MuJoCo plant runs a baseline's generated law sampled instead (check_contact)
+        DECLARATIONS[s.controller.type].firmware or s.plant.model == "mujoco",
         "controller.type",
         s.controller.type,
         'has no firmware step, which simulation.control = "sampled" runs (laws with one: '
@@ -519,6 +674,8 @@ def as_dict(s: Scenario) -> dict[str, Any]:
     """The scenario as plain data (for summary.json)."""
     out: dict[str, Any] = {"name": s.name, "description": s.description, "source": s.source}
     for name in SECTIONS:
+        if name == "mujoco" and s.plant.model != "mujoco":
+            continue  # the section is only allowed (and only means anything) with that plant
         sec = getattr(s, name)
         out[name] = {
             f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v)

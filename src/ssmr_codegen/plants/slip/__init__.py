@@ -137,4 +137,6 @@ DECLARATION = PlantDeclaration(
     STATES,
     OUTPUTS,
     GENERATED,
+    runner="ssmr_codegen.runtime.slip",
+    signals=tuple((e.name, e.unit, e.doc) for block in (STATES, OUTPUTS) for e in block),
 )
