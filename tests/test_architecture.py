@@ -19,7 +19,9 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("blocks", "provenance", "templates", "paths", "bench_targets"),
     ("fsutil",),
     ("options",),
+    ("plants",),
     ("model",),
+    ("plant_models",),
     ("printed_model",),
     ("control",),
     ("controllers",),
@@ -29,12 +31,21 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("paper", "codegen"),
     ("build",),
     ("runtime",),
+    ("plant_engines",),
     ("report",),
     ("cli",),
     ("session",),
     ("firmware",),
     ("fmu",),
-    ("bench_baselines", "bench_models", "bench_system", "generate", "side_by_side", "tuning"),
+    (
+        "bench_baselines",
+        "bench_models",
+        "bench_system",
+        "on_plant",
+        "generate",
+        "side_by_side",
+        "tuning",
+    ),
     ("simulate",),
     ("compare",),
     ("montecarlo",),
@@ -47,7 +58,19 @@ FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}
 
 def _unit(module: str) -> str:
     parts = module.split(".")
+    if parts[1:2] == ["plants"] and len(parts) > 3:
+        # a plant's declaration (its package) is read by the schema; its symbolic model
+        # sits beside the paper's model, its engine above the runtime it plugs into
+        return "plant_models" if parts[3] == "model" else "plant_engines"
     return parts[1] if len(parts) > 1 else "__init__"
+
+
+#: arrows that run up on purpose, each with its reason
+ALLOWED_UP = {
+    # the loader asks MuJoCo's compiler whether it accepts the scenario's model, so a model
+    # MuJoCo refuses is one line at load time, not a failure inside a run
+    ("ssmr_codegen.runtime.schema", "plant_engines"),
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -71,10 +94,19 @@ def _imports(path: Path) -> set[str]:
     return out
 
 
+def _module_of(name: str, modules: dict[str, Path]) -> str:
+    """The module an imported name belongs to ("pkg.mod.Class" -> "pkg.mod")."""
+    while name not in modules and "." in name:
+        name = name.rsplit(".", 1)[0]
+    return name
+
+
 def _edges() -> set[tuple[str, str, str]]:
     edges = set()
-    for name, path in _modules().items():
-        for imp in _imports(path):
+    modules = _modules()
+    for name, path in modules.items():
+        for imported in _imports(path):
+            imp = _module_of(imported, modules) if imported.startswith("ssmr_codegen") else imported
             # "from ssmr_codegen import layout" names the unit in the imported name
             if imp.startswith("ssmr_codegen.") and _unit(imp) != _unit(name):
                 edges.add((_unit(name), _unit(imp), name))
@@ -88,13 +120,12 @@ def test_every_unit_has_a_floor() -> None:
 
 def test_no_arrow_runs_back_up() -> None:
     up = sorted(
-        f"{module} imports {dst} (floor {FLOOR[dst]} above {FLOOR[src]})"
+        f"{module} imports {dst} (floor {FLOOR[dst]}, not below its own {FLOOR[src]})"
         for src, dst, module in _edges()
         if dst in FLOOR
         and src in FLOOR
         and FLOOR[dst] >= FLOOR[src]
-        and src != dst
-        and not (FLOOR[dst] == FLOOR[src] and False)
+        and (module, dst) not in ALLOWED_UP
     )
     assert not up, "\n".join(up)
 

@@ -30,6 +30,7 @@ from ssmr_codegen.fsutil import (
     is_regular_file,
     replaceable_folder,
 )
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
 from ssmr_codegen.runtime.engine import Block
@@ -134,6 +135,8 @@ UNITS = {
     "v_meas": "m/s",
     "omega_meas": "rad/s",
 }
+# a plug-in plant's own rows (plants/), e.g. MuJoCo's tilt, normal forces, slip
+UNITS.update({n: u for d in PLANTS.values() for n, u, _ in d.signals})
 WRAPPED = ("theta", "theta_ref", "e_theta", "theta_meas")
 #: bytes per row, for the size estimate: CSV at %.10g, HDF5 before compression
 CSV_BYTES_PER_ROW = 17 * len(COLUMNS)
@@ -142,8 +145,10 @@ HDF5_BYTES_PER_ROW = 8 * len(COLUMNS)
 
 def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
-    sampled mode."""
-    return COLUMNS + (SAMPLED_COLUMNS if Spec.of(s).options.sampled else ())
+    sampled mode (and on a plant that runs the firmware step), plus the plant's own rows."""
+    plant = PLANTS[s.plant.model]
+    sampled = Spec.of(s).options.sampled or plant.sampled
+    return COLUMNS + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names
 
 
 def table(

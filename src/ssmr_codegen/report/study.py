@@ -146,8 +146,12 @@ def scenario_toml(s: Scenario, name: str, description: str) -> str:
     control characters) is quoted correctly."""
     doc: dict[str, Any] = {"name": name, "description": description}
     for section in SECTIONS:
+        if section == "mujoco" and s.plant.model != "mujoco":
+            continue  # only allowed with that plant (as_dict leaves it out likewise)
         sec = getattr(s, section)
-        doc[section] = {f.name: getattr(sec, f.name) for f in fields(sec)}
+        # an optional key left unset (e.g. [plant] mu_lateral) is absent: TOML has no None
+        values = {f.name: getattr(sec, f.name) for f in fields(sec)}
+        doc[section] = {k: v for k, v in values.items() if v is not None}
     head = "# Written by ssmr-codegen montecarlo: one sample of a study, standalone.\n"
     return head + tomli_w.dumps(doc)
 

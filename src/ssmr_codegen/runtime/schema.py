@@ -20,6 +20,8 @@ import numpy as np
 
 from ssmr_codegen import layout, registry
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+from ssmr_codegen.plants import DEFAULT_PLANT, declarations
+from ssmr_codegen.plants import slip as slip_plant
 
 #: the step cap; output is streamed, so nothing proportional to T stays in memory
 MAX_STEPS = 100_000_000
@@ -61,6 +63,9 @@ class ConfigError(ValueError):
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+Vec5 = tuple[float, float, float, float, float]
+
+#: [plant] model: the paper's plant (X_ICR imposed), or MuJoCo (X_ICR emerges from contact)
 
 
 @dataclass(frozen=True)
@@ -142,12 +147,34 @@ class Controller:
 class Plant:
     """The true plant where it differs from [robot] and [nominal]: friction model, tanh width
     (m/s), mass (kg) and yaw inertia (kg m^2). mass and inertia are optional in a file and
-    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers."""
+    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers.
+
+    ``model`` picks the simulated plant (ssmr_codegen.plants): "constrained" (the paper's) or
+    "slip". The slip plant's own keys (ssmr_codegen.plants.slip.PARAMS): mu_traction,
+    mu_lateral and rolling (None: the world's mu_y(t), mu_x(t)), com_height (m),
+    wheel_inertia (kg m^2, resolved to 0.5 * 5 kg * r^2), tyre, slip_velocity (m/s), drive.
+    friction and epsilon belong to the constrained plant only."""
 
     friction: str
     epsilon: float
     mass: float | None = None
     inertia: float | None = None
+    #: which plant runs (ssmr_codegen.plants): the paper's "constrained" model, "slip", or
+    #: MuJoCo as an independent engine
+    model: str = DEFAULT_PLANT
+    #: the friction keys shared by the plants that model wheel-ground contact (not read by
+    #: the constrained plant): traction limit (longitudinal mu), lateral Coulomb mu (absent:
+    #: [nominal] mu_y0, plus delta_mu_y(t)), rolling-resistance coefficient (absent:
+    #: [nominal] mu_x0, plus delta_mu_x(t)), CoM height (m; 0 = no load transfer), wheel
+    #: spin inertia (kg m^2 per wheel), drive coupling
+    mu_traction: float = 1.0
+    mu_lateral: float | None = None
+    rolling: float | None = None
+    com_height: float = 0.0
+    wheel_inertia: float | None = None
+    tyre: str = "ellipse"
+    slip_velocity: float = slip_plant.SLIP_VELOCITY
+    drive: str = "side"
 
 
 @dataclass(frozen=True)
@@ -212,6 +239,31 @@ class Sensor:
 
 
 @dataclass(frozen=True)
+class Mujoco:
+    """[mujoco]: the MuJoCo plant's contact geometry, solver and limits (docs/mujoco.md).
+
+    timestep (s) must divide the recording step dt (and so the control period); solref =
+    [time constant s, damping ratio], solimp = [d0, dwidth, width m, midpoint, power] of
+    every wheel-ground contact; wheel_width (m) is the capsule's length (two contact points
+    per wheel); wheel_mass (kg, part of robot.m); max_tilt (deg) and airborne (s) stop a run
+    that tips over or leaves the ground (exit 3)."""
+
+    timestep: float = 0.001
+    integrator: str = "implicitfast"
+    cone: str = "elliptic"
+    impratio: float = 10.0
+    solver: str = "Newton"
+    iterations: int = 100
+    tolerance: float = 1e-8
+    solref: Vec2 = (0.02, 1.0)
+    solimp: Vec5 = (0.0001, 0.95, 0.001, 0.5, 2.0)
+    wheel_width: float = 0.05
+    wheel_mass: float = 2.0
+    max_tilt: float = 10.0
+    airborne: float = 0.02
+
+
+@dataclass(frozen=True)
 class Output:
     """What the time series output holds; metrics always use every step."""
 
@@ -236,6 +288,7 @@ class Scenario:
     source: str = ""
     actuator: Actuator = Actuator()
     sensor: Sensor = Sensor()
+    mujoco: Mujoco = Mujoco()
 
     @property
     def n_steps(self) -> int:
@@ -262,7 +315,10 @@ def resolve_plant(s: Scenario) -> Scenario:
     p = s.plant
     mass = s.robot.m if p.mass is None else p.mass
     inertia = s.robot.I if p.inertia is None else p.inertia
-    return replace(s, plant=replace(p, mass=mass, inertia=inertia))
+    wheel = p.wheel_inertia
+    if wheel is None and p.model != DEFAULT_PLANT:  # a solid 5 kg disc of the wheel radius
+        wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
+    return replace(s, plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel))
 
 
 SECTIONS: dict[str, type] = {
@@ -278,6 +334,7 @@ SECTIONS: dict[str, type] = {
     "output": Output,
     "actuator": Actuator,
     "sensor": Sensor,
+    "mujoco": Mujoco,
 }
 
 # The typed [gains] section must hold exactly the fields the layout's gain entries read.
@@ -298,6 +355,12 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("output", "series")] = SERIES_CHOICES
     out[("simulation", "control")] = CONTROL_CHOICES
     out[("actuator", "anti_windup")] = ("on", "off")
+    out[("plant", "model")] = tuple(declarations())
+    out[("plant", "tyre")] = slip_plant.Tyre.labels()
+    out[("plant", "drive")] = slip_plant.Drive.labels()
+    out[("mujoco", "integrator")] = ("implicitfast", "Euler", "implicit", "RK4")
+    out[("mujoco", "cone")] = ("elliptic", "pyramidal")
+    out[("mujoco", "solver")] = ("Newton", "CG", "PGS")
     return out
 
 
@@ -376,6 +439,186 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
         'thins the recorded series; with output.series = "none" nothing is recorded (drop it)',
     )
     check_sampled(s, need)
+    check_plant(s, need)
+    check_contact(s, need, file)
+
+
+#: the slip plant's numeric keys: their ranges (plants.slip.PARAMS) and their defaults
+SLIP_KEYS = ("mu_traction", "mu_lateral", "rolling", "com_height", "wheel_inertia",
+             "slip_velocity")  # fmt: skip
+
+
+#: the real stability interval of classical RK4, |h lambda| <= 2.785 (rounded down)
+RK4_STABLE = 2.78
+
+
+def check_plant(s: Scenario, need: Any) -> None:
+    """[plant] model: the slip plant's keys within their ranges, and only with the slip
+    plant; the slip plant runs the default law in continuous mode."""
+    p = s.plant
+    default = Plant(p.friction, p.epsilon)
+    if p.model != "slip":
+        # the shared contact keys belong to the slip and the MuJoCo plant, the tyre law and
+        # its regularisation to the slip plant alone
+        own = (
+            (*SLIP_KEYS, "tyre", "drive") if p.model == DEFAULT_PLANT else ("tyre", "slip_velocity")
+        )
+        for name in own:
+            value = getattr(p, name)
+            need(
+                value == getattr(default, name),
+                f"plant.{name}",
+                value,
+                'needs plant.model = "slip"'
+                + (' or "mujoco"' if name not in ("tyre", "slip_velocity") else ""),
+            )
+        if p.model == DEFAULT_PLANT:
+            return
+        for name in SLIP_KEYS:
+            value = getattr(p, name)
+            if value is None or name == "slip_velocity":
+                continue
+            e = slip_plant.PARAMS.entry(name)
+            assert e.lo is not None and e.hi is not None
+            need(e.lo <= value <= e.hi, f"plant.{name}", value, _fmt_range(e.lo, e.hi, e.unit))
+        return
+    for name in SLIP_KEYS:
+        value = getattr(p, name)
+        if value is None:
+            continue
+        e = slip_plant.PARAMS.entry(name)
+        assert e.lo is not None and e.hi is not None
+        need(e.lo <= value <= e.hi, f"plant.{name}", value, _fmt_range(e.lo, e.hi, e.unit))
+    # RK4's real stability interval is |h lambda| <= 2.785; the stiffest mode of the slip
+    # plant is a wheel's spin against its contact's regularised friction:
+    # lambda = -r^2 mu_t N / (J v_s), with the larger static wheel load N (per wheel drive;
+    # a coupled side averages its two wheels' loads and inertias)
+    r = s.robot
+    wheel_n = p.mass * r.g * max(r.a, r.b) / (2 * (r.a + r.b))  # type: ignore[operator]
+    if p.drive == "side":
+        wheel_n = p.mass * r.g / 4  # type: ignore[operator]
+    rate = r.r**2 * p.mu_traction * wheel_n / (p.wheel_inertia * p.slip_velocity)  # type: ignore[operator]
+    limit = RK4_STABLE / rate
+    need(
+        s.simulation.dt <= limit,
+        "simulation.dt",
+        s.simulation.dt,
+        f"must be <= {limit:.3g} s with the slip plant: its wheel-spin mode has the time "
+        f"constant J v_s / (r^2 mu_traction N) = {1 / rate:.3g} s and RK4 is stable for "
+        f"dt <= {RK4_STABLE} times it (raise plant.slip_velocity or plant.wheel_inertia, or "
+        "lower dt)",
+    )
+    need(
+        s.simulation.control == "continuous",
+        "simulation.control",
+        s.simulation.control,
+        'plant.model = "slip" runs in continuous mode only (the sampled loop is built on '
+        "the constrained plant)",
+    )
+    need(
+        s.controller.type == DEFAULT,
+        "controller.type",
+        s.controller.type,
+        f'plant.model = "slip" runs the default law "{DEFAULT}" only',
+    )
+
+
+def check_contact(s: Scenario, need: Any, file: str = "") -> None:
+    """The optional plant keys: a lateral and rolling coefficient in range; the [mujoco]
+    section only with plant.model = "mujoco", its timestep dividing dt (and so the control
+    period), its soft-contact parameters inside what MuJoCo accepts, and a model that the
+    mass distribution admits and MuJoCo's compiler accepts."""
+    p = s.plant
+    if p.mu_lateral is not None:
+        need(
+            1e-3 <= p.mu_lateral <= 5.0, "plant.mu_lateral", p.mu_lateral, "must lie in [0.001, 5]"
+        )
+    if p.rolling is not None:
+        need(0.0 <= p.rolling <= 1.0, "plant.rolling", p.rolling, "must lie in [0, 1]")
+    mj = s.mujoco
+    if p.model != "mujoco":
+        for f in fields(mj):
+            value = getattr(mj, f.name)
+            need(
+                value == getattr(Mujoco(), f.name),
+                f"mujoco.{f.name}",
+                list(value) if isinstance(value, tuple) else value,
+                'needs plant.model = "mujoco"',
+            )
+        return
+    dt = s.simulation.dt
+    sub = dt / mj.timestep
+    need(
+        sub >= 1 - 1e-9 and abs(sub - round(sub)) <= 1e-9 * sub,
+        "mujoco.timestep",
+        mj.timestep,
+        f"must divide simulation.dt = {dt:g} s (and so the control period) into a whole "
+        "number of MuJoCo steps",
+    )
+    tc, damp = mj.solref
+    need(
+        tc >= 2 * mj.timestep and damp > 0,
+        "mujoco.solref",
+        list(mj.solref),
+        f"needs a time constant >= 2 timestep = {2 * mj.timestep:g} s (MuJoCo clamps a "
+        "smaller one) and a damping ratio > 0",
+    )
+    d0, dwidth, width, mid, power = mj.solimp
+    need(
+        0.0001 <= d0 <= dwidth <= 0.9999 and width > 0 and 0 < mid < 1 and power >= 1,
+        "mujoco.solimp",
+        list(mj.solimp),
+        "must satisfy 0.0001 <= d0 <= dwidth <= 0.9999, width > 0, 0 < midpoint < 1, power >= 1",
+    )
+    mass = p.mass if p.mass is not None else s.robot.m
+    need(
+        4 * mj.wheel_mass < mass,
+        "mujoco.wheel_mass",
+        mj.wheel_mass,
+        f"four wheels must weigh less than the robot ({mass:g} kg)",
+    )
+    if not DECLARATIONS[s.controller.type].firmware:
+        # a baseline has no firmware step: its generated law runs sampled, measuring exactly
+        sen, act = s.sensor, s.actuator
+        for name, sec, default in (("sensor", sen, Sensor()),):
+            for f in fields(sec):
+                value = getattr(sec, f.name)
+                need(
+                    value == getattr(default, f.name),
+                    f"{name}.{f.name}",
+                    value,
+                    'needs controller.type = "ntsmc" on plant.model = "mujoco" (the sensor '
+                    "model is the firmware's)",
+                )
+        need(
+            act.tau_rate_max == 0,
+            "actuator.tau_rate_max",
+            act.tau_rate_max,
+            'needs controller.type = "ntsmc" on plant.model = "mujoco"',
+        )
+    need(
+        s.actuator.motor_lag == 0,
+        "actuator.motor_lag",
+        s.actuator.motor_lag,
+        'must be 0 with plant.model = "mujoco" (the lag is not modelled there)',
+    )
+    if s.simulation.control != "sampled":
+        per = 1.0 / (s.simulation.control_rate * dt)
+        need(
+            per >= 1 - 1e-9 and abs(per - round(per)) <= 1e-9 * per,
+            "simulation.control_rate",
+            s.simulation.control_rate,
+            f"1/control_rate must be a whole number of steps dt = {dt:g} s",
+        )
+    # imported here: the plant plug-in builds on this module
+    from ssmr_codegen.plants.mujoco import mjcf
+
+    mjcf.geometry(s, file)  # the wheels leave the chassis a positive yaw inertia
+    try:
+        mjcf.compile_model(s)
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        need(False, "plant.model", "mujoco", f"MuJoCo does not accept the model: {first}")
 
 
 def check_sampled(s: Scenario, need: Any) -> None:
@@ -411,7 +654,8 @@ def check_sampled(s: Scenario, need: Any) -> None:
     # the sampled loop runs the firmware's discrete step: only laws that declare one
     with_step = [n for n, d in DECLARATIONS.items() if d.firmware]
     need(
-        DECLARATIONS[s.controller.type].firmware,
+        # the MuJoCo plant runs a baseline's generated law sampled instead (check_contact)
+        DECLARATIONS[s.controller.type].firmware or s.plant.model == "mujoco",
         "controller.type",
         s.controller.type,
         'has no firmware step, which simulation.control = "sampled" runs (laws with one: '
@@ -445,6 +689,8 @@ def as_dict(s: Scenario) -> dict[str, Any]:
     """The scenario as plain data (for summary.json)."""
     out: dict[str, Any] = {"name": s.name, "description": s.description, "source": s.source}
     for name in SECTIONS:
+        if name == "mujoco" and s.plant.model != "mujoco":
+            continue  # the section is only allowed (and only means anything) with that plant
         sec = getattr(s, name)
         out[name] = {
             f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v)
