@@ -23,11 +23,16 @@ from ssmr_codegen.runtime.schema import (
     ConfigError,
     Scenario,
     Vec2,
+    Points,
     Vec3,
     check_ranges,
     resolve_plant,
 )
 from ssmr_codegen.runtime.signals import validate_schedules
+from ssmr_codegen.runtime.trajectory import resolve
+
+#: most waypoints a [reference] may list
+MAX_WAYPOINTS = 10_000
 
 
 def shipped_scenarios() -> list[str]:
@@ -149,6 +154,15 @@ def _convert(file: str, section: str, name: str, tp: object, v: object) -> objec
         if choices and v not in choices:
             raise ConfigError(file, key, v, f"must be one of {', '.join(choices)}")
         return v
+    if tp is Points:
+        if not isinstance(v, list) or not all(isinstance(p, list) and len(p) == 2 for p in v):
+            raise ConfigError(file, key, v, "must be a list of [x, y] points (m)")
+        if len(v) > MAX_WAYPOINTS:
+            raise ConfigError(file, key, f"{len(v)} points", f"at most {MAX_WAYPOINTS} points")
+        return tuple(
+            (number(file, f"{key}[{i}][0]", p[0]), number(file, f"{key}[{i}][1]", p[1]))
+            for i, p in enumerate(v)
+        )
     if get_origin(tp) is tuple:
         n = len(get_args(tp))
         if not isinstance(v, list) or len(v) != n:
@@ -169,7 +183,7 @@ def _section(file: str, name: str, cls: type, table: object) -> object:
     kwargs = {}
     # an optional number (float | None) is a float when given; absent, the default stands
     resolved = {"float": float, "float | None": float, "int": int, "str": str, "Vec2": Vec2,
-                "Vec3": Vec3}  # fmt: skip
+                "Vec3": Vec3, "Vec3 | None": Vec3, "Points": Points}  # fmt: skip
     for f in fields(cls):
         if f.name not in table:
             if f.default is not MISSING:
@@ -280,5 +294,7 @@ def _load(
     )
     scenario = resolve_plant(scenario)
     check_ranges(scenario, shown, overridden)
+    scenario = resolve(scenario, shown, path.parent)
+    check_ranges(scenario, shown, overridden)  # q_ref0, now set from the path
     validate_schedules(scenario)
     return scenario

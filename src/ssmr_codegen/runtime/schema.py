@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -146,11 +146,40 @@ class Plant:
     inertia: float | None = None
 
 
+#: [reference] kind: the unicycle schedules (the paper's), or a path the toolkit turns into them
+REFERENCE_KINDS = ("unicycle", "path", "table", "waypoints")
+Points = tuple[Vec2, ...]
+
+
 @dataclass(frozen=True)
 class Reference:
-    v_ref: str  # schedule of t, m/s
-    omega_ref: str  # schedule of t, rad/s
-    q_ref0: Vec3
+    """The reference. ``unicycle``: v_ref, omega_ref schedules integrated from q_ref0.
+    ``path``: X_ref, Y_ref (m) and optionally theta_ref (rad) expressions of t. ``table``: a
+    CSV ``file`` of timed poses, smoothed by ``smoothing`` (m, position noise; 0 interpolates)
+    and ``theta_smoothing`` (rad). ``waypoints``: points (m) driven within v_max (m/s), a_max
+    (m/s^2) and omega_max (rad/s). The limits (0 = none) and alpha_max (rad/s^2) are checked
+    against every kind before a run. Other kinds set q_ref0 from the path
+    (runtime/trajectory.py)."""
+
+    v_ref: str = ""  # schedule of t, m/s (unicycle: required)
+    omega_ref: str = ""  # schedule of t, rad/s (unicycle: required)
+    q_ref0: Vec3 | None = None  # unicycle: required; other kinds: the path's start
+    kind: str = "unicycle"
+    X_ref: str = ""
+    Y_ref: str = ""
+    theta_ref: str = ""
+    file: str = ""
+    smoothing: float = 0.0
+    theta_smoothing: float = 0.0
+    waypoints: Points = ()
+    v_max: float = 0.0
+    a_max: float = 0.0
+    omega_max: float = 0.0
+    alpha_max: float = 0.0
+
+
+#: keys of [reference] that only the unicycle kind had (as_dict shows only these for it)
+UNICYCLE_KEYS = ("v_ref", "omega_ref", "q_ref0")
 
 
 @dataclass(frozen=True)
@@ -232,6 +261,8 @@ class Scenario:
     source: str = ""
     actuator: Actuator = Actuator()
     sensor: Sensor = Sensor()
+    #: the resolved non-unicycle reference (runtime.trajectory.Trajectory), else None
+    trajectory: Any = field(default=None, compare=False, repr=False)
 
     @property
     def n_steps(self) -> int:
@@ -294,6 +325,7 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("output", "series")] = SERIES_CHOICES
     out[("simulation", "control")] = CONTROL_CHOICES
     out[("actuator", "anti_windup")] = ("on", "off")
+    out[("reference", "kind")] = REFERENCE_KINDS
     return out
 
 
@@ -327,6 +359,12 @@ def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
         ("sensor", "counts_per_rev"): (0, 1e9, "counts", False),
         ("sensor", "delay"): (0, MAX_DELAY_PERIODS, "periods", False),
         ("sensor", "seed"): (0, 2**63 - 1, "", False),
+        ("reference", "smoothing"): (0.0, 10.0, "m", False),
+        ("reference", "theta_smoothing"): (0.0, 10.0, "rad", False),
+        ("reference", "v_max"): (0.0, 50.0, "m/s, 0 = no limit", False),
+        ("reference", "a_max"): (0.0, 1e3, "m/s^2, 0 = no limit", False),
+        ("reference", "omega_max"): (0.0, 50.0, "rad/s, 0 = no limit", False),
+        ("reference", "alpha_max"): (0.0, 1e3, "rad/s^2, 0 = no limit", False),
     }
     return out
 
@@ -341,7 +379,7 @@ SIGNAL_RANGES = {
     if e.lo is not None and e.hi is not None
 }
 #: fields that hold schedules of t
-SCHEDULES = {("reference", "v_ref"), ("reference", "omega_ref")} | {
+SCHEDULES = {("reference", k) for k in ("v_ref", "omega_ref", "X_ref", "Y_ref", "theta_ref")} | {
     ("uncertainty", f.name) for f in fields(Uncertainty)
 }
 
@@ -357,6 +395,8 @@ def check_ranges(s: Scenario, file: str, overridden: frozenset[str] = frozenset(
 
     for (section, name), (lo, hi, unit, is_open) in RANGES.items():
         v = getattr(getattr(s, section), name)
+        if v is None:  # reference.q_ref0 before a path kind sets it
+            continue
         shown = list(v) if isinstance(v, tuple) else v
         values = v if isinstance(v, tuple) else (v,)
         if is_open:
@@ -456,7 +496,16 @@ def as_dict(s: Scenario) -> dict[str, Any]:
     for name in SECTIONS:
         sec = getattr(s, name)
         out[name] = {
-            f.name: (list(v) if isinstance(v := getattr(sec, f.name), tuple) else v)
+            f.name: _plain(getattr(sec, f.name))
             for f in fields(sec)
-        }
+            # a unicycle reference is shown as it always was (stamps stay the same)
+            if not (name == "reference" and s.reference.kind == "unicycle"
+                    and f.name not in UNICYCLE_KEYS)
+        }  # fmt: skip
+    if s.trajectory is not None and s.trajectory.info:
+        out["reference"]["resolved"] = dict(s.trajectory.info)
     return out
+
+
+def _plain(v: object) -> object:
+    return [_plain(x) for x in v] if isinstance(v, tuple) else v

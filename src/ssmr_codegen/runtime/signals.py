@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from ssmr_codegen import layout
-from ssmr_codegen.runtime import expr
+from ssmr_codegen.runtime import expr, trajectory
 from ssmr_codegen.runtime.schema import SAMPLE_BLOCK_STEPS, SIGNAL_RANGES, ConfigError, Scenario
 
 
@@ -36,8 +36,13 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
         k: expr.parse(getattr(u, k))(t)
         for k in ("delta_mu_x", "delta_mu_y", "delta_x_icr", "delta_tau_d")
     }
-    v_ref = expr.parse(s.reference.v_ref)(t)
-    w_ref = expr.parse(s.reference.omega_ref)(t)
+    if s.trajectory is None:
+        v_ref = expr.parse(s.reference.v_ref)(t)
+        w_ref = expr.parse(s.reference.omega_ref)(t)
+    else:  # a path, table or waypoints reference, already resolved to these signals
+        sig = s.trajectory.evaluate(t)
+        v_ref = expr.Dual(sig[3], sig[5])
+        w_ref = expr.Dual(sig[4], sig[6])
     x_icr = n.x_icr0 + parts["delta_x_icr"].val
     by_name = {
         "mu_x": n.mu_x0 + parts["delta_mu_x"].val,
@@ -54,6 +59,7 @@ def exogenous(s: Scenario, t: np.ndarray, file: str = "") -> np.ndarray:
     rows = [np.broadcast_to(by_name[k], t.shape) for k in layout.EXOGENOUS]
     W = np.asfortranarray(np.vstack(rows))
     check_exogenous(s, W, t, file)
+    trajectory.check_limits(s.reference, by_name, t, file or s.source)
     return W
 
 
@@ -64,7 +70,7 @@ def check_exogenous(s: Scenario, W: np.ndarray, t: np.ndarray, file: str = "") -
     bad = ~np.isfinite(W)
     if bad.any():
         i, k = np.argwhere(bad)[0]
-        key = SOURCE_OF_ROW[int(i)]
+        key = _blamed(s, SOURCE_OF_ROW[int(i)])
         what = "its time derivative" if layout.EXOGENOUS[int(i)].endswith("_dot") else "it"
         raise ConfigError(file, key, _source_of(s, key), f"{what} is not finite at t = {t[k]:g} s")
     r = s.robot
@@ -83,7 +89,7 @@ def check_exogenous(s: Scenario, W: np.ndarray, t: np.ndarray, file: str = "") -
         outside = (W[row] < lo) | (W[row] > hi)
         if outside.any():
             k = int(np.argmax(outside))
-            key = SOURCE_OF_ROW[row]
+            key = _blamed(s, SOURCE_OF_ROW[row])
             raise ConfigError(
                 file,
                 key,
@@ -113,6 +119,13 @@ def validate_schedules(s: Scenario) -> None:
     for _ in exogenous_blocks(s):
         pass
     exogenous(s, np.array([s.n_steps * s.simulation.dt]), s.source)
+
+
+def _blamed(s: Scenario, key: str) -> str:
+    """The scenario key behind a row: a resolved reference blames its own key."""
+    if s.trajectory is not None and key.startswith("reference."):
+        return str(s.trajectory.key)
+    return key
 
 
 def _source_of(s: Scenario, key: str) -> str:
