@@ -155,7 +155,7 @@ Points = tuple[Vec2, ...]
 class Reference:
     """The reference. ``unicycle``: v_ref, omega_ref schedules integrated from q_ref0.
     ``path``: X_ref, Y_ref (m) and optionally theta_ref (rad) expressions of t. ``table``: a
-    CSV ``file`` of timed poses, smoothed by ``smoothing`` (m, position noise; 0 interpolates)
+    CSV ``file`` of timed poses (or a ROS 2 log and its ``topic``), smoothed by ``smoothing`` (m, position noise; 0 interpolates)
     and ``theta_smoothing`` (rad). ``waypoints``: points (m) driven within v_max (m/s), a_max
     (m/s^2) and omega_max (rad/s). The limits (0 = none) and alpha_max (rad/s^2) are checked
     against every kind before a run. Other kinds set q_ref0 from the path
@@ -169,6 +169,7 @@ class Reference:
     Y_ref: str = ""
     theta_ref: str = ""
     file: str = ""
+    topic: str = ""  # table from a ROS 2 log: the topic of the poses
     smoothing: float = 0.0
     theta_smoothing: float = 0.0
     waypoints: Points = ()

@@ -357,9 +357,13 @@ def waypoints(
 #: keys that belong to each kind beyond the limits (a unicycle file may not set the others)
 KIND_KEYS = {
     "path": ("X_ref", "Y_ref", "theta_ref"),
-    "table": ("file", "smoothing", "theta_smoothing"),
+    "table": ("file", "topic", "smoothing", "theta_smoothing"),
     "waypoints": ("waypoints",),
 }
+
+
+#: file endings read as ROS 2 logs (a folder is read as a rosbag2 folder)
+LOG_SUFFIXES = (".mcap", ".db3")
 
 
 def _locate(name: str, folder: Path) -> Path:
@@ -400,7 +404,16 @@ def resolve(s: Any, shown: str, folder: Path) -> Any:
             raise ConfigError(shown, "reference.file", "(missing)",
                               'kind = "table" needs the CSV file of timed poses')  # fmt: skip
         where = _locate(r.file, folder)
-        data = read_csv(where, shown)
+        if where.is_dir() or where.suffix.lower() in LOG_SUFFIXES:
+            from ssmr_codegen.runtime import rosbag
+
+            data = rosbag.read_poses(where, r.topic, shown)
+        elif r.topic:
+            raise ConfigError(shown, "reference.topic", r.topic,
+                              "only a ROS 2 log (a .mcap or .db3 file or a rosbag2 folder) has "
+                              "topics")  # fmt: skip
+        else:
+            data = read_csv(where, shown)
         traj = table(shown, str(where), data, s.simulation.T, r.smoothing, r.theta_smoothing)
     else:
         traj = waypoints(shown, r.waypoints, r.v_max, r.a_max, r.omega_max)
