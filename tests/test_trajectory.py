@@ -55,8 +55,12 @@ def test_jet_derivatives_are_exact() -> None:
     d = jet.derivatives(expr.parse("t**3 * sin(2*t) + exp(-t) / (1 + t**2)"), t)
     # closed forms of f = t^3 sin 2t and g = e^-t / (1 + t^2), by hand
     s, c = np.sin(2 * t), np.cos(2 * t)
-    f = [t**3 * s, 3 * t**2 * s + 2 * t**3 * c, 6 * t * s + 12 * t**2 * c - 4 * t**3 * s,
-         6 * s + 36 * t * c - 36 * t**2 * s - 8 * t**3 * c]  # fmt: skip
+    f = [
+        t**3 * s,
+        3 * t**2 * s + 2 * t**3 * c,
+        6 * t * s + 12 * t**2 * c - 4 * t**3 * s,
+        6 * s + 36 * t * c - 36 * t**2 * s - 8 * t**3 * c,
+    ]
     u, p = np.exp(-t), 1 + t**2
     g0 = u / p
     g1 = -u / p - 2 * t * u / p**2
@@ -113,7 +117,7 @@ def test_explicit_heading_allows_a_stop(tmp_path: Path) -> None:
     with pytest.raises(config.ConfigError, match=r"speed falls to 0 m/s at t = 0 s"):
         config.load(write(tmp_path, text))
     s = config.load(write(tmp_path, text.replace("Y_ref", 'theta_ref = "0"\nY_ref')))
-    t, q = integrate_reference(s)
+    _t, q = integrate_reference(s)
     assert q[-1, 0] == pytest.approx(1.0, abs=1e-9) and abs(q[-1, 1]) < 1e-12
 
 
@@ -195,8 +199,10 @@ def test_unicycle_is_unchanged() -> None:
 
 def csv_scenario(tmp_path: Path, body: str, T: float = 1.0) -> str:
     (tmp_path / "poses.csv").write_text(body)
-    return write(tmp_path, f'base = "paper"\n[reference]\nkind = "table"\nfile = "poses.csv"\n'
-                 f"[simulation]\nT = {T}\n")  # fmt: skip
+    return write(
+        tmp_path,
+        f'base = "paper"\n[reference]\nkind = "table"\nfile = "poses.csv"\n[simulation]\nT = {T}\n',
+    )
 
 
 def rows(n: int, f: float = 0.25) -> str:
@@ -253,28 +259,34 @@ def write_pose_bag(path: Path, storage: str, topic: str = "/plan_poses") -> np.n
     with Writer(path, version=9, storage_plugin=plugin) as w:
         c = w.add_connection(topic, "geometry_msgs/msg/PoseStamped", typestore=ts)
         other = w.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
-        w.write(other, 1, ts.serialize_cdr(M["std_msgs/msg/String"](data="hi"),
-                                           "std_msgs/msg/String"))  # fmt: skip
+        w.write(
+            other, 1, ts.serialize_cdr(M["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String")
+        )
         for k, tk in enumerate(t):
-            ns = 1_700_000_000_000_000_000 + int(round(tk * 1e9))
+            ns = 1_700_000_000_000_000_000 + round(tk * 1e9)
             stamp = M["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
             yaw = th[k] + math.pi / 2  # tangent, wrapped by the quaternion below
             msg = M["geometry_msgs/msg/PoseStamped"](
                 header=M["std_msgs/msg/Header"](stamp=stamp, frame_id="map"),
                 pose=M["geometry_msgs/msg/Pose"](
-                    position=M["geometry_msgs/msg/Point"](x=2 * math.cos(th[k]),
-                                                          y=2 * math.sin(th[k]), z=0.0),
+                    position=M["geometry_msgs/msg/Point"](
+                        x=2 * math.cos(th[k]), y=2 * math.sin(th[k]), z=0.0
+                    ),
                     orientation=M["geometry_msgs/msg/Quaternion"](
-                        x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+                        x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                    ),
                 ),
-            )  # fmt: skip
+            )
             w.write(c, ns, ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
     return t
 
 
 def bag_scenario(tmp_path: Path, bag: Path, topic: str) -> str:
-    return write(tmp_path, f'base = "paper"\n[reference]\nkind = "table"\nfile = "{bag}"\n'
-                 f'topic = "{topic}"\n[simulation]\nT = 10.0\n')  # fmt: skip
+    return write(
+        tmp_path,
+        f'base = "paper"\n[reference]\nkind = "table"\nfile = "{bag}"\n'
+        f'topic = "{topic}"\n[simulation]\nT = 10.0\n',
+    )
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -294,8 +306,11 @@ def test_reference_from_a_ros2_bag(tmp_path: Path, storage: str) -> None:
 def test_bag_errors_are_one_line(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     write_pose_bag(bag, "mcap")
-    with pytest.raises(config.ConfigError, match=r'reference.topic = "/odom": not in the log; '
-                       r"it holds /chatter \(std_msgs/msg/String\), /plan_poses"):  # fmt: skip
+    with pytest.raises(
+        config.ConfigError,
+        match=r'reference.topic = "/odom": not in the log; '
+        r"it holds /chatter \(std_msgs/msg/String\), /plan_poses",
+    ):
         config.load(bag_scenario(tmp_path, bag, "/odom"))
     with pytest.raises(config.ConfigError, match="std_msgs/msg/String, which is not supported"):
         config.load(bag_scenario(tmp_path, bag, "/chatter"))
@@ -314,8 +329,10 @@ def test_run_written_as_mcap_reads_back(tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert mcap_export.main([str(res), "--out", str(out), "--every", "10"]) == 0
     series = np.genfromtxt(res / "timeseries.csv", delimiter=",", names=True)[::10]
-    for topic, cols in (("/ssmr/odom", ("X", "Y", "theta")),
-                        ("/ssmr/reference", ("X_ref", "Y_ref", "theta_ref"))):  # fmt: skip
+    for topic, cols in (
+        ("/ssmr/odom", ("X", "Y", "theta")),
+        ("/ssmr/reference", ("X_ref", "Y_ref", "theta_ref")),
+    ):
         got = rosbag.read_poses(out, topic, "test")
         np.testing.assert_allclose(got["t"], series["t"] - series["t"][0], atol=1e-9)
         np.testing.assert_allclose(got["X"], series[cols[0]], atol=1e-12)

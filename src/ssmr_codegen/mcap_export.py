@@ -21,13 +21,27 @@ import numpy as np
 
 from ssmr_codegen import cli
 
-COLUMNS = ("t", "X", "Y", "theta", "v", "omega", "X_ref", "Y_ref", "theta_ref", "tau_left",
-           "tau_right")  # fmt: skip
+COLUMNS = (
+    "t",
+    "X",
+    "Y",
+    "theta",
+    "v",
+    "omega",
+    "X_ref",
+    "Y_ref",
+    "theta_ref",
+    "tau_left",
+    "tau_right",
+)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = cli.Parser(prog="python -m ssmr_codegen.mcap_export", description=__doc__,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap = cli.Parser(
+        prog="python -m ssmr_codegen.mcap_export",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("results", help="a results folder of simulate")
     ap.add_argument("--out", help="the rosbag2 folder to create (default RESULTS/run_mcap)")
     ap.add_argument("--every", type=int, default=1, help="write every k-th sample (default 1)")
@@ -54,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             return cli.EXIT_CONFIG
         data = np.loadtxt(src, delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError, UnicodeDecodeError) as exc:
-        cli.error(f"{src}: cannot be read ({exc}); run simulate with [output] series = \"csv\"")
+        cli.error(f'{src}: cannot be read ({exc}); run simulate with [output] series = "csv"')
         return cli.EXIT_CONFIG
     col = {c: data[:: args.every, header.index(c)] for c in COLUMNS}
     tmp = Path(tempfile.mkdtemp(prefix=".mcap-", dir=out.parent if out.parent.exists() else None))

@@ -126,7 +126,9 @@ FUNCTIONS: dict[str, Callable[..., Jet]] = {
     "exp": _exp,
     "log": _log,
     "atan": lambda a: _integrate(
-        np.arctan(a[0]), lambda x: _div(_const(1.0, x.shape[1]), _const(1.0, x.shape[1]) + _mul(x, x)), a
+        np.arctan(a[0]),
+        lambda x: _div(_const(1.0, x.shape[1]), _const(1.0, x.shape[1]) + _mul(x, x)),
+        a,
     ),
     "sqrt": lambda a: _pow_const(a, 0.5),
     "abs": lambda a: np.sign(a[0])[None, :] * a,
@@ -153,7 +155,7 @@ class _Evaluator:
         return self.visit(node.body)
 
     def visit_Constant(self, node: ast.Constant) -> Jet:
-        return _const(float(node.value), self.n)
+        return _const(float(node.value), self.n)  # type: ignore[arg-type]
 
     def visit_Name(self, node: ast.Name) -> Jet:
         if node.id == "t":
@@ -188,8 +190,14 @@ class _Evaluator:
         raise ExpressionError(f"operator {type(op).__name__} is not allowed")
 
     def visit_Compare(self, node: ast.Compare) -> Jet:
-        ops = {ast.Lt: np.less, ast.LtE: np.less_equal, ast.Gt: np.greater,
-               ast.GtE: np.greater_equal, ast.Eq: np.equal, ast.NotEq: np.not_equal}  # fmt: skip
+        ops = {
+            ast.Lt: np.less,
+            ast.LtE: np.less_equal,
+            ast.Gt: np.greater,
+            ast.GtE: np.greater_equal,
+            ast.Eq: np.equal,
+            ast.NotEq: np.not_equal,
+        }
         left = self.visit(node.left)[0]
         result = np.ones(self.n, dtype=bool)
         for op, comp in zip(node.ops, node.comparators, strict=True):

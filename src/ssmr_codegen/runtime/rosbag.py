@@ -25,7 +25,7 @@ INSTALL = "pip install 'ssmr-codegen[ros]' (the rosbags package)"
 
 def _rosbags() -> Any:
     try:
-        import rosbags.highlevel  # noqa: F401
+        import rosbags.highlevel
         import rosbags.typesys
     except ImportError:
         return None
@@ -50,13 +50,16 @@ def read_poses(path: Path, topic: str, shown: str) -> dict[str, np.ndarray]:
     """Timed poses t (s), X, Y (m), theta (rad) of ``topic`` in the bag or MCAP ``path``."""
     rb = _rosbags()
     if rb is None:
-        raise ConfigError(shown, "reference.file", str(path), f"reading a ROS 2 log needs {INSTALL}")
+        raise ConfigError(
+            shown, "reference.file", str(path), f"reading a ROS 2 log needs {INSTALL}"
+        )
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
     if not topic:
-        raise ConfigError(shown, "reference.topic", "(missing)",
-                          "a ROS 2 log needs the topic of the reference")  # fmt: skip
+        raise ConfigError(
+            shown, "reference.topic", "(missing)", "a ROS 2 log needs the topic of the reference"
+        )
     if not path.exists():
         raise ConfigError(shown, "reference.file", str(path), "no such file or folder")
     rows: list[tuple[int, float, float, float]] = []
@@ -65,16 +68,23 @@ def read_poses(path: Path, topic: str, shown: str) -> dict[str, np.ndarray]:
             conns = [c for c in reader.connections if c.topic == topic]
             if not conns:
                 have = ", ".join(sorted(f"{c.topic} ({c.msgtype})" for c in reader.connections))
-                raise ConfigError(str(path), "reference.topic", topic,
-                                  f"not in the log; it holds {have or 'no topics'}")  # fmt: skip
+                raise ConfigError(
+                    str(path),
+                    "reference.topic",
+                    topic,
+                    f"not in the log; it holds {have or 'no topics'}",
+                )
             kind = conns[0].msgtype
             if kind not in SUPPORTED:
-                raise ConfigError(str(path), "reference.topic", topic,
-                                  f"has type {kind}, which is not supported; supported: "
-                                  + ", ".join(SUPPORTED))  # fmt: skip
-            last_path = None
+                raise ConfigError(
+                    str(path),
+                    "reference.topic",
+                    topic,
+                    f"has type {kind}, which is not supported; supported: " + ", ".join(SUPPORTED),
+                )
+            last_path: Any = None
             for conn, t_log, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 if kind == "nav_msgs/msg/Path":
                     last_path = msg
                     continue
@@ -84,31 +94,55 @@ def read_poses(path: Path, topic: str, shown: str) -> dict[str, np.ndarray]:
             if last_path is not None:
                 rows = [_pose_row(_stamp(ps.header), ps.pose) for ps in last_path.poses]
                 if len(rows) > 1 and all(r[0] == rows[0][0] for r in rows):
-                    raise ConfigError(str(path), "reference.topic", topic,
-                                      "the poses of the Path carry no time stamps; give them "
-                                      'stamps, or list the points as kind = "waypoints"')  # fmt: skip
+                    raise ConfigError(
+                        str(path),
+                        "reference.topic",
+                        topic,
+                        "the poses of the Path carry no time stamps; give them "
+                        'stamps, or list the points as kind = "waypoints"',
+                    )
     except ConfigError:
         raise
     except (AnyReaderError, OSError, ValueError, KeyError, AssertionError, EOFError) as exc:
-        raise ConfigError(shown, "reference.file", str(path),
-                          f"cannot be read as a ROS 2 bag or MCAP file ({type(exc).__name__}: "
-                          f"{str(exc)[:100]})") from None  # fmt: skip
+        raise ConfigError(
+            shown,
+            "reference.file",
+            str(path),
+            f"cannot be read as a ROS 2 bag or MCAP file ({type(exc).__name__}: {str(exc)[:100]})",
+        ) from None
     except Exception as exc:  # the readers raise their own error types on corrupt input
-        raise ConfigError(shown, "reference.file", str(path),
-                          f"cannot be read as a ROS 2 bag or MCAP file ({type(exc).__name__})"
-                          ) from None  # fmt: skip
+        raise ConfigError(
+            shown,
+            "reference.file",
+            str(path),
+            f"cannot be read as a ROS 2 bag or MCAP file ({type(exc).__name__})",
+        ) from None
     if not rows:
         raise ConfigError(str(path), "reference.topic", topic, "holds no poses")
     t = np.array([r[0] for r in rows], dtype=np.int64)
     for i in range(1, len(t)):
         if not t[i] > t[i - 1]:
-            raise ConfigError(str(path), f"{topic} message {i + 1}", f"t = {t[i] * 1e-9:.9f} s",
-                              f"times must increase strictly (the pose before has "
-                              f"t = {t[i - 1] * 1e-9:.9f} s)")  # fmt: skip
+            raise ConfigError(
+                str(path),
+                f"{topic} pose {i + 1}",
+                f"t = {t[i] * 1e-9:.9f} s",
+                f"times must increase strictly (the pose before has t = {t[i - 1] * 1e-9:.9f} s)",
+            )
     data = np.array([r[1:] for r in rows])
+    bad = ~(np.abs(data[:, :2]) <= 1e3)
+    if bad.any():
+        i = int(np.argwhere(bad)[0][0])
+        raise ConfigError(
+            str(path),
+            f"{topic} pose {i + 1}",
+            list(data[i]),
+            "position must be finite and within 1000 m of the origin",
+        )
     if not np.isfinite(data).all():
         i = int(np.argwhere(~np.isfinite(data))[0][0])
-        raise ConfigError(str(path), f"{topic} message {i + 1}", list(data[i]), "is not finite")
+        raise ConfigError(
+            str(path), f"{topic} pose {i + 1}", list(data[i]), "orientation is not finite"
+        )
     return {"t": (t - t[0]) * 1e-9, "X": data[:, 0], "Y": data[:, 1], "theta": data[:, 2]}
 
 
@@ -149,25 +183,42 @@ def write_run(
     def odom(t_ns: int, x: float, y: float, th: float, v: float, w: float, child: str) -> Any:
         header = Header(stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id=frame)
         qx, qy, qz, qw = _quat(th)
-        pose = PoseCov(pose=Pose(position=Point(x=x, y=y, z=0.0),
-                                 orientation=Quat(x=qx, y=qy, z=qz, w=qw)), covariance=zero36)
-        twist = TwistCov(twist=Twist(linear=Vector3(x=v, y=0.0, z=0.0),
-                                     angular=Vector3(x=0.0, y=0.0, z=w)), covariance=zero36)
-        return Odometry(header=header, child_frame_id=child, pose=pose, twist=twist)  # fmt: skip
+        pose = PoseCov(
+            pose=Pose(position=Point(x=x, y=y, z=0.0), orientation=Quat(x=qx, y=qy, z=qz, w=qw)),
+            covariance=zero36,
+        )
+        twist = TwistCov(
+            twist=Twist(linear=Vector3(x=v, y=0.0, z=0.0), angular=Vector3(x=0.0, y=0.0, z=w)),
+            covariance=zero36,
+        )
+        return Odometry(header=header, child_frame_id=child, pose=pose, twist=twist)
 
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_odom = w.add_connection("/ssmr/odom", Odometry.__msgtype__, typestore=ts)
         c_ref = w.add_connection("/ssmr/reference", Odometry.__msgtype__, typestore=ts)
         c_eff = w.add_connection("/ssmr/effort", JointState.__msgtype__, typestore=ts)
         for k in range(len(t)):
-            t_ns = int(round(float(t[k]) * 1e9))
+            t_ns = round(float(t[k]) * 1e9)
             X, Y, th, v, om = (float(a) for a in robot[k])
-            w.write(c_odom, t_ns, ts.serialize_cdr(odom(t_ns, X, Y, th, v, om, "base_link"),
-                                                   Odometry.__msgtype__))  # fmt: skip
+            w.write(
+                c_odom,
+                t_ns,
+                ts.serialize_cdr(odom(t_ns, X, Y, th, v, om, "base_link"), Odometry.__msgtype__),
+            )
             Xr, Yr, thr = (float(a) for a in reference[k])
-            w.write(c_ref, t_ns, ts.serialize_cdr(odom(t_ns, Xr, Yr, thr, 0.0, 0.0, "reference"),
-                                                  Odometry.__msgtype__))  # fmt: skip
+            w.write(
+                c_ref,
+                t_ns,
+                ts.serialize_cdr(
+                    odom(t_ns, Xr, Yr, thr, 0.0, 0.0, "reference"), Odometry.__msgtype__
+                ),
+            )
             header = Header(stamp=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id=frame)
-            js = JointState(header=header, name=["left", "right"], position=np.zeros(2),
-                            velocity=np.zeros(2), effort=np.asarray(tau[k], dtype=float))  # fmt: skip
+            js = JointState(
+                header=header,
+                name=["left", "right"],
+                position=np.zeros(2),
+                velocity=np.zeros(2),
+                effort=np.asarray(tau[k], dtype=float),
+            )
             w.write(c_eff, t_ns, ts.serialize_cdr(js, JointState.__msgtype__))

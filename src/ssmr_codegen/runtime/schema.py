@@ -155,11 +155,11 @@ Points = tuple[Vec2, ...]
 class Reference:
     """The reference. ``unicycle``: v_ref, omega_ref schedules integrated from q_ref0.
     ``path``: X_ref, Y_ref (m) and optionally theta_ref (rad) expressions of t. ``table``: a
-    CSV ``file`` of timed poses (or a ROS 2 log and its ``topic``), smoothed by ``smoothing`` (m, position noise; 0 interpolates)
-    and ``theta_smoothing`` (rad). ``waypoints``: points (m) driven within v_max (m/s), a_max
-    (m/s^2) and omega_max (rad/s). The limits (0 = none) and alpha_max (rad/s^2) are checked
-    against every kind before a run. Other kinds set q_ref0 from the path
-    (runtime/trajectory.py)."""
+    CSV ``file`` of timed poses (or a ROS 2 log and its ``topic``), smoothed by ``smoothing``
+    (m, position noise; 0 interpolates) and ``theta_smoothing`` (rad). ``waypoints``: points
+    (m) driven within v_max (m/s), a_max (m/s^2) and omega_max (rad/s). These limits (0 =
+    none) and alpha_max (rad/s^2) are checked against every kind before a run. Kinds other
+    than unicycle set q_ref0 from the path (runtime/trajectory.py)."""
 
     v_ref: str = ""  # schedule of t, m/s (unicycle: required)
     omega_ref: str = ""  # schedule of t, rad/s (unicycle: required)

@@ -27,6 +27,7 @@ v_dot = X'' cos theta + Y'' sin theta + theta' (-X' sin theta + Y' cos theta), o
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import warnings
 from collections.abc import Callable
@@ -79,8 +80,15 @@ def kinematics_from_derivatives(
             sp = np.sqrt(sp2)
             cross = x1 * y2 - y1 * x2
             dot = x1 * x2 + y1 * y2
-            rows = [X[0], Y[0], np.arctan2(y1, x1), sp, cross / sp2, dot / sp,
-                    (x1 * y3 - y1 * x3) / sp2 - 2 * cross * dot / sp2**2]  # fmt: skip
+            rows = [
+                X[0],
+                Y[0],
+                np.arctan2(y1, x1),
+                sp,
+                cross / sp2,
+                dot / sp,
+                (x1 * y3 - y1 * x3) / sp2 - 2 * cross * dot / sp2**2,
+            ]
             return np.vstack(rows), np.zeros_like(x1)
         th, th1, th2 = heading
         c, s = np.cos(th), np.sin(th)
@@ -135,13 +143,16 @@ def path(file: str, X_ref: str, Y_ref: str, theta_ref: str) -> Trajectory:
         return rows
 
     r0 = evaluate(np.array([0.0]))[:, 0]
-    return Trajectory("path", (float(r0[0]), float(r0[1]), float(r0[2])), "reference.X_ref",
-                      evaluate)  # fmt: skip
+    return Trajectory(
+        "path", (float(r0[0]), float(r0[1]), float(r0[2])), "reference.X_ref", evaluate
+    )
 
 
 # --- table ------------------------------------------------------------------------------------
 
 COLUMNS = ("t", "X", "Y")
+#: largest magnitude of each column: the layout's pose range (m, rad), and 1e9 s
+POSE_BOUND = {"t": 1e9, "X": 1e3, "Y": 1e3, "theta": 1e3}
 
 
 def read_csv(path: Path, shown: str) -> dict[str, np.ndarray]:
@@ -155,8 +166,12 @@ def read_csv(path: Path, shown: str) -> dict[str, np.ndarray]:
         raise ConfigError(shown, "reference.file", str(path), f"cannot be read: {exc}") from None
     name = str(path)
     if not rows:
-        raise ConfigError(name, "(header)", "", "the file is empty; the header row must name "
-                          "t, X, Y and optionally theta")  # fmt: skip
+        raise ConfigError(
+            name,
+            "(header)",
+            "",
+            "the file is empty; the header row must name t, X, Y and optionally theta",
+        )
     header = [h.strip() for h in rows[0]]
     lower = [h.lower() for h in header]
     index: dict[str, int] = {}
@@ -164,9 +179,12 @@ def read_csv(path: Path, shown: str) -> dict[str, np.ndarray]:
         if col.lower() in lower:
             index[col] = lower.index(col.lower())
         elif col != "theta":
-            raise ConfigError(name, "(header)", ",".join(header)[:80],
-                              f"no column '{col}'; the header row must name t, X, Y and "
-                              "optionally theta")  # fmt: skip
+            raise ConfigError(
+                name,
+                "(header)",
+                ",".join(header)[:80],
+                f"no column '{col}'; the header row must name t, X, Y and optionally theta",
+            )
     data: dict[str, list[float]] = {c: [] for c in index}
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
@@ -176,15 +194,20 @@ def read_csv(path: Path, shown: str) -> dict[str, np.ndarray]:
             try:
                 x = float(cell)
             except ValueError:
-                raise ConfigError(name, f"row {line}, {col}", cell,
-                                  "must be a number") from None  # fmt: skip
+                raise ConfigError(name, f"row {line}, {col}", cell, "must be a number") from None
             if not math.isfinite(x):
                 raise ConfigError(name, f"row {line}, {col}", cell, "must be a finite number")
+            if abs(x) > POSE_BOUND[col]:
+                b = POSE_BOUND[col]
+                raise ConfigError(name, f"row {line}, {col}", cell, f"must lie in [{-b:g}, {b:g}]")
             data[col].append(x)
             if col == "t" and len(data["t"]) > 1 and not x > data["t"][-2]:
-                raise ConfigError(name, f"row {line}, t", cell,
-                                  f"times must increase strictly (the row before has "
-                                  f"t = {data['t'][-2]:g} s)")  # fmt: skip
+                raise ConfigError(
+                    name,
+                    f"row {line}, t",
+                    cell,
+                    f"times must increase strictly (the row before has t = {data['t'][-2]:g} s)",
+                )
     return {c: np.array(v) for c, v in data.items()}
 
 
@@ -199,20 +222,32 @@ def _spline(t: np.ndarray, y: np.ndarray, noise: float) -> Any:
 
 
 def table(
-    file: str, name: str, data: dict[str, np.ndarray], T: float, smoothing: float,
+    file: str,
+    name: str,
+    data: dict[str, np.ndarray],
+    T: float,
+    smoothing: float,
     theta_smoothing: float,
-) -> Trajectory:  # fmt: skip
+) -> Trajectory:
     """The ``table`` kind from timed poses ``data`` (t, X, Y, optional theta) read from
     ``name``; times are taken relative to the first row, which must cover [0, T]."""
     t = data["t"]
     if len(t) < SPLINE_DEGREE + 1:
-        raise ConfigError(name, "(rows)", len(t),
-                          f"too few poses for the quintic smoothing spline: at least "
-                          f"{SPLINE_DEGREE + 1} rows are needed")  # fmt: skip
+        raise ConfigError(
+            name,
+            "(rows)",
+            len(t),
+            f"too few poses for the quintic smoothing spline: at least "
+            f"{SPLINE_DEGREE + 1} rows are needed",
+        )
     t = t - t[0]
     if t[-1] < T * (1 - 1e-12):
-        raise ConfigError(file, "simulation.T", T,
-                          f"the table {name} covers {t[-1]:g} s only; T must not exceed it")  # fmt: skip
+        raise ConfigError(
+            file,
+            "simulation.T",
+            T,
+            f"the table {name} covers {t[-1]:g} s only; T must not exceed it",
+        )
     sx, sy = _spline(t, data["X"], smoothing), _spline(t, data["Y"], smoothing)
     sth = None
     if "theta" in data:
@@ -232,7 +267,7 @@ def table(
     res = np.hypot(sx(t) - data["X"], sy(t) - data["Y"])
     info: dict[str, Any] = {
         "file": Path(name).name,
-        "rows": int(len(t)),
+        "rows": len(t),
         "spline_degree": SPLINE_DEGREE,
         "smoothing_m": smoothing,
         "fit_residual_rms_m": float(np.sqrt(np.mean(res**2))),
@@ -242,12 +277,14 @@ def table(
         th_res = sth(t) - np.unwrap(data["theta"])
         info["fit_residual_theta_rms_rad"] = float(np.sqrt(np.mean(th_res**2)))
         tt = np.linspace(0.0, T, 2001)
-        _, lateral = kinematics_from_derivatives(derivs(sx, tt, 4), derivs(sy, tt, 4),
-                                                 derivs(sth, tt, 3))  # fmt: skip
+        _, lateral = kinematics_from_derivatives(
+            derivs(sx, tt, 4), derivs(sy, tt, 4), derivs(sth, tt, 3)
+        )
         info["lateral_speed_max_m_s"] = float(np.abs(lateral).max())
     r0 = evaluate(np.array([0.0]))[:, 0]
-    return Trajectory("table", (float(r0[0]), float(r0[1]), float(r0[2])), "reference.file",
-                      evaluate, info)  # fmt: skip
+    return Trajectory(
+        "table", (float(r0[0]), float(r0[1]), float(r0[2])), "reference.file", evaluate, info
+    )
 
 
 # --- waypoints --------------------------------------------------------------------------------
@@ -262,9 +299,12 @@ def _smootherstep(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def waypoints(
-    file: str, points: tuple[tuple[float, float], ...], v_max: float, a_max: float,
+    file: str,
+    points: tuple[tuple[float, float], ...],
+    v_max: float,
+    a_max: float,
     omega_max: float,
-) -> Trajectory:  # fmt: skip
+) -> Trajectory:
     """The ``waypoints`` kind: ``points`` (m) driven within v_max, a_max, omega_max."""
     from scipy.interpolate import make_interp_spline
 
@@ -274,20 +314,31 @@ def waypoints(
         raise ConfigError(file, key, [list(p) for p in points], "needs at least 2 points")
     for name, lim in (("v_max", v_max), ("a_max", a_max), ("omega_max", omega_max)):
         if not lim > 0:
-            raise ConfigError(file, f"reference.{name}", lim,
-                              'kind = "waypoints" needs a positive limit')  # fmt: skip
+            raise ConfigError(
+                file, f"reference.{name}", lim, 'kind = "waypoints" needs a positive limit'
+            )
+    far = ~(np.abs(P) <= POSE_BOUND["X"]).all(axis=1)
+    if far.any():
+        i = int(np.argmax(far))
+        raise ConfigError(
+            file, f"{key}[{i}]", list(P[i]), "each coordinate must lie in [-1000, 1000] (m)"
+        )
     chord = np.hypot(*np.diff(P, axis=0).T)
     if not (chord > 1e-9).all():
         i = int(np.argmax(~(chord > 1e-9)))
-        raise ConfigError(file, f"{key}[{i + 1}]", list(P[i + 1]),
-                          f"repeats the point before it; consecutive waypoints must differ")  # fmt: skip
+        raise ConfigError(
+            file,
+            f"{key}[{i + 1}]",
+            list(P[i + 1]),
+            "repeats the point before it; consecutive waypoints must differ",
+        )
     u = np.concatenate([[0.0], np.cumsum(chord)])
     d0, d1 = (P[1] - P[0]) / chord[0], (P[-1] - P[-2]) / chord[-1]
     zero = np.zeros(2)
     spl = make_interp_spline(u, P, k=5, bc_type=([(1, d0), (2, zero)], [(1, d1), (2, zero)]))
     dspl = [spl.derivative(k) for k in (1, 2, 3)]
     # arc length s(u) on a fine grid (Gauss-Legendre per cell: exact to rounding)
-    grid = np.unique(np.concatenate([np.linspace(a, b, 65) for a, b in zip(u[:-1], u[1:])]))
+    grid = np.unique(np.concatenate([np.linspace(a, b, 65) for a, b in itertools.pairwise(u)]))
 
     def speed_u(uu: np.ndarray) -> np.ndarray:
         return np.asarray(np.hypot(*dspl[0](uu).T))
@@ -302,12 +353,17 @@ def waypoints(
     fine = np.linspace(0.0, u[-1], 40 * len(grid))
     g = speed_u(fine)
     if not g.min() > 1e-9:
-        raise ConfigError(file, key, [list(p) for p in points], "the spline through these "
-                          "points has a cusp; space them more evenly")  # fmt: skip
+        raise ConfigError(
+            file,
+            key,
+            [list(p) for p in points],
+            "the spline through these points has a cusp; space them more evenly",
+        )
     d1f, d2f = dspl[0](fine), dspl[1](fine)
     kappa_max = float(np.max(np.abs(d1f[:, 0] * d2f[:, 1] - d1f[:, 1] * d2f[:, 0]) / g**3))
-    v_c = min(v_max, omega_max / kappa_max if kappa_max > 0 else math.inf,
-              math.sqrt(8 * a_max * L / 15))  # fmt: skip
+    v_c = min(
+        v_max, omega_max / kappa_max if kappa_max > 0 else math.inf, math.sqrt(8 * a_max * L / 15)
+    )
     T_a = 15 * v_c / (8 * a_max)  # the ramp whose peak acceleration (15/8 v_c/T_a) is a_max
     T_end = 2 * T_a + (L - v_c * T_a) / v_c
 
@@ -348,8 +404,7 @@ def waypoints(
         "curvature_max_1_m": kappa_max,
     }
     r0 = evaluate(np.array([0.0]))[:, 0]
-    return Trajectory("waypoints", (float(r0[0]), float(r0[1]), float(r0[2])), key,
-                      evaluate, info)  # fmt: skip
+    return Trajectory("waypoints", (float(r0[0]), float(r0[1]), float(r0[2])), key, evaluate, info)
 
 
 # --- resolution at load time ------------------------------------------------------------------
@@ -394,24 +449,36 @@ def resolve(s: Any, shown: str, folder: Path) -> Any:
             for k in keys:
                 if getattr(r, k) != getattr(default, k):
                     kind = next(n for n, ks in KIND_KEYS.items() if k in ks)
-                    raise ConfigError(shown, f"reference.{k}", getattr(r, k),
-                                      f'needs reference.kind = "{kind}"')  # fmt: skip
+                    raise ConfigError(
+                        shown, f"reference.{k}", getattr(r, k), f'needs reference.kind = "{kind}"'
+                    )
         return s
     if r.kind == "path":
         traj = path(shown, r.X_ref, r.Y_ref, r.theta_ref)
     elif r.kind == "table":
         if not r.file:
-            raise ConfigError(shown, "reference.file", "(missing)",
-                              'kind = "table" needs the CSV file of timed poses')  # fmt: skip
-        where = _locate(r.file, folder)
-        if where.is_dir() or where.suffix.lower() in LOG_SUFFIXES:
+            raise ConfigError(
+                shown,
+                "reference.file",
+                "(missing)",
+                'kind = "table" needs the CSV file of timed poses',
+            )
+        try:
+            where = _locate(r.file, folder)
+            is_log = where.is_dir() or where.suffix.lower() in LOG_SUFFIXES
+        except (OSError, ValueError) as exc:
+            raise ConfigError(shown, "reference.file", r.file, f"unusable path ({exc})") from None
+        if is_log:
             from ssmr_codegen.runtime import rosbag
 
             data = rosbag.read_poses(where, r.topic, shown)
         elif r.topic:
-            raise ConfigError(shown, "reference.topic", r.topic,
-                              "only a ROS 2 log (a .mcap or .db3 file or a rosbag2 folder) has "
-                              "topics")  # fmt: skip
+            raise ConfigError(
+                shown,
+                "reference.topic",
+                r.topic,
+                "only a ROS 2 log (a .mcap or .db3 file or a rosbag2 folder) has topics",
+            )
         else:
             data = read_csv(where, shown)
         traj = table(shown, str(where), data, s.simulation.T, r.smoothing, r.theta_smoothing)
@@ -437,6 +504,10 @@ def check_limits(r: Any, rows: dict[str, np.ndarray], t: np.ndarray, file: str) 
             over = np.abs(rows[row]) > lim * (1 + 1e-9)
             if over.any():
                 k = int(np.argmax(over))
-                raise ConfigError(file, f"reference.{key}", lim,
-                                  f"infeasible: the reference needs {what} |{row}| = "
-                                  f"{abs(rows[row][k]):.6g} {unit} at t = {t[k]:.6g} s")  # fmt: skip
+                raise ConfigError(
+                    file,
+                    f"reference.{key}",
+                    lim,
+                    f"infeasible: the reference needs {what} |{row}| = "
+                    f"{abs(rows[row][k]):.6g} {unit} at t = {t[k]:.6g} s",
+                )
