@@ -345,3 +345,32 @@ def test_run_written_as_mcap_reads_back(tmp_path: Path) -> None:
         efforts = [r.deserialize(raw, c.msgtype).effort for c, _, raw in r.messages(conn)]
     np.testing.assert_allclose(np.array(efforts), np.c_[series["tau_left"], series["tau_right"]])
     assert mcap_export.main([str(res), "--out", str(out)]) == 2  # never overwrites
+
+
+# --- torque feasibility -----------------------------------------------------------------------
+
+
+def test_nominal_torque_is_what_the_loop_applies_once_converged(tmp_path: Path) -> None:
+    from ssmr_codegen import build
+    from ssmr_codegen.runtime import feasibility
+
+    # before the first uncertainty step (t = 10 s) the plant is the nominal model: once the
+    # errors have decayed the law applies the nominal torque of the reference
+    res = tmp_path / "p"
+    assert simulate_main(["--set", "simulation.T=9", "--out", str(res), "--no-plots"]) == 0
+    d = np.genfromtxt(res / "timeseries.csv", delimiter=",", names=True)
+    k = int(np.searchsorted(d["t"], 8.0))
+    applied = [d["tau_left"][k - 200 : k + 200].mean(), d["tau_right"][k - 200 : k + 200].mean()]
+    need = feasibility.nominal_torque(config.load("paper"), build.load(), np.array([8.0]))[0]
+    np.testing.assert_allclose(need, applied, rtol=2e-3)
+
+
+def test_torque_beyond_tau_max_is_refused_before_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    args = ["--config", "paper_sampled", "--set", "actuator.tau_max=60", "--out", str(out)]
+    assert simulate_main([*args, "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "actuator.tau_max = 60.0: infeasible" in err[0]
+    assert "N m on the right side at t = " in err[0] and not out.exists()

@@ -34,7 +34,7 @@ from ssmr_codegen import build, cli, fsutil, layout
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.report import render
-from ssmr_codegen.runtime import analysis, config, engine
+from ssmr_codegen.runtime import analysis, config, engine, feasibility
 
 #: above this many bytes of output a run says how much it will write
 LARGE_OUTPUT_BYTES = 300 * 2**20
@@ -234,6 +234,11 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     except (build.BuildError, OSError) as exc:
         cli.error(f"{str(exc).splitlines()[0]}")
         return EXIT_BUILD
+    try:  # a reference the actuators cannot follow is refused before the run
+        feasibility.check_torque(scenario, lib)
+    except config.ConfigError as exc:
+        cli.error(str(exc))
+        return EXIT_CONFIG
 
     from ssmr_codegen.report import outputs
     from ssmr_codegen.report.series import FigureCollector
