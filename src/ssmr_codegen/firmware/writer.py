@@ -18,10 +18,9 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
-import numpy as np
-
 from ssmr_codegen import layout
 from ssmr_codegen.firmware import fields as fl
+from ssmr_codegen.firmware import schedule_c as sc
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.fsutil import atomic_write_text
 from ssmr_codegen.runtime import config
@@ -267,17 +266,38 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
         ),
         "example_plant.c": _plant_source(model_c, head("Example plant (double): the world.")),
     }
-    w0 = config.exogenous(s, np.array([0.0]))[:, 0]
+    sim, act, u = s.simulation, s.actuator, s.uncertainty
+    schedules = [
+        sc.schedule_function(f"sched_{k}", getattr(u, k))
+        for k in ("delta_mu_x", "delta_mu_y", "delta_x_icr", "delta_tau_d")
+    ]
+    if s.trajectory is None:
+        schedules += [
+            sc.schedule_function("sched_v_ref", s.reference.v_ref),
+            sc.schedule_function("sched_omega_ref", s.reference.omega_ref),
+        ]
+        reference = "  sched_v_ref(t, &w[6], &w[8]);\n  sched_omega_ref(t, &w[7], &w[9]);"
+    else:
+        schedules.append(sc.reference_table(s.trajectory.evaluate, sim.T))
+        reference = "  ex_reference_table(t, w + 6);"
+    period = max(1, round(1.0 / (sim.control_rate * sim.dt)))
     example = {
         "BANNER": head("Example: the closed loop of the scenario against the plant."),
         "Q0": ", ".join(repr(float(x)) for x in s.initial_state()[[0, 1, 2, 6, 7, 3, 4, 5]]),
-        "WORLD": ", ".join(repr(float(x)) for x in w0[0:4]),
-        "TAU_D": ", ".join(repr(float(x)) for x in w0[4:6]),
-        "REF": ", ".join(repr(float(x)) for x in w0[6:10]),
+        "SCHEDULES": "\n".join(schedules),
+        "MU_X0": repr(float(s.nominal.mu_x0)),
+        "MU_Y0": repr(float(s.nominal.mu_y0)),
+        "X_ICR0": repr(float(s.nominal.x_icr0)),
+        "REFERENCE": reference,
         "ROBOT": ", ".join(repr(x) for x in p[0 : len(layout.ROBOT)]),
         "PLANT": ", ".join(
             repr(x) for x in p[layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names)]
         ),
+        "DT": repr(float(sim.dt)),
+        "PERIOD_STEPS": str(period),
+        "TAU_MAX": repr(float(act.tau_max)),
+        "TAU_RATE_MAX": repr(float(act.tau_rate_max)),
+        "ANTI_WINDUP": "1" if act.anti_windup == "on" else "0",
         "T_END": repr(float(s.simulation.T)),
         "SCENARIO": scenario_name,
     }
