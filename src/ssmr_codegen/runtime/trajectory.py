@@ -379,8 +379,8 @@ def waypoints(
 
     def u_of_s(s: np.ndarray) -> np.ndarray:
         i = np.clip(np.searchsorted(S, s, side="right") - 1, 0, len(grid) - 2)
-        uu = grid[i] + (s - S[i]) / speed_u(grid[i])
-        for _ in range(6):  # Newton on S[i] + length(grid[i], u) = s
+        uu = np.interp(s, S, grid)  # second-order close: two Newton steps reach rounding
+        for _ in range(2):  # Newton on S[i] + length(grid[i], u) = s
             uu = uu - (S[i] + length(grid[i], uu) - s) / speed_u(uu)
         return np.clip(uu, 0.0, u[-1])
 
