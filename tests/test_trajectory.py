@@ -3,6 +3,7 @@ loop integrates from them, the limits, and one-line errors for bad reference fil
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -365,12 +366,32 @@ def test_nominal_torque_is_what_the_loop_applies_once_converged(tmp_path: Path) 
     np.testing.assert_allclose(need, applied, rtol=2e-3)
 
 
-def test_torque_beyond_tau_max_is_refused_before_the_run(
+def test_torque_beyond_tau_max_is_said_before_the_run(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "o"
-    args = ["--config", "paper_sampled", "--set", "actuator.tau_max=60", "--out", str(out)]
-    assert simulate_main([*args, "--no-plots"]) == 2
+    args = [
+        "--config",
+        "paper_sampled",
+        "--set",
+        "actuator.tau_max=60",
+        "--set",
+        "simulation.T=0.5",
+        "--out",
+        str(out),
+        "--no-plots",
+    ]
+    assert simulate_main(args) == 0  # the saturated run still runs, and says so
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "actuator.tau_max = 60.0: infeasible" in err[0]
-    assert "N m on the right side at t = " in err[0] and not out.exists()
+    notes = [line for line in err if "infeasible" in line]
+    assert len(notes) == 1 and "actuator.tau_max = 60.0: infeasible" in notes[0]
+    assert "N m on the right side at t = " in notes[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert "saturat" in json.dumps(summary["run"]["sampled"])
+
+
+def test_reference_keys_left_empty_are_unset(tmp_path: Path) -> None:
+    """A study's standalone file writes every key; empty path keys mean none."""
+    text = 'base = "paper"\n[reference]\nX_ref = ""\nY_ref = ""\ntheta_ref = ""\nfile = ""\n'
+    s = config.load(write(tmp_path, text + "waypoints = []\n"))
+    assert s.trajectory is None and s.reference.v_ref == "0.5"

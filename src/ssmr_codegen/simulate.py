@@ -234,11 +234,10 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     except (build.BuildError, OSError) as exc:
         cli.error(f"{str(exc).splitlines()[0]}")
         return EXIT_BUILD
-    try:  # a reference the actuators cannot follow is refused before the run
-        feasibility.check_torque(scenario, lib)
+    try:  # a reference the actuators cannot follow: said before the run, which still runs
+        feasibility.check_torque(scenario, lib)  # (saturated runs are worth studying)
     except config.ConfigError as exc:
-        cli.error(str(exc))
-        return EXIT_CONFIG
+        print(f"note: {exc}", file=sys.stderr)
 
     from ssmr_codegen.report import outputs
     from ssmr_codegen.report.series import FigureCollector

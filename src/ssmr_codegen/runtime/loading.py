@@ -129,6 +129,8 @@ def _integer(file: str, key: str, v: object) -> int:
 def _convert(file: str, section: str, name: str, tp: object, v: object) -> object:
     key = f"{section}.{name}"
     if (section, name) in SCHEDULES:
+        if v == "" and section == "reference":  # unset (a study's standalone file writes it)
+            return ""
         if isinstance(v, bool) or not isinstance(v, str | int | float):
             raise ConfigError(file, key, v, "must be a number or an expression of t in quotes")
         if isinstance(v, int | float):
