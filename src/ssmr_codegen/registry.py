@@ -101,6 +101,15 @@ SETTINGS: tuple[Param, ...] = (
              "wheel encoder counts per revolution, 0 = exact velocities"),
     _setting("sensor.delay", "periods", 0, 1000, 0, "measurement delay in control periods"),
     _setting("sensor.seed", "", 0, 2**63 - 1, 0, "seed of the sensor noise"),
+    # a path, table or waypoint reference (runtime/trajectory.py)
+    _setting("reference.smoothing", "m", 0.0, 10.0, 0.0, "smoothing of a table's X, Y"),
+    _setting("reference.theta_smoothing", "rad", 0.0, 10.0, 0.0,
+             "smoothing of a table's theta"),
+    _setting("reference.v_max", "m/s, 0 = no limit", 0.0, 50.0, 0.0, "speed limit"),
+    _setting("reference.a_max", "m/s^2, 0 = no limit", 0.0, 1e3, 0.0, "acceleration limit"),
+    _setting("reference.omega_max", "rad/s, 0 = no limit", 0.0, 50.0, 0.0, "yaw-rate limit"),
+    _setting("reference.alpha_max", "rad/s^2, 0 = no limit", 0.0, 1e3, 0.0,
+             "yaw-acceleration limit"),
     # the MuJoCo plant: MuJoCo's own limits (mjMINVAL, mjMINIMP..mjMAXIMP) and what a 1 kHz
     # loop needs (docs/mujoco.md gives each default's reason)
     _setting("mujoco.timestep", "s", 1e-6, 0.01, None, "MuJoCo step; divides dt"),

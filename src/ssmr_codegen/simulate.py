@@ -36,7 +36,7 @@ from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
 from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.report import render
-from ssmr_codegen.runtime import analysis, config, engine
+from ssmr_codegen.runtime import analysis, config, engine, feasibility
 from ssmr_codegen.spec import Spec
 
 #: above this many bytes of output a run says how much it will write
@@ -216,6 +216,10 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     except (build.BuildError, OSError) as exc:
         cli.error(f"{str(exc).splitlines()[0]}")
         return EXIT_BUILD
+    try:  # a reference the actuators cannot follow: said before the run, which still runs
+        feasibility.check_torque(scenario, lib)  # (saturated runs are worth studying)
+    except config.ConfigError as exc:
+        print(f"note: {exc}", file=sys.stderr)
 
     from ssmr_codegen.report import outputs
     from ssmr_codegen.report.series import FigureCollector
