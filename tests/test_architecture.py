@@ -42,6 +42,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
         "bench_models",
         "bench_system",
         "on_plant",
+        "mcap_export",
         "generate",
         "side_by_side",
         "tuning",

@@ -38,7 +38,8 @@ def run_one(scenario: str, start: str, plant: str, T: float, extra: list[str],
 
     def keep(b: engine.Block) -> None:
         kept.append(engine.Block(b.k0, b.t.copy(), b.x.copy(), b.y.copy(), b.w.copy(),
-                                 None, None if b.plant is None else b.plant.copy()))  # fmt: skip
+                                 None, None if b.plant is None else b.plant.copy(),
+                                 b.plant_names))  # fmt: skip
 
     try:
         engine.run(s, lib, keep)
