@@ -228,7 +228,12 @@ def test_leaving_the_ground_is_a_fault(lib: build.Library) -> None:
     assert exc.value.t == pytest.approx(0.02, abs=1.5e-3)
 
 
-def test_non_finite_solver_state_is_a_fault_at_the_first_step(lib: build.Library) -> None:
+def test_non_finite_solver_state_is_a_fault_at_the_first_step(
+    lib: build.Library, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """... and MuJoCo's warning goes nowhere near the user's folder (its default handler
+    appends to MUJOCO_LOG.TXT in the current folder)."""
+    monkeypatch.chdir(tmp_path)
     s = config.load("paper_mujoco_rest", ["simulation.T=0.1"])
     real = mjrun.model
 
@@ -244,6 +249,7 @@ def test_non_finite_solver_state_is_a_fault_at_the_first_step(lib: build.Library
     finally:
         mjrun.model = real  # type: ignore[assignment]
     assert exc.value.at_start and exc.value.t == pytest.approx(0.001)
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize(

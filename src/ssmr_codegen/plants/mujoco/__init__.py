@@ -22,3 +22,23 @@ SIGNALS: tuple[tuple[str, str, str], ...] = (
     *((f"slip_x_{w}", "m/s", f"longitudinal slip r phi_dot - v_x of wheel {w}") for w in WHEELS),
     *((f"slip_y_{w}", "m/s", f"lateral velocity of wheel {w}'s contact point") for w in WHEELS),
 )
+
+
+#: MuJoCo's warnings of this process (the last 100): MuJoCo's default handler would append
+#: them to MUJOCO_LOG.TXT in the current folder, a file the user did not ask for; the runs
+#: read MuJoCo's warning counters instead and end with one line
+WARNINGS: list[str] = []
+
+
+def _warning(message: str) -> None:
+    WARNINGS.append(message)
+    del WARNINGS[:-100]
+
+
+def engine() -> object:
+    """The ``mujoco`` module, its warnings kept in :data:`WARNINGS` instead of a log file in
+    the current folder (the handler is process-wide, and so covers the C loop too)."""
+    import mujoco
+
+    mujoco.set_mju_user_warning(_warning)
+    return mujoco

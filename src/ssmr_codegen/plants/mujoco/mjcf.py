@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 from ssmr_codegen.plants.mujoco import WHEELS
 from ssmr_codegen.runtime.schema import ConfigError, Scenario
@@ -236,6 +237,8 @@ def build(s: Scenario) -> str:
 
 def compile_model(s: Scenario) -> object:
     """The MjModel of :func:`build` (MuJoCo's compiler raises ValueError on a bad model)."""
-    import mujoco
+    from ssmr_codegen.plants.mujoco import engine as _engine
+
+    mujoco: Any = _engine()
 
     return mujoco.MjModel.from_xml_string(build(s))

@@ -13,6 +13,7 @@ import os
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from ssmr_codegen import build
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
@@ -24,7 +25,9 @@ LIB_NAME = "libssmr_mujoco.so"
 def mujoco_dirs() -> tuple[Path, Path]:
     """(include folder, folder of libmujoco.so.*) of the installed mujoco wheel."""
     try:
-        import mujoco
+        from ssmr_codegen.plants.mujoco import engine as _engine
+
+        mujoco: Any = _engine()
     except ImportError as exc:  # pragma: no cover - a dependency of the package
         msg = f"the mujoco package is not installed ({exc}): run `make setup`"
         raise build.BuildError(msg) from None
@@ -46,7 +49,9 @@ def _flags() -> tuple[str, ...]:
 
 def library(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) -> Path:
     """build/libssmr_mujoco.so, compiled if missing or stale (needs build/libssmr.so)."""
-    import mujoco
+    from ssmr_codegen.plants.mujoco import engine as _engine
+
+    mujoco: Any = _engine()
 
     base = build.build_library(generated, out)
     include, root = mujoco_dirs()

@@ -53,7 +53,9 @@ class _Plant:
     """The scenario's robot at rest at the origin, heading along X."""
 
     def __init__(self, s: Scenario) -> None:
-        import mujoco
+        from ssmr_codegen.plants.mujoco import engine as _engine
+
+        mujoco: Any = _engine()
 
         at_rest = replace(s.initial, q=(0.0, 0.0, 0.0), eta=(0.0, 0.0))
         self.s = replace(s, initial=at_rest)

@@ -32,7 +32,9 @@ _TILT, _AIRBORNE, _NONFINITE = 1, 2, 3
 
 def model(s: Scenario) -> tuple[Any, Any]:
     """(MjModel, MjData) of the scenario's robot at its initial state (mj_forward done)."""
-    import mujoco
+    from ssmr_codegen.plants.mujoco import engine as _engine
+
+    mujoco: Any = _engine()
 
     m: Any = mjcf.compile_model(s)
     d = mujoco.MjData(m)
@@ -183,7 +185,9 @@ def run(
 ) -> engine.RunInfo:
     """The MuJoCo run; blocks as :func:`engine.run_sampled` hands them out, with the
     plant rows (``Block.plant``, names :data:`NAMES`)."""
-    import mujoco
+    from ssmr_codegen.plants.mujoco import engine as _engine
+
+    mujoco: Any = _engine()
 
     h = scenario.simulation.dt
     n = scenario.n_steps
