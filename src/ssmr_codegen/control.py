@@ -13,6 +13,10 @@ nominal model   0 ``derived`` (default)   1 ``as_printed`` (printed R~, (10)-(12
 friction        0 ``sign`` (default)       1 ``tanh``  (the controller's nominal friction)
 kinematics      0 ``com`` (default, as printed: the law tracks the centre of mass)
                 1 ``icr_point`` (the law tracks the body point P at x = X_ICR0)
+                2 ``point`` (the body point at x = point_x; com and icr_point are its
+                  special cases point_x = 0 and point_x = X_ICR0)
+                3 ``icr_estimate`` (the point icr_margin ahead of the online estimate
+                  x_icr_hat of X_ICR, against the same point of the reference robot)
 
 Why the ICR point: the body point P on the longitudinal axis at x = X_ICR has no lateral
 velocity, so (P, theta) is an exact unicycle with the inputs (v, omega). Designing (17) on
@@ -197,26 +201,104 @@ def point_tracking_error_rate(offset: sp.Expr = point_offset) -> sp.Matrix:
     )
 
 
-def selected_offset() -> sp.Expr:
-    """Body x of the point the law tracks: 0 (``com``) or X_ICR0 (``icr_point``), m.
+def _weights() -> tuple[sp.Expr, sp.Expr, sp.Expr]:
+    """0/1 weights of icr_point, point and icr_estimate in the selector, exact at 0..3:
+    min(k, 1), max(0, min(k - 1, 1)), max(0, k - 2) (the first is k itself for 0 and 1)."""
+    k = opt_kinematics
+    return sp.Min(k, 1), sp.Max(0, sp.Min(k - 1, 1)), sp.Max(0, k - 2)
 
-    A 0/1 weight rather than a Piecewise, and exact for the selector values 0 and 1: the
-    offset ends up inside the dead zone's relational |S| >= delta, where SymPy would fold
-    a Piecewise into ITE conditions that its printers (lambdify) rewrite unsafely
-    (|x|^g sgn x as x^(g+1)/|x|). The rates are selected by Piecewise as usual.
+
+def selected_offset() -> sp.Expr:
+    """Body x of the point the law tracks (``com`` 0, ``icr_point`` X_ICR0, ``point``
+    point_x, ``icr_estimate`` the lead point's part along the body axis), m.
+
+    0/1 weights rather than a Piecewise, exact for the selector values: the offset ends up
+    inside the dead zone's relational |S| >= delta, where SymPy would fold a Piecewise into
+    ITE conditions that its printers (lambdify) rewrite unsafely (|x|^g sgn x as
+    x^(g+1)/|x|). For ``com`` and ``icr_point`` the terms of the other choices are exact
+    zeros, so those designs' numbers are those of the two-choice form x_icr0 k.
+    The rates are selected by Piecewise as usual.
     """
-    # the 0/1 weight is the selector itself only while COM = 0 and ICR_POINT = 1
-    assert (Kinematics.COM.value, Kinematics.ICR_POINT.value) == (0, 1)
-    return x_icr0 * opt_kinematics
+    assert [m.value for m in Kinematics] == [0, 1, 2, 3]
+    w_icr, w_point, w_est = _weights()
+    lead = lead_point_offset()
+    return x_icr0 * w_icr + (point_x - x_icr0) * w_point + (lead[0] - point_x) * w_est
 
 
 def selected_tracking_error() -> sp.Matrix:
     """The controller's error (14) for the selected point, 3x1.
 
-    Written as the centre-of-mass error minus [offset, 0, 0] (:func:`point_tracking_error`):
-    with ``com`` the offset is an exact 0.0, so the printed design's numbers do not change.
+    Written as the centre-of-mass error minus [offset_x, offset_y, 0]
+    (:func:`point_tracking_error`): with ``com`` the offset is an exact 0.0, so the printed
+    design's numbers do not change. Only ``icr_estimate`` has a lateral part.
     """
-    return tracking_error() - sp.Matrix([selected_offset(), 0, 0])
+    w_est = _weights()[2]
+    return tracking_error() - sp.Matrix([selected_offset(), lead_point_offset()[1] * w_est, 0])
+
+
+# --- the lead point ahead of the estimated ICR (kinematics = icr_estimate) ----------------------
+#: body x of a fixed tracked point (``point``) and the margin of the lead point ahead of the
+#: estimated ICR (``icr_estimate``), m
+point_x, icr_margin = sp.symbols("point_x icr_margin", real=True)
+#: the estimator's observer gain L (1/s) and adaptation gain gamma_icr (dimensionless)
+icr_obs_gain, icr_adapt_gain = sp.symbols("icr_observer_gain icr_adaptation_gain", positive=True)
+#: the estimator's states: the observed centre-of-mass position and the X_ICR estimate
+X_hat, Y_hat, x_icr_hat = sp.symbols("X_hat Y_hat x_icr_hat", real=True)
+ESTIMATOR_STATES = (X_hat, Y_hat, x_icr_hat)
+
+
+def lead_point_offset() -> sp.Matrix:
+    """[body x, body y] subtracted from the centre-of-mass error for the lead point, 2x1 m.
+
+    The tracked point sits icr_margin ahead of the estimated ICR point P_hat (x = x_icr_hat),
+    and is compared with the same point of the reference robot, whose P_hat runs on the
+    reference: e_L = e_P_hat + m [cos e_theta - 1, sin e_theta, 0], so e_L = 0 exactly when
+    P_hat is on the reference with the reference heading (no crab offset on curves).
+    """
+    e_theta_com = theta_ref - theta
+    m = icr_margin
+    return sp.Matrix([x_icr_hat - m * (sp.cos(e_theta_com) - 1), -m * sp.sin(e_theta_com)])
+
+
+def icr_estimator_rates(x_icr_model: sp.Expr | None = None) -> sp.Matrix:
+    """d/dt [X_hat, Y_hat, x_icr_hat] of the adaptive X_ICR observer, 3x1.
+
+    p_hat_dot = S(theta, x_icr_hat) eta + L (p - p_hat) (the ICR kinematic model (5) with the
+    estimate), x_icr_hat_dot = gamma_icr omega n^T (p - p_hat), n = [sin theta, -cos theta]
+    the regressor d p_dot / d X_ICR / omega. With V_e = |p - p_hat|^2 / 2 + (X_ICR -
+    x_icr_hat)^2 / (2 gamma_icr), V_e_dot = -L |p - p_hat|^2 for a constant X_ICR
+    (``icr_estimator.lyapunov``). Information enters only through omega: on straight lines
+    (omega = 0) the estimate is frozen. ``x_icr_model`` replaces the estimate in the model
+    (analysis only).
+    """
+    xm = x_icr_hat if x_icr_model is None else x_icr_model
+    S = mdl.kinematics().S.xreplace({mdl.x_icr: xm})
+    p_dot_model = (S * eta)[:2, :]
+    p_err = sp.Matrix([q[0] - X_hat, q[1] - Y_hat])
+    n = sp.Matrix([sp.sin(theta), -sp.cos(theta)])
+    p_hat_dot = p_dot_model + icr_obs_gain * p_err
+    x_hat_dot = icr_adapt_gain * omega * (n.T * p_err)[0]
+    return sp.Matrix([p_hat_dot[0], p_hat_dot[1], x_hat_dot])
+
+
+def lead_point_error_rate(true_plant: bool, x_hat_dot: sp.Expr | None = None) -> sp.Matrix:
+    """e_dot of the lead point (``icr_estimate``) in e (the lead point's error), 3x1.
+
+    e_P_hat = e - m [cos e_theta - 1, sin e_theta, 0] moves by (16) plus the slip
+    (X_ICR - x_icr_hat) omega in e_y (true plant; 0 in the controller's nominal model, which
+    takes X_ICR = x_icr_hat) and -x_icr_hat_dot in e_x (the estimate moves the point;
+    ``x_hat_dot`` replaces the estimator's rate, analysis only).
+    """
+    m = icr_margin
+    e_P = sp.Matrix([e_x - m * (sp.cos(e_theta) - 1), e_y - m * sp.sin(e_theta), e_theta])
+    rate_P = PRINTED_ERROR_RATE.xreplace(dict(zip(e_sym, e_P, strict=True)))
+    if x_hat_dot is None:  # the estimator's own rate, which the controller computes
+        x_hat_dot = icr_estimator_rates()[2]
+    rate_P = rate_P - sp.Matrix([x_hat_dot, 0, 0])
+    if true_plant:
+        rate_P = rate_P + sp.Matrix([0, (mdl.x_icr - x_icr_hat) * omega, 0])
+    e_theta_dot = rate_P[2]
+    return rate_P + m * sp.Matrix([-sp.sin(e_theta), sp.cos(e_theta), 0]) * e_theta_dot
 
 
 def nominal_point_error_rate() -> sp.Matrix:
@@ -231,11 +313,23 @@ def true_point_error_rate() -> sp.Matrix:
 
 
 def selected_error_rate(com_rate: sp.Matrix, icr_rate: sp.Matrix | None = None) -> sp.Matrix:
-    """e_dot of the selected point: ``com_rate`` (``com``) or, by default, the nominal
-    ICR-point rate (16) (``icr_point``), 3x1."""
+    """e_dot of the selected point, 3x1: ``com_rate`` (``com``) and, by default, the nominal
+    rates of the others (``icr_point`` (16), ``point`` at X_ICR = X_ICR0, ``icr_estimate``
+    at X_ICR = x_icr_hat). With ``icr_rate`` given (the true ICR-point rate), the true rates
+    of ``point`` and ``icr_estimate`` (true X_ICR) are taken too."""
+    true_plant = icr_rate is not None
     icr = nominal_point_error_rate() if icr_rate is None else icr_rate
+    point = point_tracking_error_rate(point_x)
+    if not true_plant:
+        point = point.xreplace({mdl.x_icr: x_icr0})
     return select_option_matrix(
-        opt_kinematics, {Kinematics.COM: com_rate, Kinematics.ICR_POINT: icr}
+        opt_kinematics,
+        {
+            Kinematics.COM: com_rate,
+            Kinematics.ICR_POINT: icr,
+            Kinematics.POINT: point,
+            Kinematics.ICR_ESTIMATE: lead_point_error_rate(true_plant),
+        },
     )
 
 
@@ -365,11 +459,14 @@ class KinematicOutputs:
     e : (14) for the selected point, 3x1 (m, m, rad).
     z_c_dot : (17), [v_c, omega_c], 2x1.
     z_c_ddot : (18) along the nominal error dynamics, 2x1.
+    estimator_rates : d/dt of the X_ICR estimator's states (:data:`ESTIMATOR_STATES`), 3x1;
+        every law appends them to its own state rates.
     """
 
     e: sp.Matrix
     z_c_dot: sp.Matrix
     z_c_ddot: sp.Matrix
+    estimator_rates: sp.Matrix
 
 
 @cache
@@ -378,7 +475,9 @@ def kinematic_outputs() -> KinematicOutputs:
     e = selected_tracking_error()
     in_e = dict(zip(e_sym, e, strict=True))
     z_c_ddot = backstepping_rate(selected_error_rate(selectable_nominal().e_dot))
-    return KinematicOutputs(e, backstepping_law().xreplace(in_e), z_c_ddot.xreplace(in_e))
+    return KinematicOutputs(
+        e, backstepping_law().xreplace(in_e), z_c_ddot.xreplace(in_e), icr_estimator_rates()
+    )
 
 
 # --- shared by the torque loops ----------------------------------------------------------------

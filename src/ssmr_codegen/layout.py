@@ -40,6 +40,8 @@ class Kinematics(Option):
 
     COM = 0  # centre of mass, as printed
     ICR_POINT = 1  # the body point P at x = X_ICR0
+    POINT = 2  # the body point at x = point_x
+    ICR_ESTIMATE = 3  # the point icr_margin ahead of the online X_ICR estimate
 
 
 #: the law the generated C implements
@@ -82,6 +84,15 @@ OPTIONS_BLOCK = Block(
         Entry("friction", source="controller.friction", option=Friction),
         _EPSILON,
         Entry("kinematics", source="controller.kinematics", option=Kinematics),
+        # the robust kinematic loop (appended: the entries before keep their indices)
+        Entry("point_x", "m", -10.0, 10.0, "controller.point_x", default=0.0,
+              doc="body x of the tracked point (kinematics = point)"),
+        Entry("icr_margin", "m", 0.0, 10.0, "controller.icr_margin", default=0.05,
+              doc="lead of the tracked point ahead of the X_ICR estimate"),
+        Entry("icr_observer_gain", "1/s", 1e-6, 1e6, "controller.icr_observer_gain",
+              default=4.0, doc="position observer gain L of the X_ICR estimator"),
+        Entry("icr_adaptation_gain", "", 0.0, 1e9, "controller.icr_adaptation_gain",
+              default=5.0, doc="adaptation gain gamma_icr of the X_ICR estimator"),
     ),
 )
 #: the true plant where it may differ from the robot block the controller's nominal model
@@ -115,6 +126,11 @@ SHARED_STATES = (
 )
 #: x, the closed-loop state
 STATE_BLOCK = Block("state", (*SHARED_STATES, *CONTROLLER.states))
+#: the controller's states x_c (after q, q_ref, eta), and how many of them lead (the law's
+#: integrators e_z, b0_hat, b1_hat, which the firmware's anti-windup may freeze); the X_ICR
+#: estimator's states follow and are always integrated
+XC_NAMES = STATE_BLOCK.names[len(SHARED_STATES) :]
+N_XC_WINDUP = 6
 #: w(t): true plant parameters, disturbance, reference velocities (ranges: config checks)
 EXOGENOUS_BLOCK = Block(
     "exogenous",

@@ -43,7 +43,8 @@ def symbols() -> dict[str, sp.Symbol]:
     shared = (*mdl.q, *ctl.q_ref, *mdl.eta, mdl.a, mdl.b, mdl.c, mdl.r, mdl.m, mdl.I, mdl.g,
               ctl.mu_x0, ctl.mu_y0, ctl.x_icr0, ctl.k_x, ctl.k_y, ctl.k_theta, mdl.eps,
               mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot, ctl.v_ref, ctl.omega_ref,
-              ctl.v_ref_dot, ctl.omega_ref_dot)  # fmt: skip
+              ctl.v_ref_dot, ctl.omega_ref_dot, ctl.point_x, ctl.icr_margin,
+              ctl.icr_obs_gain, ctl.icr_adapt_gain)  # fmt: skip
     out = {s.name: s for s in shared}
     # option selectors whose symbol names differ from the entry names (names are kept: they
     # order SymPy's canonical sums, and so the floating-point operations of the C)

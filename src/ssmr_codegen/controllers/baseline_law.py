@@ -18,10 +18,12 @@ import sympy as sp
 from ssmr_codegen import model as mdl
 from ssmr_codegen.blocks import Entry
 from ssmr_codegen.control import (
+    ESTIMATOR_STATES,
     NominalModel,
     backstepping_rate,
     e_sym,
     eta_dot_sym,
+    icr_estimator_rates,
     kinematic_outputs,
     selected_error_rate,
     selected_tracking_error,
@@ -92,9 +94,9 @@ def law(
               "options", GAINS_ARG)  # fmt: skip
     return Law(
         tau=tau,
-        state_rates=sp.Matrix.vstack(lp.e_z_dot, zero),
+        state_rates=sp.Matrix.vstack(lp.e_z_dot, zero, icr_estimator_rates()),
         outputs=(("S", S),),
-        symbols={s.name: s for s in (*syms, *e_z, *b0_hat, *b1_hat)},
+        symbols={s.name: s for s in (*syms, *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES)},
         args={GAINS_ARG: syms},
         functions=(FunctionSpec("surface_rate", inputs, (("S_dot", S_dot),)),),
         signals={

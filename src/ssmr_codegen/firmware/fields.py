@@ -169,12 +169,13 @@ def firmware_fields(T_c: float, tau_max: float) -> list[Field]:
 
 
 def initial_fields(xc0: list[float]) -> list[Field]:
-    """Initial controller states e_z, b0_hat, b1_hat (layout.STATE order), name + _0."""
-    names = layout.STATE[8:14]
+    """Initial controller states e_z, b0_hat, b1_hat and the X_ICR estimator's (layout.STATE
+    order), name + _0."""
+    names = layout.XC_NAMES
     out = []
     for k, name in enumerate(names):
-        key = name.rstrip("12")
-        lo, hi, unit, _ = config.RANGES[("initial", key)]
+        key = layout.STATE_BLOCK.entry(name).section_field[:2]
+        lo, hi, unit, _ = config.RANGES[key]
         doc = f"initial {name}"
         out.append(Field(name + "_0", "real", lo, hi, unit, doc, xc0[k], "xc", k))
     return out

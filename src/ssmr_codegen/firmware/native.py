@@ -84,7 +84,7 @@ def _structs(real: str, scenario: str) -> dict[str, type[ctypes.Structure]]:
 
     class State(ctypes.Structure):
         _fields_ = [
-            ("xc", R * 6),
+            ("xc", R * len(layout.XC_NAMES)),
             ("tau", R * 2),
             ("tau_cmd", R * 2),
             ("S", R * 2),
@@ -181,7 +181,7 @@ class PythonStep:
         p = self.p
         self.parts = (p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng])
         self.options = p[nr + nn + ng : nr + nn + ng + no]
-        self.xc = np.zeros(6)
+        self.xc = np.zeros(len(layout.XC_NAMES))
         self.tau = np.zeros(2)
 
     def step(self, y: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
@@ -197,11 +197,11 @@ class PythonStep:
             tau[i] = t
         excess = tau_cmd - tau
         sign = ((1, -1), (1, 1))
-        new = np.empty(6)
-        for k in range(6):
+        new = np.empty(len(self.xc))
+        for k in range(len(self.xc)):
             j = k % 2
             inc = self.T_c * xc_dot[k]
-            if self.anti_windup:
+            if self.anti_windup and k < layout.N_XC_WINDUP:
                 d = 1.0
                 if k >= 2 and self.options[1] > 0.5:
                     d = float(np.sign(S[j]))

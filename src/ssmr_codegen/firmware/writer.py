@@ -50,7 +50,7 @@ LAW_BIND = (
     ("y->v", "y->omega"),
     ("r->X", "r->Y", "r->theta"),
     ("r->v", "r->omega", "r->v_dot", "r->omega_dot"),
-    *[tuple(f"xc[{k}]" for k in range(6))],
+    *[tuple(f"xc[{k}]" for k in range(len(layout.XC_NAMES)))],
     *[tuple(f"p->{a}[{j}]" for j in range(len(n))) for a, n in ARRAYS],
 )
 LAW_BOUND = (
@@ -124,7 +124,7 @@ def _check(f: fl.Field, expr: str) -> str:
 
 def all_fields(scenario: config.Scenario) -> list[fl.Field]:
     p = [float(x) for x in scenario.params()]
-    xc0 = [float(x) for x in scenario.initial_state()[8:14]]
+    xc0 = [float(x) for x in scenario.initial_state()[8:]]
     return [
         *fl.model_fields(p),
         *fl.firmware_fields(DEFAULT_T_C, DEFAULT_TAU_MAX),
@@ -134,12 +134,13 @@ def all_fields(scenario: config.Scenario) -> list[fl.Field]:
 
 def _header(fields: list[fl.Field]) -> dict[str, str]:
     sizes = [f"#define SSMR_N_{a.upper()} {len(n)}" for a, n in ARRAYS]
-    sizes.append(f"#define SSMR_N_XC {len(layout.STATE[8:14])}")
+    sizes.append(f"#define SSMR_N_XC {len(layout.XC_NAMES)}")
+    sizes.append(f"#define SSMR_N_XC_WINDUP {layout.N_XC_WINDUP}")
     idx = []
     prefix = {"robot": "ROBOT", "nominal": "NOMINAL", "gains": "GAIN", "options": "OPTION"}
     for a, names in ARRAYS:
         idx += [f"#define SSMR_{prefix[a]}_{n.upper()} {i}" for i, n in enumerate(names)]
-    idx += [f"#define SSMR_XC_{n.upper()} {i}" for i, n in enumerate(layout.STATE[8:14])]
+    idx += [f"#define SSMR_XC_{n.upper()} {i}" for i, n in enumerate(layout.XC_NAMES)]
     choices = []
     for opt, values in fl.OPTION_CHOICES.items():
         choices += [f"#define SSMR_{opt.upper()}_{v.upper()} {i}" for i, v in enumerate(values)]

@@ -240,7 +240,7 @@ def controller_variables(s: config.Scenario) -> list[Var]:
              "measurement, 3 reference, 4 non-finite (see ssmr_controller.h)"),
     ]  # fmt: skip
     units = {"e_z1": "m", "e_z2": "rad"}
-    for name in layout.STATE[8:14]:
+    for name in layout.XC_NAMES:
         out.append(outp(name, "Real", units.get(name, ""), f"controller state {name}", "local"))
     out += [
         outp("tau_cmd_left", "Real", "N m", "unsaturated command of the law, left", "local"),

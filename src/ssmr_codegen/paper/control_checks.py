@@ -487,3 +487,158 @@ does not:
   no a priori g_bar follows from the design. `ssmr_codegen.runtime.tracking.reaching_check`
   evaluates both sides along a run; the side-by-side table lists them.
 """
+
+
+# --- the robust kinematic loop: a point at x = d, the true ICR at X_ICR, the estimator ---------
+#: d - X_ICR, the tracked point's lead over the true no-slip point (m)
+lead = sp.Symbol("delta_P", real=True)
+
+
+def zero_dynamics() -> dict[str, sp.Expr]:
+    """The internal dynamics of exact output tracking of the body point x = d.
+
+    Output p_d (2 entries), inputs eta = [v, omega] (2), state q (3): relative degree
+    {1, 1} where the decoupling matrix d p_d_dot / d eta = R(theta) diag(1, d - X_ICR) is
+    invertible (d != X_ICR); one internal state, the heading error e_theta = theta_ref -
+    theta. Holding p_d on a unicycle reference (p_d_dot = v_ref [cos theta_ref, sin
+    theta_ref]) and solving for eta gives omega*, and e_theta_dot = omega_ref - omega*.
+    """
+    d = ctl.point_offset
+    p_dot = ctl.tracked_point_rates(d)[:2, :]
+    decoupling = p_dot.jacobian(mdl.eta)
+    ref_vel = sp.Matrix([ctl.v_ref * sp.cos(ctl.theta_ref), ctl.v_ref * sp.sin(ctl.theta_ref)])
+    sol = sp.solve(list(p_dot - ref_vel), list(mdl.eta), dict=True)[0]
+    omega_star = sp.simplify(sp.expand_trig(sol[mdl.omega].subs(ctl.theta_ref, mdl.theta + ctl.e_theta)))
+    f = sp.simplify(ctl.omega_ref - omega_star)
+    f_lead = sp.simplify(f.subs(d, mdl.x_icr + lead))
+    jac = sp.diff(f_lead, ctl.e_theta)
+    straight = sp.simplify(jac.subs({ctl.e_theta: 0, ctl.omega_ref: 0}))
+    # straight = -v_ref / delta: its sign for v_ref > 0 is that of v_ref = 1 (a positive factor)
+    assert sp.simplify(straight * lead / ctl.v_ref) == -1
+    stable = sp.solve_univariate_inequality(straight.subs(ctl.v_ref, 1) < 0, lead, relational=False)
+    return {"decoupling_det": sp.trigsimp(sp.factor(decoupling.det())), "e_theta_dot": f_lead,
+            "jacobian": sp.simplify(jac), "jacobian_straight": straight, "stable_set": stable}  # fmt: skip
+
+
+def kanayama_linearisation() -> dict[str, sp.Expr]:
+    """The closed kinematic loop (17) on the point x = d, eta = eta_c, true X_ICR, linearised
+    at e = 0 on a straight reference (omega_ref = 0, v_ref > 0, its equilibrium): the
+    characteristic polynomial and the lead d - X_ICR at which it loses stability."""
+    d = ctl.point_offset
+    rate = ctl.point_tracking_error_rate(d)
+    z_c = ctl.backstepping_law()
+    closed = rate.xreplace(dict(zip(mdl.eta, z_c, strict=True))).subs(ctl.omega_ref, 0)
+    A = closed.jacobian(ctl.e_sym).subs({ctl.e_x: 0, ctl.e_y: 0, ctl.e_theta: 0})
+    A = sp.simplify(A.subs(d, mdl.x_icr + lead))
+    s = sp.Symbol("s")
+    poly = sp.Poly(sp.factor(A.charpoly(s).as_expr()), s)
+    # Routh-Hurwitz of the (e_y, e_theta) factor s^2 + a1 s + a0 (e_x decouples at -k_x)
+    quad = sp.Poly(sp.cancel(poly.as_expr() / (s + ctl.k_x)), s)
+    a1, a0 = quad.all_coeffs()[1:]
+    # a1 / v_ref is affine in delta with a positive slope: a1 > 0 (v_ref > 0) above its root
+    slope = sp.diff(sp.cancel(a1 / ctl.v_ref), lead)
+    root = sp.solve(a1, lead)[0]
+    assert slope.is_positive and not sp.diff(slope, lead).free_symbols - {ctl.k_y}
+    stable = sp.Interval.open(root, sp.oo)
+    return {"A": A, "charpoly": sp.factor(poly.as_expr()), "a1": sp.expand(a1),
+            "a0": sp.expand(a0), "critical": sp.solve(a1, lead)[0], "stable_set": stable}  # fmt: skip
+
+
+def estimator_lyapunov_rate() -> sp.Expr:
+    """V_e_dot of the X_ICR estimator along the true kinematics (constant true X_ICR)."""
+    L, g = ctl.icr_obs_gain, ctl.icr_adapt_gain
+    rates = ctl.icr_estimator_rates()
+    true_p_dot = (mdl.kinematics().S * mdl.eta)[:2, :]
+    pe = sp.Matrix([mdl.q[0] - ctl.X_hat, mdl.q[1] - ctl.Y_hat])
+    xt = mdl.x_icr - ctl.x_icr_hat
+    V_dot = (pe.T * (true_p_dot - rates[:2, :]))[0] + xt * (-rates[2]) / g
+    return sp.expand(sp.simplify(V_dot)), -L * (pe.T * pe)[0]
+
+
+def robust_claims() -> list[Comparison]:
+    """Machine checks of the robust kinematic loop (``point``, ``icr_estimate``)."""
+    zd = zero_dynamics()
+    kl = kanayama_linearisation()
+    V_dot, V_dot_claim = estimator_lyapunov_rate()
+    k_ratio = ctl.k_theta / ctl.k_y
+    out = [
+        compare(
+            "point.zero_dynamics",
+            "Internal dynamics of exact tracking of the point x = d",
+            sp.Matrix([zd["e_theta_dot"], zd["jacobian_straight"]]),
+            sp.Matrix([ctl.omega_ref - ctl.v_ref * sp.sin(ctl.e_theta) / lead, -ctl.v_ref / lead]),
+            "The internal dynamics are not the claimed form.",
+            "Holding the point x = d on a unicycle reference leaves the heading error as the "
+            "internal state: e_theta_dot = omega_ref - v_ref sin(e_theta) / (d - X_ICR) "
+            "(derived by solving p_d_dot = p_ref_dot for eta; the decoupling matrix has "
+            f"det = {sp.sstr(zd['decoupling_det'])}, singular at d = X_ICR). Linearised on a "
+            "straight line its rate is -v_ref/(d - X_ICR): solving the stability inequality "
+            f"for v_ref > 0 gives d - X_ICR in {sp.sstr(zd['stable_set'])}, i.e. the point must "
+            "lie ahead of the no-slip point (behind it, the heading diverges like a reversed "
+            "trailer; for v_ref < 0 the opposite). On a circle the equilibria are sin e_theta* "
+            "= omega_ref (d - X_ICR)/v_ref, which exist only while |omega_ref (d - X_ICR)| <= "
+            "|v_ref|; the one with cos e_theta* > 0 is stable under the same sign condition.",
+        ),
+        compare(
+            "point.kanayama_condition",
+            "The loop (17) on the point x = d with the true X_ICR: stability boundary",
+            sp.Matrix([kl["a1"], kl["a0"], kl["critical"]]),
+            sp.Matrix([ctl.v_ref * (ctl.k_theta + ctl.k_y * lead), ctl.k_y * ctl.v_ref**2,
+                       -k_ratio]),
+            "The linearised loop is not the claimed form.",
+            "With eta = eta_c and the point's true error dynamics ((16) plus (X_ICR - d) omega "
+            "in e_y_dot), linearised at e = 0 on a straight reference, e_x decouples at -k_x "
+            "and (e_y, e_theta) has s^2 + a1 s + a0 with the entries above (a1, a0, and the "
+            f"root of a1 in d - X_ICR). Routh-Hurwitz: a0 = k_y v_ref^2 > 0 always, a1 > 0 iff "
+            f"d - X_ICR in {sp.sstr(kl['stable_set'])} for v_ref > 0, i.e. d > X_ICR - "
+            "k_theta/k_y. The law's heading gain buys a margin of k_theta/k_y (0.122 m at the "
+            "paper's gains) behind the no-slip point; as k_y grows it shrinks to the zero "
+            "dynamics' d > X_ICR. At the paper's gains: com (d = 0) is unstable for X_ICR > "
+            "0.122 m (measured: 10 mm at X_ICR0 = 0.1, 0.31 m RMS at 0.34); icr_point at "
+            "X_ICR0 = -0.18 is unstable once the true X_ICR exceeds -0.058 m.",
+        ),
+        compare(
+            "icr_estimator.lyapunov",
+            "V_e_dot of the X_ICR estimator (constant X_ICR)",
+            V_dot,
+            V_dot_claim,
+            "The estimator's Lyapunov rate is not the claimed form.",
+            "V_e = |p - p_hat|^2/2 + (X_ICR - x_icr_hat)^2/(2 gamma_icr) with p_hat_dot = "
+            "S(theta, x_icr_hat) eta + L (p - p_hat) and x_icr_hat_dot = gamma_icr omega "
+            "[sin theta, -cos theta] (p - p_hat): V_e_dot = -L |p - p_hat|^2 <= 0, the X_ICR "
+            "cross terms cancel. So p_hat -> p, and x_icr_hat -> X_ICR under persistent "
+            "excitation: the regressor omega [sin theta, -cos theta] must satisfy "
+            "int_t^{t+T} omega^2 dt >= eps > 0 for some T, eps. On straight lines (omega = 0) "
+            "X_ICR is unobservable (it multiplies omega in the kinematics) and the law "
+            "freezes the estimate: it neither learns nor drifts.",
+        ),
+    ]
+    return out
+
+
+ROBUST_DESIGN = """
+`kinematics = "point"` with `point_x = d` tracks the body point x = d (`com` is d = 0,
+`icr_point` d = X_ICR0; both keep their numbers). `kinematics = "icr_estimate"` tracks the
+point `icr_margin` ahead of the online estimate `x_icr_hat`, against the same point of a
+reference robot whose estimated ICR point runs on the reference, so the error vanishes on
+curves too (no crab offset). What is shown, by the checks above:
+
+* **Where the tracked point may sit** (`point.zero_dynamics`, `point.kanayama_condition`).
+  Exact tracking of the point x = d leaves the heading as internal dynamics, stable on
+  straight lines iff v_ref (d - X_ICR) > 0: forward, ahead of the no-slip point. The
+  kinematic law (17) itself tolerates d > X_ICR - k_theta/k_y. Both conditions are derived,
+  not assumed; the issue with the printed design and the corrected one on a plant whose
+  no-slip point lies near the front axle is exactly their violation.
+* **The estimator** (`icr_estimator.lyapunov`): V_e_dot = -L |p - p_hat|^2 <= 0 for a
+  constant X_ICR, convergence of x_icr_hat under persistent excitation of omega; frozen
+  (neither learning nor drifting) on straight lines. A time-varying X_ICR adds
+  -(X_ICR - x_icr_hat) X_ICR_dot / gamma_icr: ultimate boundedness, set by gamma_icr.
+* **The margin.** With the estimate lagging the truth by e_x = X_ICR - x_icr_hat, the point
+  leads the true ICR by icr_margin - e_x, so (17) stays stable while e_x < icr_margin +
+  k_theta/k_y (0.05 + 0.122 m at the defaults) and the exact-tracking condition holds while
+  e_x < icr_margin. The default margin 0.05 m is what the paper's constrained plant can
+  afford without losing accuracy; on a contact plant, where the estimate must also ride
+  through transients, a larger margin trades a little curve accuracy for robustness.
+* **Not shown.** The combination (estimator + loop + torque loop) is argued in cascade only:
+  each part has its Lyapunov function, the coupling terms are bounded on finite intervals.
+"""

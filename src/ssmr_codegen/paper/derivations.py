@@ -54,7 +54,7 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
         ("Proof steps (31)-(37)", control_checks.proof_section()),
         ("Controller options and the stability argument", control_checks.OPTIONS),
     ]
-    claims = control_checks.icr_point_claims()
+    claims = control_checks.icr_point_claims() + control_checks.robust_claims()
     entries = verdict_entries(model) | verdict_entries(control) | verdict_entries(claims)
     return {
         "derivations/model.md": markdown_report(
@@ -75,7 +75,10 @@ def render_all(digest: str, versions: dict[str, str]) -> dict[str, str]:
             claims=claims,
             claims_heading="Beyond the paper: the ICR-point kinematic loop",
             claims_intro=control_checks.ICR_POINT_INTRO,
-            closing_sections=[("The corrected design", control_checks.CORRECTED_DESIGN)],
+            closing_sections=[
+                ("The corrected design", control_checks.CORRECTED_DESIGN),
+                ("The robust kinematic loop", control_checks.ROBUST_DESIGN),
+            ],
         ),
         "derivations/verdicts.json": verdicts_json(entries),
     }

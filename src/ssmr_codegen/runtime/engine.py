@@ -398,7 +398,7 @@ def run_sampled(
     ctx = ctypes.create_string_buffer(int(size()))
     settings = sampled_settings(scenario, variant)
     x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
-    xc0 = x[8:14].copy()
+    xc0 = x[8:].copy()
     if init(ctx, p.ctypes.data, settings.ctypes.data, xc0.ctypes.data) != 0:
         raise ValueError("ssmr_sampled_init refused the settings")
     rng = np.random.default_rng(scenario.sensor.seed)

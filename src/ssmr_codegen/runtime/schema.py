@@ -132,6 +132,10 @@ class Controller:
     epsilon: float  # tanh width, m/s
     kinematics: str = "com"  # tracked point; optional in TOML so older files still load
     type: str = DEFAULT  # the control law (controllers/); optional, the paper's NTSMC
+    point_x: float = 0.0  # m, body x of the tracked point (kinematics = point)
+    icr_margin: float = 0.05  # m, lead of the tracked point ahead of the X_ICR estimate
+    icr_observer_gain: float = 4.0  # 1/s, X_ICR estimator's position observer gain L
+    icr_adaptation_gain: float = 5.0  # X_ICR estimator's adaptation gain gamma_icr
 
 
 @dataclass(frozen=True)
@@ -155,11 +159,17 @@ class Reference:
 
 @dataclass(frozen=True)
 class Initial:
+    """Initial state. p_hat (m) and x_icr_hat (m), the X_ICR estimator's observed position
+    and estimate, are optional and default to q[0:2] and nominal.x_icr0
+    (:func:`resolve_plant`); a loaded scenario holds numbers."""
+
     q: Vec3
     eta: Vec2
     e_z: Vec2
     b0_hat: Vec2
     b1_hat: Vec2
+    p_hat: Vec2 | None = None
+    x_icr_hat: float | None = None
 
 
 @dataclass(frozen=True)
@@ -258,7 +268,14 @@ def resolve_plant(s: Scenario) -> Scenario:
     p = s.plant
     mass = s.robot.m if p.mass is None else p.mass
     inertia = s.robot.I if p.inertia is None else p.inertia
-    return replace(s, plant=replace(p, mass=mass, inertia=inertia))
+    i = s.initial
+    p_hat = tuple(i.q[:2]) if i.p_hat is None else i.p_hat
+    x_icr_hat = s.nominal.x_icr0 if i.x_icr_hat is None else i.x_icr_hat
+    return replace(
+        s,
+        plant=replace(p, mass=mass, inertia=inertia),
+        initial=replace(i, p_hat=p_hat, x_icr_hat=x_icr_hat),  # type: ignore[arg-type]
+    )
 
 
 SECTIONS: dict[str, type] = {

@@ -66,6 +66,10 @@ STATES: tuple[Entry, ...] = (
     Entry("b0_hat2", "", -1e6, 1e6, "initial.b0_hat[1]"),
     Entry("b1_hat1", "", -1e6, 1e6, "initial.b1_hat[0]", doc="estimate of b1, (40)-(41)"),
     Entry("b1_hat2", "", -1e6, 1e6, "initial.b1_hat[1]"),
+    # the shared kinematic loop's X_ICR estimator (control.icr_estimator_rates), appended
+    Entry("X_hat", "m", -1e3, 1e3, "initial.p_hat[0]", doc="estimator's observed position"),
+    Entry("Y_hat", "m", -1e3, 1e3, "initial.p_hat[1]"),
+    Entry("x_icr_hat", "m", -10.0, 10.0, "initial.x_icr_hat", doc="X_ICR estimate"),
 )
 
 #: diagnostic signals of the law

@@ -17,6 +17,7 @@ import sympy as sp
 
 from ssmr_codegen import model as mdl
 from ssmr_codegen.control import (
+    ESTIMATOR_STATES,
     NominalModel,
     abs_pow_sign,
     backstepping_law,
@@ -25,6 +26,7 @@ from ssmr_codegen.control import (
     e_sym,
     e_z_dot_sym,
     eta_dot_sym,
+    icr_estimator_rates,
     rho,
     select_option,
     select_option_matrix,
@@ -369,14 +371,16 @@ def build(nominal: NominalModel) -> Law:
     symbols: dict[str, sp.Symbol] = {
         s.name: s
         for s in (*beta, *gamma, *k1, *k2, *sigma, alpha0, alpha1, phi, leakage, dead_zone,
-                  *e_z, *b0_hat, *b1_hat)
+                  *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES)
     }  # fmt: skip
     symbols |= {"compensation": opt_compensation, "adaptation": opt_adaptation}
     xc_dot_syms = (*e_z_dot_sym, *b0_hat_dot_sym, *b1_hat_dot_sym)
     common = ("q", "eta", "q_ref", "ref", "xc")
     return Law(
         tau=c.tau,
-        state_rates=sp.Matrix.vstack(c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot),
+        state_rates=sp.Matrix.vstack(
+            c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot, icr_estimator_rates()
+        ),
         outputs=(("S", c.S),),
         symbols=symbols,
         args={
@@ -390,7 +394,9 @@ def build(nominal: NominalModel) -> Law:
             FunctionSpec("surface", (*common, "gains", "nominal", "options"), (("S", c.S),)),
             FunctionSpec(
                 "surface_rate",
-                ("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains", "nominal", "options"),
+                # xc appended: the tracked point may follow the X_ICR estimate
+                ("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains", "nominal", "options",
+                 "xc"),
                 (("S_dot", true_surface_rate()),),
             ),
             FunctionSpec(
