@@ -9,10 +9,12 @@ robot   = [a, b, c, r, m, I, g]
 nominal = [mu_x0, mu_y0, x_icr0]
 gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
            sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
-options = [nominal_model, compensation, adaptation, friction, epsilon, kinematics]
-(kinematics may be left off: 0, the centre of mass)
+options = [nominal_model, compensation, adaptation, friction, epsilon, kinematics,
+           point_x, icr_margin, icr_observer_gain, icr_adaptation_gain]
+(kinematics and what follows may be left off: 0, the centre of mass)
 plant   = [plant_friction, plant_epsilon, plant_m, plant_I]
-p       = [robot, nominal, gains, options, plant] (38)
+p       = [robot, nominal, gains, options, plant] (42)
+xc      = [e_z (2), b0_hat (2), b1_hat (2), X_hat, Y_hat, x_icr_hat] (9)
 
 The controller's model uses robot's m and I; the plant moves with plant_m and plant_I (the
 true mass and yaw inertia), in its inertia and in its wheel loads alike.
@@ -143,7 +145,73 @@ def nominal_terms(q, eta, robot, nominal, options):
 
 
 def tracks_icr_point(options) -> bool:
-    return len(options) > 5 and options[5] >= 0.5
+    return kinematics_choice(options) == 1
+
+
+def kinematics_choice(options) -> int:
+    """0 com, 1 icr_point, 2 point (at point_x), 3 icr_estimate (lead point)."""
+    return int(round(options[5])) if len(options) > 5 else 0
+
+
+def estimator_rates(q, eta, est, options):
+    """d/dt [X_hat, Y_hat, x_icr_hat] of the adaptive X_ICR observer: the CoM position from
+    the ICR kinematics with the estimate plus L (p - p_hat); the estimate moves with the
+    lateral part of the observer's error, weighted by omega."""
+    X, Y, th = q
+    v, w = eta
+    Xh, Yh, xh = est
+    L, gam = options[8], options[9]
+    dX, dY = X - Xh, Y - Yh
+    Xh_dot = v * np.cos(th) + xh * w * np.sin(th) + L * dX
+    Yh_dot = v * np.sin(th) - xh * w * np.cos(th) + L * dY
+    xh_dot = gam * w * (np.sin(th) * dX - np.cos(th) * dY)
+    return np.array([Xh_dot, Yh_dot, xh_dot])
+
+
+def law_17(e, e_dot, ref, gains):
+    """(17) and its time derivative (18 with the reference rates) at e, e_dot."""
+    ex, ey, eth = e
+    exd, eyd, ethd = e_dot
+    v_ref, w_ref, v_ref_dot, w_ref_dot = ref
+    kx, ky, kth = gains[0:3]
+    zc = np.array(
+        [kx * ex + v_ref * np.cos(eth), w_ref + ky * v_ref * ey + kth * v_ref * np.sin(eth)]
+    )
+    zcdd = np.array(
+        [
+            kx * exd - v_ref * np.sin(eth) * ethd + v_ref_dot * np.cos(eth),
+            w_ref_dot + ky * (v_ref_dot * ey + v_ref * eyd)
+            + kth * (v_ref_dot * np.sin(eth) + v_ref * np.cos(eth) * ethd),
+        ]
+    )  # fmt: skip
+    return zc, zcdd
+
+
+def selected_loop(q, eta, q_ref, ref, gains, nominal, options, est, x_icr=None):
+    """e, e_dot, z_c_dot, z_c_ddot of the selected kinematics. ``x_icr`` None: the
+    controller's nominal rates; else the true X_ICR (the true rates)."""
+    k = kinematics_choice(options)
+    x0, w = nominal[2], eta[1]
+    true = x_icr is not None
+    if k == 0:
+        slip = (x_icr * w) if true else (x0 * w if options[0] < 0.5 else 0.0)
+        return kinematic_loop(q, eta, q_ref, ref, gains, 0.0, slip)
+    if k == 1:
+        return kinematic_loop(q, eta, q_ref, ref, gains, x0, (x_icr - x0) * w if true else 0.0)
+    if k == 2:
+        d = options[6]
+        return kinematic_loop(q, eta, q_ref, ref, gains, d, ((x_icr if true else x0) - d) * w)
+    # the lead point m ahead of P_hat (x = x_icr_hat), against the reference robot's
+    xh, m = est[2], options[7]
+    eP, eP_dot, _, _ = kinematic_loop(
+        q, eta, q_ref, ref, gains, xh, (x_icr - xh) * w if true else 0.0
+    )
+    eP_dot = eP_dot - np.array([estimator_rates(q, eta, est, options)[2], 0.0, 0.0])
+    eth = eP[2]
+    e = eP + m * np.array([np.cos(eth) - 1.0, np.sin(eth), 0.0])
+    e_dot = eP_dot + m * np.array([-np.sin(eth), np.cos(eth), 0.0]) * eP_dot[2]
+    zc, zcdd = law_17(e, e_dot, ref, gains)
+    return e, e_dot, zc, zcdd
 
 
 def kinematic_loop(q, eta, q_ref, ref, gains, offset, slip):
@@ -176,8 +244,10 @@ def kinematic_loop(q, eta, q_ref, ref, gains, offset, slip):
     return np.array([ex, ey, eth]), np.array([exd, eyd, ethd]), zc, zcdd
 
 
-def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options):
-    """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors."""
+def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options, est=None):
+    """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors.
+    ``est`` = [X_hat, Y_hat, x_icr_hat], default [X, Y, X_ICR0]."""
+    est = (q[0], q[1], nominal[2]) if est is None else est
     w = eta[1]
     be1, be2, ga1, ga2, k11, k12, k21, k22, si1, si2, al0, al1, phi, kap, dlt = gains[3:]
     beta = np.array([be1, be2])
@@ -188,12 +258,9 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
     opt_nom, opt_comp, opt_adapt = options[:3]
     x0 = nominal[2]
 
-    if tracks_icr_point(options):
-        offset, slip = x0, 0.0  # P at X_ICR0 has no slip in the nominal model: (16)
-    else:
-        # the printed (16) omits the centre of mass' slip X_ICR0 omega
-        offset, slip = 0.0, (x0 * w if opt_nom < 0.5 else 0.0)
-    e, _, zc, zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, slip)
+    # P at X_ICR0 has no slip in the nominal model, (16); the printed (16) omits the centre
+    # of mass' slip X_ICR0 omega (as_printed)
+    e, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, est)
     wz = zc - np.asarray(eta)
     S = beta * np.asarray(e_z) + np.abs(wz) ** gam * np.sign(wz)
 
@@ -223,12 +290,13 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
     return {
         "tau": tau, "e_z_dot": wz, "b0_hat_dot": d0, "b1_hat_dot": d1, "S": S,
         "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
+        "est_dot": estimator_rates(q, eta, est, options) if len(options) > 9 else np.zeros(3),
     }  # fmt: skip
 
 
 def split_params(p):
     """robot, nominal, gains, options, plant (mode, eps, m, I) from the packed vector."""
-    return p[0:7], p[7:10], p[10:28], p[28:34], p[34:38]
+    return p[0:7], p[7:10], p[10:28], p[28:38], p[38:42]
 
 
 def true_robot(robot, plant):
@@ -240,10 +308,12 @@ def true_robot(robot, plant):
 def closed_loop(x, w, p):
     """Closed-loop right-hand side x_dot (14) and the recorded signals y (15)."""
     robot, nominal, gains, options, plant = split_params(p)
-    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:17]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
-    c = controller(q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options)
+    c = controller(
+        q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options, xc[6:9]
+    )
     tau = c["tau"]
     etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
                    true_robot(robot, plant), *plant[:2])  # fmt: skip
@@ -252,12 +322,11 @@ def closed_loop(x, w, p):
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr)
-    offset = nominal[2] if tracks_icr_point(options) else 0.0
-    zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, (x_icr - offset) * eta[1])[3]
+    zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)[3]
     beta, gam = gains[3:5], gains[5:7]
     wz = c["e_z_dot"]
     S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)
-    x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"]])
+    x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"], c["est_dot"]])
     y = np.concatenate(
         [tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, c["b0_hat_dot"], c["b1_hat_dot"]]
     )
@@ -297,7 +366,7 @@ def _tracked(nominal, options, w):
     return 0.0, (x0 * w if options[0] < 0.5 else 0.0)
 
 
-def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, options, lg):
+def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, options, lg, est=None):
     """A baseline's torque from its equations, with eta_c = z_c_dot, eta_c_dot = z_c_ddot:
 
     kanayama_pi: tau = B~^-1 [Kp (eta_c - eta) + Ki e_z];
@@ -307,8 +376,8 @@ def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, opt
     S is the surface (smc) or the velocity error eta_c - eta (the others).
     """
     eta, e_z = np.asarray(eta, dtype=float), np.asarray(e_z, dtype=float)
-    offset, slip = _tracked(nominal, options, eta[1])
-    e, _, zc, zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, slip)
+    est = (q[0], q[1], nominal[2]) if est is None else est
+    e, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, est)
     wz = zc - eta
     B = B_tilde(robot)
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
@@ -325,20 +394,24 @@ def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, opt
         tau = np.linalg.solve(B, M0 @ u + C0 @ eta + R0)
     else:
         raise ValueError(law)
-    return {"tau": tau, "e_z_dot": wz, "S": S, "z_c_dot": zc, "z_c_ddot": zcdd, "e": e}
+    est_dot = estimator_rates(q, eta, est, options) if len(options) > 9 else np.zeros(3)
+    return {"tau": tau, "e_z_dot": wz, "S": S, "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
+            "est_dot": est_dot}  # fmt: skip
 
 
 def baseline_closed_loop(law, x, w, p):
-    """x_dot and y of a baseline's closed loop; p = (the default's 38 parameters, its gains).
+    """x_dot and y of a baseline's closed loop; p = (the default's 42 parameters, its gains).
 
     Same x and y as :func:`closed_loop`: the b_hat states and their rates stay 0-rate.
     """
-    robot, nominal, gains, options, plant = split_params(p[:38])
-    lg = p[38:]
-    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:14]
+    robot, nominal, gains, options, plant = split_params(p[:42])
+    lg = p[42:]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:17]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
-    c = baseline_controller(law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg)
+    c = baseline_controller(
+        law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg, xc[6:9]
+    )
     tau = c["tau"]
     etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
                    true_robot(robot, plant), *plant[:2])  # fmt: skip
@@ -346,11 +419,10 @@ def baseline_closed_loop(law, x, w, p):
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
-    offset = nominal[2] if tracks_icr_point(options) else 0.0
-    zcdd = kinematic_loop(q, eta, q_ref, ref, gains, offset, (x_icr - offset) * eta[1])[3]
+    zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)[3]
     S_dot = zcdd - etad + (lg[0:2] * c["e_z_dot"] if law == "smc" else 0.0)
     zero = np.zeros(4)
-    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero])
+    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero, c["est_dot"]])
     y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, zero])
     return x_dot, y
 

@@ -508,7 +508,9 @@ def zero_dynamics() -> dict[str, sp.Expr]:
     decoupling = p_dot.jacobian(mdl.eta)
     ref_vel = sp.Matrix([ctl.v_ref * sp.cos(ctl.theta_ref), ctl.v_ref * sp.sin(ctl.theta_ref)])
     sol = sp.solve(list(p_dot - ref_vel), list(mdl.eta), dict=True)[0]
-    omega_star = sp.simplify(sp.expand_trig(sol[mdl.omega].subs(ctl.theta_ref, mdl.theta + ctl.e_theta)))
+    omega_star = sp.simplify(
+        sp.expand_trig(sol[mdl.omega].subs(ctl.theta_ref, mdl.theta + ctl.e_theta))
+    )
     f = sp.simplify(ctl.omega_ref - omega_star)
     f_lead = sp.simplify(f.subs(d, mdl.x_icr + lead))
     jac = sp.diff(f_lead, ctl.e_theta)
@@ -583,8 +585,9 @@ def robust_claims() -> list[Comparison]:
             "point.kanayama_condition",
             "The loop (17) on the point x = d with the true X_ICR: stability boundary",
             sp.Matrix([kl["a1"], kl["a0"], kl["critical"]]),
-            sp.Matrix([ctl.v_ref * (ctl.k_theta + ctl.k_y * lead), ctl.k_y * ctl.v_ref**2,
-                       -k_ratio]),
+            sp.Matrix(
+                [ctl.v_ref * (ctl.k_theta + ctl.k_y * lead), ctl.k_y * ctl.v_ref**2, -k_ratio]
+            ),
             "The linearised loop is not the claimed form.",
             "With eta = eta_c and the point's true error dynamics ((16) plus (X_ICR - d) omega "
             "in e_y_dot), linearised at e = 0 on a straight reference, e_x decouples at -k_x "

@@ -378,9 +378,7 @@ def build(nominal: NominalModel) -> Law:
     common = ("q", "eta", "q_ref", "ref", "xc")
     return Law(
         tau=c.tau,
-        state_rates=sp.Matrix.vstack(
-            c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot, icr_estimator_rates()
-        ),
+        state_rates=sp.Matrix.vstack(c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot, icr_estimator_rates()),
         outputs=(("S", c.S),),
         symbols=symbols,
         args={
@@ -395,8 +393,18 @@ def build(nominal: NominalModel) -> Law:
             FunctionSpec(
                 "surface_rate",
                 # xc appended: the tracked point may follow the X_ICR estimate
-                ("q", "eta", "q_ref", "ref", "eta_dot", "x_icr", "gains", "nominal", "options",
-                 "xc"),
+                (
+                    "q",
+                    "eta",
+                    "q_ref",
+                    "ref",
+                    "eta_dot",
+                    "x_icr",
+                    "gains",
+                    "nominal",
+                    "options",
+                    "xc",
+                ),
                 (("S_dot", true_surface_rate()),),
             ),
             FunctionSpec(
