@@ -312,6 +312,29 @@ def true_point_error_rate() -> sp.Matrix:
     return point_tracking_error_rate(x_icr0)
 
 
+def two_point_error_rate(com_rate: sp.Matrix, icr_rate: sp.Matrix) -> sp.Matrix:
+    """The choice between ``com`` and ``icr_point`` alone, 3x1 (what selected_error_rate was
+    before ``point`` and ``icr_estimate``): entries equal for both stay plain expressions.
+    Used where a result must keep its floating-point operations for those two designs
+    (:func:`split_by_design`)."""
+    return select_matrix(opt_kinematics, com_rate, icr_rate)
+
+
+def split_by_design(two_point: sp.Matrix, general: sp.Matrix) -> sp.Matrix:
+    """``two_point`` for ``com`` and ``icr_point``, ``general`` for the others, entry by entry.
+
+    Selecting once at the top keeps the summation order SymPy gives the two-point form, so
+    ``com`` and ``icr_point`` results stay bit-identical to that form: selecting inside
+    would turn equal entries into Piecewise terms and reorder the sums around them.
+    """
+    cut = opt_kinematics < sp.Rational(3, 2)
+    return sp.Matrix(
+        two_point.rows,
+        two_point.cols,
+        lambda i, j: sp.Piecewise((two_point[i, j], cut), (general[i, j], True)),
+    )
+
+
 def selected_error_rate(com_rate: sp.Matrix, icr_rate: sp.Matrix | None = None) -> sp.Matrix:
     """e_dot of the selected point, 3x1: ``com_rate`` (``com``) and, by default, the nominal
     rates of the others (``icr_point`` (16), ``point`` at X_ICR = X_ICR0, ``icr_estimate``

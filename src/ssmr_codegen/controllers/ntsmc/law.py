@@ -33,7 +33,9 @@ from ssmr_codegen.control import (
     selected_error_rate,
     selected_tracking_error,
     solve_linear,
+    split_by_design,
     tracking_error_rate,
+    two_point_error_rate,
     true_point_error_rate,
     velocity_error_rate,
     z_c_ddot_sym,
@@ -358,11 +360,17 @@ def true_surface_rate() -> sp.Matrix:
     """S_dot along the true motion, 2x1: z_c_ddot from the real kinematics (true x_icr),
     (25), for the tracked point; its error and rates depend on x_icr0 and opt_kinematics."""
     e = selected_tracking_error()
-    true_rate = selected_error_rate(tracking_error_rate(), true_point_error_rate())
-    z_c_ddot_true = backstepping_rate(true_rate)
-    S_dot_true = sliding_surface_rate(z_c_ddot_true - eta_dot_sym)
-    S_dot_true = S_dot_true.xreplace(dict(zip(e_z_dot_sym, velocity_error_rate(), strict=True)))
-    return S_dot_true.xreplace(dict(zip(e_sym, e, strict=True)))
+
+    def along(rate: sp.Matrix) -> sp.Matrix:
+        z_c_ddot_true = backstepping_rate(rate)
+        S_dot_true = sliding_surface_rate(z_c_ddot_true - eta_dot_sym)
+        w = dict(zip(e_z_dot_sym, velocity_error_rate(), strict=True))
+        return S_dot_true.xreplace(w).xreplace(dict(zip(e_sym, e, strict=True)))
+
+    com, icr = tracking_error_rate(), true_point_error_rate()
+    return split_by_design(
+        along(two_point_error_rate(com, icr)), along(selected_error_rate(com, icr))
+    )
 
 
 def build(nominal: NominalModel) -> Law:
