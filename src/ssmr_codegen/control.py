@@ -36,7 +36,7 @@ import sympy as sp
 from ssmr_codegen import model as mdl
 from ssmr_codegen import printed_model as pm
 from ssmr_codegen.blocks import Option
-from ssmr_codegen.layout import Friction, Kinematics
+from ssmr_codegen.layout import CommandFilter, Friction, Kinematics
 from ssmr_codegen.layout import NominalModel as NominalOption
 from ssmr_codegen.model import eta, omega, q, theta, v
 
@@ -245,6 +245,57 @@ icr_obs_gain, icr_adapt_gain = sp.symbols("icr_observer_gain icr_adaptation_gain
 #: the estimator's states: the observed centre-of-mass position and the X_ICR estimate
 X_hat, Y_hat, x_icr_hat = sp.symbols("X_hat Y_hat x_icr_hat", real=True)
 ESTIMATOR_STATES = (X_hat, Y_hat, x_icr_hat)
+
+
+#: the command filter: option selector, bandwidth, magnitude and rate limits, its states
+opt_command_filter = sp.Symbol("opt_command_filter", real=True)
+command_bandwidth = sp.Symbol("command_bandwidth", positive=True)
+v_c_max, omega_c_max = sp.symbols("v_c_max omega_c_max", positive=True)
+v_c_rate_max, omega_c_rate_max = sp.symbols("v_c_rate_max omega_c_rate_max", positive=True)
+v_cf, omega_cf = sp.symbols("v_cf omega_cf", real=True)
+FILTER_STATES = (v_cf, omega_cf)
+
+
+def clamp(x: sp.Expr, bound: sp.Expr) -> sp.Expr:
+    """x limited to [-bound, bound]."""
+    return sp.Min(sp.Max(x, -bound), bound)
+
+
+@dataclass(frozen=True)
+class CommandShaping:
+    """The commands the torque loop is given, 2x1 each.
+
+    z_c_dot, z_c_ddot : (17) and its rate, or with ``command_filter = on`` the filter's state
+        eta_cf and its rate (the raw ones plus an exact 0/1 weight times the difference, so
+        ``off`` keeps the raw expressions' operations).
+    rates : d/dt of the filter's states, clamp(lambda (clamp(z_raw, max) - eta_cf), rate_max).
+    """
+
+    z_c_dot: sp.Matrix
+    z_c_ddot: sp.Matrix
+    rates: sp.Matrix
+
+
+def command_shaping(z_raw: sp.Matrix, z_raw_rate: sp.Matrix) -> CommandShaping:
+    """Magnitude and rate limits of the kinematic commands (shared by every law).
+
+    With ``on`` the commands are a state eta_cf that follows the clamped (17) at the filter's
+    bandwidth, at most at the rate limits: from a large initial error the torque loop is
+    asked for bounded velocities and accelerations, and eta_cf(0) = eta(0) asks for no jump.
+    Its rate is known exactly, so z_c_ddot is the filter's rate, not an approximation.
+    """
+    w = opt_command_filter  # exact 0/1 (CommandFilter.OFF, ON)
+    assert [m.value for m in CommandFilter] == [0, 1]
+    state = sp.Matrix(FILTER_STATES)
+    limits = (v_c_max, omega_c_max)
+    rate_limits = (v_c_rate_max, omega_c_rate_max)
+    rates = sp.Matrix(
+        [
+            clamp(command_bandwidth * (clamp(z_raw[i], limits[i]) - state[i]), rate_limits[i])
+            for i in range(2)
+        ]
+    )
+    return CommandShaping(z_raw + w * (state - z_raw), z_raw_rate + w * (rates - z_raw_rate), rates)
 
 
 def lead_point_offset() -> sp.Matrix:
@@ -483,13 +534,20 @@ class KinematicOutputs:
     z_c_dot : (17), [v_c, omega_c], 2x1.
     z_c_ddot : (18) along the nominal error dynamics, 2x1.
     estimator_rates : d/dt of the X_ICR estimator's states (:data:`ESTIMATOR_STATES`), 3x1;
-        every law appends them to its own state rates.
+        every law appends them to its own state rates, then ``filter_rates``, 2x1.
+    z_c_dot and z_c_ddot are the shaped commands (:func:`command_shaping`).
     """
 
     e: sp.Matrix
     z_c_dot: sp.Matrix
     z_c_ddot: sp.Matrix
     estimator_rates: sp.Matrix
+    filter_rates: sp.Matrix
+
+    @property
+    def shared_state_rates(self) -> sp.Matrix:
+        """The shared loop's state rates a law appends to its own, 5x1."""
+        return sp.Matrix.vstack(self.estimator_rates, self.filter_rates)
 
 
 @cache
@@ -498,8 +556,9 @@ def kinematic_outputs() -> KinematicOutputs:
     e = selected_tracking_error()
     in_e = dict(zip(e_sym, e, strict=True))
     z_c_ddot = backstepping_rate(selected_error_rate(selectable_nominal().e_dot))
+    shaped = command_shaping(backstepping_law().xreplace(in_e), z_c_ddot.xreplace(in_e))
     return KinematicOutputs(
-        e, backstepping_law().xreplace(in_e), z_c_ddot.xreplace(in_e), icr_estimator_rates()
+        e, shaped.z_c_dot, shaped.z_c_ddot, icr_estimator_rates(), shaped.rates.xreplace(in_e)
     )
 
 

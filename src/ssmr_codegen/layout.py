@@ -44,6 +44,13 @@ class Kinematics(Option):
     ICR_ESTIMATE = 3  # the point icr_margin ahead of the online X_ICR estimate
 
 
+class CommandFilter(Option):
+    """Shaping of the kinematic commands (17) before the torque loop."""
+
+    OFF = 0  # eta_c = (17), as printed
+    ON = 1  # eta_c a state: (17) clamped in magnitude, followed at a bounded rate
+
+
 #: the law the generated C implements
 CONTROLLER = DECLARATIONS[DEFAULT]
 
@@ -121,8 +128,19 @@ OPTIONS_BLOCK = Block(
             default=5.0,
             doc="adaptation gain gamma_icr of the X_ICR estimator",
         ),
+        Entry("command_filter", source="controller.command_filter", option=CommandFilter),
+        Entry("command_bandwidth", "1/s", 1e-3, 1e6, "controller.command_bandwidth",
+              default=20.0, doc="bandwidth of the command filter"),
+        Entry("v_c_max", "m/s", 1e-6, 1e9, "controller.v_c_max", default=1e6,
+              doc="command limit |v_c| (command_filter = on)"),
+        Entry("omega_c_max", "rad/s", 1e-6, 1e9, "controller.omega_c_max", default=1e6,
+              doc="command limit |omega_c| (command_filter = on)"),
+        Entry("v_c_rate_max", "m/s^2", 1e-6, 1e9, "controller.v_c_rate_max", default=1e6,
+              doc="command rate limit |v_c_dot| (command_filter = on)"),
+        Entry("omega_c_rate_max", "rad/s^2", 1e-6, 1e9, "controller.omega_c_rate_max",
+              default=1e6, doc="command rate limit |omega_c_dot| (command_filter = on)"),
     ),
-)
+)  # fmt: skip
 #: the true plant where it may differ from the robot block the controller's nominal model
 #: uses: its friction model, mass and yaw inertia (the trailing entries of p). The loader
 #: fills plant.mass and plant.inertia with robot.m and robot.I when a file leaves them out.
@@ -259,6 +277,7 @@ FAST_FIXED: dict[str, float] = {
 NOMINAL_MODELS = NominalModel.labels()
 FRICTIONS = Friction.labels()
 KINEMATICS = Kinematics.labels()
+COMMAND_FILTERS = CommandFilter.labels()
 COMPENSATIONS = OPTIONS_BLOCK.entry("compensation").option.labels()  # type: ignore[union-attr]
 ADAPTATIONS = OPTIONS_BLOCK.entry("adaptation").option.labels()  # type: ignore[union-attr]
 

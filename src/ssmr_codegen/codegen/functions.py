@@ -44,12 +44,14 @@ def symbols() -> dict[str, sp.Symbol]:
               ctl.mu_x0, ctl.mu_y0, ctl.x_icr0, ctl.k_x, ctl.k_y, ctl.k_theta, mdl.eps,
               mdl.mu_x, mdl.mu_y, mdl.x_icr, mdl.x_icr_dot, ctl.v_ref, ctl.omega_ref,
               ctl.v_ref_dot, ctl.omega_ref_dot, ctl.point_x, ctl.icr_margin,
-              ctl.icr_obs_gain, ctl.icr_adapt_gain)  # fmt: skip
+              ctl.icr_obs_gain, ctl.icr_adapt_gain, ctl.command_bandwidth, ctl.v_c_max,
+              ctl.omega_c_max, ctl.v_c_rate_max, ctl.omega_c_rate_max)  # fmt: skip
     out = {s.name: s for s in shared}
     # option selectors whose symbol names differ from the entry names (names are kept: they
     # order SymPy's canonical sums, and so the floating-point operations of the C)
     out |= {"nominal_model": ctl.opt_nominal, "friction": ctl.opt_friction,
             "kinematics": ctl.opt_kinematics, "plant_friction": plant_friction_sel,
+            "command_filter": ctl.opt_command_filter,
             # the plant's tanh width: the model's epsilon symbol, bound to the plant's own
             # input in the plant functions (controller and plant never share a function)
             "plant_epsilon": mdl.eps,

@@ -19,11 +19,13 @@ from ssmr_codegen import model as mdl
 from ssmr_codegen.blocks import Entry
 from ssmr_codegen.control import (
     ESTIMATOR_STATES,
+    FILTER_STATES,
     NominalModel,
+    backstepping_law,
     backstepping_rate,
+    command_shaping,
     e_sym,
     eta_dot_sym,
-    icr_estimator_rates,
     kinematic_outputs,
     selected_error_rate,
     selected_tracking_error,
@@ -63,6 +65,7 @@ def true_command_rate() -> sp.Matrix:
     """z_c_ddot along the true kinematics (true x_icr, argument ``x_icr``), 2x1."""
     e = selected_tracking_error()
     rate = backstepping_rate(selected_error_rate(tracking_error_rate(), true_point_error_rate()))
+    rate = command_shaping(backstepping_law(), rate).z_c_ddot
     return rate.xreplace(dict(zip(e_sym, e, strict=True)))
 
 
@@ -94,9 +97,11 @@ def law(
               "options", GAINS_ARG)  # fmt: skip
     return Law(
         tau=tau,
-        state_rates=sp.Matrix.vstack(lp.e_z_dot, zero, icr_estimator_rates()),
+        state_rates=sp.Matrix.vstack(lp.e_z_dot, zero, kinematic_outputs().shared_state_rates),
         outputs=(("S", S),),
-        symbols={s.name: s for s in (*syms, *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES)},
+        symbols={
+            s.name: s for s in (*syms, *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES, *FILTER_STATES)
+        },
         args={GAINS_ARG: syms},
         functions=(FunctionSpec("surface_rate", inputs, (("S_dot", S_dot),)),),
         signals={

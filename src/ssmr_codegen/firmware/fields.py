@@ -41,6 +41,7 @@ OPTION_CHOICES = {
     "adaptation": layout.ADAPTATIONS,
     "friction": layout.FRICTIONS,
     "kinematics": layout.KINEMATICS,
+    "command_filter": layout.COMMAND_FILTERS,
 }
 
 DOCS = {

@@ -518,8 +518,13 @@ def zero_dynamics() -> dict[str, sp.Expr]:
     # straight = -v_ref / delta: its sign for v_ref > 0 is that of v_ref = 1 (a positive factor)
     assert sp.simplify(straight * lead / ctl.v_ref) == -1
     stable = sp.solve_univariate_inequality(straight.subs(ctl.v_ref, 1) < 0, lead, relational=False)
-    return {"decoupling_det": sp.trigsimp(sp.factor(decoupling.det())), "e_theta_dot": f_lead,
-            "jacobian": sp.simplify(jac), "jacobian_straight": straight, "stable_set": stable}  # fmt: skip
+    return {
+        "decoupling_det": sp.trigsimp(sp.factor(decoupling.det())),
+        "e_theta_dot": f_lead,
+        "jacobian": sp.simplify(jac),
+        "jacobian_straight": straight,
+        "stable_set": stable,
+    }
 
 
 def kanayama_linearisation() -> dict[str, sp.Expr]:
@@ -542,8 +547,14 @@ def kanayama_linearisation() -> dict[str, sp.Expr]:
     root = sp.solve(a1, lead)[0]
     assert slope.is_positive and not sp.diff(slope, lead).free_symbols - {ctl.k_y}
     stable = sp.Interval.open(root, sp.oo)
-    return {"A": A, "charpoly": sp.factor(poly.as_expr()), "a1": sp.expand(a1),
-            "a0": sp.expand(a0), "critical": sp.solve(a1, lead)[0], "stable_set": stable}  # fmt: skip
+    return {
+        "A": A,
+        "charpoly": sp.factor(poly.as_expr()),
+        "a1": sp.expand(a1),
+        "a0": sp.expand(a0),
+        "critical": root,
+        "stable_set": stable,
+    }
 
 
 def estimator_lyapunov_rate() -> sp.Expr:

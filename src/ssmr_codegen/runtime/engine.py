@@ -343,7 +343,7 @@ def sampled_settings(scenario: Scenario, variant: str) -> np.ndarray:
     values = {
         "period_steps": period_steps(scenario),
         "dt": scenario.simulation.dt,
-        "tau_max": act.tau_max,
+        "tau_max": act.limit(scenario.robot),
         "tau_rate_max": act.tau_rate_max,
         "anti_windup": act.anti_windup == "on",
         "motor_lag": act.motor_lag,

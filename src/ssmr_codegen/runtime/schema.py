@@ -136,6 +136,12 @@ class Controller:
     icr_margin: float = 0.05  # m, lead of the tracked point ahead of the X_ICR estimate
     icr_observer_gain: float = 4.0  # 1/s, X_ICR estimator's position observer gain L
     icr_adaptation_gain: float = 5.0  # X_ICR estimator's adaptation gain gamma_icr
+    command_filter: str = "off"  # off | on: commands (17) limited in magnitude and rate
+    command_bandwidth: float = 20.0  # 1/s, the filter's bandwidth
+    v_c_max: float = 1e6  # m/s
+    omega_c_max: float = 1e6  # rad/s
+    v_c_rate_max: float = 1e6  # m/s^2
+    omega_c_rate_max: float = 1e6  # rad/s^2
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,17 @@ class Actuator:
     tau_rate_max: float = 0.0
     motor_lag: float = 0.0
     anti_windup: str = "on"
+    #: traction coefficient of the per-side limit mu (m g / 2) r (the robot's static load per
+    #: side); 0 = no traction limit. The step saturates at min(tau_max, that limit), so its
+    #: anti-windup covers it
+    mu_traction: float = 0.0
+
+    def limit(self, robot: Robot) -> float:
+        """The per-side torque limit of the step, N m: tau_max, or the traction limit
+        mu_traction m g r / 2 if it is lower."""
+        if self.mu_traction <= 0.0:
+            return self.tau_max
+        return min(self.tau_max, self.mu_traction * robot.m * robot.g * robot.r / 2.0)
 
 
 @dataclass(frozen=True)
@@ -337,6 +354,7 @@ def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
         ("simulation", "control_rate"): (1e-3, 1e6, "Hz", False),
         ("actuator", "tau_rate_max"): (0.0, 1e9, "N m/s", False),
         ("actuator", "motor_lag"): (0.0, 10.0, "s", False),
+        ("actuator", "mu_traction"): (0.0, 10.0, "", False),
         ("sensor", "pos_noise"): (0.0, 10.0, "m", False),
         ("sensor", "theta_noise"): (0.0, 10.0, "rad", False),
         ("sensor", "v_noise"): (0.0, 10.0, "m/s", False),

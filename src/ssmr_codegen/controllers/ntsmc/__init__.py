@@ -70,6 +70,9 @@ STATES: tuple[Entry, ...] = (
     Entry("X_hat", "m", -1e3, 1e3, "initial.p_hat[0]", doc="estimator's observed position"),
     Entry("Y_hat", "m", -1e3, 1e3, "initial.p_hat[1]"),
     Entry("x_icr_hat", "m", -10.0, 10.0, "initial.x_icr_hat", doc="X_ICR estimate"),
+    # the command filter's states (control.command_shaping), started at the measured eta
+    Entry("v_cf", "m/s", -50.0, 50.0, "initial.eta[0]", doc="filtered command v_c"),
+    Entry("omega_cf", "rad/s", -50.0, 50.0, "initial.eta[1]", doc="filtered command omega_c"),
 )
 
 #: diagnostic signals of the law

@@ -18,10 +18,12 @@ import sympy as sp
 from ssmr_codegen import model as mdl
 from ssmr_codegen.control import (
     ESTIMATOR_STATES,
+    FILTER_STATES,
     NominalModel,
     abs_pow_sign,
     backstepping_law,
     backstepping_rate,
+    command_shaping,
     diag,
     e_sym,
     e_z_dot_sym,
@@ -35,9 +37,8 @@ from ssmr_codegen.control import (
     solve_linear,
     split_by_design,
     tracking_error_rate,
-    two_point_error_rate,
     true_point_error_rate,
-    velocity_error_rate,
+    two_point_error_rate,
     z_c_ddot_sym,
 )
 from ssmr_codegen.controllers.base import FunctionSpec, Law
@@ -310,6 +311,7 @@ class Controller:
     z_c_dot: sp.Matrix
     z_c_ddot: sp.Matrix
     e: sp.Matrix
+    filter_rates: sp.Matrix
 
 
 def assemble(
@@ -325,9 +327,13 @@ def assemble(
     law = torque_law(nominal, comp)
     e = selected_tracking_error()
     in_e = dict(zip(e_sym, e, strict=True))
-    z_c_dot = backstepping_law()
-    e_z_dot = velocity_error_rate()
-    z_c_ddot = backstepping_rate(selected_error_rate(nominal.e_dot))
+    # the commands as shaped for the torque loop (command_filter), e_z_dot = eta_c - eta
+    shaped = command_shaping(
+        backstepping_law(), backstepping_rate(selected_error_rate(nominal.e_dot))
+    )
+    z_c_dot = shaped.z_c_dot
+    e_z_dot = shaped.z_c_dot - eta
+    z_c_ddot = shaped.z_c_ddot
     if adaptation is None:
         d0, d1 = selectable_adaptive_laws()
     else:
@@ -347,6 +353,7 @@ def assemble(
         z_c_dot=close(z_c_dot),
         z_c_ddot=close(z_c_ddot),
         e=e,
+        filter_rates=close(shaped.rates),
     )
 
 
@@ -362,9 +369,9 @@ def true_surface_rate() -> sp.Matrix:
     e = selected_tracking_error()
 
     def along(rate: sp.Matrix) -> sp.Matrix:
-        z_c_ddot_true = backstepping_rate(rate)
-        S_dot_true = sliding_surface_rate(z_c_ddot_true - eta_dot_sym)
-        w = dict(zip(e_z_dot_sym, velocity_error_rate(), strict=True))
+        shaped = command_shaping(backstepping_law(), backstepping_rate(rate))
+        S_dot_true = sliding_surface_rate(shaped.z_c_ddot - eta_dot_sym)
+        w = dict(zip(e_z_dot_sym, shaped.z_c_dot - eta, strict=True))
         return S_dot_true.xreplace(w).xreplace(dict(zip(e_sym, e, strict=True)))
 
     com, icr = tracking_error_rate(), true_point_error_rate()
@@ -379,14 +386,16 @@ def build(nominal: NominalModel) -> Law:
     symbols: dict[str, sp.Symbol] = {
         s.name: s
         for s in (*beta, *gamma, *k1, *k2, *sigma, alpha0, alpha1, phi, leakage, dead_zone,
-                  *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES)
+                  *e_z, *b0_hat, *b1_hat, *ESTIMATOR_STATES, *FILTER_STATES)
     }  # fmt: skip
     symbols |= {"compensation": opt_compensation, "adaptation": opt_adaptation}
     xc_dot_syms = (*e_z_dot_sym, *b0_hat_dot_sym, *b1_hat_dot_sym)
     common = ("q", "eta", "q_ref", "ref", "xc")
     return Law(
         tau=c.tau,
-        state_rates=sp.Matrix.vstack(c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot, icr_estimator_rates()),
+        state_rates=sp.Matrix.vstack(
+            c.e_z_dot, c.b0_hat_dot, c.b1_hat_dot, icr_estimator_rates(), c.filter_rates
+        ),
         outputs=(("S", c.S),),
         symbols=symbols,
         args={
