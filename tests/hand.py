@@ -10,11 +10,13 @@ nominal = [mu_x0, mu_y0, x_icr0]
 gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
            sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
 options = [nominal_model, compensation, adaptation, friction, epsilon, kinematics,
-           point_x, icr_margin, icr_observer_gain, icr_adaptation_gain]
-(kinematics and what follows may be left off: 0, the centre of mass)
+           point_x, icr_margin, icr_observer_gain, icr_adaptation_gain,
+           command_filter, command_bandwidth, v_c_max, omega_c_max, v_c_rate_max,
+           omega_c_rate_max]
+(kinematics and what follows may be left off: 0, the centre of mass, no filter)
 plant   = [plant_friction, plant_epsilon, plant_m, plant_I]
-p       = [robot, nominal, gains, options, plant] (42)
-xc      = [e_z (2), b0_hat (2), b1_hat (2), X_hat, Y_hat, x_icr_hat] (9)
+p       = [robot, nominal, gains, options, plant] (48)
+xc      = [e_z (2), b0_hat (2), b1_hat (2), X_hat, Y_hat, x_icr_hat, v_cf, omega_cf] (11)
 
 The controller's model uses robot's m and I; the plant moves with plant_m and plant_I (the
 true mass and yaw inertia), in its inertia and in its wheel loads alike.
@@ -150,7 +152,7 @@ def tracks_icr_point(options) -> bool:
 
 def kinematics_choice(options) -> int:
     """0 com, 1 icr_point, 2 point (at point_x), 3 icr_estimate (lead point)."""
-    return int(round(options[5])) if len(options) > 5 else 0
+    return round(float(options[5])) if len(options) > 5 else 0
 
 
 def estimator_rates(q, eta, est, options):
@@ -185,6 +187,19 @@ def law_17(e, e_dot, ref, gains):
         ]
     )  # fmt: skip
     return zc, zcdd
+
+
+def command_filter(zc, zcdd, options, cmd):
+    """The shaped commands and the filter's rates: with command_filter on, the state cmd
+    follows the clamped (17) at the bandwidth, its rate clamped; (zc, zcdd) otherwise."""
+    if len(options) < 16:
+        return zc, zcdd, np.zeros(2)
+    lam, vmax, wmax, vrate, wrate = options[11:16]
+    target = np.clip(zc, [-vmax, -wmax], [vmax, wmax])
+    rates = np.clip(lam * (target - np.asarray(cmd)), [-vrate, -wrate], [vrate, wrate])
+    if options[10] >= 0.5:
+        return np.asarray(cmd, dtype=float), rates, rates
+    return zc, zcdd, rates
 
 
 def selected_loop(q, eta, q_ref, ref, gains, nominal, options, est, x_icr=None):
@@ -244,23 +259,26 @@ def kinematic_loop(q, eta, q_ref, ref, gains, offset, slip):
     return np.array([ex, ey, eth]), np.array([exd, eyd, ethd]), zc, zcdd
 
 
-def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options, est=None):
+def controller(
+    q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, options, est=None, cmd=None
+):
     """The NTSMC law (30) with the derived corrections; returns a dict of 2- and 3-vectors.
-    ``est`` = [X_hat, Y_hat, x_icr_hat], default [X, Y, X_ICR0]."""
+    ``est`` = [X_hat, Y_hat, x_icr_hat], default [X, Y, X_ICR0]; ``cmd`` the command
+    filter's state [v_cf, omega_cf], default eta."""
     est = (q[0], q[1], nominal[2]) if est is None else est
-    w = eta[1]
+    cmd = eta if cmd is None else cmd
     be1, be2, ga1, ga2, k11, k12, k21, k22, si1, si2, al0, al1, phi, kap, dlt = gains[3:]
     beta = np.array([be1, be2])
     gam = np.array([ga1, ga2])
     k1 = np.array([k11, k12])
     k2 = np.array([k21, k22])
     sig = np.array([si1, si2])
-    opt_nom, opt_comp, opt_adapt = options[:3]
-    x0 = nominal[2]
+    opt_comp, opt_adapt = options[1:3]
 
     # P at X_ICR0 has no slip in the nominal model, (16); the printed (16) omits the centre
     # of mass' slip X_ICR0 omega (as_printed)
     e, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, est)
+    zc, zcdd, cmd_dot = command_filter(zc, zcdd, options, cmd)
     wz = zc - np.asarray(eta)
     S = beta * np.asarray(e_z) + np.abs(wz) ** gam * np.sign(wz)
 
@@ -291,12 +309,13 @@ def controller(q, eta, q_ref, ref, e_z, b0_hat, b1_hat, robot, nominal, gains, o
         "tau": tau, "e_z_dot": wz, "b0_hat_dot": d0, "b1_hat_dot": d1, "S": S,
         "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
         "est_dot": estimator_rates(q, eta, est, options) if len(options) > 9 else np.zeros(3),
+        "cmd_dot": cmd_dot,
     }  # fmt: skip
 
 
 def split_params(p):
     """robot, nominal, gains, options, plant (mode, eps, m, I) from the packed vector."""
-    return p[0:7], p[7:10], p[10:28], p[28:38], p[38:42]
+    return p[0:7], p[7:10], p[10:28], p[28:44], p[44:48]
 
 
 def true_robot(robot, plant):
@@ -308,11 +327,23 @@ def true_robot(robot, plant):
 def closed_loop(x, w, p):
     """Closed-loop right-hand side x_dot (14) and the recorded signals y (15)."""
     robot, nominal, gains, options, plant = split_params(p)
-    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:17]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:19]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
     c = controller(
-        q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], robot, nominal, gains, options, xc[6:9]
+        q,
+        eta,
+        q_ref,
+        ref,
+        xc[0:2],
+        xc[2:4],
+        xc[4:6],
+        robot,
+        nominal,
+        gains,
+        options,
+        xc[6:9],
+        xc[9:11],
     )
     tau = c["tau"]
     etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
@@ -322,11 +353,14 @@ def closed_loop(x, w, p):
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr)
-    zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)[3]
+    _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)
+    zcdd = command_filter(zc, zcdd, options, xc[9:11])[1]
     beta, gam = gains[3:5], gains[5:7]
     wz = c["e_z_dot"]
     S_dot = beta * wz + gam * np.abs(wz) ** (gam - 1) * (zcdd - etad)
-    x_dot = np.concatenate([qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"], c["est_dot"]])
+    x_dot = np.concatenate(
+        [qd, qrd, etad, wz, c["b0_hat_dot"], c["b1_hat_dot"], c["est_dot"], c["cmd_dot"]]
+    )
     y = np.concatenate(
         [tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, c["b0_hat_dot"], c["b1_hat_dot"]]
     )
@@ -366,7 +400,9 @@ def _tracked(nominal, options, w):
     return 0.0, (x0 * w if options[0] < 0.5 else 0.0)
 
 
-def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, options, lg, est=None):
+def baseline_controller(
+    law, q, eta, q_ref, ref, e_z, robot, nominal, gains, options, lg, est=None, cmd=None
+):
     """A baseline's torque from its equations, with eta_c = z_c_dot, eta_c_dot = z_c_ddot:
 
     kanayama_pi: tau = B~^-1 [Kp (eta_c - eta) + Ki e_z];
@@ -377,7 +413,9 @@ def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, opt
     """
     eta, e_z = np.asarray(eta, dtype=float), np.asarray(e_z, dtype=float)
     est = (q[0], q[1], nominal[2]) if est is None else est
+    cmd = eta if cmd is None else cmd
     e, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, est)
+    zc, zcdd, cmd_dot = command_filter(zc, zcdd, options, cmd)
     wz = zc - eta
     B = B_tilde(robot)
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
@@ -396,21 +434,21 @@ def baseline_controller(law, q, eta, q_ref, ref, e_z, robot, nominal, gains, opt
         raise ValueError(law)
     est_dot = estimator_rates(q, eta, est, options) if len(options) > 9 else np.zeros(3)
     return {"tau": tau, "e_z_dot": wz, "S": S, "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
-            "est_dot": est_dot}  # fmt: skip
+            "est_dot": est_dot, "cmd_dot": cmd_dot}  # fmt: skip
 
 
 def baseline_closed_loop(law, x, w, p):
-    """x_dot and y of a baseline's closed loop; p = (the default's 42 parameters, its gains).
+    """x_dot and y of a baseline's closed loop; p = (the default's 48 parameters, its gains).
 
     Same x and y as :func:`closed_loop`: the b_hat states and their rates stay 0-rate.
     """
-    robot, nominal, gains, options, plant = split_params(p[:42])
-    lg = p[42:]
-    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:17]
+    robot, nominal, gains, options, plant = split_params(p[:48])
+    lg = p[48:]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:19]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
     c = baseline_controller(
-        law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg, xc[6:9]
+        law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg, xc[6:9], xc[9:11]
     )
     tau = c["tau"]
     etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
@@ -419,10 +457,11 @@ def baseline_closed_loop(law, x, w, p):
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
     rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
-    zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)[3]
+    _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)
+    zcdd = command_filter(zc, zcdd, options, xc[9:11])[1]
     S_dot = zcdd - etad + (lg[0:2] * c["e_z_dot"] if law == "smc" else 0.0)
     zero = np.zeros(4)
-    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero, c["est_dot"]])
+    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero, c["est_dot"], c["cmd_dot"]])
     y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, zero])
     return x_dot, y
 

@@ -218,18 +218,23 @@ frac = st.floats(0.05, 0.95)
 #: (nominal_model, compensation, adaptation, friction, kinematics); epsilon goes in between
 options_st = st.tuples(st.sampled_from((0.0, 1.0)), st.sampled_from((0.0, 1.0, 2.0)),
                        st.sampled_from((0.0, 1.0, 2.0)), st.sampled_from((0.0, 1.0)),
-                       st.sampled_from((0.0, 1.0, 2.0, 3.0)))  # fmt: skip
+                       st.sampled_from((0.0, 1.0, 2.0, 3.0)),
+                       st.sampled_from((0.0, 1.0)))  # fmt: skip
 #: point_x, icr_margin, icr_observer_gain, icr_adaptation_gain (kinematics point, icr_estimate)
 ROBUST = (0.12, 0.05, 4.0, 5.0)
+#: the command filter's bandwidth and limits, low enough to be active at the drawn states
+FILTER = (20.0, 0.8, 0.6, 1.5, 2.0)
 
 
 def _options(opts: tuple[float, ...], eps: float = 0.05) -> np.ndarray:
-    """The packed options vector (layout.OPTIONS) from a draw of ``options_st``."""
-    return np.array([*opts[:4], eps, *opts[4:], *ROBUST])
+    """The packed options vector (layout.OPTIONS) from a draw of ``options_st``
+    (nominal_model, compensation, adaptation, friction, kinematics[, command_filter])."""
+    cf = opts[5] if len(opts) > 5 else 0.0
+    return np.array([*opts[:4], eps, opts[4], *ROBUST, cf, *FILTER])
 
 
 def _xc(xc: np.ndarray) -> np.ndarray:
-    """x_c (9) from a draw of 9 in [-1, 1]: b_hat >= 0, x_icr_hat within (-a, b)."""
+    """x_c (11) from a draw of 11 in [-1, 1]: b_hat >= 0, x_icr_hat within (-a, b)."""
     xc = xc.copy()
     xc[2:6] = np.abs(xc[2:6])
     xc[8] = 0.3 * xc[8]
@@ -271,17 +276,29 @@ def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray | None]
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(9), options_st, frac)
+@given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(11), options_st, frac)
 def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
     q[2] *= np.pi
     options = _options(opts)
     nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
     xc = _xc(xc)
     h = hand.controller(
-        q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], ROBOT, nominal, GAINS, options, xc[6:9]
+        q,
+        eta,
+        q_ref,
+        ref,
+        xc[0:2],
+        xc[2:4],
+        xc[4:6],
+        ROBOT,
+        nominal,
+        GAINS,
+        options,
+        xc[6:9],
+        xc[9:11],
     )
     want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"],
-                                      h["est_dot"]]), h["S"],
+                                      h["est_dot"], h["cmd_dot"]]), h["S"],
             h["z_c_dot"], h["e"], h["z_c_ddot"]]  # fmt: skip
     _three_ways("controller", [q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS, options], want)
     _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS, nominal, options], [h["S"]])
@@ -317,7 +334,7 @@ def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta, m_p, I_p)
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac, _vec(9))
+@given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac, _vec(11))
 def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, ref, s, xc) -> None:
     options = _options(opts)
     tau = 200 * tau
@@ -328,6 +345,7 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
     # the tracked point and its rate along the true kinematics (true x_icr)
     xc = _xc(xc)
     _, _, zc, zcdd = hand.selected_loop(q, eta, q_ref, ref, GAINS, NOMINAL, options, xc[6:9], x_icr)
+    zc, zcdd, _ = hand.command_filter(zc, zcdd, options, xc[9:11])
     w_z = zc - eta
     # d/dw |w|^(gamma-1) is unbounded at w = 0: where w_z is a few ulps from 0, two correct
     # evaluations that round w_z differently (0 vs 1e-16) differ by ~|1e-16|^0.5 = 1e-8 in
@@ -340,7 +358,7 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(2), _vec(2), _vec(9), _vec(9), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
+@given(_vec(2), _vec(2), _vec(11), _vec(11), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
 def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
     V, V_dot = hand.lyapunov(S, S_dot, xc, xc_dot, bounds, alpha)
     _three_ways(
@@ -359,7 +377,7 @@ generic = st.floats(0.05, 1.0) | st.floats(-1.0, -0.05)
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(17), _vec(10), options_st, st.sampled_from((0.0, 1.0)), frac, _vec(17, generic))
+@given(_vec(19), _vec(10), options_st, st.sampled_from((0.0, 1.0)), frac, _vec(19, generic))
 def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
     x[8:] = _xc(x[8:])
     w[0:2] = np.abs(w[0:2])
@@ -377,9 +395,8 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
 
 
 #: a state and w away from every switch (velocities, errors and estimates all nonzero)
-_X = np.array(
-    [2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12, 0.03, -0.02, 0.4, 0.25, 0.15, 0.35, 2.05, 0.95, -0.1]
-)
+_X = np.array([2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12, 0.03, -0.02, 0.4, 0.25, 0.15, 0.35,
+               2.05, 0.95, -0.1, 0.4, 0.1])  # fmt: skip
 _W = np.array([0.18, 0.39, -0.15, 0.01, 3.0, 3.0, 0.45, 0.17, 0.05, 0.02])
 
 
@@ -462,7 +479,7 @@ def test_dispatched_step_is_the_generic_step_bit_for_bit() -> None:
     others = (("compensation", 0.0), ("adaptation", 2.0), ("kinematics", 1.0))
     for combo in itertools.product(*(range(functions._choice_count(n)) for n in names)):
         for other, value in ((None, 0.0), *others):
-            x = rng.uniform(-1, 1, 17)
+            x = rng.uniform(-1, 1, 19)
             x[8:] = _xc(x[8:])
             W = np.abs(rng.uniform(0.05, 1, (10, 3)))
             W[2] = -0.1

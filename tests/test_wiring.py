@@ -30,14 +30,16 @@ WORDS = {
     "compensation": ("as_printed", "sign", "saturation"),
     "adaptation": ("as_printed", "leakage", "dead_zone"),
     "friction": ("sign", "tanh"),
-    "kinematics": ("com", "icr_point"),
+    "kinematics": ("com", "icr_point", "point", "icr_estimate"),
+    "command_filter": ("off", "on"),
     "plant_friction": ("sign", "tanh"),
 }
-#: three combinations that use every word at least once
-COMBOS = [{k: v[i % len(v)] for k, v in WORDS.items()} for i in range(3)]
+#: four combinations that use every word at least once
+COMBOS = [{k: v[i % len(v)] for k, v in WORDS.items()} for i in range(4)]
 #: hand.py's orders (its docstring), typed again here
 HAND_X = ("X", "Y", "theta", "X_ref", "Y_ref", "theta_ref", "v", "omega",
-          "e_z1", "e_z2", "b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2")  # fmt: skip
+          "e_z1", "e_z2", "b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2",
+          "X_hat", "Y_hat", "x_icr_hat", "v_cf", "omega_cf")  # fmt: skip
 HAND_Y = ("tau_left", "tau_right", "S_1", "S_2", "rho_1", "rho_2", "v_c", "omega_c",
           "e_x", "e_y", "e_theta", "S_1_dot", "S_2_dot", "v_dot", "omega_dot",
           "b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")  # fmt: skip
@@ -66,6 +68,11 @@ def _draw(seed: int) -> dict[str, float | list[float]]:
         # the true plant heavier than the controller's model: its own ranges, so every draw
         # tells plant_m from m and plant_I from I
         "plant_m": u(135, 160), "plant_I": u(26, 32),
+        # the robust kinematic loop; limits low enough to be active at BASE_STATE
+        "point_x": u(0.05, 0.15), "icr_margin": u(0.02, 0.04), "icr_observer_gain": u(3, 5),
+        "icr_adaptation_gain": u(6, 9), "command_bandwidth": u(15, 25),
+        "v_c_max": u(0.3, 0.4), "omega_c_max": u(0.5, 0.6), "v_c_rate_max": u(0.7, 0.9),
+        "omega_c_rate_max": u(1.1, 1.3),
     }  # fmt: skip
 
 
@@ -109,6 +116,16 @@ adaptation = "{combo["adaptation"]}"
 friction = "{combo["friction"]}"
 epsilon = {f(v["epsilon"])}
 kinematics = "{combo["kinematics"]}"
+point_x = {f(v["point_x"])}
+icr_margin = {f(v["icr_margin"])}
+icr_observer_gain = {f(v["icr_observer_gain"])}
+icr_adaptation_gain = {f(v["icr_adaptation_gain"])}
+command_filter = "{combo["command_filter"]}"
+command_bandwidth = {f(v["command_bandwidth"])}
+v_c_max = {f(v["v_c_max"])}
+omega_c_max = {f(v["omega_c_max"])}
+v_c_rate_max = {f(v["v_c_rate_max"])}
+omega_c_rate_max = {f(v["omega_c_rate_max"])}
 [plant]
 friction = "{combo["plant_friction"]}"
 epsilon = {f(v["plant_epsilon"])}
@@ -124,6 +141,8 @@ eta = [0.13, 0.07]
 e_z = [0.021, -0.013]
 b0_hat = [0.31, 0.17]
 b1_hat = [0.23, 0.41]
+p_hat = [1.87, 1.13]
+x_icr_hat = -0.05
 [uncertainty]
 delta_mu_x = 0.031
 delta_mu_y = 0.047
@@ -143,8 +162,10 @@ def _hand_params(v: dict, combo: dict[str, str]) -> np.ndarray:
         v["k_x"], v["k_y"], v["k_theta"], *v["beta"], *v["gamma"], *v["k1"], *v["k2"],
         *v["sigma"], v["alpha0"], v["alpha1"], v["phi"], v["kappa"], v["delta"],
         num["nominal_model"], num["compensation"], num["adaptation"], num["friction"],
-        v["epsilon"], num["kinematics"], num["plant_friction"], v["plant_epsilon"],
-        v["plant_m"], v["plant_I"],
+        v["epsilon"], num["kinematics"], v["point_x"], v["icr_margin"], v["icr_observer_gain"],
+        v["icr_adaptation_gain"], num["command_filter"], v["command_bandwidth"], v["v_c_max"],
+        v["omega_c_max"], v["v_c_rate_max"], v["omega_c_rate_max"],
+        num["plant_friction"], v["plant_epsilon"], v["plant_m"], v["plant_I"],
     ])  # fmt: skip
 
 
@@ -157,7 +178,8 @@ def _hand_w(v: dict) -> np.ndarray:
 
 #: a state away from the initial one (every component nonzero), by name
 BASE_STATE = dict(zip(HAND_X, (2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12,
-                               0.03, -0.02, 0.4, 0.25, 0.15, 0.35), strict=True))  # fmt: skip
+                               0.03, -0.02, 0.4, 0.25, 0.15, 0.35,
+                               2.04, 0.93, -0.07, 0.52, 0.71), strict=True))  # fmt: skip
 
 
 def _state(v: dict, combo: dict[str, str]) -> dict[str, float]:
@@ -170,8 +192,10 @@ def _state(v: dict, combo: dict[str, str]) -> dict[str, float]:
     w = _hand_w(v)
     ref = tuple(w[6:10])
     q, q_ref, eta = [x[n] for n in HAND_X[0:3]], [x[n] for n in HAND_X[3:6]], [x["v"], x["omega"]]
+    est = [x[n] for n in ("X_hat", "Y_hat", "x_icr_hat")]
+    cmd = [x["v_cf"], x["omega_cf"]]
     c = hand.controller(q, eta, q_ref, ref, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), robot, nominal,
-                        gains, options)  # fmt: skip
+                        gains, options, est, cmd)  # fmt: skip
     x["e_z1"] = (-v["delta"] / 3 - c["S"][0]) / v["beta"][0]
     return x
 
@@ -227,7 +251,8 @@ def test_scenario_to_compiled_c_matches_hand_formulas(tmp_path: Path, seed: int,
     assert _mismatch(got_w, want_w) == []
     initial = dict(zip(layout.STATE, s.initial_state(), strict=True))
     assert [initial[n] for n in HAND_X] == [1.9, 1.1, 0.8, 0.11, -0.07, 0.05, 0.13, 0.07,
-                                           0.021, -0.013, 0.31, 0.17, 0.23, 0.41]  # fmt: skip
+                                           0.021, -0.013, 0.31, 0.17, 0.23, 0.41,
+                                           1.87, 1.13, -0.05, 0.13, 0.07]  # fmt: skip
     state = _state(v, combo)
     got_xd, got_y = _compiled(state, s.params(), w)
     want_xd, want_y = _expected(state, v, combo)
