@@ -297,6 +297,10 @@ def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
         xc[6:9],
         xc[9:11],
     )
+    # With the command filter on, e_z_dot = eta_cf - eta: SymPy's evaluation forms it as
+    # z_raw + (eta_cf - z_raw) - eta, a few ulps of z_raw from the C's, and |e_z_dot|^(2-gamma)
+    # turns ulps at e_z_dot ~ 0 into ~1e-8 (see test_lumped_uncertainty_and_surface_rate).
+    assume(not (options[10] >= 0.5 and np.any(np.abs(h["e_z_dot"]) < 1e-6)))
     want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"],
                                       h["est_dot"], h["cmd_dot"]]), h["S"],
             h["z_c_dot"], h["e"], h["z_c_ddot"]]  # fmt: skip
@@ -347,6 +351,7 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
     _, _, zc, zcdd = hand.selected_loop(q, eta, q_ref, ref, GAINS, NOMINAL, options, xc[6:9], x_icr)
     zc, zcdd, _ = hand.command_filter(zc, zcdd, options, xc[9:11])
     w_z = zc - eta
+    assume(not (options[10] >= 0.5 and np.any(np.abs(w_z) < 1e-6)))  # as in test_controller
     # d/dw |w|^(gamma-1) is unbounded at w = 0: where w_z is a few ulps from 0, two correct
     # evaluations that round w_z differently (0 vs 1e-16) differ by ~|1e-16|^0.5 = 1e-8 in
     # S_dot. Such points say nothing about the code; w_z exactly 0 is still covered.
@@ -358,7 +363,7 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(2), _vec(2), _vec(11), _vec(11), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
+@given(_vec(2), _vec(2), _vec(11), _vec(6), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
 def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
     V, V_dot = hand.lyapunov(S, S_dot, xc, xc_dot, bounds, alpha)
     _three_ways(
@@ -383,11 +388,15 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
     w[0:2] = np.abs(w[0:2])
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     p = _params(_options(opts), fric)
+    # the filter's state equal to eta makes e_z_dot a few ulps from 0 (see test_controller)
+    assume(not (len(opts) > 5 and opts[5] >= 0.5 and np.any(np.abs(x[17:19] - x[6:8]) < 1e-6)))
     x_dot, y = hand.closed_loop(x, w, p)
     _three_ways("closed_loop", [x, w, p], [x_dot, y])
-    # For the step: generic states and smooth friction (see ``generic``).
+    # For the step: generic states and smooth friction (see ``generic``), the command
+    # filter's state away from eta
     x = x_generic
     x[8:] = _xc(x[8:])
+    x[17:19] = x[6:8] + 0.25
     p = _params(_options((*opts[:3], 1.0, *opts[4:])), 1.0)
     W = np.column_stack([w, w, w])
     x_next, y0 = hand.rk4_step(x, W, 1e-3, p)
@@ -507,8 +516,8 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
     rounding by ~1.5x per step in both implementations alike.
     """
     # smooth (tanh) friction in plant and controller: sgn switching makes this ill-posed
-    p = _params(np.array([0, 0, 0, 1, 0.05, 0]), 1.0)
-    x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    p = _params(_options((0.0, 0.0, 0.0, 1.0, 0.0)), 1.0)
+    x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2.0, 1.0, -0.18, 0, 0])
     x_free = x_c.copy()
     h = 1e-3
     rk4 = lib().rk4_step
@@ -525,8 +534,8 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
 
 
 def test_chunk_equals_repeated_steps() -> None:
-    p = _params(np.array([0, 0, 0, 0, 0.05, 0]), 0.0)
-    x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    p = _params(_options((0.0, 0.0, 0.0, 0.0, 3.0, 1.0)), 0.0)  # estimator and filter in use
+    x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2.0, 1.0, -0.18, 0, 0])
     n, h = layout.CHUNK_STEPS, 1e-3
     W = np.tile(_paper_w(0)[:, None], (1, layout.RK4_SAMPLES * n))
     X, Y = (o.copy() for o in lib().sim_chunk(x0, W, h, p))
@@ -544,7 +553,8 @@ def test_lyapunov_map_equals_per_sample_lyapunov() -> None:
     rng = np.random.default_rng(7)
     n = layout.CHUNK_STEPS
     S, S_dot = rng.normal(size=(2, n)), rng.normal(size=(2, n))
-    xc, xc_dot = rng.normal(size=(6, n)), rng.normal(size=(6, n))
+    nxc = len(layout.XC_NAMES)
+    xc, xc_dot = rng.normal(size=(nxc, n)), rng.normal(size=(6, n))  # rates: the law's six
     bounds, alpha = rng.uniform(0, 3, 4), rng.uniform(1, 30, 2)
     V, V_dot = (o.copy() for o in lib().lyapunov_map(S, S_dot, xc, xc_dot, bounds, alpha))
     for k in range(0, n, 37):

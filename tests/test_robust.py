@@ -112,11 +112,32 @@ def test_robust_design_with_realistic_sensors_and_actuators() -> None:
 
 
 def test_estimate_is_frozen_on_a_straight_line() -> None:
-    """omega = 0 carries no information on X_ICR: the estimate neither learns nor drifts."""
-    r = run("robust", MISMATCH, "reference.omega_ref=0.0", "initial.q=[0.0, 0.0, 0.0]",
-            "controller.command_filter=off")  # fmt: skip
-    assert np.abs(r.x[:, layout.STATE.index("omega")]).max() == 0.0
-    assert np.all(state(r, "x_icr_hat") == -0.18)
+    """omega = 0 carries no information on X_ICR: the compiled estimator neither learns nor
+    drifts there, whatever the observer error; with omega != 0 it moves."""
+    from ssmr_codegen import build
+
+    f = build.load().controller_function()
+    s = config.load("robust")
+    p = s.params()
+    parts = [
+        p[layout.PARAMS_BLOCK.slice(*b.names)]
+        for b in (
+            layout.ROBOT_BLOCK,
+            layout.NOMINAL_BLOCK,
+            layout.GAINS_BLOCK,
+            layout.OPTIONS_BLOCK,
+        )
+    ]
+    k = layout.XC_NAMES.index("x_icr_hat")
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, q_ref = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
+        xc = rng.uniform(-0.3, 0.3, len(layout.XC_NAMES))
+        ref = np.array([0.5, 0.0, 0.0, 0.0])
+        for omega, moves in ((0.0, False), (0.3, True)):
+            eta = np.array([0.4, omega])
+            xc_dot = f(q, eta, q_ref, ref, xc, *parts)[1]
+            assert (xc_dot[k] != 0.0) == moves
 
 
 # --- the command filter and the traction limit -----------------------------------------------

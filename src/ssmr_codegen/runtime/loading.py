@@ -169,7 +169,7 @@ def _section(file: str, name: str, cls: type, table: object) -> object:
     kwargs = {}
     # an optional number (float | None) is a float when given; absent, the default stands
     resolved = {"float": float, "float | None": float, "int": int, "str": str, "Vec2": Vec2,
-                "Vec3": Vec3}  # fmt: skip
+                "Vec2 | None": Vec2, "Vec3": Vec3}  # fmt: skip
     for f in fields(cls):
         if f.name not in table:
             if f.default is not MISSING:
