@@ -64,7 +64,7 @@ def test_kinematics_defaults_to_com_and_is_validated(tmp_path: Path) -> None:
     np.testing.assert_array_equal(p, config.load("paper").params())
     icr = config.load("paper", ["controller.kinematics=icr_point"]).params()
     assert icr[layout.PARAMS.index("kinematics")] == 1.0
-    with pytest.raises(config.ConfigError, match="must be one of com, icr_point"):
+    with pytest.raises(config.ConfigError, match="must be one of com, icr_point, point"):
         config.load("paper", ["controller.kinematics=centre"])
 
 
@@ -72,7 +72,12 @@ def test_option_indices_are_unchanged() -> None:
     # appended: everything before it keeps its index in the generated functions' inputs
     assert layout.OPTIONS[:5] == ("nominal_model", "compensation", "adaptation", "friction",
                                   "epsilon")  # fmt: skip
-    assert layout.OPTIONS[-1] == "kinematics"
+    assert layout.OPTIONS[5] == "kinematics"
+    # the robust kinematic loop's entries follow it
+    assert layout.OPTIONS[6:] == ("point_x", "icr_margin", "icr_observer_gain",
+                                  "icr_adaptation_gain", "command_filter", "command_bandwidth",
+                                  "v_c_max", "omega_c_max", "v_c_rate_max",
+                                  "omega_c_rate_max")  # fmt: skip
 
 
 # --- runtime/tracking.py ----------------------------------------------------------------------

@@ -26,11 +26,13 @@ def _defines(name: str) -> dict[str, int]:
 def test_header_index_constants_match_the_hand_documented_packing() -> None:
     """Positions typed from tests/hand.py's docstring, not from the layout."""
     d = _defines("ssmr_sim.h")
-    assert d["SSMR_N_PARAM"] == 38 and d["SSMR_N_STATE"] == 14 and d["SSMR_N_SIGNAL"] == 19
+    assert d["SSMR_N_PARAM"] == 48 and d["SSMR_N_STATE"] == 19 and d["SSMR_N_SIGNAL"] == 19
     assert d["SSMR_GAIN_K_X"] == 0 and d["SSMR_GAIN_ALPHA_1"] == 14 and d["SSMR_GAIN_DELTA"] == 17
     assert d["SSMR_PARAM_K_X"] == 10 and d["SSMR_PARAM_NOMINAL_MODEL"] == 28
-    assert d["SSMR_PARAM_KINEMATICS"] == 33 and d["SSMR_PARAM_PLANT_EPSILON"] == 35
-    assert d["SSMR_PARAM_PLANT_M"] == 36 and d["SSMR_PARAM_PLANT_I"] == 37
+    assert d["SSMR_PARAM_KINEMATICS"] == 33 and d["SSMR_PARAM_PLANT_EPSILON"] == 45
+    assert d["SSMR_PARAM_PLANT_M"] == 46 and d["SSMR_PARAM_PLANT_I"] == 47
+    assert d["SSMR_PARAM_POINT_X"] == 34 and d["SSMR_PARAM_COMMAND_FILTER"] == 38
+    assert d["SSMR_STATE_X_HAT"] == 14 and d["SSMR_STATE_OMEGA_CF"] == 18
     assert d["SSMR_OPTION_EPSILON"] == 4 and d["SSMR_STATE_E_Z1"] == 8
     assert d["SSMR_STATE_B1_HAT2"] == 13 and d["SSMR_SIGNAL_S_1"] == 2
     assert d["SSMR_SIGNAL_B1_HAT2_DOT"] == 18 and d["SSMR_EXOGENOUS_OMEGA_REF"] == 7

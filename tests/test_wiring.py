@@ -70,7 +70,7 @@ def _draw(seed: int) -> dict[str, float | list[float]]:
         "plant_m": u(135, 160), "plant_I": u(26, 32),
         # the robust kinematic loop; limits low enough to be active at BASE_STATE
         "point_x": u(0.05, 0.15), "icr_margin": u(0.02, 0.04), "icr_observer_gain": u(3, 5),
-        "icr_adaptation_gain": u(6, 9), "command_bandwidth": u(15, 25),
+        "icr_adaptation_gain": u(6, 9), "command_bandwidth": u(1.0, 1.5),
         "v_c_max": u(0.3, 0.4), "omega_c_max": u(0.5, 0.6), "v_c_rate_max": u(0.7, 0.9),
         "omega_c_rate_max": u(1.1, 1.3),
     }  # fmt: skip
@@ -187,6 +187,10 @@ def _state(v: dict, combo: dict[str, str]) -> dict[str, float]:
     boundary layer, and negative: there every compensation and adaptation differs) while S_2
     is large."""
     x = BASE_STATE.copy()
+    # the filter's rate limit binds on one channel and its magnitude limit on the other, the
+    # channels trading roles between the two combinations with the filter on
+    if combo["command_filter"] == "on":
+        x["v_cf" if combo["kinematics"] == "icr_point" else "omega_cf"] = 2.5
     p = _hand_params(v, combo)
     robot, nominal, gains, options, _ = hand.split_params(p)
     w = _hand_w(v)
