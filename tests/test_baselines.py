@@ -40,8 +40,10 @@ def _vec(n: int) -> st.SearchStrategy[np.ndarray]:
 
 
 def _options(o: tuple[float, float, float]) -> np.ndarray:
-    """layout.OPTIONS: nominal_model, compensation, adaptation, friction, epsilon, kinematics."""
-    return np.array([o[0], 0.0, 0.0, o[1], 0.05, o[2]])
+    """layout.OPTIONS: nominal_model, compensation, adaptation, friction, epsilon, kinematics,
+    then the robust loop's entries (point_x ... omega_c_rate_max; the filter off)."""
+    robust = [0.12, 0.05, 4.0, 5.0, 0.0, 20.0, 0.8, 0.6, 1.5, 2.0]
+    return np.array([o[0], 0.0, 0.0, o[1], 0.05, o[2], *robust])
 
 
 def _close(got: np.ndarray, want: np.ndarray, what: str) -> None:
@@ -59,18 +61,20 @@ def test_declarations_match_the_hand_defaults() -> None:
 
 @pytest.mark.parametrize("law", BASELINES)
 @settings(max_examples=N_POINTS, deadline=None)
-@given(q=_vec(3), eta=_vec(2), q_ref=_vec(3), ref=_vec(4), xc=_vec(6), opts=options_st,
+@given(q=_vec(3), eta=_vec(2), q_ref=_vec(3), ref=_vec(4), xc=_vec(11), opts=options_st,
        x0_frac=frac, scale=scale_st)  # fmt: skip
 def test_controller_matches_hand(law, q, eta, q_ref, ref, xc, opts, x0_frac, scale) -> None:
     q[2] *= np.pi
     options = _options(opts)
     nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
     lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]
+    xc[8] *= 0.3  # x_icr_hat within (-a, b)
     h = hand.baseline_controller(law, q, eta, q_ref, ref, xc[0:2], ROBOT, nominal, GAINS,
-                                 options, lg)  # fmt: skip
+                                 options, lg, xc[6:9], xc[9:11])  # fmt: skip
     got = lib().function(f"controller_{law}")(q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS,
                                               options, lg)  # fmt: skip
-    want = [h["tau"], np.concatenate([h["e_z_dot"], np.zeros(4)]), h["S"], h["z_c_dot"],
+    want = [h["tau"], np.concatenate([h["e_z_dot"], np.zeros(4), h["est_dot"], h["cmd_dot"]]),
+            h["S"], h["z_c_dot"],
             h["e"], h["z_c_ddot"]]  # fmt: skip
     for i, (g, w) in enumerate(zip(got, want, strict=True)):
         _close(g, w, f"controller_{law} output {i}")
@@ -78,9 +82,10 @@ def test_controller_matches_hand(law, q, eta, q_ref, ref, xc, opts, x0_frac, sca
 
 @pytest.mark.parametrize("law", BASELINES)
 @settings(max_examples=N_POINTS, deadline=None)
-@given(x=_vec(14), w=_vec(10), opts=options_st, fric=st.sampled_from((0.0, 1.0)), s=frac,
+@given(x=_vec(19), w=_vec(10), opts=options_st, fric=st.sampled_from((0.0, 1.0)), s=frac,
        scale=scale_st)  # fmt: skip
 def test_closed_loop_and_rk4_step_match_hand(law, x, w, opts, fric, s, scale) -> None:
+    x[16] *= 0.3  # x_icr_hat within (-a, b)
     w[0:2] = np.abs(w[0:2])
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]

@@ -39,7 +39,10 @@ COMPILED = {f: numeric(getattr(CONTROLLER, f)) for f in FIELDS}
 
 def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -> dict:
     """{symbol: value}, each symbol found by its layout name (functions.block_symbols)."""
-    options = (*options, 0.0) if len(options) == len(layout.OPTIONS) - 1 else options
+    options = (*options, 0.0) if len(options) == len(layout.OPTIONS) - 11 else options
+    # the robust loop's entries at their defaults (kinematics com: unused, filter off)
+    tail = (0.0, 0.05, 4.0, 5.0, 0.0, 20.0, 1e6, 1e6, 1e6, 1e6)
+    options = (*options, *tail[len(options) - 6 :]) if len(options) < len(tail) + 6 else options
     blocks = {layout.ROBOT_BLOCK: hand.PAPER_ROBOT, layout.NOMINAL_BLOCK: hand.PAPER_NOMINAL,
               layout.GAINS_BLOCK: gains, layout.OPTIONS_BLOCK: options}  # fmt: skip
     out = {}
@@ -53,6 +56,8 @@ def values(q, eta, q_ref, ref, e_z, b0h, b1h, options, gains=hand.PAPER_GAINS) -
         ("e_z1", "e_z2"): e_z,
         ("b0_hat1", "b0_hat2"): b0h,
         ("b1_hat1", "b1_hat2"): b1h,
+        ("X_hat", "Y_hat", "x_icr_hat"): (q[0], q[1], hand.PAPER_NOMINAL[2]),
+        ("v_cf", "omega_cf"): eta,
     }
     for names, vals in state.items():
         out |= dict(zip(functions.block_symbols(S, *names), vals, strict=True))
