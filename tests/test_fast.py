@@ -99,9 +99,10 @@ def _fast_params(scale: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=300, deadline=None)
-@given(_vec(14, generic), _vec(10), _vec(16, gain))
+@given(_vec(19, generic), _vec(10), _vec(16, gain))
 def test_fast_step_equals_generic_step(x, w, scale) -> None:
-    x[10:] = np.abs(x[10:])
+    x[10:14] = np.abs(x[10:14])
+    x[16] *= 0.3  # x_icr_hat within (-a, b)
     w[0:2] = np.abs(w[0:2])
     w[2] = -0.18 + 0.1 * w[2]
     p = _fast_params(scale)
@@ -115,10 +116,11 @@ def test_fast_step_equals_generic_step(x, w, scale) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(_vec(3, generic), _vec(2, generic), _vec(3), _vec(4), _vec(6, generic), _vec(16, gain))
+@given(_vec(3, generic), _vec(2, generic), _vec(3), _vec(4), _vec(11, generic), _vec(16, gain))
 def test_fast_controller_equals_generic_controller(q, eta, q_ref, ref, xc, scale) -> None:
     p = _fast_params(scale)
-    xc[2:] = np.abs(xc[2:])
+    xc[2:6] = np.abs(xc[2:6])
+    xc[8] *= 0.3
     blocks, k = [], 0
     for names in (layout.ROBOT, layout.NOMINAL, layout.GAINS, layout.OPTIONS):
         blocks.append(p[k : k + len(names)])
