@@ -59,6 +59,12 @@ static void pack_params(double *p) {
     p[PARAM(FRICTION)] = SSMR_FRICTION_SIGN;
     p[PARAM(EPSILON)] = 0.01;
     p[PARAM(KINEMATICS)] = SSMR_KINEMATICS_COM;
+    /* the robust kinematic loop at its defaults (unused with com, the filter off) */
+    p[PARAM(POINT_X)] = 0.0; p[PARAM(ICR_MARGIN)] = 0.05;
+    p[PARAM(ICR_OBSERVER_GAIN)] = 4.0; p[PARAM(ICR_ADAPTATION_GAIN)] = 5.0;
+    p[PARAM(COMMAND_FILTER)] = SSMR_COMMANDFILTER_OFF; p[PARAM(COMMAND_BANDWIDTH)] = 20.0;
+    p[PARAM(V_C_MAX)] = 1e6; p[PARAM(OMEGA_C_MAX)] = 1e6;
+    p[PARAM(V_C_RATE_MAX)] = 1e6; p[PARAM(OMEGA_C_RATE_MAX)] = 1e6;
     p[PARAM(PLANT_FRICTION)] = SSMR_FRICTION_SIGN;
     p[PARAM(PLANT_EPSILON)] = 0.01;
     p[PARAM(PLANT_M)] = 116.0; p[PARAM(PLANT_I)] = 20.0; /* the true plant: [robot] m, I */
@@ -172,6 +178,9 @@ static void initial_state(double *x) {
     memset(x, 0, NX * sizeof(double));
     x[STATE(X)] = 2.0;
     x[STATE(Y)] = 1.0;
+    x[STATE(X_HAT)] = 2.0; /* the X_ICR estimator starts at the pose and X_ICR0 */
+    x[STATE(Y_HAT)] = 1.0;
+    x[STATE(X_ICR_HAT)] = -0.18;
     x[STATE(THETA)] = 3.14159265358979323846 / 4.0;
 }
 
