@@ -99,7 +99,8 @@ def test_alternative_schedule_runs_and_differs() -> None:
 
 OPTION_RUNS = list(
     itertools.product(
-        layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, layout.KINEMATICS
+        # point and icr_estimate: tests/test_robust.py
+        layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, ("com", "icr_point")
     )
 )
 

@@ -513,7 +513,7 @@ def lyapunov_block(
     sig = layout.SIGNALS
     S = b.y[:, [sig.index("S_1"), sig.index("S_2")]]
     S_dot = b.y[:, [sig.index("S_1_dot"), sig.index("S_2_dot")]]
-    xc = b.x[:, layout.STATE.index("e_z1") : layout.STATE.index("b1_hat2") + 1]
+    xc = b.x[:, layout.STATE.index("e_z1") :]  # every x_c entry (V reads the b_hat)
     rates = [sig.index(k) for k in ("b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")]
     xc_dot = np.column_stack([np.zeros((n, 2)), b.y[:, rates]])
     V, V_dot = np.empty(n), np.empty(n)
