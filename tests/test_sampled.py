@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmr_codegen import build
+from ssmr_codegen import build, layout
 from ssmr_codegen.firmware import native, sampled, writer
 from ssmr_codegen.runtime import config, engine
 from ssmr_codegen.simulate import main
@@ -223,15 +223,15 @@ int main(void) {
   const long n = @N@;
   void *c = malloc((size_t)ssmr_sampled_ctx_bytes());
   const size_t d = sizeof(double) * (size_t)n;
-  double *W = malloc(30 * d), *X = malloc(14 * d), *Y = malloc(19 * d), *Z = malloc(@NZ@ * d);
-  double x[14];
+  double *W = malloc(30 * d), *X = malloc(@NX@ * d), *Y = malloc(19 * d), *Z = malloc(@NZ@ * d);
+  double x[@NX@];
   long k;
   int i;
   memcpy(x, X0, sizeof x);
   for (k = 0; k < n; ++k) memcpy(W + 30 * k, W0, sizeof(double) * 30);
   if (ssmr_sampled_init(c, P, S, X0 + 8)) return 1;
   if (ssmr_sampled_loop(c, x, W, NOISE, P, n, X, Y, Z)) return 1;
-  for (i = 0; i < 14; ++i) printf("%.17g\n", x[i]);
+  for (i = 0; i < @NX@; ++i) printf("%.17g\n", x[i]);
   free(c); free(W); free(X); free(Y); free(Z);
   return 0;
 }
@@ -259,7 +259,8 @@ def test_loop_alone_in_c_is_clean_under_valgrind_and_equals_the_engine(
     text = _DRIVER
     for k, v in {"P": c_list(s.params()), "S": c_list(engine.sampled_settings(s, info.variant)),
                  "X0": c_list(s.initial_state()), "W0": c_list(W), "NOISE": c_list(noise.ravel()),
-                 "N": str(n), "NZ": str(len(sampled.EXTRA))}.items():  # fmt: skip
+                 "N": str(n), "NZ": str(len(sampled.EXTRA)),
+                 "NX": str(len(layout.STATE))}.items():  # fmt: skip
         text = text.replace(f"@{k}@", v)
     (tmp_path / "driver.c").write_text(text)
     exe = tmp_path / "driver"

@@ -100,7 +100,10 @@ def test_alternative_schedule_runs_and_differs() -> None:
 OPTION_RUNS = list(
     itertools.product(
         # point and icr_estimate: tests/test_robust.py
-        layout.NOMINAL_MODELS, layout.COMPENSATIONS, layout.ADAPTATIONS, ("com", "icr_point")
+        layout.NOMINAL_MODELS,
+        layout.COMPENSATIONS,
+        layout.ADAPTATIONS,
+        ("com", "icr_point"),
     )
 )
 
