@@ -343,7 +343,10 @@ def _ranges() -> dict[tuple[str, str], tuple[float, float, str, bool]]:
         hi = {e.hi for e in group}
         assert len(lo) == len(hi) == 1, f"{key}: entries of one field share a range"
         unit_set = {e.unit for e in group}
-        units = ", ".join(e.unit for e in group) if len(unit_set) > 1 else unit_set.pop()
+        # each unit once, in entry order (eta's pair also starts the command filter's states)
+        units = (
+            ", ".join(dict.fromkeys(e.unit for e in group)) if len(unit_set) > 1 else unit_set.pop()
+        )
         out[key] = (float(lo.pop()), float(hi.pop()), units, group[0].open_range)  # type: ignore[arg-type]
     out |= {
         ("simulation", "T"): (1e-6, 1e6, "s", False),
