@@ -175,8 +175,9 @@ def initial_fields(xc0: list[float]) -> list[Field]:
     names = layout.XC_NAMES
     out = []
     for k, name in enumerate(names):
-        key = layout.STATE_BLOCK.entry(name).section_field[:2]
-        lo, hi, unit, _ = config.RANGES[key]
+        entry = layout.STATE_BLOCK.entry(name)
+        lo, hi, _, _ = config.RANGES[entry.section_field[:2]]
+        unit = entry.unit  # its own (a field such as initial.eta holds two units)
         doc = f"initial {name}"
         out.append(Field(name + "_0", "real", lo, hi, unit, doc, xc0[k], "xc", k))
     return out
