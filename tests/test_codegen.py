@@ -222,12 +222,27 @@ frac = st.floats(0.05, 0.95)
 #: (nominal_model, compensation, adaptation, friction, kinematics); epsilon goes in between
 options_st = st.tuples(st.sampled_from((0.0, 1.0)), st.sampled_from((0.0, 1.0, 2.0)),
                        st.sampled_from((0.0, 1.0, 2.0)), st.sampled_from((0.0, 1.0)),
+                       st.sampled_from((0.0, 1.0, 2.0, 3.0)),
                        st.sampled_from((0.0, 1.0)))  # fmt: skip
+#: point_x, icr_margin, icr_observer_gain, icr_adaptation_gain (kinematics point, icr_estimate)
+ROBUST = (0.12, 0.05, 4.0, 5.0)
+#: the command filter's bandwidth and limits, low enough to be active at the drawn states
+FILTER = (20.0, 0.8, 0.6, 1.5, 2.0)
 
 
 def _options(opts: tuple[float, ...], eps: float = 0.05) -> np.ndarray:
-    """The packed options vector (layout.OPTIONS) from a draw of ``options_st``."""
-    return np.array([*opts[:4], eps, *opts[4:]])
+    """The packed options vector (layout.OPTIONS) from a draw of ``options_st``
+    (nominal_model, compensation, adaptation, friction, kinematics[, command_filter])."""
+    cf = opts[5] if len(opts) > 5 else 0.0
+    return np.array([*opts[:4], eps, opts[4], *ROBUST, cf, *FILTER])
+
+
+def _xc(xc: np.ndarray) -> np.ndarray:
+    """x_c (11) from a draw of 11 in [-1, 1]: b_hat >= 0, x_icr_hat within (-a, b)."""
+    xc = xc.copy()
+    xc[2:6] = np.abs(xc[2:6])
+    xc[8] = 0.3 * xc[8]
+    return xc
 
 
 def _vec(n: int, elem: st.SearchStrategy[float] = unit) -> st.SearchStrategy[np.ndarray]:
@@ -265,16 +280,33 @@ def _three_ways(name: str, args: list[np.ndarray], want: list[np.ndarray | None]
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(6), options_st, frac)
+@given(_vec(3), _vec(2), _vec(3), _vec(4), _vec(11), options_st, frac)
 def test_controller(q, eta, q_ref, ref, xc, opts, x0_frac) -> None:
     q[2] *= np.pi
     options = _options(opts)
     nominal = np.array([0.15, 0.35, -ROBOT[0] + x0_frac * (ROBOT[0] + ROBOT[1])])
-    xc[2:] = np.abs(xc[2:])
+    xc = _xc(xc)
     h = hand.controller(
-        q, eta, q_ref, ref, xc[0:2], xc[2:4], xc[4:6], ROBOT, nominal, GAINS, options
+        q,
+        eta,
+        q_ref,
+        ref,
+        xc[0:2],
+        xc[2:4],
+        xc[4:6],
+        ROBOT,
+        nominal,
+        GAINS,
+        options,
+        xc[6:9],
+        xc[9:11],
     )
-    want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"]]), h["S"],
+    # With the command filter on, e_z_dot = eta_cf - eta: SymPy's evaluation forms it as
+    # z_raw + (eta_cf - z_raw) - eta, a few ulps of z_raw from the C's, and |e_z_dot|^(2-gamma)
+    # turns ulps at e_z_dot ~ 0 into ~1e-8 (see test_lumped_uncertainty_and_surface_rate).
+    assume(not (options[10] >= 0.5 and np.any(np.abs(h["e_z_dot"]) < 1e-6)))
+    want = [h["tau"], np.concatenate([h["e_z_dot"], h["b0_hat_dot"], h["b1_hat_dot"],
+                                      h["est_dot"], h["cmd_dot"]]), h["S"],
             h["z_c_dot"], h["e"], h["z_c_ddot"]]  # fmt: skip
     _three_ways("controller", [q, eta, q_ref, ref, xc, ROBOT, nominal, GAINS, options], want)
     _three_ways("surface", [q, eta, q_ref, ref, xc, GAINS, nominal, options], [h["S"]])
@@ -310,8 +342,8 @@ def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta, m_p, I_p)
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac)
-def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, ref, s) -> None:
+@given(_vec(3), _vec(2), _vec(2), _vec(2), options_st, _vec(3), _vec(4), frac, _vec(11))
+def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, ref, s, xc) -> None:
     options = _options(opts)
     tau = 200 * tau
     M0, C0, R0 = hand.nominal_terms(q, eta, ROBOT, NOMINAL, options)
@@ -319,23 +351,23 @@ def test_lumped_uncertainty_and_surface_rate(q, eta, tau, eta_dot, opts, q_ref, 
     _three_ways("lumped_uncertainty", [q, eta, tau, eta_dot, ROBOT, NOMINAL, options], [rho])
     x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     # the tracked point and its rate along the true kinematics (true x_icr)
-    offset = NOMINAL[2] if hand.tracks_icr_point(options) else 0.0
-    _, _, zc, zcdd = hand.kinematic_loop(
-        q, eta, q_ref, ref, GAINS, offset, (x_icr - offset) * eta[1]
-    )
+    xc = _xc(xc)
+    _, _, zc, zcdd = hand.selected_loop(q, eta, q_ref, ref, GAINS, NOMINAL, options, xc[6:9], x_icr)
+    zc, zcdd, _ = hand.command_filter(zc, zcdd, options, xc[9:11])
     w_z = zc - eta
+    assume(not (options[10] >= 0.5 and np.any(np.abs(w_z) < 1e-6)))  # as in test_controller
     # d/dw |w|^(gamma-1) is unbounded at w = 0: where w_z is a few ulps from 0, two correct
     # evaluations that round w_z differently (0 vs 1e-16) differ by ~|1e-16|^0.5 = 1e-8 in
     # S_dot. Such points say nothing about the code; w_z exactly 0 is still covered.
     assume(not np.any((np.abs(w_z) > 0) & (np.abs(w_z) < 1e-9)))
     beta, gam = GAINS[3:5], GAINS[5:7]
     S_dot = beta * w_z + gam * np.abs(w_z) ** (gam - 1) * (zcdd - eta_dot)
-    args = [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS, NOMINAL, options]
+    args = [q, eta, q_ref, ref, eta_dot, np.array([x_icr]), GAINS, NOMINAL, options, xc]
     _three_ways("surface_rate", args, [S_dot])
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(2), _vec(2), _vec(6), _vec(6), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
+@given(_vec(2), _vec(2), _vec(11), _vec(6), _vec(4, pos), _vec(2, st.floats(0.1, 30.0)))
 def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
     V, V_dot = hand.lyapunov(S, S_dot, xc, xc_dot, bounds, alpha)
     _three_ways(
@@ -354,17 +386,21 @@ generic = st.floats(0.05, 1.0) | st.floats(-1.0, -0.05)
 
 
 @settings(max_examples=N_POINTS)
-@given(_vec(14), _vec(10), options_st, st.sampled_from((0.0, 1.0)), frac, _vec(14, generic))
+@given(_vec(19), _vec(10), options_st, st.sampled_from((0.0, 1.0)), frac, _vec(19, generic))
 def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
-    x[10:] = np.abs(x[10:])
+    x[8:] = _xc(x[8:])
     w[0:2] = np.abs(w[0:2])
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     p = _params(_options(opts), fric)
+    # the filter's state equal to eta makes e_z_dot a few ulps from 0 (see test_controller)
+    assume(not (len(opts) > 5 and opts[5] >= 0.5 and np.any(np.abs(x[17:19] - x[6:8]) < 1e-6)))
     x_dot, y = hand.closed_loop(x, w, p)
     _three_ways("closed_loop", [x, w, p], [x_dot, y])
-    # For the step: generic states and smooth friction (see ``generic``).
+    # For the step: generic states and smooth friction (see ``generic``), the command
+    # filter's state away from eta
     x = x_generic
-    x[10:] = np.abs(x[10:])
+    x[8:] = _xc(x[8:])
+    x[17:19] = x[6:8] + 0.25
     p = _params(_options((*opts[:3], 1.0, *opts[4:])), 1.0)
     W = np.column_stack([w, w, w])
     x_next, y0 = hand.rk4_step(x, W, 1e-3, p)
@@ -372,7 +408,8 @@ def test_closed_loop_and_rk4_step(x, w, opts, fric, s, x_generic) -> None:
 
 
 #: a state and w away from every switch (velocities, errors and estimates all nonzero)
-_X = np.array([2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12, 0.03, -0.02, 0.4, 0.25, 0.15, 0.35])
+_X = np.array([2.1, 0.9, 0.7, 0.2, 0.1, 0.3, 0.45, 0.12, 0.03, -0.02, 0.4, 0.25, 0.15, 0.35,
+               2.05, 0.95, -0.1, 0.4, 0.1])  # fmt: skip
 _W = np.array([0.18, 0.39, -0.15, 0.01, 3.0, 3.0, 0.45, 0.17, 0.05, 0.02])
 
 
@@ -455,8 +492,8 @@ def test_dispatched_step_is_the_generic_step_bit_for_bit() -> None:
     others = (("compensation", 0.0), ("adaptation", 2.0), ("kinematics", 1.0))
     for combo in itertools.product(*(range(functions._choice_count(n)) for n in names)):
         for other, value in ((None, 0.0), *others):
-            x = rng.uniform(-1, 1, 14)
-            x[10:] = np.abs(x[10:])
+            x = rng.uniform(-1, 1, 19)
+            x[8:] = _xc(x[8:])
             W = np.abs(rng.uniform(0.05, 1, (10, 3)))
             W[2] = -0.1
             p = _params(_options((0.0, 0.0, 0.0, 0.0, 0.0)), 0.0)
@@ -483,8 +520,8 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
     rounding by ~1.5x per step in both implementations alike.
     """
     # smooth (tanh) friction in plant and controller: sgn switching makes this ill-posed
-    p = _params(np.array([0, 0, 0, 1, 0.05, 0]), 1.0)
-    x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    p = _params(_options((0.0, 0.0, 0.0, 1.0, 0.0)), 1.0)
+    x_c = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2.0, 1.0, -0.18, 0, 0])
     x_free = x_c.copy()
     h = 1e-3
     rk4 = lib().rk4_step
@@ -501,8 +538,8 @@ def test_rk4_matches_numpy_rk4_over_1000_steps() -> None:
 
 
 def test_chunk_equals_repeated_steps() -> None:
-    p = _params(np.array([0, 0, 0, 0, 0.05, 0]), 0.0)
-    x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    p = _params(_options((0.0, 0.0, 0.0, 0.0, 3.0, 1.0)), 0.0)  # estimator and filter in use
+    x0 = np.array([2.0, 1.0, np.pi / 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2.0, 1.0, -0.18, 0, 0])
     n, h = layout.CHUNK_STEPS, 1e-3
     W = np.tile(_paper_w(0)[:, None], (1, layout.RK4_SAMPLES * n))
     X, Y = (o.copy() for o in lib().sim_chunk(x0, W, h, p))
@@ -520,7 +557,8 @@ def test_lyapunov_map_equals_per_sample_lyapunov() -> None:
     rng = np.random.default_rng(7)
     n = layout.CHUNK_STEPS
     S, S_dot = rng.normal(size=(2, n)), rng.normal(size=(2, n))
-    xc, xc_dot = rng.normal(size=(6, n)), rng.normal(size=(6, n))
+    nxc = len(layout.CONTROLLER_STATES)
+    xc, xc_dot = rng.normal(size=(nxc, n)), rng.normal(size=(6, n))  # rates: the law's six
     bounds, alpha = rng.uniform(0, 3, 4), rng.uniform(1, 30, 2)
     V, V_dot = (o.copy() for o in lib().lyapunov_map(S, S_dot, xc, xc_dot, bounds, alpha))
     for k in range(0, n, 37):

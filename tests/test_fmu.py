@@ -266,7 +266,7 @@ def test_controller_parameters_wired(fmus: dict[str, Path]) -> None:
             s1, tau1 = step(y, r)
             s2, tau2 = fc.step(y, r)
             assert s1 == s2 and np.array_equal(tau1, tau2)
-        assert np.array_equal(c.get(tuple(layout.STATE[8:14])), fc.xc)
+        assert np.array_equal(c.get(layout.CONTROLLER_STATES), fc.xc)
     finally:
         c.close()
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from ssmr_codegen.blocks import Block, Entry, Option
 from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
-from ssmr_codegen.options import Friction, Kinematics, NominalModel
+from ssmr_codegen.options import CommandFilter, Friction, Kinematics, NominalModel
 
 # the options of the shared stages are ssmr_codegen.options' (imported above, used below)
 #: the law the generated C implements
@@ -127,8 +127,56 @@ OPTIONS_BLOCK = Block(
         ),
         _EPSILON,
         Entry("kinematics", source="controller.kinematics", option=Kinematics, doc="tracked point"),
+        # the robust kinematic loop (appended: the entries before keep their indices)
+        Entry(
+            "point_x",
+            "m",
+            -10.0,
+            10.0,
+            "controller.point_x",
+            default=0.0,
+            doc="body x of the tracked point (kinematics = point)",
+        ),
+        Entry(
+            "icr_margin",
+            "m",
+            0.0,
+            10.0,
+            "controller.icr_margin",
+            default=0.05,
+            doc="lead of the tracked point ahead of the X_ICR estimate",
+        ),
+        Entry(
+            "icr_observer_gain",
+            "1/s",
+            1e-6,
+            1e6,
+            "controller.icr_observer_gain",
+            default=4.0,
+            doc="position observer gain L of the X_ICR estimator",
+        ),
+        Entry(
+            "icr_adaptation_gain",
+            "",
+            0.0,
+            1e9,
+            "controller.icr_adaptation_gain",
+            default=5.0,
+            doc="adaptation gain gamma_icr of the X_ICR estimator",
+        ),
+        Entry("command_filter", source="controller.command_filter", option=CommandFilter),
+        Entry("command_bandwidth", "1/s", 1e-3, 1e6, "controller.command_bandwidth",
+              default=20.0, doc="bandwidth of the command filter"),
+        Entry("v_c_max", "m/s", 1e-6, 1e9, "controller.v_c_max", default=1e6,
+              doc="command limit |v_c| (command_filter = on)"),
+        Entry("omega_c_max", "rad/s", 1e-6, 1e9, "controller.omega_c_max", default=1e6,
+              doc="command limit |omega_c| (command_filter = on)"),
+        Entry("v_c_rate_max", "m/s^2", 1e-6, 1e9, "controller.v_c_rate_max", default=1e6,
+              doc="command rate limit |v_c_dot| (command_filter = on)"),
+        Entry("omega_c_rate_max", "rad/s^2", 1e-6, 1e9, "controller.omega_c_rate_max",
+              default=1e6, doc="command rate limit |omega_c_dot| (command_filter = on)"),
     ),
-)
+)  # fmt: skip
 #: the true plant where it may differ from the robot block the controller's nominal model
 #: uses: its friction model, mass and yaw inertia (the trailing entries of p). The loader
 #: fills plant.mass and plant.inertia with robot.m and robot.I when a file leaves them out.
@@ -155,11 +203,22 @@ SHARED_STATES = (
     Entry("X_ref", "m", -1e3, 1e3, "reference.q_ref0[0]"),
     Entry("Y_ref", "m", -1e3, 1e3, "reference.q_ref0[1]"),
     Entry("theta_ref", "rad", -1e3, 1e3, "reference.q_ref0[2]"),
-    Entry("v", "m/s", -50.0, 50.0, "initial.eta[0]"),
+    Entry(
+        "v",
+        "m/s",
+        -50.0,
+        50.0,
+        "initial.eta[0]",
+        doc="initial body velocities eta = [v, omega] (they also start the command filter)",
+    ),
     Entry("omega", "rad/s", -50.0, 50.0, "initial.eta[1]"),
 )
 #: x, the closed-loop state
 STATE_BLOCK = Block("state", (*SHARED_STATES, *CONTROLLER.states))
+#: how many of the controller's states x_c (CONTROLLER_STATES) lead: the law's integrators
+#: e_z, b0_hat, b1_hat, which the firmware's anti-windup may freeze; the X_ICR estimator's and
+#: the command filter's states follow and are always integrated
+N_XC_WINDUP = 6
 #: w(t): true plant parameters, disturbance, reference velocities (ranges: config checks)
 EXOGENOUS_BLOCK = Block(
     "exogenous",
@@ -248,9 +307,11 @@ NOISE_PER_INSTANT = 5
 
 
 def sampled_settings(scenario: Any, period_steps: int, fast: bool) -> list[float]:
-    """s (:data:`SAMPLED_SETTINGS_BLOCK`) from a scenario, with the two computed entries."""
+    """s (:data:`SAMPLED_SETTINGS_BLOCK`) from a scenario, with the two computed entries and
+    the step's torque limit: tau_max, or the traction limit if lower (Actuator.limit)."""
     computed = {"period_steps": float(period_steps), "fast": float(fast)}
-    return [computed[e.name] if not e.source else _value(scenario, e)
+    limited = {"tau_max": float(scenario.actuator.limit(scenario.robot))}
+    return [computed[e.name] if not e.source else limited.get(e.name, _value(scenario, e))
             for e in SAMPLED_SETTINGS_BLOCK]  # fmt: skip
 
 
@@ -324,6 +385,7 @@ FAST_FIXED: dict[str, float] = {
 NOMINAL_MODELS = NominalModel.labels()
 FRICTIONS = Friction.labels()
 KINEMATICS = Kinematics.labels()
+COMMAND_FILTERS = CommandFilter.labels()
 COMPENSATIONS = OPTIONS_BLOCK.entry("compensation").option.labels()  # type: ignore[union-attr]
 ADAPTATIONS = OPTIONS_BLOCK.entry("adaptation").option.labels()  # type: ignore[union-attr]
 

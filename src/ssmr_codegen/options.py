@@ -31,3 +31,12 @@ class Kinematics(Option):
 
     COM = 0  # centre of mass, as printed
     ICR_POINT = 1  # the body point P at x = X_ICR0
+    POINT = 2  # the body point at x = point_x
+    ICR_ESTIMATE = 3  # the point icr_margin ahead of the online X_ICR estimate
+
+
+class CommandFilter(Option):
+    """Shaping of the kinematic commands (17) before the torque loop."""
+
+    OFF = 0  # eta_c = (17), as printed
+    ON = 1  # eta_c a state: (17) clamped in magnitude, followed at a bounded rate

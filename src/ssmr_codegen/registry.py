@@ -93,6 +93,8 @@ SETTINGS: tuple[Param, ...] = (
              "per-side torque rate limit, 0 = off"),
     _setting("actuator.motor_lag", "s", 0.0, 10.0, 0.0,
              "first-order motor lag time constant, 0 = off"),
+    _setting("actuator.mu_traction", "", 0.0, 10.0, 0.0,
+             "traction coefficient of the per-side limit mu m g r / 2, 0 = none"),
     _setting("sensor.pos_noise", "m", 0.0, 10.0, 0.0, "standard deviation of X, Y"),
     _setting("sensor.theta_noise", "rad", 0.0, 10.0, 0.0, "standard deviation of theta"),
     _setting("sensor.v_noise", "m/s", 0.0, 10.0, 0.0, "standard deviation of v"),
@@ -134,7 +136,8 @@ def _joined(values: list[Any]) -> Any:
 def _from_entries(key: str, group: list[Entry]) -> Param:
     lo, hi = _joined([e.lo for e in group]), _joined([e.hi for e in group])
     units = [e.unit for e in group]
-    unit = units[0] if len(set(units)) == 1 else ", ".join(units)
+    # each unit once, in entry order (initial.eta also starts the command filter's states)
+    unit = ", ".join(dict.fromkeys(units))
     docs = [e.doc for e in group if e.doc]
     return Param(
         key,

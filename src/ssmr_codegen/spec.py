@@ -58,9 +58,17 @@ def _member(option: type[Option], word: str) -> Any:
 
 
 def tracked_point_x(kinematics: Kinematics, scenario: Any) -> float:
-    """Body x (m, forward from the centre of mass) of the point the kinematic loop tracks."""
+    """Body x (m, forward from the centre of mass) of the point the kinematic loop tracks:
+    0 (``com``), X_ICR0 (``icr_point``), ``controller.point_x`` (``point``). ``icr_estimate``
+    tracks a point that moves with the online estimate x_icr_hat; the metrics take its start,
+    ``initial.x_icr_hat`` (nominal.x_icr0 when a file leaves it out)."""
     if kinematics is Kinematics.ICR_POINT:
         return float(scenario.nominal.x_icr0)
+    if kinematics is Kinematics.POINT:
+        return float(scenario.controller.point_x)
+    if kinematics is Kinematics.ICR_ESTIMATE:
+        start = scenario.initial.x_icr_hat
+        return float(scenario.nominal.x_icr0 if start is None else start)
     return 0.0
 
 

@@ -85,7 +85,7 @@ def _structs(real: str, scenario: str) -> dict[str, type[ctypes.Structure]]:
 
     class State(ctypes.Structure):
         _fields_ = [
-            ("xc", R * 6),
+            ("xc", R * len(layout.CONTROLLER_STATES)),
             ("tau", R * 2),
             ("tau_cmd", R * 2),
             ("S", R * 2),
@@ -180,7 +180,9 @@ class PythonStep:
     """The discrete rule of ssmr_step in Python over the toolkit's compiled controller.
 
     Same operations in the same order as the C step (double), valid inputs only. ``p`` is
-    the packed parameter vector (layout.PARAMS).
+    the packed parameter vector (layout.PARAMS); ``xc0`` the controller's initial states
+    x_c(0) (layout.CONTROLLER_STATES), None for the paper scenario's, which ssmr_init sets
+    (the X_ICR estimator starts at the robot's position and X_ICR0, not at zeros).
     """
 
     p: np.ndarray
@@ -189,6 +191,7 @@ class PythonStep:
     tau_rate_max: float = 0.0
     anti_windup: bool = True
     variant: str = "generic"
+    xc0: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.f = build.load().controller_function(self.variant)
@@ -196,7 +199,9 @@ class PythonStep:
         p = self.p
         self.parts = (p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng])
         self.options = p[nr + nn + ng : nr + nn + ng + no]
-        self.xc = np.zeros(6)
+        xc0 = config.load("paper").initial_state()[layout.XC] if self.xc0 is None else self.xc0
+        self.xc = np.array(xc0, dtype=float)
+        assert self.xc.shape == (len(layout.CONTROLLER_STATES),), "xc0: one per x_c entry"
         self.tau = np.zeros(2)
 
     def step(self, y: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
@@ -214,11 +219,11 @@ class PythonStep:
             tau[i] = t
         excess = tau_cmd - tau
         sign = ((1, -1), (1, 1))
-        new = np.empty(6)
-        for k in range(6):
+        new = np.empty(len(self.xc))
+        for k in range(len(self.xc)):
             j = k % 2
             inc = self.T_c * xc_dot[k]
-            if self.anti_windup:
+            if self.anti_windup and k < layout.N_XC_WINDUP:
                 d = 1.0
                 if k >= 2 and self.options[1] > 0.5:
                     d = float(np.sign(S[j]))

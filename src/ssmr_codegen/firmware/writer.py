@@ -39,7 +39,7 @@ LAW_BIND = (
     ("y->v", "y->omega"),
     ("r->X", "r->Y", "r->theta"),
     ("r->v", "r->omega", "r->v_dot", "r->omega_dot"),
-    *[tuple(f"xc[{k}]" for k in range(6))],
+    *[tuple(f"xc[{k}]" for k in range(len(layout.CONTROLLER_STATES)))],
     *[tuple(f"p->{a}[{j}]" for j in range(len(n))) for a, n in ARRAYS],
 )
 LAW_BOUND = (
@@ -121,6 +121,7 @@ def all_fields(scenario: config.Scenario) -> list[fl.Field]:
 def _header(fields: list[fl.Field]) -> dict[str, str]:
     sizes = [f"#define SSMR_N_{a.upper()} {len(n)}" for a, n in ARRAYS]
     sizes.append(f"#define SSMR_N_XC {len(layout.CONTROLLER_STATES)}")
+    sizes.append(f"#define SSMR_N_XC_WINDUP {layout.N_XC_WINDUP}")
     idx = []
     prefix = {"robot": "ROBOT", "nominal": "NOMINAL", "gains": "GAIN", "options": "OPTION"}
     for a, names in ARRAYS:

@@ -52,7 +52,7 @@ class SimulationFaultError(RuntimeError):
 class Block:
     """Samples k0 .. k0 + m - 1 of a run, at t_k = k dt.
 
-    t : (m,); x : (m, 14) states (layout.STATE); y : (m, 19) signals (layout.SIGNALS);
+    t : (m,); x : (m, nx) states (layout.STATE); y : (m, ny) signals (layout.SIGNALS);
     w : (m, 10) exogenous inputs (layout.EXOGENOUS). The arrays are views of buffers that
     the next block overwrites: copy what you keep.
     """
@@ -119,7 +119,7 @@ class RunInfo:
 class Result:
     """Time series of one run, sampled at t_k = k dt, k = 0..N.
 
-    x : (N+1, 14) states (layout.STATE); y : (N+1, 19) signals (layout.SIGNALS);
+    x : (N+1, nx) states (layout.STATE); y : (N+1, 19) signals (layout.SIGNALS);
     w : (N+1, 10) exogenous inputs at t_k (layout.EXOGENOUS).
     """
 
@@ -234,7 +234,7 @@ _BUFFERS = threading.local()
 
 @contextlib.contextmanager
 def _buffers(steps: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """X (14, steps + 1) and Y (19, steps), column-major, for the blocks of one run.
+    """X (nx, steps + 1) and Y (19, steps), column-major, for the blocks of one run.
 
     Kept per thread and reused by the next run of the same block length: a batch of runs
     then neither allocates nor takes page faults on fresh memory inside the timed C loop
@@ -407,7 +407,7 @@ def run_sampled(
     ctx = ctypes.create_string_buffer(int(size()))
     settings = sampled_settings(scenario, variant)
     x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
-    xc0 = x[8:14].copy()
+    xc0 = x[layout.XC].copy()
     if init(ctx, p.ctypes.data, settings.ctypes.data, xc0.ctypes.data) != 0:
         raise ValueError("ssmr_sampled_init refused the settings")
     rng = np.random.default_rng(scenario.sensor.seed)
@@ -538,7 +538,7 @@ def lyapunov_block(
     sig = layout.SIGNALS
     S = b.y[:, [sig.index("S_1"), sig.index("S_2")]]
     S_dot = b.y[:, [sig.index("S_1_dot"), sig.index("S_2_dot")]]
-    xc = b.x[:, layout.STATE.index("e_z1") : layout.STATE.index("b1_hat2") + 1]
+    xc = b.x[:, layout.XC]  # every x_c entry (V reads the b_hat)
     rates = [sig.index(k) for k in ("b0_hat1_dot", "b0_hat2_dot", "b1_hat1_dot", "b1_hat2_dot")]
     xc_dot = np.column_stack([np.zeros((n, 2)), b.y[:, rates]])
     V, V_dot = np.empty(n), np.empty(n)

@@ -141,6 +141,25 @@ class Controller:
     epsilon: float  # tanh width, m/s
     kinematics: str = "com"  # tracked point; optional in TOML so older files still load
     type: str = DEFAULT  # the control law (controllers/); optional, the paper's NTSMC
+    # m, body x of the tracked point (kinematics = point)
+    point_x: float = registry.param("controller.point_x").default
+    # m, lead of the tracked point ahead of the X_ICR estimate
+    icr_margin: float = registry.param("controller.icr_margin").default
+    # 1/s, X_ICR estimator's position observer gain L
+    icr_observer_gain: float = registry.param("controller.icr_observer_gain").default
+    # X_ICR estimator's adaptation gain gamma_icr
+    icr_adaptation_gain: float = registry.param("controller.icr_adaptation_gain").default
+    command_filter: str = "off"  # off | on: commands (17) limited in magnitude and rate
+    # 1/s, the filter's bandwidth
+    command_bandwidth: float = registry.param("controller.command_bandwidth").default
+    # m/s
+    v_c_max: float = registry.param("controller.v_c_max").default
+    # rad/s
+    omega_c_max: float = registry.param("controller.omega_c_max").default
+    # m/s^2
+    v_c_rate_max: float = registry.param("controller.v_c_rate_max").default
+    # rad/s^2
+    omega_c_rate_max: float = registry.param("controller.omega_c_rate_max").default
 
 
 @dataclass(frozen=True)
@@ -216,11 +235,17 @@ UNICYCLE_KEYS = ("v_ref", "omega_ref", "q_ref0")
 
 @dataclass(frozen=True)
 class Initial:
+    """Initial state. p_hat (m) and x_icr_hat (m), the X_ICR estimator's observed position
+    and estimate, are optional and default to q[0:2] and nominal.x_icr0
+    (:func:`resolve_plant`); a loaded scenario holds numbers."""
+
     q: Vec3
     eta: Vec2
     e_z: Vec2
     b0_hat: Vec2
     b1_hat: Vec2
+    p_hat: Vec2 | None = None
+    x_icr_hat: float | None = None
 
 
 @dataclass(frozen=True)
@@ -252,6 +277,17 @@ class Actuator:
     tau_rate_max: float = registry.param("actuator.tau_rate_max").default
     motor_lag: float = registry.param("actuator.motor_lag").default
     anti_windup: str = "on"
+    #: traction coefficient of the per-side limit mu (m g / 2) r (the robot's static load per
+    #: side); 0 = no traction limit. The step saturates at min(tau_max, that limit), so its
+    #: anti-windup covers it
+    mu_traction: float = registry.param("actuator.mu_traction").default
+
+    def limit(self, robot: Robot) -> float:
+        """The per-side torque limit of the step, N m: tau_max, or the traction limit
+        mu_traction m g r / 2 if it is lower."""
+        if self.mu_traction <= 0.0:
+            return self.tau_max
+        return min(self.tau_max, self.mu_traction * robot.m * robot.g * robot.r / 2.0)
 
 
 @dataclass(frozen=True)
@@ -350,7 +386,14 @@ def resolve_plant(s: Scenario) -> Scenario:
     wheel = p.wheel_inertia
     if wheel is None and p.model != DEFAULT_PLANT:  # a solid 5 kg disc of the wheel radius
         wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
-    return replace(s, plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel))
+    i = s.initial
+    p_hat = tuple(i.q[:2]) if i.p_hat is None else i.p_hat
+    x_icr_hat = s.nominal.x_icr0 if i.x_icr_hat is None else i.x_icr_hat
+    return replace(
+        s,
+        plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel),
+        initial=replace(i, p_hat=p_hat, x_icr_hat=x_icr_hat),  # type: ignore[arg-type]
+    )
 
 
 SECTIONS: dict[str, type] = {

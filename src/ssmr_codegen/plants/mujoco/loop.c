@@ -138,7 +138,7 @@ static void mjl_measure(mjl_ctx *L, double *x, double *P) {
 /* ref0: X_ref, Y_ref, theta_ref at t = 0 and the initial heading theta (unwrapped).
  * cfg: sub, dt, r, mu_lateral, rolling, mu_x0, mu_y0, max_tilt (rad), airborne (s),
  * half the capsule length (m), the static loads (4, N), then int-valued: qadr, dadr, body, wq[4], wd[4], wb[4], wg[4], pair[4].
- * p: the law's packed parameters; s: sampled SETTINGS; xc0 (6); law: a baseline's
+ * p: the law's packed parameters; s: sampled SETTINGS; xc0 (SSMR_N_XC); law: a baseline's
  * closed_loop_<law> (its torque and state rates), or NULL for the firmware step (ntsmc).
  * The model's initial state must be set (mj_forward done) before. Returns 0 or 1. */
 MJL_EXPORT int mjl_init(mjl_ctx *L, mjModel *m, mjData *d, const double *cfg, const double *p,
@@ -254,9 +254,9 @@ static int mjl_finite(const mjl_ctx *L) {
   return 1;
 }
 
-/* n recording steps. x (14): out, the state after the block (measured plant, reference,
+/* n recording steps. x (SSMR_SAMPLED_NX): out, the state after the block (measured plant, reference,
  * controller state). W: w at t, t + h/2, t + h per step (10 x 3n, column-major); noise: 5
- * per control instant in these steps; p: layout.PARAMS. X (14 x n), Y (19 x n),
+ * per control instant in these steps; p: layout.PARAMS. X (SSMR_SAMPLED_NX x n), Y (SSMR_SAMPLED_NY x n),
  * Z (NZ x n), P (MJL_NP x n): the rows at the start of each step. Returns MJL_OK, or a
  * fault code with L->fault_step (the step after which it was found) and fault_value. */
 MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *noise,
@@ -358,7 +358,7 @@ MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *no
   return MJL_OK;
 }
 
-/* The measured state x (14) and the plant rows P (MJL_NP) now, without stepping. */
+/* The measured state x (SSMR_SAMPLED_NX) and the plant rows P (MJL_NP) now, without stepping. */
 MJL_EXPORT void mjl_observe(mjl_ctx *L, double *x, double *P) {
   int i;
   mjl_measure(L, x, P);

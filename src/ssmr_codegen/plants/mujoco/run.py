@@ -210,7 +210,7 @@ def run(
     cfg = _config(scenario, m)
     settings = engine.sampled_settings(scenario, variant)
     x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
-    xc0 = x[layout.STATE.index("e_z1") :].copy()
+    xc0 = x[layout.XC].copy()
     ref0 = np.array([*x[3:6], scenario.initial.q[2]])
     ctx = ctypes.create_string_buffer(int(c_loop.ctx_bytes()))
     ptr = ctypes.c_void_p
