@@ -110,8 +110,16 @@ def _random_inputs(rng: np.random.Generator, f: build.CompiledFunction) -> list[
             v[[5, 6]] = rng.uniform(1.05, 1.95, 2)
             v[[11, 12]] = rng.uniform(0.05, 0.95, 2)
         elif name == "options":
+            # nominal_model, compensation, adaptation, friction, epsilon, kinematics (all four),
+            # point_x, icr_margin, the X_ICR estimator's gains, command_filter, its bandwidth
+            # and limits (low enough to be active at these states)
             v = np.array([rng.integers(2), rng.integers(3), rng.integers(3), rng.integers(2),
-                          rng.uniform(0.001, 0.1), rng.integers(2)], dtype=float)  # fmt: skip
+                          rng.uniform(0.001, 0.1), rng.integers(4), rng.uniform(-0.2, 0.2),
+                          rng.uniform(0.0, 0.1), rng.uniform(1, 8), rng.uniform(0, 10),
+                          rng.integers(2), rng.uniform(5, 30), rng.uniform(0.5, 2),
+                          rng.uniform(0.5, 2), rng.uniform(1, 3), rng.uniform(1, 3)],
+                         dtype=float)  # fmt: skip
+            assert v.size == len(layout.OPTIONS)
         elif name == "friction":
             v = np.array([rng.integers(2), rng.uniform(0.001, 0.1)], dtype=float)
         elif name == "world":
@@ -273,16 +281,19 @@ def test_anti_windup_direction_matches_the_law() -> None:
     nr, nn, ng = len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS)
     tau_sign = ((1, -1), (1, 1))
     for _ in range(60):
-        options = p[nr + nn + ng : nr + nn + ng + 6].copy()
+        options = p[nr + nn + ng : nr + nn + ng + len(layout.OPTIONS)].copy()
         options[1] = rng.integers(3)  # compensation
         options[5] = rng.integers(2)  # kinematics
-        args = [rng.normal(size=3), rng.uniform(0.2, 1, 2), rng.normal(size=3),
-                np.array([0.5, 0.2, 0.0, 0.0]), np.concatenate([rng.normal(size=2) * 0.1,
-                rng.uniform(0, 3, 4)]), p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng],
-                options]  # fmt: skip
+        q, eta = rng.normal(size=3), rng.uniform(0.2, 1, 2)
+        # the law's integrators, then the X_ICR estimator near the robot and X_ICR0 and the
+        # command filter at eta (the states anti-windup never freezes)
+        est = [*(q[:2] + rng.normal(size=2) * 0.01), p[nr + 2]]
+        xc = np.concatenate([rng.normal(size=2) * 0.1, rng.uniform(0, 3, 4), est, eta])
+        args = [q, eta, rng.normal(size=3), np.array([0.5, 0.2, 0.0, 0.0]), xc, p[:nr],
+                p[nr : nr + nn], p[nr + nn : nr + nn + ng], options]  # fmt: skip
         out = f(*args)
         S = out[2].copy()
-        for k in range(6):
+        for k in range(layout.N_XC_WINDUP):
             j = k % 2
             hstep = 1e-6
             plus, minus = [a.copy() for a in args], [a.copy() for a in args]
