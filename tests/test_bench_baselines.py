@@ -13,7 +13,7 @@ import pytest
 
 import hand
 from ssmr_codegen import bench_baselines as bl
-from ssmr_codegen import build
+from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import config
 
 
@@ -29,8 +29,9 @@ def test_ported_rhs_equals_the_hand_formulas(sets: list[str]) -> None:
     rhs = bl._make_rhs(np.sin, np.cos, np.sign, p)
     rng = np.random.default_rng(11)
     for _ in range(200):
-        x = rng.uniform(-1, 1, 14)
-        x[10:] = np.abs(x[10:])
+        x = rng.uniform(-1, 1, len(layout.STATE))
+        x[10:14] = np.abs(x[10:14])  # b_hat >= 0
+        x[16] = 0.3 * x[16]  # x_icr_hat within (-a, b)
         w = np.array([0.3, 0.35, -0.18 + 0.05 * rng.uniform(-1, 1), rng.uniform(-1, 1),
                       *rng.uniform(-10, 10, 2), *rng.uniform(-1, 1, 4)])  # fmt: skip
         want, _ = hand.closed_loop(x, w, p)
@@ -60,7 +61,7 @@ def check_baseline_run(tool: str) -> None:
     _, run = make(x0, W, h, p)
     X = run()
     X_c, _ = build.load().chunk_function("fast")(x0, W, h, p)
-    assert X.shape == (14, s.n_steps + 1)
+    assert X.shape == (len(layout.STATE), s.n_steps + 1)
     want = bl.final_position_error(np.column_stack([x0, X_c]))
     assert abs(bl.final_position_error(X) - want) <= 1e-6
     # over the first 0.3 s, where the comparison is well-posed, the whole path agrees

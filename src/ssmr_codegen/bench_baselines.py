@@ -31,11 +31,16 @@ def _make_rhs(
     sgn: Callable[[Any], Any],
     p: np.ndarray,
     jit: Callable[[Any], Any] = lambda f: f,
+    fmin: Callable[[Any, Any], Any] = min,
+    fmax: Callable[[Any, Any], Any] = max,
 ) -> Callable[[Any, Any], tuple[Any, ...]]:
-    """x_dot(x[14], w[10]) as a tuple of 14 scalars, parameters p (layout.PARAMS) frozen.
+    """x_dot(x[NX], w[10]) as a tuple of NX scalars (layout.STATE), parameters p
+    (layout.PARAMS) frozen.
 
     ``jit`` compiles the inner helper (numba.njit: a Numba function may only call compiled
-    functions); JAX traces plain Python.
+    functions); JAX traces plain Python (``fmin``, ``fmax``: jnp.minimum, jnp.maximum).
+    The X_ICR estimator and the command filter run as in every scenario; the filter is off
+    (the paper's commands (17)), so only its states' rates are computed.
     """
     names = layout.PARAMS
     P = {k: float(v) for k, v in zip(names, p, strict=True)}
@@ -50,6 +55,9 @@ def _make_rhs(
     I0 = m * x0 * x0 + I  # nominal M0 = diag(m, I0)
     mp, Ip = P["plant_m"], P["plant_I"]  # the true plant's mass and inertia
     np_front, np_rear = mp * g * a / (a + b) / 2, mp * g * b / (a + b) / 2
+    L, gam_icr = P["icr_observer_gain"], P["icr_adaptation_gain"]
+    lam, vmax, wmax = P["command_bandwidth"], P["v_c_max"], P["omega_c_max"]
+    vrate, wrate = P["v_c_rate_max"], P["omega_c_rate_max"]
 
     def friction(
         v: Any, w: Any, xi: Any, mux: Any, muy: Any, n_front: Any, n_rear: Any
@@ -72,6 +80,7 @@ def _make_rhs(
     def rhs(x: Any, w_: Any) -> tuple[Any, ...]:
         X, Y, th, Xr, Yr, thr, v, w = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
         ez1, ez2, b01, b02, b11, b12 = x[8], x[9], x[10], x[11], x[12], x[13]
+        Xh, Yh, xh, vcf, wcf = x[14], x[15], x[16], x[17], x[18]
         mux, muy, xi, xid, td1, td2 = w_[0], w_[1], w_[2], w_[3], w_[4], w_[5]
         vr, wr, vrd, wrd = w_[6], w_[7], w_[8], w_[9]
         ct, st = cos(th), sin(th)
@@ -107,17 +116,26 @@ def _make_rhs(
         f1 = (tauL + tauR) / r - mp * xi * w * w - R1 - td1
         f2 = c * (tauR - tauL) / r - mp * xi * (-w * v + xid * w) - R2 - td2
         vd, wd = f1 / mp, f2 / (mp * xi * xi + Ip)
+        # the X_ICR observer: p_hat_dot = S(theta, x_icr_hat) eta + L (p - p_hat)
+        eX, eY = X - Xh, Y - Yh
+        Xh_d, Yh_d = ct * v + xh * w * st + L * eX, st * v - xh * w * ct + L * eY
+        xh_d = gam_icr * w * (st * eX - ct * eY)
+        # the command filter's states follow the clamped (17) at bounded rates
+        t1, t2 = fmin(fmax(zc1, -vmax), vmax), fmin(fmax(zc2, -wmax), wmax)
+        vcf_d = fmin(fmax(lam * (t1 - vcf), -vrate), vrate)
+        wcf_d = fmin(fmax(lam * (t2 - wcf), -wrate), wrate)
         return (
             ct * v + xi * st * w, st * v - xi * ct * w, w,
             vr * ctr, vr * str_, wr,
             vd, wd, wz1, wz2, g1 / al0, g2 / al1, g1 * av / al1, g2 * aw / al1,
+            Xh_d, Yh_d, xh_d, vcf_d, wcf_d,
         )  # fmt: skip
 
     return rhs
 
 
 def final_position_error(X: np.ndarray) -> float:
-    """|(X_ref - X, Y_ref - Y)| at the last column of X (14, n+1), m."""
+    """|(X_ref - X, Y_ref - Y)| at the last column of X (NX, n+1), m."""
     return float(math.hypot(X[3, -1] - X[0, -1], X[4, -1] - X[1, -1]))
 
 
@@ -127,7 +145,7 @@ Runner = Callable[[], np.ndarray]
 def numba_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tuple[float, Runner]:
     """A Numba @njit scalar RK4 loop recording the state every step.
 
-    Returns (compile seconds, run) where run() simulates the 50 s and returns X (14, n+1).
+    Returns (compile seconds, run) where run() simulates the 50 s and returns X (NX, n+1).
     """
     numba = importlib.import_module("numba")  # optional (bench extra); untyped
 
@@ -139,7 +157,7 @@ def numba_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tupl
 
     @numba.njit(cache=False)
     def run(x0: np.ndarray, Wt: np.ndarray, h: float, X: np.ndarray) -> None:
-        # X (n+1, 14) and Wt (3n, 10) row-major: each step reads and writes contiguous rows
+        # X (n+1, NX) and Wt (3n, 10) row-major: each step reads and writes contiguous rows
         n = X.shape[0] - 1
         x = x0.copy()
         t = np.empty(NX)
@@ -177,14 +195,14 @@ def numba_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tupl
 def jax_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tuple[float, Runner]:
     """JAX jit + lax.scan, float64 on CPU, recording the state every step.
 
-    Returns (compile seconds, run) where run() simulates the 50 s and returns X (14, n+1).
+    Returns (compile seconds, run) where run() simulates the 50 s and returns X (NX, n+1).
     """
     jax = importlib.import_module("jax")  # optional (bench extra); untyped
 
     jax.config.update("jax_enable_x64", True)
     jnp = importlib.import_module("jax.numpy")
 
-    rhs = _make_rhs(jnp.sin, jnp.cos, jnp.sign, p)
+    rhs = _make_rhs(jnp.sin, jnp.cos, jnp.sign, p, fmin=jnp.minimum, fmax=jnp.maximum)
 
     def f(x: Any, w: Any) -> Any:
         return jnp.stack(rhs(x, w))
