@@ -53,6 +53,7 @@ nav:
       - Reproduce the paper: tutorials/reproduce.md
       - Check a claim: tutorials/check-a-claim.md
       - Your own robot: tutorials/own-robot.md
+      - Your own trajectory: trajectory.md
       - Real-robot conditions: real_robot.md
       - Compare control laws: tutorials/compare.md
       - Monte Carlo studies: tutorials/montecarlo.md
@@ -63,11 +64,15 @@ nav:
       - Commands: reference/commands.md
       - Scenario files: reference/scenarios.md
       - Generated C: reference/generated-c.md
+      - Output folders and safety: output-safety.md
   - Design:
       - What the derivation found: design/derivation.md
       - Model derivation: design/model.md
       - Control derivation: design/control.md
       - Verdicts: design/verdicts.md
       - The corrected design: side_by_side.md
+      - The Lyapunov verdict: verdicts.md
+      - Contact physics, the slip plant: slip-plant.md
+      - Contact physics, MuJoCo: mujoco.md
       - Architecture: design/architecture.md
   - Performance: performance.md

@@ -584,7 +584,8 @@ def test_results_folder_names_are_exact(tmp_path: Path) -> None:
     assert not outputs.is_results_folder(folder)[0]
     from ssmr_codegen.report import figures
 
-    assert outputs.figure_files() == set(figures.FIGURES)  # the list the drawers use
+    # the list the drawers use, and the contact figure of the plants that have contacts
+    assert outputs.figure_files() == {*figures.FIGURES, figures.CONTACT_FIGURE}
 
 
 def test_study_folder_names_are_exact_and_kept_is_checked(tmp_path: Path) -> None:

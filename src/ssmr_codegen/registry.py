@@ -253,7 +253,7 @@ def firmware_settings() -> tuple[FirmwareSetting, ...]:
         F("meas_pos_max", "real", "m", 1e-3, pos,
           "limit of |X|, |Y| (measurement and reference)", const(pos)),
         F("meas_theta_max", "real", "rad", 1e-3, pos,
-          "limit of |theta| (measurement and reference; keep both unwrapped)", const(pos)),
+          "limit of |theta| (measurement and reference)", const(pos)),
         F("meas_v_max", "real", "m/s", 1e-3, vel, "limit of the measured |v|", const(vel)),
         F("meas_omega_max", "real", "rad/s", 1e-3, vel, "limit of the measured |omega|",
           const(vel)),

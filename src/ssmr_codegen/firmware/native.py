@@ -161,20 +161,6 @@ class FirmwareController:
         return np.array(self.state.xc[:])
 
 
-def unwrap(theta: float, theta_ref: float) -> float:
-    """ssmr_unwrap of the firmware step: theta on the branch nearest theta_ref (rad), the
-    same operations in double."""
-    two_pi = 6.283185307179586
-    d = theta - theta_ref
-    if not abs(d) > two_pi / 2 or not abs(d) < 1e6:
-        return theta
-    turns = (d + two_pi / 2) / two_pi
-    n = int(turns)  # C's (long) cast truncates toward zero
-    if n > turns:
-        n -= 1
-    return theta - n * two_pi
-
-
 @dataclass
 class PythonStep:
     """The discrete rule of ssmr_step in Python over the toolkit's compiled controller.
@@ -202,7 +188,6 @@ class PythonStep:
     def step(self, y: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
         robot, nominal, gains = self.parts
         y = np.array(y, dtype=float)
-        y[2] = unwrap(float(y[2]), float(r[2]))
         out = self.f(y[:3], y[3:5], r[:3], r[3:7], self.xc, robot, nominal, gains, self.options)
         tau_cmd, xc_dot, S = out[0].copy(), out[1].copy(), out[2].copy()
         tau = np.empty(2)
