@@ -74,5 +74,6 @@ nav:
       - The Lyapunov verdict: verdicts.md
       - Contact physics, the slip plant: slip-plant.md
       - Contact physics, MuJoCo: mujoco.md
+      - The robust kinematic loop: robust.md
       - Architecture: design/architecture.md
   - Performance: performance.md
