@@ -138,7 +138,7 @@ def runtime_demo(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """The closed loop called the way the engine would call it with the variant API.
 
-    ``variant`` None picks it with :func:`build.select_variant`. Returns X (14, n+1),
+    ``variant`` None picks it with :func:`build.select_variant`. Returns X (nx, n+1),
     Y (19, n) and the loop seconds (schedule sampling excluded, as in the engine). No fault
     checks: this times the C kernel loop seen from Python. ``W`` reuses schedule samples.
     """
@@ -165,7 +165,7 @@ def streaming_demo(
     s: config.Scenario, lib: build.Library, variant: str, W: np.ndarray
 ) -> tuple[np.ndarray, float]:
     """The same loop into one reused chunk buffer, as a runtime that streams each chunk out
-    (to a file, or reduced to metrics) would call it. Returns the final state (14,) and the
+    (to a file, or reduced to metrics) would call it. Returns the final state (nx,) and the
     loop seconds; nothing is kept."""
     p = s.params()
     loop = lib.chunk_function(variant)
