@@ -181,3 +181,20 @@ def test_new_options_default_to_todays_behaviour() -> None:
         config.load("paper").actuator.limit(config.load("paper").robot)
         == config.load("paper").actuator.tau_max
     )
+
+
+def test_spec_tracked_point_follows_every_kinematics() -> None:
+    """Spec.point_x (the metrics' and exporters' one tracked-point offset): 0, X_ICR0,
+    point_x, and the X_ICR estimate's start for icr_estimate."""
+    from ssmr_codegen.spec import Spec
+
+    def x(*sets: str) -> float:
+        return Spec.of(config.load("paper", list(sets))).point_x
+
+    x0 = config.load("paper").nominal.x_icr0
+    assert x() == 0.0
+    assert x('controller.kinematics="icr_point"') == x0
+    assert x('controller.kinematics="point"', "controller.point_x=0.12") == 0.12
+    assert x('controller.kinematics="icr_estimate"') == x0
+    est = ('controller.kinematics="icr_estimate"', "initial.x_icr_hat=0.05")
+    assert x(*est) == 0.05
