@@ -24,8 +24,10 @@ from typing import Any
 
 from ssmr_codegen import cli, fsutil, session
 from ssmr_codegen.cli import EXIT_CONFIG
-from ssmr_codegen.controllers import BASELINES
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.runtime import config
+from ssmr_codegen.runtime.presets import NAMES as CONTROLLER_NAMES
+from ssmr_codegen.runtime.presets import has_surface, law_of, overrides
 from ssmr_codegen.simulate import main as simulate_main
 
 TOOL, KIND, FORMAT_VERSION = "ssmr-codegen", "compare", 1
@@ -33,27 +35,16 @@ MARKER = "comparison.json"
 
 
 def controller_presets() -> dict[str, list[str]]:
-    """Controller name -> the --set overrides that select it on any scenario.
-
-    ``kanayama_pi``, ``computed_torque``, ``smc`` are the baselines with their tuned default
-    gains; ``ntsmc`` is the paper's law with the toolkit's defaults; ``ntsmc_corrected`` takes
-    the [controller] options of the shipped corrected.toml, so the two stay in step.
-    """
-    corrected = config.load("corrected").controller
-    # the baselines (controllers/baseline.py), each with its declared, tuned default gains
-    # (ssmr_codegen.tuning) and the scenario's own kinematic-loop options
-    return {
-        **{law: [f'controller.type="{law}"'] for law in BASELINES},
-        "ntsmc": [],
-        "ntsmc_corrected": [
-            f'controller.{k}="{getattr(corrected, k)}"'
-            for k in ("kinematics", "compensation", "adaptation", "nominal_model")
-        ],
-    }
+    """Controller name -> the --set overrides that select it on any scenario: every law with
+    its declared, tuned default gains, and each law's presets (``ntsmc_corrected``: the
+    [controller] options of the shipped corrected.toml, so the two stay in step)."""
+    # the table's order: the baselines first, then the default law and its presets
+    order = sorted(CONTROLLER_NAMES, key=lambda n: law_of(n) == DEFAULT)
+    return {name: overrides(name) for name in order}
 
 
 #: controllers whose recorded S is the velocity error e_z_dot, not a sliding surface
-WITHOUT_SURFACE = frozenset({"kanayama_pi", "computed_torque"})
+WITHOUT_SURFACE = frozenset(n for n in CONTROLLER_NAMES if not has_surface(n))
 
 #: (column, unit, how it is read from a summary.json)
 COLUMNS = (

@@ -47,14 +47,17 @@ from typing import Any
 
 from ssmr_codegen import build, cli, fsutil, session
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
-from ssmr_codegen.compare import WITHOUT_SURFACE
-from ssmr_codegen.controllers import BASELINES
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.report import study as out_files
 from ssmr_codegen.report.outputs import strict
 from ssmr_codegen.runtime import batch, config, sampling
+from ssmr_codegen.runtime.presets import NAMES as CONTROLLER_NAMES
+from ssmr_codegen.runtime.presets import has_surface, overrides
 
 #: the controllers a study can run (those of compare; ntsmc alone by default)
-CONTROLLERS = ("ntsmc", *BASELINES, "ntsmc_corrected")
+CONTROLLERS = CONTROLLER_NAMES
+#: controllers whose recorded S is the velocity error e_z_dot, not a sliding surface
+WITHOUT_SURFACE = frozenset(n for n in CONTROLLERS if not has_surface(n))
 SCHEDULER_TIMEOUT_S = 5
 Run = tuple[int, str]  # (sample index, controller): one run of a study
 #: the environment local workers start in. Dask's own (one thread per BLAS), except that
@@ -174,7 +177,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     seed = 1 if args.seed is None else args.seed
     if seed < 0:
         raise cli.RefusedError(f"--seed {seed}: must be >= 0")
-    controllers = (args.controllers or "ntsmc").split(",")
+    controllers = (args.controllers or DEFAULT).split(",")
     for c in controllers:
         if c not in CONTROLLERS:
             raise cli.RefusedError(
@@ -213,11 +216,9 @@ def _read_study(folder: Path, raw: str) -> dict[str, Any]:
 def _presets(controllers: list[str]) -> dict[str, list[str]]:
     """Each controller's --set overrides, as compare selects it (loading corrected.toml for
     ntsmc_corrected only when asked for)."""
-    if controllers == ["ntsmc"]:
-        return {"ntsmc": []}
-    from ssmr_codegen.compare import controller_presets
-
-    return controller_presets()
+    if controllers == [DEFAULT]:
+        return {DEFAULT: []}
+    return {name: overrides(name) for name in controllers}
 
 
 def _load(
@@ -379,7 +380,7 @@ def _read_log(path: Path) -> dict[Run, dict[str, Any]]:
         if not isinstance(row, dict) or not isinstance(row.get("index"), int):
             continue
         # rows of studies older than --controllers have no controller: they ran ntsmc
-        row = {"index": row["index"], "controller": row.get("controller", "ntsmc"), **row}
+        row = {"index": row["index"], "controller": row.get("controller", DEFAULT), **row}
         done[(int(row["index"]), row["controller"])] = out_files.unstrict_row(row)
     return done
 
@@ -761,7 +762,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         else:
             raw = args.out
             name = f"{scenario.name}-mc-n{settings['n']}-s{settings['seed']}"
-            if settings["controllers"] != ["ntsmc"]:
+            if settings["controllers"] != [DEFAULT]:
                 # another set of laws is another study: never the default one's folder
                 name += "-" + "+".join(settings["controllers"])
             if settings["overrides"]:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ssmr_codegen import build, cli, layout, session
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
-from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.controllers import DECLARATIONS
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine, feasibility
@@ -322,7 +322,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
         cli.error(f"{exc}; no results were written")
         return EXIT_FAULT
     lyap = second.result()
-    if scenario.controller.type != DEFAULT:  # a baseline: (32) is the NTSMC's function
+    if not DECLARATIONS[scenario.controller.type].lyapunov:  # (32) is the NTSMC's function
         lyap["note"] = (
             f"V of (32) and the bound (48) are the NTSMC's, evaluated on the S of "
             f"{scenario.controller.type} with b_hat held: they say nothing about that law"

@@ -28,7 +28,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ssmr_codegen import build, cli
-from ssmr_codegen.controllers import BASELINES, DEFAULT
+from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
 from ssmr_codegen.runtime import config, engine
 
 Gains = dict[str, tuple[float, float]]
@@ -86,17 +86,13 @@ def uncertainty_bound(s: config.Scenario, lib: build.Library) -> tuple[float, fl
 
 
 def family(law: str, s: config.Scenario, k_smc: tuple[float, float]) -> Callable[[float], Gains]:
-    """omega -> the law's gains (the fixed structure of each law, see the module doc)."""
+    """omega -> the law's gains: its declared tuning rule (controllers/<law>/__init__.py)
+    on the scenario's nominal inertia, with the reaching-gain bound ``k_smc``."""
+    rule = DECLARATIONS[law].tuning
+    if rule is None:
+        raise ValueError(f"{law} declares no tuning rule")
     m0 = nominal_inertia(s)
-    if law == "computed_torque":
-        return lambda w: {"ct_kp": (2 * w, 2 * w), "ct_ki": (w * w, w * w)}
-    if law == "kanayama_pi":
-        return lambda w: {"pi_kp": (2 * w * m0[0], 2 * w * m0[1]),
-                          "pi_ki": (w * w * m0[0], w * w * m0[1])}  # fmt: skip
-    if law == "smc":
-        return lambda w: {"smc_lambda": (w, w), "smc_k": k_smc,
-                          "smc_phi": (k_smc[0] / w, k_smc[1] / w)}  # fmt: skip
-    raise ValueError(law)
+    return lambda w: rule(w, m0, k_smc)
 
 
 def tune(law: str, s: config.Scenario, target: float, lib: build.Library,

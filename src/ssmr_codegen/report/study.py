@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.fsutil import atomic_write_bytes, replaceable_folder
 from ssmr_codegen.runtime.batch import METRICS, OUTCOME
 from ssmr_codegen.runtime.config import NAME_PATTERN, SECTIONS, Scenario
@@ -322,9 +323,9 @@ def study_entry_checker(marker: dict[str, Any]) -> Callable[[Path], bool]:
 
     raw = marker.get("settings")
     settings: dict[str, Any] = raw if isinstance(raw, dict) else {}
-    controllers = settings.get("controllers") or ["ntsmc"]
+    controllers = settings.get("controllers") or [DEFAULT]
     if not isinstance(controllers, list) or not all(isinstance(c, str) for c in controllers):
-        controllers = ["ntsmc"]
+        controllers = [DEFAULT]
     tags = [""] if len(controllers) == 1 else [f"_{c}" for c in controllers]
     # studies written before --controllers named one controller's files without a tag
     tags = list(dict.fromkeys(["", *tags]))

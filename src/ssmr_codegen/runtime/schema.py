@@ -622,14 +622,14 @@ def check_contact(s: Scenario, need: Any, file: str = "") -> None:
                     value == getattr(default, f.name),
                     f"{name}.{f.name}",
                     value,
-                    'needs controller.type = "ntsmc" on plant.model = "mujoco" (the sensor '
+                    f'needs controller.type = "{DEFAULT}" on plant.model = "mujoco" (the sensor '
                     "model is the firmware's)",
                 )
         need(
             act.tau_rate_max == 0,
             "actuator.tau_rate_max",
             act.tau_rate_max,
-            'needs controller.type = "ntsmc" on plant.model = "mujoco"',
+            f'needs controller.type = "{DEFAULT}" on plant.model = "mujoco"',
         )
     need(
         s.actuator.motor_lag == 0,
