@@ -191,7 +191,10 @@ def test_paper_law_on_the_slip_plant_from_the_reference() -> None:
     sustained yaw oscillation), and X_ICR emerges ahead of the CoM."""
     s = config.load("paper", [*SLIP, "initial.q=[0, 0, 0]", "simulation.T=20"])
     r = engine.simulate(s, lib())
-    assert r.plant is not None and r.plant.shape == (r.t.size, len(engine.PLANT_COLUMNS))
+    assert r.plant is not None and r.plant.shape == (
+        r.t.size,
+        len(decl.DECLARATION.signal_names),
+    )
     late = r.t >= 10
     err = np.hypot(r.signal("e_x"), r.signal("e_y"))
     assert np.sqrt(np.mean(err[late] ** 2)) > 0.05

@@ -77,8 +77,3 @@ def _declarations() -> dict[str, PlantDeclaration]:
 DECLARATIONS: dict[str, PlantDeclaration] = _declarations()
 #: the default plant (the paper's)
 DEFAULT = DEFAULT_PLANT = CONSTRAINED.name
-
-
-def declarations() -> dict[str, PlantDeclaration]:
-    """Every plant by its ``[plant] model`` word (the default first)."""
-    return DECLARATIONS

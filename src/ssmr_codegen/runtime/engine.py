@@ -23,7 +23,6 @@ import numpy as np
 from ssmr_codegen import build, layout
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.plants import PlantDeclaration
-from ssmr_codegen.plants import slip as slip_decl
 from ssmr_codegen.runtime.config import (
     SAMPLE_BLOCK_STEPS,
     Scenario,
@@ -90,8 +89,6 @@ class Block:
 
 #: the extra signals of sampled mode (layout.SAMPLED_EXTRA)
 EXTRA = layout.SAMPLED_EXTRA
-#: the slip plant's states and outputs a block carries in ``plant`` (runtime/slip.py)
-PLANT_COLUMNS = slip_decl.STATES.names + slip_decl.OUTPUTS.names
 #: what each extra signal equals in continuous mode (status and saturated are 0)
 _IDEAL = {
     "tau_cmd_left": "tau_left", "tau_cmd_right": "tau_right",

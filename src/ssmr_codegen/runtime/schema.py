@@ -20,7 +20,8 @@ import numpy as np
 
 from ssmr_codegen import layout, registry
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
-from ssmr_codegen.plants import DEFAULT_PLANT, declarations
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
+from ssmr_codegen.plants import DEFAULT_PLANT
 from ssmr_codegen.plants import slip as slip_plant
 
 #: the step cap; output is streamed, so nothing proportional to T stays in memory
@@ -387,7 +388,7 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("output", "series")] = SERIES_CHOICES
     out[("simulation", "control")] = CONTROL_CHOICES
     out[("actuator", "anti_windup")] = ("on", "off")
-    out[("plant", "model")] = tuple(declarations())
+    out[("plant", "model")] = tuple(PLANTS)
     out[("plant", "tyre")] = slip_plant.Tyre.labels()
     out[("plant", "drive")] = slip_plant.Drive.labels()
     out[("mujoco", "integrator")] = ("implicitfast", "Euler", "implicit", "RK4")

@@ -159,7 +159,7 @@ def run(
         extra = np.vstack([X[NX0:, 0:steps], Z[:, 0:steps]]).T
         on_block(engine.Block(k, np.arange(k, k + steps) * h, X[:NX0, 0:steps].T,
                               Y[:, 0:steps].T, W[:, 0 : 3 * steps : 3].T, plant=extra,
-                              plant_names=engine.PLANT_COLUMNS))  # fmt: skip
+                              plant_names=decl.DECLARATION.signal_names))  # fmt: skip
         X[:, 0] = X[:, steps]
         k += steps
         t_start = time.perf_counter()
@@ -175,7 +175,7 @@ def run(
     extra = np.concatenate([final[NX0:], z_end]).reshape(1, -1)
     on_block(engine.Block(n, np.array([n * h]), final[:NX0].reshape(1, -1), y1.T.copy(),
                           w_end.reshape(1, -1), plant=extra,
-                          plant_names=engine.PLANT_COLUMNS))  # fmt: skip
+                          plant_names=decl.DECLARATION.signal_names))  # fmt: skip
     timings = {"sample_schedules_s": sampling, "loop_s": looping}
     return engine.RunInfo(n, final[:NX0], looping, timings, f"slip_{tyre}")
 
