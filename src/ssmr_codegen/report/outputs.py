@@ -30,6 +30,7 @@ from ssmr_codegen.fsutil import (
     is_regular_file,
     replaceable_folder,
 )
+from ssmr_codegen.options import CommandFilter, Kinematics
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import wrap
 from ssmr_codegen.runtime.config import Scenario, as_dict
@@ -98,7 +99,16 @@ SAMPLED_COLUMNS = (
     "v_meas",
     "omega_meas",
 )
+#: the X_ICR estimator's states (kinematics = "icr_estimate") and the command filter's
+#: (command_filter = "on"): written only when the option is on (otherwise constant)
+ESTIMATOR_COLUMNS = ("X_hat", "Y_hat", "x_icr_hat")
+FILTER_COLUMNS = ("v_cf", "omega_cf")
 UNITS = {
+    "X_hat": "m",
+    "Y_hat": "m",
+    "x_icr_hat": "m",
+    "v_cf": "m/s",
+    "omega_cf": "rad/s",
     "t": "s",
     "X": "m",
     "Y": "m",
@@ -147,8 +157,13 @@ def columns(s: Scenario) -> tuple[str, ...]:
     """The columns of a run's series: :data:`COLUMNS`, plus :data:`SAMPLED_COLUMNS` in
     sampled mode (and on a plant that runs the firmware step), plus the plant's own rows."""
     plant = PLANTS[s.plant.model]
-    sampled = Spec.of(s).options.sampled or plant.sampled
-    return COLUMNS + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names
+    options = Spec.of(s).options
+    sampled = options.sampled or plant.sampled
+    own = (ESTIMATOR_COLUMNS if options.kinematics is Kinematics.ICR_ESTIMATE else ()) + (
+        FILTER_COLUMNS if CommandFilter.from_label(s.controller.command_filter) is CommandFilter.ON
+        else ()
+    )
+    return COLUMNS + own + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names
 
 
 def table(
