@@ -19,11 +19,13 @@ from ssmr_codegen.runtime import config, engine
 ROOT = Path(__file__).resolve().parents[1]
 #: the true X_ICR at +0.34 m while the nominal stays -0.18 m
 MISMATCH = 'uncertainty.delta_x_icr="0.52"'
+CONSTRAINED = 'plant.model="constrained"'
 
 
 @cache
 def run(name: str, *overrides: str) -> engine.Result:
-    return engine.simulate(config.load(name, list(overrides)))
+    # robust.toml runs on the slip plant; this file checks the loop on the paper's plant
+    return engine.simulate(config.load(name, [CONSTRAINED, *overrides]))
 
 
 def rms_after(r: engine.Result, t0: float = 15.0) -> float:
@@ -117,7 +119,7 @@ def test_estimate_is_frozen_on_a_straight_line() -> None:
     from ssmr_codegen import build
 
     f = build.load().controller_function()
-    s = config.load("robust")
+    s = config.load("robust", [CONSTRAINED])
     p = s.params()
     parts = [
         p[layout.PARAMS_BLOCK.slice(*b.names)]
@@ -142,7 +144,7 @@ def test_estimate_is_frozen_on_a_straight_line() -> None:
 
 # --- the command filter and the traction limit -----------------------------------------------
 def test_command_filter_bounds_commands_their_rates_and_the_start_torque() -> None:
-    s = config.load("robust")
+    s = config.load("robust", [CONSTRAINED])
     c = s.controller
     r = run("robust")
     v_c, w_c = r.signal("v_c"), r.signal("omega_c")

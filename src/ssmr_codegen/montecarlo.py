@@ -230,6 +230,7 @@ def _load(
     scenario, extras = config.load_with_extras(settings["config"], settings["overrides"])
     spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
     sampling.check_support(scenario.source, spec, scenario)
+    sampling.check_corners(scenario.source, spec, scenario)
     _check_combined(scenario, spec)
     _check_composable(scenario, spec)
     bases = {}

@@ -165,12 +165,13 @@ def _contact(d: FigureData, out: Path, files: list[Path]) -> None:
     axes = fig.subplots(3, 1, sharex=True)
     # a planar plant (slip) has no tilt: its panel says so instead of failing
     tilts = [k for k in ("roll", "pitch", "tilt") if k in d.plant]
-    for key in tilts:
-        t, y = d.plant[key]
-        axes[0].plot(t, np.degrees(y), label=key, lw=1.0)
+    for angle in tilts:
+        t, y = d.plant[angle]
+        axes[0].plot(t, np.degrees(y), label=angle, lw=1.0)
     if not tilts:
-        axes[0].text(0.5, 0.5, "planar plant: no tilt", ha="center", va="center",
-                     transform=axes[0].transAxes)
+        axes[0].text(
+            0.5, 0.5, "planar plant: no tilt", ha="center", va="center", transform=axes[0].transAxes
+        )
     axes[0].set_ylabel("angle [deg]")
     axes[0].set_title("Chassis tilt, wheel loads and the emergent X_ICR")
     for key in sorted(k for k in d.plant if k.startswith("N_")):

@@ -160,7 +160,8 @@ def columns(s: Scenario) -> tuple[str, ...]:
     options = Spec.of(s).options
     sampled = options.sampled or plant.sampled
     own = (ESTIMATOR_COLUMNS if options.kinematics is Kinematics.ICR_ESTIMATE else ()) + (
-        FILTER_COLUMNS if CommandFilter.from_label(s.controller.command_filter) is CommandFilter.ON
+        FILTER_COLUMNS
+        if CommandFilter.from_label(s.controller.command_filter) is CommandFilter.ON
         else ()
     )
     return COLUMNS + own + (SAMPLED_COLUMNS if sampled else ()) + plant.signal_names

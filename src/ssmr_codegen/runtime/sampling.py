@@ -69,6 +69,18 @@ def _entry(
     return _between(e.lo, e.hi, e.unit if unit is None else unit)
 
 
+def _contact(lo: float, hi: float) -> Callable[[Scenario, float], str | None]:
+    """A range, on a plant that models wheel-ground contact (the paper's plant has none)."""
+    inside = _between(lo, hi, "")
+
+    def check(s: Scenario, v: float) -> str | None:
+        if s.plant.model != "slip":
+            return f'needs [plant] model = "slip" (this plant is "{s.plant.model}")'
+        return inside(s, v)
+
+    return check
+
+
 def _unit(key: str) -> str:
     return registry.param(key).unit
 
@@ -85,6 +97,8 @@ PARAMETERS = {
                   _record("plant.mass")),
         Parameter("plant.inertia", _unit("plant.inertia"),
                   "true yaw inertia (the controller keeps robot.I)", _record("plant.inertia")),
+        Parameter("plant.mu_traction", "", "true traction coefficient of a contact plant (the "
+                  "slip plant's friction-ellipse longitudinal mu)", _contact(0.05, 5.0)),
         Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _record("nominal.mu_x0")),
         Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _record("nominal.mu_y0")),
         Parameter("nominal.x_icr0", "m", "the controller's nominal X_ICR", _icr),
@@ -299,6 +313,8 @@ def check_support(file: str, spec: StudySpec, s: Scenario) -> None:
         lo, hi = d.support()
         for v in (lo, hi):
             why = PARAMETERS[d.name].admissible(s, v)
+            if why is not None and not why.startswith("must lie"):  # not a range: any value
+                raise ConfigError(file, f"montecarlo.parameters.{d.name}", {**d.args}, why)
             if why is not None:
                 raise ConfigError(
                     file,
@@ -306,6 +322,36 @@ def check_support(file: str, spec: StudySpec, s: Scenario) -> None:
                     {**d.args},
                     f"can give {v:g}; {d.name} {why} (truncate with low/high)",
                 )
+
+
+#: at most this many sampled plant parameters get their support's corners checked together
+CORNER_PARAMETERS = 8
+
+
+def check_corners(file: str, spec: StudySpec, s: Scenario) -> None:
+    """Refuse a study whose sampled plant can fail the scenario's own checks (for example
+    the slip plant's RK4 step limit, which heavier loads and higher traction lower): every
+    corner of the sampled plant parameters' supports is applied and checked as a file is."""
+    from itertools import product
+
+    from ssmr_codegen.runtime.schema import check_plant
+
+    box = [(d.name, d.support()) for d in spec.distributions if d.name.startswith("plant.")]
+    if not box or len(box) > CORNER_PARAMETERS:
+        return
+    for corner in product(*(bounds for _, bounds in box)):
+        values = {name: v for (name, _), v in zip(box, corner, strict=True)}
+        sample = apply(s, values).scenario
+
+        def need(
+            cond: bool, key: str, value: object, allowed: str, values: dict[str, float] = values
+        ) -> None:
+            if not cond:
+                at = ", ".join(f"{k} = {v:g}" for k, v in values.items())
+                raise ConfigError(file, "montecarlo.parameters", at,
+                                  f"gives {key} = {value}, which {allowed}")  # fmt: skip
+
+        check_plant(sample, need)
 
 
 def draw(spec: StudySpec, seed: int, index: int) -> dict[str, float]:
@@ -359,6 +405,8 @@ def apply(base: Scenario, values: dict[str, float], run: tuple[int, int] | None 
         plant = replace(plant, mass=values["plant.mass"])
     if "plant.inertia" in values:
         plant = replace(plant, inertia=values["plant.inertia"])
+    if "plant.mu_traction" in values:
+        plant = replace(plant, mu_traction=values["plant.mu_traction"])
     if plant is not s.plant:
         s = replace(s, plant=plant)
     nominal = {k.split(".")[1]: v for k, v in values.items() if k.startswith("nominal.")}

@@ -313,7 +313,8 @@ class Mujoco:
     [time constant s, damping ratio], solimp = [d0, dwidth, width m, midpoint, power] of
     every wheel-ground contact; wheel_width (m) is the capsule's length (two contact points
     per wheel); wheel_mass (kg, part of robot.m); max_tilt (deg) and airborne (s) stop a run
-    that tips over or leaves the ground (exit 3)."""
+    that tips over or leaves the ground (exit 3); firmware_real is the real type the
+    firmware step is compiled in (float: as on a single-precision microcontroller)."""
 
     timestep: float = 0.001
     integrator: str = "implicitfast"
@@ -328,6 +329,7 @@ class Mujoco:
     wheel_mass: float = 2.0
     max_tilt: float = 10.0
     airborne: float = 0.02
+    firmware_real: str = "double"  # the firmware step's real type in the loop: double | float
 
 
 @dataclass(frozen=True)
@@ -437,6 +439,7 @@ def _choices() -> dict[tuple[str, str], tuple[str, ...]]:
     out[("mujoco", "integrator")] = ("implicitfast", "Euler", "implicit", "RK4")
     out[("mujoco", "cone")] = ("elliptic", "pyramidal")
     out[("mujoco", "solver")] = ("Newton", "CG", "PGS")
+    out[("mujoco", "firmware_real")] = ("double", "float")
     out[("reference", "kind")] = REFERENCE_KINDS
     return out
 

@@ -20,6 +20,8 @@ from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
 LOOP_SOURCE = Path(__file__).resolve().parent / "loop.c"
 LIB_NAME = "libssmr_mujoco.so"
+#: the firmware step's real types the loop compiles with ([mujoco] firmware_real)
+REALS = ("double", "float")
 
 
 def mujoco_dirs() -> tuple[Path, Path]:
@@ -47,8 +49,14 @@ def _flags() -> tuple[str, ...]:
     return (*build.cflags(), "-fvisibility=hidden")
 
 
-def library(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) -> Path:
-    """build/libssmr_mujoco.so, compiled if missing or stale (needs build/libssmr.so)."""
+def library(
+    generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR, real: str = "double"
+) -> Path:
+    """build/libssmr_mujoco.so (libssmr_mujoco_float.so with the firmware step in single
+    precision), compiled if missing or stale (needs build/libssmr.so)."""
+    if real not in REALS:
+        raise ValueError(f"real must be one of {REALS}, not {real!r}")
+    flags = _flags() if real == "double" else (*_flags(), f"-DSSMR_REAL={real}")
     from ssmr_codegen.plants.mujoco import engine as _engine
 
     mujoco: Any = _engine()
@@ -67,17 +75,18 @@ def library(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) 
             include / "mujoco" / "mjmodel.h",
         ],
         None,
-        [build.compiler(), *_flags(), mujoco.__version__, build.source_hash(generated)],
+        [build.compiler(), *flags, mujoco.__version__, build.source_hash(generated)],
     )
-    lib = out / LIB_NAME
-    stamp = out / (LIB_NAME + ".sha256")
+    name = LIB_NAME if real == "double" else LIB_NAME.replace(".so", f"_{real}.so")
+    lib = out / name
+    stamp = out / (name + ".sha256")
     if lib.exists() and stamp.exists() and stamp.read_text().strip() == digest:
         return lib
     with tempfile.TemporaryDirectory(dir=out) as tmp:
-        tmp_lib = Path(tmp) / LIB_NAME
+        tmp_lib = Path(tmp) / name
         cmd = [
             *build.compiler_command(),
-            *_flags(),
+            *flags,
             "-shared",
             f"-I{generated}",
             f"-I{include}",
@@ -124,8 +133,10 @@ class Loop:
 _LOADED: dict[Path, Loop] = {}
 
 
-def load(generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR) -> Loop:
-    path = library(generated, out)
+def load(
+    generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR, real: str = "double"
+) -> Loop:
+    path = library(generated, out, real)
     if path not in _LOADED:
         _LOADED[path] = Loop(path)
     return _LOADED[path]

@@ -203,7 +203,7 @@ def run(
     else:
         p = scenario.params()
         variant = variant or build.select_variant(p)
-    c_loop = native.load()
+    c_loop = native.load(real=scenario.mujoco.firmware_real)
     closed_loop = lib.closed_loop_function(variant)
     t_build = time.perf_counter()
     m, d = model(scenario)
