@@ -200,3 +200,11 @@ def test_spec_tracked_point_follows_every_kinematics() -> None:
     assert x('controller.kinematics="icr_estimate"') == x0
     est = ('controller.kinematics="icr_estimate"', "initial.x_icr_hat=0.05")
     assert x(*est) == 0.05
+
+
+def test_the_summary_names_the_point_the_robust_loop_tracks() -> None:
+    from ssmr_codegen.runtime import analysis
+
+    s = config.load("robust", [CONSTRAINED, "simulation.T=1.0"])
+    m = analysis.metrics(s, engine.simulate(s))
+    assert m["tracked_point"] == "point 0.05 m ahead of the online X_ICR estimate"

@@ -72,6 +72,18 @@ def tracked_point_x(kinematics: Kinematics, scenario: Any) -> float:
     return 0.0
 
 
+def tracked_point_label(kinematics: Kinematics, scenario: Any) -> str:
+    """What the kinematic loop tracks, in words (the summaries' ``tracked_point``)."""
+    if kinematics is Kinematics.ICR_POINT:
+        return "icr_point P at x = x_icr0"
+    if kinematics is Kinematics.POINT:
+        return f"body point at x = {float(scenario.controller.point_x):g} m"
+    if kinematics is Kinematics.ICR_ESTIMATE:
+        margin = float(scenario.controller.icr_margin)
+        return f"point {margin:g} m ahead of the online X_ICR estimate"
+    return "centre of mass"
+
+
 # eq=False: a Spec is built once per scenario (Spec.of), so identity is equality, and
 # its NumPy vectors have no boolean ==
 @dataclass(frozen=True, eq=False)

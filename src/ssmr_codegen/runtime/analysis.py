@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.options import Kinematics
 from ssmr_codegen.runtime.config import Scenario
 from ssmr_codegen.runtime.engine import Block, Result, lyapunov_block, period_steps
-from ssmr_codegen.spec import Spec
+from ssmr_codegen.spec import Spec, tracked_point_label
 
 #: ratios |rho_i|/|eta_i| kept to choose the b1 candidates; past this a stride subsample
 MAX_RATIO_SAMPLES = 250_000
@@ -193,10 +192,10 @@ class Metrics:
 
     def result(self) -> dict[str, Any]:
         sim = self.s.simulation
-        icr = Spec.of(self.s).options.kinematics is Kinematics.ICR_POINT
+        kinematics = Spec.of(self.s).options.kinematics
         out = {
             # e_x, e_y are the error of the point the law tracks
-            "tracked_point": "icr_point P at x = x_icr0" if icr else "centre of mass",
+            "tracked_point": tracked_point_label(kinematics, self.s),
             "position_error_rms_after_transient_m": math.sqrt(self.sum_sq / self.count),
             "position_error_max_after_transient_m": self.pos_max,
             "final_position_error_m": self.final["pos"],
