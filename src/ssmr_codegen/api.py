@@ -13,7 +13,6 @@ a one-line message naming the input at fault.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -23,6 +22,7 @@ import numpy as np
 
 from ssmr_codegen import build, layout
 from ssmr_codegen.runtime import analysis, config, engine
+from ssmr_codegen.runtime.loading import toml_literal
 from ssmr_codegen.spec import Spec
 
 if TYPE_CHECKING:
@@ -100,16 +100,14 @@ def scenarios() -> list[str]:
 
 
 def _toml_value(key: str, value: OverrideValue) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(float(value)) if isinstance(value, float) else str(value)
-    if isinstance(value, str):
-        # a word (sign, tanh) or an expression of t: TOML string, quoted for the parser
-        return json.dumps(value)
-    if isinstance(value, Sequence):
-        return "[" + ", ".join(_toml_value(key, v) for v in value) + "]"
-    raise ConfigError("set", key, value, "a number, a bool, a string or a list of numbers")
+    try:
+        # a word (sign, tanh) or an expression of t becomes a TOML string
+        return toml_literal(list(value) if isinstance(value, Sequence) and not isinstance(
+            value, str) else value)  # fmt: skip
+    except TypeError:
+        raise ConfigError(
+            "set", key, value, "a number, a bool, a string or a list of numbers"
+        ) from None
 
 
 def load(

@@ -6,6 +6,7 @@ allowed; the schema and its checks are :mod:`ssmr_codegen.runtime.schema`.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import MISSING, fields
@@ -34,6 +35,21 @@ from ssmr_codegen.runtime.trajectory import resolve
 
 #: most waypoints a [reference] may list
 MAX_WAYPOINTS = 10_000
+
+
+def toml_literal(value: object) -> str:
+    """``value`` as the TOML literal an override (``--set key=...``) takes: numbers stay
+    numbers, words and expressions of t become strings, sequences arrays. Raises TypeError
+    for anything else."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(float(value)) if isinstance(value, float) else str(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    raise TypeError(f"no TOML literal for {type(value).__name__}")
 
 
 def shipped_scenarios() -> list[str]:

@@ -7,11 +7,11 @@ in step with corrected.toml. compare and montecarlo select controllers through h
 
 from __future__ import annotations
 
-import json
 from dataclasses import fields
 
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT, presets
 from ssmr_codegen.runtime import config
+from ssmr_codegen.runtime.loading import toml_literal
 
 #: every name: the laws (the default first), then the presets
 NAMES: tuple[str, ...] = tuple(presets())
@@ -36,15 +36,6 @@ def overrides(name: str) -> list[str]:
     out = [] if law == DEFAULT else [f'controller.type="{law}"']
     if scenario:
         c = config.load(scenario).controller
-        out += [f"controller.{f.name}={_literal(getattr(c, f.name))}" for f in fields(c)
+        out += [f"controller.{f.name}={toml_literal(getattr(c, f.name))}" for f in fields(c)
                 if f.name not in _SCENARIO_OWN]  # fmt: skip
     return out
-
-
-def _literal(value: object) -> str:
-    """A TOML literal for ``--set`` (a number stays a number, an option word a string)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(float(value)) if isinstance(value, float) else str(value)
-    return json.dumps(str(value))
