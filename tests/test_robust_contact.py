@@ -107,3 +107,25 @@ def test_traction_is_sampled_only_on_a_plant_that_has_it(
     code = montecarlo.main([*args, "--set", 'plant.model="constrained"', "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and 'needs [plant] model = "slip"' in err
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("scenario", ["robust_mujoco", "robust_mujoco_realistic"])
+def test_the_robust_firmware_builds_under_the_strict_flags(
+    cc: str, scenario: str, tmp_path: Path
+) -> None:
+    """The robust design's firmware (its options folded into the frozen build), in double
+    and in float, with no warning."""
+    import shutil
+    import subprocess
+
+    from ssmr_codegen.firmware import native as nt
+
+    if not shutil.which(cc):
+        pytest.skip(f"{cc} not installed (.ci/run installs it)")
+    src = nt.source_dir(scenario)
+    for real in ("double", "float"):
+        for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c"):
+            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(src / file)]
+            r = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+            assert r.returncode == 0 and not r.stderr, f"{cc} {real} {file}:\n{r.stderr}"
