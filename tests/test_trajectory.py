@@ -13,6 +13,7 @@ import pytest
 from ssmr_codegen import layout
 from ssmr_codegen.runtime import config, expr, jet, rosbag
 from ssmr_codegen.simulate import main as simulate_main
+from ssmr_codegen.montecarlo import main as mc_main
 
 ROW = {n: layout.EXOGENOUS.index(n) for n in ("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")}
 
@@ -395,3 +396,19 @@ def test_reference_keys_left_empty_are_unset(tmp_path: Path) -> None:
     text = 'base = "paper"\n[reference]\nX_ref = ""\nY_ref = ""\ntheta_ref = ""\nfile = ""\n'
     s = config.load(write(tmp_path, text + "waypoints = []\n"))
     assert s.trajectory is None and s.reference.v_ref == "0.5"
+
+
+def test_a_unicycle_schedule_is_sampled_only_on_a_unicycle_reference(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    study = tmp_path / "lane.toml"
+    study.write_text(
+        'base = "lane_change"\nname = "lane_mc"\n[montecarlo.parameters]\n'
+        '"reference.v_ref" = { dist = "uniform", low = 0.3, high = 0.6 }\n'
+    )
+    code = mc_main(["--config", str(study), "--n", "2", "--workers", "0",
+                            "--out", str(tmp_path / "m")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert (
+        code == 2 and 'needs [reference] kind = "unicycle"' in err and not (tmp_path / "m").exists()
+    )

@@ -81,6 +81,21 @@ def _contact(lo: float, hi: float) -> Callable[[Scenario, float], str | None]:
     return check
 
 
+def _unicycle(
+    inside: Callable[[Scenario, float], str | None],
+) -> Callable[[Scenario, float], str | None]:
+    """A range of the unicycle reference's schedules, which a path, table or waypoints
+    reference replaces with its own (sampling them would change nothing)."""
+
+    def check(s: Scenario, v: float) -> str | None:
+        if s.reference.kind != "unicycle":
+            return (f'needs [reference] kind = "unicycle" (this reference is '
+                    f'"{s.reference.kind}", whose speed comes from its path)')  # fmt: skip
+        return inside(s, v)
+
+    return check
+
+
 def _unit(key: str) -> str:
     return registry.param(key).unit
 
@@ -112,9 +127,10 @@ PARAMETERS = {
         Parameter("initial.X", "m", "initial X", _entry("X", layout.STATE_BLOCK)),
         Parameter("initial.Y", "m", "initial Y", _entry("Y", layout.STATE_BLOCK)),
         Parameter("initial.theta", "rad", "initial heading", _entry("theta", layout.STATE_BLOCK)),
-        Parameter("reference.v_ref", "m/s", "constant reference speed", _entry("v_ref")),
+        Parameter("reference.v_ref", "m/s", "constant reference speed",
+                  _unicycle(_entry("v_ref"))),
         Parameter("reference.omega_ref", "rad/s", "constant reference yaw rate",
-                  _entry("omega_ref")),
+                  _unicycle(_entry("omega_ref"))),
     )
 }  # fmt: skip
 DISTRIBUTIONS = {
