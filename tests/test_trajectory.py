@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from ssmr_codegen import layout
+from ssmr_codegen.montecarlo import main as mc_main
 from ssmr_codegen.runtime import config, expr, jet, rosbag
 from ssmr_codegen.simulate import main as simulate_main
-from ssmr_codegen.montecarlo import main as mc_main
 
 ROW = {n: layout.EXOGENOUS.index(n) for n in ("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")}
 
