@@ -81,16 +81,19 @@ clean:
 
 # The controller as a standalone C library in dist/firmware/ (git-ignored): general and
 # frozen builds, example, Makefile/CMakeLists, README. SCENARIO picks the defaults and the
-# frozen values, e.g. `make firmware SCENARIO=paper`.
+# frozen values, e.g. `make firmware SCENARIO=paper`; CONTROLLER picks the law (or preset)
+# of the step, e.g. `make firmware CONTROLLER=smc` (default: the scenario's own law).
 SCENARIO ?= paper
+CONTROLLER ?=
 .PHONY: firmware
 firmware: setup
-	$(PY) -m ssmr_codegen.firmware --scenario $(SCENARIO)
+	$(PY) -m ssmr_codegen.firmware --scenario $(SCENARIO) $(if $(strip $(CONTROLLER)),--controller $(CONTROLLER))
 
 # FMI 2.0 FMUs in dist/fmu/ (git-ignored): ssmr_plant.fmu (model exchange + co-simulation)
-# and ssmr_controller.fmu (co-simulation, the firmware step). Needs the fmu extra (FMPy,
+# and ssmr_controller.fmu (co-simulation, the firmware step of CONTROLLER, default the
+# scenario's law). Needs the fmu extra (FMPy,
 # for the FMI headers); installed here on first use. SCENARIO picks the start values.
 .PHONY: fmu
 fmu: setup
 	@$(PY) -c "import fmpy" 2>/dev/null || { echo "fmu: installing the fmu extra (FMPy, for the FMI headers)"; $(PY) -m pip install --quiet -e '.[dev,fmu]'; }
-	$(PY) -m ssmr_codegen.fmu --config $(SCENARIO) --out dist/fmu
+	$(PY) -m ssmr_codegen.fmu --config $(SCENARIO) --out dist/fmu $(if $(strip $(CONTROLLER)),--controller $(CONTROLLER))

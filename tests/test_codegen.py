@@ -195,7 +195,7 @@ def test_generated_file_header(path: Path) -> None:
     assert "SX instructions" in head or "MX nodes" in head
     assert not re.search(r"\b(19|20)\d\d-\d\d-\d\d\b|\d\d:\d\d:\d\d", text), "timestamp"
     # the sampled loop embeds the firmware step, which needs NULL (<stddef.h>)
-    allowed = {"math.h", "stddef.h"} if path.name == "ssmr_sampled.c" else {"math.h"}
+    allowed = {"math.h", "stddef.h"} if path.name.startswith("ssmr_sampled") else {"math.h"}
     assert set(re.findall(r"#include\s*<([^>]+)>", text)) <= allowed
     assert not re.search(r'#include\s*"', text)
 

@@ -258,8 +258,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                 )
         scenario = config.load(args.config, args.overrides)
         # every controller's scenario must be valid before anything runs; with "all", a
-        # controller the scenario cannot run (e.g. a baseline in sampled mode, which runs
-        # the NTSMC firmware step) gets a row saying why instead
+        # controller the scenario cannot run gets a row saying why instead
         skipped: dict[str, str] = {}
         for n in names:
             try:
@@ -267,7 +266,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             except config.ConfigError as exc:
                 if args.controllers != "all":
                     raise
-                skipped[n] = f"not applicable: {exc.key} {exc.allowed}"
+                # the error without its file: "key = value: what is allowed"
+                skipped[n] = f"not applicable: {str(exc)[len(exc.file) + 2 :]}"
         name = default_name(scenario.name, names, list(presets), args.overrides)
         out = Path(args.out) if args.out is not None else Path("results") / name
     except (config.ConfigError, cli.RefusedError) as exc:

@@ -100,16 +100,16 @@ def write_generated(root: Path, digest: str) -> list[Path]:
 
 
 def write_sampled(root: Path) -> list[Path]:
-    """generated/ssmr_sampled.c: the firmware step in the sampled-data loop. It
-    is rendered from generated/ (cheap), so it is rewritten whenever its text changes."""
-    from ssmr_codegen.firmware import sampled
+    """generated/ssmr_sampled*.c: each law's firmware step in its sampled-data loop. They
+    are rendered from generated/ (cheap), so each is rewritten whenever its text changes."""
+    from ssmr_codegen.firmware import laws, sampled
 
-    path = root / "generated" / f"{sampled.FILE}.c"
-    return (
-        [path]
-        if write_if_changed(path, sampled.render(root / "generated", tool_versions()))
-        else []
-    )
+    written = []
+    for law in laws.with_firmware():
+        path = root / "generated" / f"{sampled.file_name(law)}.c"
+        if write_if_changed(path, sampled.render(root / "generated", tool_versions(), law)):
+            written.append(path)
+    return written
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,8 +7,8 @@ LocalCluster with one single-threaded worker process per core, started and close
 command; --scheduler ADDRESS uses an existing cluster; --workers 0 runs in this process.
 
 --controllers a,b (those of compare; default ntsmc) runs every sample under each
-controller: the same sampled plant, disturbance and start pose. Baselines do not run in
-sampled mode (the loop runs the NTSMC firmware step).
+controller: the same sampled plant, disturbance and start pose. In sampled mode every law
+runs its own firmware step.
 
 The study folder (default results/NAME-mc-nN-sSEED) receives each finished batch at once
 (runs.jsonl), so Ctrl-C keeps the finished runs and --resume DIR completes the study. At
@@ -241,9 +241,10 @@ def _load(
                 else scenario
             )
         except config.ConfigError as exc:
-            # as in compare: a baseline in sampled mode (the loop runs the NTSMC firmware)
+            # as in compare: a controller this scenario cannot run
             raise cli.RefusedError(
-                f"--controllers {c}: not applicable to {scenario.name}: {exc.allowed}"
+                f"--controllers {c}: not applicable to {scenario.name}: "
+                f"{str(exc)[len(exc.file) + 2 :]}"
             ) from None
     shown = [config.as_dict(s) for s in bases.values()]
     # a one-controller study hashes as before, so older study folders still resume

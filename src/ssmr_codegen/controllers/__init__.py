@@ -44,7 +44,10 @@ class Declaration:
     surface : whether its recorded ``S`` is a sliding surface (else the velocity error
         e_z_dot, and no reaching time or sliding-surface figure is reported).
     lyapunov : the equation of its Lyapunov function ("" if it has none the toolkit checks).
-    firmware : whether the firmware step (and so sampled mode and the exports) implements it.
+    firmware : stem of its sampled-data loop generated/<firmware>.c, which embeds its
+        firmware step (see :mod:`ssmr_codegen.firmware.laws`); the loop's C symbols are
+        ``<firmware>_init``, ``<firmware>_loop``, ... "" for a law without a firmware step
+        (sampled mode and the firmware and FMU exports then refuse it).
     generated : its generated C set (``generated/<name>.c``).
     tuning : its bandwidth tuning rule, None for a law tuned by hand (the paper's gains).
     presets : named variants: preset name -> the shipped scenario whose ``[controller]``
@@ -61,7 +64,7 @@ class Declaration:
     doc: str = ""
     surface: bool = True
     lyapunov: str = ""
-    firmware: bool = False
+    firmware: str = ""
     generated: str = ""
     tuning: TuningRule | None = None
     presets: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
@@ -83,7 +86,7 @@ def _declare(module: object, law: str) -> Declaration:
         doc=m.__doc__ or "",
         surface=getattr(m, "SURFACE", True),
         lyapunov=getattr(m, "LYAPUNOV", ""),
-        firmware=getattr(m, "FIRMWARE", False),
+        firmware=getattr(m, "FIRMWARE", f"ssmr_sampled_{law}"),
         generated=getattr(m, "GENERATED", f"ssmr_{law}"),
         tuning=getattr(m, "tuning", None),
         presets=MappingProxyType(dict(getattr(m, "PRESETS", {}))),

@@ -10,10 +10,13 @@ generation error rather than an unchecked field).
 
 from __future__ import annotations
 
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from typing import Any
 
 from ssmr_codegen import layout, registry
+from ssmr_codegen.blocks import Block
 
 
 @dataclass(frozen=True)
@@ -71,19 +74,31 @@ def _doc(e: Any) -> str:
     return doc
 
 
-def model_fields(p: list[float]) -> list[Field]:
-    """Fields packed into robot/nominal/gains/options, defaults from the packed vector p."""
+def model_fields(
+    p: list[float],
+    arrays: Sequence[tuple[str, Block, int]] | None = None,
+    foreign: Collection[str] = (),
+) -> list[Field]:
+    """Fields packed into the raw arrays, defaults from the packed vector p.
+
+    arrays : (array name, block, offset in p) of the law's parameter arguments; by default
+        the shared robot/nominal/gains/options, consecutive from 0.
+    foreign : entry names that get no field (another law's own gains and options).
+    """
+    if arrays is None:
+        offsets = accumulate((len(b) for _, b in ARRAYS), initial=0)
+        arrays = [(a, b, o) for (a, b), o in zip(ARRAYS, offsets, strict=False)]
     out = []
-    offset = 0
-    for array, block in ARRAYS:
+    for array, block, offset in arrays:
         for i, e in enumerate(block):
+            if e.name in foreign:
+                continue
             lo, hi, unit, is_open = _range(e)
             kind = "int" if e.option is not None else "real"
             out.append(
                 Field(e.name, kind, lo, hi, unit, _doc(e), p[offset + i], array, i, is_open,
                       is_open)
             )  # fmt: skip
-        offset += len(block)
     return out
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout, registry
+from ssmr_codegen.firmware import laws as lw
 from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
 from ssmr_codegen.spec import Spec
@@ -40,22 +41,33 @@ OK, E_NULL, E_MEASUREMENT, E_REFERENCE, E_NONFINITE, E_PARAM = 0, 1, 2, 3, 4, 10
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[int, np.ndarray]]
 
 
-def source_dir(scenario: str = "paper", out: Path | None = None) -> Path:
-    """Write the firmware folder of ``scenario`` under build/firmware/ (or ``out``)."""
-    out = out or BUILD_DIR / f"src-{scenario}"
-    writer.write(out, scenario)
+def _tag(scenario: str, controller: str | None) -> str:
+    return scenario if controller is None else f"{scenario}-{controller}"
+
+
+def source_dir(
+    scenario: str = "paper", out: Path | None = None, controller: str | None = None
+) -> Path:
+    """Write the firmware folder of ``scenario`` (with ``controller``, a law or preset
+    name, if given) under build/firmware/ (or ``out``)."""
+    out = out or BUILD_DIR / f"src-{_tag(scenario, controller)}"
+    writer.write(out, scenario, controller=controller)
     return out
 
 
 def compile_library(
-    variant: str = "general", real: str = "double", scenario: str = "paper", cc: str = "cc"
+    variant: str = "general",
+    real: str = "double",
+    scenario: str = "paper",
+    cc: str = "cc",
+    controller: str | None = None,
 ) -> Path:
     """build/firmware/libssmr_fw_<variant>_<real>.so from the rendered sources (cached)."""
-    src = source_dir(scenario)
+    src = source_dir(scenario, controller=controller)
     flags = [*STRICT, "-O2", "-fPIC", "-shared", f"-DSSMR_REAL={real}"]
     text = (src / SOURCES[variant]).read_text() + (src / "ssmr_controller.h").read_text()
     digest = hashlib.sha256((text + " ".join([cc, *flags])).encode()).hexdigest()[:16]
-    lib = BUILD_DIR / f"libssmr_fw_{scenario}_{variant}_{real}_{digest}.so"
+    lib = BUILD_DIR / f"libssmr_fw_{_tag(scenario, controller)}_{variant}_{real}_{digest}.so"
     if not lib.exists():
         tmp = lib.with_suffix(f".{os.getpid()}.tmp")
         cmd = [cc, *flags, "-o", str(tmp), str(src / SOURCES[variant]), "-lm"]
@@ -64,18 +76,21 @@ def compile_library(
     return lib
 
 
-def _structs(real: str, scenario: str) -> dict[str, type[ctypes.Structure]]:
+def _structs(
+    real: str, scenario: str, controller: str | None = None
+) -> dict[str, type[ctypes.Structure]]:
     """ctypes mirrors of the header's structs (same field lists as the writer's)."""
     R = REALS[real]
     ct: dict[str, Any] = {"real": R, "int": ctypes.c_int, "long": ctypes.c_long}
-    fields = writer.all_fields(config.load(scenario))
+    s = writer.scenario_for(scenario, controller)
+    fields = writer.all_fields(s)
 
     class Config(ctypes.Structure):
         _fields_ = [(f.name, ct[f.kind]) for f in fields]
 
     class Params(ctypes.Structure):
         _fields_ = [
-            *[(a, R * len(n)) for a, n in writer.ARRAYS],
+            *[(a.name, R * len(a.names)) for a in writer.law_of(s).arrays],
             *[(n, R) for n in ("T_c", "tau_max", "tau_rate_step")],
             *[(f"meas_{n}_max", R) for n in ("pos", "theta", "v", "omega")],
             *[(f"ref_{n}_max", R) for n in ("v", "omega", "acc", "alpha")],
@@ -109,12 +124,20 @@ class FirmwareController:
     ``config`` holds the ssmr_config struct (defaults of the scenario); change fields, then
     call :meth:`init`. :meth:`step` takes y = [X, Y, theta, v, omega] and
     r = [X_ref, Y_ref, theta_ref, v_ref, omega_ref, v_ref_dot, omega_ref_dot].
+    ``controller`` (a law or preset name) selects the law on the scenario (default: its own).
     """
 
-    def __init__(self, variant: str = "general", real: str = "double", scenario: str = "paper"):
+    def __init__(
+        self,
+        variant: str = "general",
+        real: str = "double",
+        scenario: str = "paper",
+        controller: str | None = None,
+    ):
         self.variant, self.real = variant, real
-        self.lib = ctypes.CDLL(str(compile_library(variant, real, scenario)))
-        s = _structs(real, scenario)
+        lib = compile_library(variant, real, scenario, controller=controller)
+        self.lib = ctypes.CDLL(str(lib))
+        s = _structs(real, scenario, controller)
         self.config = s["config"]()
         self.params = s["params"]()
         self.state = s["state"]()
@@ -181,7 +204,7 @@ class PythonStep:
 
     def __post_init__(self) -> None:
         self.f = build.load().controller_function(self.variant)
-        nr, nn, ng, no = (len(n) for _, n in writer.ARRAYS)
+        nr, nn, ng, no = (len(a.names) for a in lw.law().arrays)
         p = self.p
         self.parts = (p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng])
         self.options = p[nr + nn + ng : nr + nn + ng + no]
@@ -313,11 +336,13 @@ def instructions_per_step(
     calls: int = 200,
     opt: str = "-O2",
     tau_max: float = registry.NO_TAU_LIMIT,
+    controller: str | None = None,
 ) -> float:
     """Callgrind instruction count of one ssmr_step (mean over ``calls``, libm included),
     host build with ``opt``, steady periods near the paper's circle; unsaturated unless
-    ``tau_max`` is small (then the anti-windup path runs every period)."""
-    src = source_dir(scenario)
+    ``tau_max`` is small (then the anti-windup path runs every period). ``controller``: a
+    law or preset name on the scenario (default: the scenario's own law)."""
+    src = source_dir(scenario, controller=controller)
     valgrind = _tool("valgrind")
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)

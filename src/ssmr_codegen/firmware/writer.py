@@ -16,7 +16,9 @@ from importlib import metadata
 from pathlib import Path
 
 from ssmr_codegen import cli, layout, provenance, templates
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.firmware import fields as fl
+from ssmr_codegen.firmware import laws as lw
 from ssmr_codegen.firmware import schedule_c as sc
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.fsutil import atomic_write_text
@@ -29,18 +31,12 @@ DIST_DIR = dist_dir("firmware")
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 PACKAGE = Path(__file__).resolve().parent
 
-#: names of the raw arrays, in the order of the controller's parameter arguments 5..8
-ARRAYS = tuple((a, block.names) for a, block in fl.ARRAYS)
-
-
-#: the law reads its inputs in place (no copies): q, eta, q_ref, ref, xc, parameter arrays
-LAW_BIND = (
+#: the law reads its measurement and reference in place (no copies): q, eta, q_ref, ref
+_IO_BIND = (
     ("y->X", "y->Y", "y->theta"),
     ("y->v", "y->omega"),
     ("r->X", "r->Y", "r->theta"),
     ("r->v", "r->omega", "r->v_dot", "r->omega_dot"),
-    *[tuple(f"xc[{k}]" for k in range(len(layout.CONTROLLER_STATES)))],
-    *[tuple(f"p->{a}[{j}]" for j in range(len(n))) for a, n in ARRAYS],
 )
 LAW_BOUND = (
     "const ssmr_measurement *restrict y",
@@ -48,6 +44,24 @@ LAW_BOUND = (
     "const ssmr_real *restrict xc",
     "const ssmr_params *restrict p",
 )
+#: what a read of an entry the law's firmware does not set becomes (and is refused)
+_FOREIGN = "SSMR_NOT_SET_"
+
+
+def law_bind(law: lw.LawFirmware) -> tuple[tuple[str, ...], ...]:
+    """The C expression of every entry of the law's inputs: y, r, xc, then the raw arrays
+    (an entry of another law, which the firmware does not set, as a refused marker)."""
+    return (
+        *_IO_BIND,
+        tuple(f"xc[{k}]" for k in range(len(layout.CONTROLLER_STATES))),
+        *[
+            tuple(
+                f"{_FOREIGN}{n}" if n in law.foreign else f"p->{a.name}[{j}]"
+                for j, n in enumerate(a.names)
+            )
+            for a in law.arrays
+        ],
+    )
 
 
 @dataclass(frozen=True)
@@ -56,7 +70,8 @@ class Firmware:
 
     files: dict[str, str]
     input_hash: str
-    frozen_source: str  # "controller_fast" or "controller"
+    frozen_source: str  # "controller_fast", "controller" or "controller_<law>"
+    law: str = DEFAULT  # the law of the step
 
 
 def _versions(generated: Path = GENERATED_DIR) -> dict[str, str]:
@@ -73,9 +88,13 @@ _SOURCES = ("layout.py", "registry.py", "blocks.py", "options.py", "runtime/sche
             "runtime/config.py", "controllers/__init__.py")  # fmt: skip
 
 
-def input_hash(scenario: config.Scenario, generated: Path = GENERATED_DIR) -> str:
-    """sha256 over every input of the firmware folder."""
+def input_hash(
+    scenario: config.Scenario, generated: Path = GENERATED_DIR, law: str = DEFAULT
+) -> str:
+    """sha256 over every input of the firmware folder of ``law``."""
     paths = [generated / n for n in ("ssmr_control.c", "ssmr_fast.c", "ssmr_model.c")]
+    if law != DEFAULT:
+        paths.append(generated / f"{lw.law(law).generated}.c")
     paths += [PACKAGE.parent / n for n in _SOURCES]
     paths += sorted(PACKAGE.parent.glob("controllers/*/__init__.py"))
     paths += sorted(PACKAGE.glob("*.py")) + sorted(TEMPLATES.iterdir())
@@ -83,17 +102,20 @@ def input_hash(scenario: config.Scenario, generated: Path = GENERATED_DIR) -> st
     return provenance.digest(paths, None, [scenario_json])
 
 
-def stamp(inputs: str, scenario: str, generated: Path = GENERATED_DIR) -> Stamp:
+def _command(scenario: str, law: str) -> str:
+    """The command that writes the folder (the default law needs no CONTROLLER)."""
+    return f"make firmware SCENARIO={scenario}" + ("" if law == DEFAULT else f" CONTROLLER={law}")
+
+
+def stamp(inputs: str, scenario: str, generated: Path = GENERATED_DIR, law: str = DEFAULT) -> Stamp:
     """The provenance of every file of the firmware folder."""
-    return Stamp(
-        "ssmr_codegen.firmware", inputs, _versions(generated),
-        f"make firmware SCENARIO={scenario}",
-    )  # fmt: skip
+    return Stamp("ssmr_codegen.firmware", inputs, _versions(generated), _command(scenario, law))
 
 
-def banner(what: str, inputs: str, scenario: str, comment: Style = "c") -> str:
+def banner(what: str, inputs: str, scenario: str, comment: Style = "c", law: str = DEFAULT) -> str:
     """The header of every generated file (C, '#' or Markdown comments)."""
-    return stamp(inputs, scenario).banner(comment, what, [f"scenario: {scenario}."])
+    extra = [f"scenario: {scenario}."] + ([] if law == DEFAULT else [f"controller: {law}."])
+    return stamp(inputs, scenario, law=law).banner(comment, what, extra)
 
 
 def _c_real(value: float) -> str:
@@ -112,20 +134,31 @@ def _check(f: fl.Field, expr: str) -> str:
     return f"  if (!({expr} {lo_op} {lo} && {expr} {hi_op} {hi})) return {f.code};"
 
 
+def law_of(scenario: config.Scenario) -> lw.LawFirmware:
+    """The firmware description of the scenario's law (``[controller] type``)."""
+    return lw.law(scenario.controller.type)
+
+
 def all_fields(scenario: config.Scenario) -> list[fl.Field]:
-    p = [float(x) for x in scenario.params()]
+    """The ssmr_config fields of the scenario's law, defaults from the scenario."""
+    law = law_of(scenario)
+    p = [float(x) for x in scenario.law_params()]
     xc0 = [float(x) for x in scenario.initial_state()[layout.XC]]
-    return [*fl.model_fields(p), *fl.firmware_fields(scenario), *fl.initial_fields(xc0)]
+    arrays = [(a.name, a.block, a.offset) for a in law.arrays]
+    return [
+        *fl.model_fields(p, arrays, law.foreign),
+        *fl.firmware_fields(scenario),
+        *fl.initial_fields(xc0),
+    ]
 
 
-def _header(fields: list[fl.Field]) -> dict[str, str]:
-    sizes = [f"#define SSMR_N_{a.upper()} {len(n)}" for a, n in ARRAYS]
+def _header(law: lw.LawFirmware, fields: list[fl.Field]) -> dict[str, str]:
+    sizes = [f"#define SSMR_N_{a.name.upper()} {len(a.names)}" for a in law.arrays]
     sizes.append(f"#define SSMR_N_XC {len(layout.CONTROLLER_STATES)}")
     sizes.append(f"#define SSMR_N_XC_WINDUP {layout.N_XC_WINDUP}")
     idx = []
-    prefix = {"robot": "ROBOT", "nominal": "NOMINAL", "gains": "GAIN", "options": "OPTION"}
-    for a, names in ARRAYS:
-        idx += [f"#define SSMR_{prefix[a]}_{n.upper()} {i}" for i, n in enumerate(names)]
+    for a in law.arrays:
+        idx += [f"#define SSMR_{a.prefix}_{n.upper()} {i}" for i, n in enumerate(a.names)]
     idx += [f"#define SSMR_XC_{n.upper()} {i}" for i, n in enumerate(layout.CONTROLLER_STATES)]
     choices = []
     for opt, values in fl.OPTION_CHOICES.items():
@@ -137,20 +170,23 @@ def _header(fields: list[fl.Field]) -> dict[str, str]:
         + f" /* {f.doc}{', ' + f.unit if f.unit else ''} */"
         for f in fields
     ]
+    arrays = [f"  ssmr_real {a.name}[SSMR_N_{a.name.upper()}];" for a in law.arrays]
     return {
         "SIZES": "\n".join(sizes),
         "INDICES": "\n".join(idx),
         "CHOICES": "\n".join(choices),
         "PARAM_CODES": "\n".join(codes),
         "CONFIG_FIELDS": "\n".join(cfg),
+        "PARAM_ARRAYS": "\n".join(arrays),
     }
 
 
-def _source(fields: list[fl.Field], law: str, frozen: bool) -> dict[str, str]:
+def _source(law: lw.LawFirmware, fields: list[fl.Field], code: str, frozen: bool) -> dict[str, str]:
+    packed = {a.name for a in law.arrays}
     defaults = [f"  cfg->{f.name} = {_c_value(f, f.default)};" for f in fields]
     checks = []
     for f in fields:
-        if frozen and f.array in ("robot", "nominal", "gains", "options"):
+        if frozen and f.array in packed:
             # the law has these values compiled in: accept exactly them and nothing else
             checks.append(f"  if (cfg->{f.name} != {_c_value(f, f.default)}) return {f.code};")
         else:
@@ -160,13 +196,22 @@ def _source(fields: list[fl.Field], law: str, frozen: bool) -> dict[str, str]:
     )
     pack = []
     for f in fields:
-        if f.array in ("robot", "nominal", "gains", "options"):
+        if f.array in packed:
             cast = "(ssmr_real)" if f.kind != "real" else ""
             pack.append(f"  p->{f.array}[{f.index}] = {cast}cfg->{f.name};")
+    for a in law.arrays:  # entries of another law's: never read (render checks), set to 0
+        pack += [
+            f"  p->{a.name}[{i}] = SSMR_R(0.); /* {n}: not read by {law.name} */"
+            for i, n in enumerate(a.names)
+            if n in law.foreign
+        ]
     initial = [f"  st->xc[{f.index}] = cfg->{f.name};" for f in fields if f.array == "xc"]
     names = [f'    case {f.code}: return "{f.name}";' for f in fields]
+    # helpers of the law only where it calls them (-Wunused-function)
+    helpers = "\nstatic ssmr_real ssmr_sq(ssmr_real x) { return x * x; }\n"
     return {
-        "LAW": law,
+        "HELPERS": helpers if "ssmr_sq(" in code else "",
+        "LAW": code,
         "DEFAULTS": "\n".join(defaults),
         "CHECKS": "\n".join(checks),
         "PACK": "\n".join(pack),
@@ -197,46 +242,77 @@ def _plant_source(model_c: str, head: str) -> str:
     )
 
 
-def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Firmware:
-    """Render every file of the firmware folder (nothing is written)."""
-    s = config.load(scenario_name)
-    digest = input_hash(s, generated)
+def scenario_for(scenario_name: str, controller: str | None = None) -> config.Scenario:
+    """The scenario, with ``controller`` (a law or preset name of
+    :func:`ssmr_codegen.runtime.presets.presets`) selected if given."""
+    if controller is None:
+        return config.load(scenario_name)
+    from ssmr_codegen.runtime import presets
+
+    known = presets.presets()
+    if controller not in known:
+        raise config.ConfigError(
+            scenario_name, "controller.type", controller,
+            f"is not a law or preset; available: {', '.join(known)}",
+        )  # fmt: skip
+    law = known[controller][0]
+    return config.load(scenario_name, [f'controller.type="{law}"', *presets.overrides(controller)])
+
+
+def _law_code(
+    law: lw.LawFirmware, fn: tr.Function, frozen: dict[tuple[int, int], float] | None = None
+) -> str:
+    """The law as ``ssmr_law``, refusing a read of an entry its firmware does not set."""
+    code = tr.transform(fn, "ssmr_law", frozen=frozen, bind=law_bind(law), bound=LAW_BOUND)
+    if _FOREIGN in code:
+        n = code[code.index(_FOREIGN) + len(_FOREIGN) :].split(")")[0].split(";")[0]
+        raise tr.TransformError(
+            f"{fn.name} reads {n}, an entry of another law that the {law.name} firmware "
+            "does not set"
+        )
+    return code
+
+
+def render(
+    scenario_name: str = "paper", generated: Path = GENERATED_DIR, controller: str | None = None
+) -> Firmware:
+    """Render every file of the firmware folder (nothing is written): the scenario's law,
+    or ``controller`` (a law or preset name) on the scenario."""
+    s = scenario_for(scenario_name, controller)
+    law = law_of(s)
+    digest = input_hash(s, generated, law.name)
     fields = all_fields(s)
-    p = [float(x) for x in s.params()]
-    control_c = (generated / "ssmr_control.c").read_text(encoding="utf-8")
-    fast_c = (generated / "ssmr_fast.c").read_text(encoding="utf-8")
+    p = [float(x) for x in s.law_params()]
+    control_c = (generated / f"{law.generated}.c").read_text(encoding="utf-8")
     model_c = (generated / "ssmr_model.c").read_text(encoding="utf-8")
 
-    general_law = tr.transform(
-        tr.extract(control_c, "controller"), "ssmr_law", bind=LAW_BIND, bound=LAW_BOUND
-    )
-    fast = _fast_applies(p)
-    frozen_fn = (
-        tr.extract(fast_c, "controller_fast") if fast else tr.extract(control_c, "controller")
-    )
-    off = 0
-    values = []
-    for _, names in ARRAYS:
-        values.append(p[off : off + len(names)])
-        off += len(names)
-    frozen_law = tr.transform(
-        frozen_fn, "ssmr_law", frozen=tr.frozen_map(values), bind=LAW_BIND, bound=LAW_BOUND
-    )
+    general_law = _law_code(law, tr.extract(control_c, law.function))
+    fast = law.fast and _fast_applies(p)
+    if fast:
+        fast_c = (generated / "ssmr_fast.c").read_text(encoding="utf-8")
+        frozen_fn = tr.extract(fast_c, "controller_fast")
+    else:
+        frozen_fn = tr.extract(control_c, law.function)
+    values = [
+        [0.0 if n in law.foreign else p[a.offset + j] for j, n in enumerate(a.names)]
+        for a in law.arrays
+    ]
+    frozen_law = _law_code(law, frozen_fn, tr.frozen_map(values))
 
     def head(what: str, comment: Style = "c") -> str:
-        return banner(what, digest, scenario_name, comment)
+        return banner(what, digest, scenario_name, comment, law.name)
 
     h_tpl = (TEMPLATES / "ssmr_controller.h.in").read_text(encoding="utf-8")
     c_tpl = (TEMPLATES / "ssmr_controller.c.in").read_text(encoding="utf-8")
     files = {
         "ssmr_controller.h": _fill(
-            h_tpl, {"BANNER": head("The firmware controller API."), **_header(fields)}
+            h_tpl, {"BANNER": head("The firmware controller API."), **_header(law, fields)}
         ),
         "ssmr_controller.c": _fill(
             c_tpl,
             {
                 "BANNER": head("General build: every gain and option is a run-time parameter."),
-                **_source(fields, general_law, frozen=False),
+                **_source(law, fields, general_law, frozen=False),
             },
         ),
         "ssmr_controller_frozen.c": _fill(
@@ -246,7 +322,7 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
                     f"Frozen build: gains and options of scenario {scenario_name} compiled in"
                     f" (law from {frozen_fn.name})."
                 ),
-                **_source(fields, frozen_law, frozen=True),
+                **_source(law, fields, frozen_law, frozen=True),
             },
         ),
         "example_plant.c": _plant_source(model_c, head("Example plant (double): the world.")),
@@ -307,7 +383,7 @@ def render(scenario_name: str = "paper", generated: Path = GENERATED_DIR) -> Fir
             "FROZEN_SOURCE": frozen_fn.name,
         },
     )
-    return Firmware(files, digest, frozen_fn.name)
+    return Firmware(files, digest, frozen_fn.name, law.name)
 
 
 def _fields_table(fields: list[fl.Field]) -> str:
@@ -366,13 +442,19 @@ def is_firmware_folder(folder: Path) -> tuple[bool, str]:
     )
 
 
-def write(out: Path = DIST_DIR, scenario_name: str = "paper", raw: str | None = None) -> Firmware:
+def write(
+    out: Path = DIST_DIR,
+    scenario_name: str = "paper",
+    raw: str | None = None,
+    controller: str | None = None,
+) -> Firmware:
     """Render the folder, then write it into a staging folder that replaces ``out`` (which
     must be empty, missing or an earlier firmware folder: see :func:`is_firmware_folder`).
-    ``raw`` is the --out text as typed (``.`` and the like are refused)."""
+    ``raw`` is the --out text as typed (``.`` and the like are refused); ``controller`` a
+    law or preset name run on the scenario (default: the scenario's own law)."""
     from ssmr_codegen import session
 
-    fw = render(scenario_name)
+    fw = render(scenario_name, controller=controller)
     with session.OutputSession(raw, out, is_firmware_folder) as ses:
         assert ses.staging is not None
         for name, text in fw.files.items():
@@ -381,6 +463,7 @@ def write(out: Path = DIST_DIR, scenario_name: str = "paper", raw: str | None = 
             "tool": TOOL,
             "kind": KIND,
             "scenario": scenario_name,
+            "controller": fw.law,
             "inputs_sha256": fw.input_hash,
             "files": sorted(fw.files),
         }
@@ -389,11 +472,24 @@ def write(out: Path = DIST_DIR, scenario_name: str = "paper", raw: str | None = 
     return fw
 
 
+def _controller_names() -> list[str]:
+    from ssmr_codegen.runtime import presets
+
+    return [n for n, (law, _) in presets.presets().items() if DECLARATIONS[law].firmware]
+
+
 def main(argv: list[str] | None = None) -> int:
     from ssmr_codegen import session
 
     ap = cli.Parser(prog=cli.prog("python -m ssmr_codegen.firmware"), description=__doc__)
     ap.add_argument("--scenario", default="paper", help="shipped scenario name or TOML file")
+    ap.add_argument(
+        "--controller",
+        default=None,
+        help="the law (or preset) of the step: one of "
+        + ", ".join(_controller_names())
+        + " (default: the scenario's [controller] type)",
+    )
     ap.add_argument(
         "--out",
         default=None,
@@ -408,12 +504,19 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         out = Path(a.out) if a.out is not None else DIST_DIR
         try:
-            fw = write(out, a.scenario, a.out)
+            fw = write(out, a.scenario, a.out, a.controller)
         except config.ConfigError as exc:
+            if exc.key == "controller.type" and a.controller is not None:
+                raise session.CommandError(f"--controller {a.controller}: {exc.allowed}") from None
             raise session.renamed_flag(exc, "--scenario") from None
+        except ValueError as exc:  # a law without a firmware step
+            raise session.CommandError(f"--controller {a.controller}: {exc}") from None
         except tr.TransformError as exc:
             raise session.CommandError(str(exc)) from None
-        print(f"wrote {len(fw.files)} files to {out} (frozen law from {fw.frozen_source})")
+        print(
+            f"wrote {len(fw.files)} files to {out}: {fw.law} firmware step"
+            f" (frozen law from {fw.frozen_source})"
+        )
         return 0
 
     return session.run_command(body)

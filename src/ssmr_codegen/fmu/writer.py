@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ssmr_codegen import build, layout, provenance, registry, templates
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.firmware import fields as fl
 from ssmr_codegen.firmware import writer as fw
 from ssmr_codegen.paths import dist_dir
@@ -79,6 +80,12 @@ UNITS: dict[str, tuple[str, dict[str, int]]] = {
     "N m/s": ("N.m/s", {"kg": 1, "m": 2, "s": -3}),
     "1/s": ("1/s", {"s": -1}),
     "1/m^2": ("1/m2", {"m": -2}),
+    # the baselines' gains (controllers/*/__init__.py)
+    "1/s^2": ("1/s2", {"s": -2}),
+    "N s/m": ("N.s/m", {"kg": 1, "s": -1}),
+    "N m s/rad": ("N.m.s/rad", {"kg": 1, "m": 2, "s": -1, "rad": -1}),
+    "N/m": ("N/m", {"kg": 1, "s": -2}),
+    "N m/rad": ("N.m/rad", {"kg": 1, "m": 2, "s": -2, "rad": -1}),
 }
 # settable bits of the C tables (fmi2_api.inc): before init, in init mode, after init
 SET_INST, SET_INIT, SET_RUN = 1, 2, 4
@@ -203,6 +210,13 @@ def plant_variables(s: config.Scenario) -> list[Var]:
                 None, rate[unit], "calculated", derivative=name)
         )  # fmt: skip
     return out
+
+
+def _law_text(law: str) -> str:
+    """The controller FMU's one-line description of its law."""
+    if law == DEFAULT:
+        return "Backstepping + adaptive NTSMC"
+    return f"Backstepping + {law} ({DECLARATIONS[law].doc.strip().splitlines()[0].rstrip('.')})"
 
 
 def controller_variables(s: config.Scenario) -> list[Var]:
@@ -450,9 +464,12 @@ def input_hash(s: config.Scenario, generated: Path = GENERATED_DIR) -> str:
     return provenance.digest(paths, None, [fw.input_hash(s, generated), scenario_json])
 
 
-def render(scenario: str = "paper", generated: Path = GENERATED_DIR) -> list[Fmu]:
-    """Render both FMUs' text files (nothing is written or compiled)."""
-    s = config.load(scenario)
+def render(
+    scenario: str = "paper", generated: Path = GENERATED_DIR, controller: str | None = None
+) -> list[Fmu]:
+    """Render both FMUs' text files (nothing is written or compiled). The controller FMU
+    runs the firmware step of the scenario's law, or of ``controller`` (a law or preset)."""
+    s = fw.scenario_for(scenario, controller)
     digest = input_hash(s, generated)
     api = (TEMPLATES / "fmi2_api.inc.in").read_text(encoding="utf-8")
     out = []
@@ -494,7 +511,7 @@ def render(scenario: str = "paper", generated: Path = GENERATED_DIR) -> list[Fmu
     }
     out.append(Fmu("ssmr_plant", files, digest, srcs))
 
-    firmware = fw.render(scenario, generated)
+    firmware = fw.render(scenario, generated, controller)
     vs = controller_variables(s)
     _number_vrs(vs)
     defines, tables = _c_tables(vs)
@@ -533,7 +550,7 @@ def render(scenario: str = "paper", generated: Path = GENERATED_DIR) -> list[Fmu
             "ssmr_controller",
             vs,
             digest,
-            "Backstepping + adaptive NTSMC of a skid-steer robot: the firmware step "
+            _law_text(firmware.law) + " of a skid-steer robot: the firmware step "
             "ssmr_step, one call per communication step (= the control period T_c)",
             False,
             T_c,
@@ -594,14 +611,21 @@ def is_fmu_folder(folder: Path) -> tuple[bool, str]:
     )
 
 
-def write(out: Path = DIST_DIR, scenario: str = "paper", raw: str | None = None) -> list[Path]:
+def write(
+    out: Path = DIST_DIR,
+    scenario: str = "paper",
+    raw: str | None = None,
+    controller: str | None = None,
+) -> list[Path]:
     """Render, compile and zip both FMUs into a staging folder that then replaces ``out``
     (empty, missing or an earlier FMU folder: :func:`is_fmu_folder`); returns the .fmu
-    paths. ``raw`` is the --out text as typed."""
+    paths. ``raw`` is the --out text as typed; ``controller`` the law (or preset) of the
+    controller FMU, by default the scenario's."""
     from ssmr_codegen import session
 
     fmi_headers()  # fail early and clearly without FMPy
-    fmus = render(scenario)
+    fmus = render(scenario, controller=controller)
+    law = fw.scenario_for(scenario, controller).controller.type
     names = []
     with session.OutputSession(raw, out, is_fmu_folder) as ses:
         staging = ses.staging
@@ -628,7 +652,8 @@ def write(out: Path = DIST_DIR, scenario: str = "paper", raw: str | None = None)
                 shutil.move(str(tmp_zip), target)
                 target.chmod(0o644)
             names.append(target.name)
-        marker = {"tool": TOOL, "kind": KIND, "scenario": scenario, "files": names}
+        marker = {"tool": TOOL, "kind": KIND, "scenario": scenario, "controller": law,
+                  "files": names}  # fmt: skip
         (staging / MARKER).write_text(json.dumps(marker, indent=2) + "\n", encoding="utf-8")
         folder = ses.commit()
     return [folder / n for n in names]

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.controllers import DECLARATIONS
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.plants import PlantDeclaration
 from ssmr_codegen.runtime.config import (
@@ -364,16 +365,17 @@ def sampled_settings(scenario: Scenario, variant: str) -> np.ndarray:
     return np.array(layout.sampled_settings(scenario, period_steps(scenario), variant == "fast"))
 
 
-def _bind_sampled(lib: build.Library) -> tuple[Any, Any, Any, Any]:
+def _bind_sampled(lib: build.Library, stem: str) -> tuple[Any, Any, Any, Any]:
+    """The exported functions of a law's sampled loop (generated/<stem>.c, names <stem>_*)."""
     ptr = ctypes.c_void_p
-    init = lib.c_function("ssmr_sampled_init")
+    init = lib.c_function(f"{stem}_init")
     init.restype, init.argtypes = ctypes.c_int, [ptr] * 4
-    loop = lib.c_function("ssmr_sampled_loop")
+    loop = lib.c_function(f"{stem}_loop")
     loop.restype = ctypes.c_int
     loop.argtypes = [ptr] * 5 + [ctypes.c_long] + [ptr] * 3
-    size = lib.c_function("ssmr_sampled_ctx_bytes")
+    size = lib.c_function(f"{stem}_ctx_bytes")
     size.restype, size.argtypes = ctypes.c_long, []
-    counters = lib.c_function("ssmr_sampled_counters")
+    counters = lib.c_function(f"{stem}_counters")
     counters.restype, counters.argtypes = None, [ptr, ptr]
     return init, loop, size, counters
 
@@ -388,18 +390,29 @@ def run_sampled(
 ) -> RunInfo:
     """The sampled-data run: :func:`run`'s interface, blocks with ``z`` (:data:`EXTRA`).
 
-    One C call per block (generated/ssmr_sampled.c): every control period the sensor model,
-    the delay and the firmware's ``ssmr_step``; the torque held (and lagged) over RK4 steps
-    of dt. The noise is drawn here with NumPy from ``[sensor] seed`` (5 standard normals
-    per control instant, in time order, so the sequence does not depend on the blocks).
+    One C call per block (the law's generated/ssmr_sampled*.c, its declaration's
+    ``firmware`` stem): every control period the sensor model, the delay and the law's
+    firmware ``ssmr_step``; the torque held (and lagged) over RK4 steps of dt. The noise is
+    drawn here with NumPy from ``[sensor] seed`` (5 standard normals per control instant,
+    in time order, so the sequence does not depend on the blocks). A baseline records its
+    signals with its own closed loop (variant = the law's name) and takes its longer p.
     """
     h = scenario.simulation.dt
     n = scenario.n_steps
     m = period_steps(scenario)
     nx, ny, nz = len(layout.STATE), len(layout.SIGNALS), len(EXTRA)
-    p = scenario.params()
-    variant = variant or build.select_variant(p)
-    init, loop, size, counters = _bind_sampled(lib)
+    law = scenario.controller.type
+    stem = DECLARATIONS[law].firmware
+    if not stem:
+        raise ValueError(f"the law {law!r} has no firmware step for sampled mode")
+    if law in layout.LAW_GAINS_BLOCKS:
+        if variant not in (None, law):
+            raise ValueError(f"variant {variant!r} does not implement the law {law!r}")
+        p, variant = scenario.law_params(), law
+    else:
+        p = scenario.params()
+        variant = variant or build.select_variant(p)
+    init, loop, size, counters = _bind_sampled(lib, stem)
     closed_loop = lib.closed_loop_function(variant)
     ctx = ctypes.create_string_buffer(int(size()))
     settings = sampled_settings(scenario, variant)

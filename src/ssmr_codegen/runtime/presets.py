@@ -7,6 +7,7 @@ in step with corrected.toml. compare and montecarlo select controllers through h
 
 from __future__ import annotations
 
+import json
 from dataclasses import fields
 
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT, presets
@@ -35,6 +36,7 @@ def overrides(name: str) -> list[str]:
     out = [] if law == DEFAULT else [f'controller.type="{law}"']
     if scenario:
         c = config.load(scenario).controller
-        out += [f'controller.{f.name}="{getattr(c, f.name)}"' for f in fields(c)
+        # each value as TOML of its type: a number quoted would be refused as a string
+        out += [f"controller.{f.name}={json.dumps(getattr(c, f.name))}" for f in fields(c)
                 if f.name not in _SCENARIO_OWN]  # fmt: skip
     return out

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import layout, registry
-from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
+from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.plants import DEFAULT_PLANT
 from ssmr_codegen.plants import slip as slip_plant
@@ -656,8 +656,9 @@ def check_contact(s: Scenario, need: Any, file: str = "") -> None:
         mj.wheel_mass,
         f"four wheels must weigh less than the robot ({mass:g} kg)",
     )
-    if not DECLARATIONS[s.controller.type].firmware:
-        # a baseline has no firmware step: its generated law runs sampled, measuring exactly
+    if s.controller.type in BASELINES:
+        # on this plant a baseline runs its generated law sampled (plants/mujoco/run.py),
+        # measuring exactly: the firmware's sensor model and rate limit do not apply
         sen, act = s.sensor, s.actuator
         for name, sec, default in (("sensor", sen, Sensor()),):
             for f in fields(sec):

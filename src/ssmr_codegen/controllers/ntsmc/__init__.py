@@ -12,7 +12,8 @@ from ssmr_codegen.blocks import Entry, Option, entries
 NAME = "ntsmc"
 #: the candidate Lyapunov function the toolkit checks, and what else the law offers
 LYAPUNOV = "(32)"
-FIRMWARE = True
+#: its sampled-data loop (firmware step inside): generated/ssmr_sampled.c, ssmr_sampled_init ...
+FIRMWARE = "ssmr_sampled"
 GENERATED = "ssmr_sim"
 #: the corrected design: the paper's law with the options of scenarios/corrected.toml
 PRESETS = {"ntsmc_corrected": "corrected"}
