@@ -59,6 +59,28 @@ def test_a_baselines_row_equals_simulate_with_its_type(tmp_path: Path) -> None:
     assert row == compare.row_from("smc", {"metrics": summary["metrics"]}, "")
 
 
+def test_every_law_runs_sampled_on_the_realistic_robot(tmp_path: Path) -> None:
+    """paper_realistic (sampled control, saturation, noise, delay): five full rows, each
+    law through its own firmware step, and a baseline's row is simulate's with its type."""
+    out = tmp_path / "cmp"
+    short = ["--set", "simulation.T=3"]
+    args = ["--config", "paper_realistic", *short, "--no-plots", "--out", str(out)]
+    assert compare.main(args) == 0
+    rows = {r["controller"]: r for r in json.loads((out / "comparison.json").read_text())["rows"]}
+    assert list(rows) == ALL
+    for name, row in rows.items():
+        assert not row["fault"] and row["diverged"] is False, (name, row["fault"])
+        assert row["rms_position_error"] is not None, name
+        summary = json.loads((out / name / "summary.json").read_text())
+        assert summary["run"]["sampled"]["control"] == "sampled"
+        assert summary["run"]["sampled"]["control_periods"] > 0
+    alone = tmp_path / "alone"
+    sets = ["--config", "paper_realistic", "--set", 'controller.type="smc"', *short]
+    assert simulate(["--no-plots", "--out", str(alone), *sets]) == 0
+    summary = json.loads((alone / "summary.json").read_text())
+    assert rows["smc"] == compare.row_from("smc", {"metrics": summary["metrics"]}, "")
+
+
 def test_a_diverging_controller_gets_a_row(tmp_path: Path) -> None:
     out = tmp_path / "cmp"
     args = ["--set", "reference.v_ref=3.16", "--set", "simulation.T=1", "--no-plots"]

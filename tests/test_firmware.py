@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from ssmr_codegen import build, layout, registry
+from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.firmware import laws
 from ssmr_codegen.firmware import native as nt
 from ssmr_codegen.firmware import transform as tr
 from ssmr_codegen.firmware import writer
@@ -30,9 +32,48 @@ FILES = {
 }  # fmt: skip
 
 
+#: every law with a firmware step (its declaration says so): the tests below that take
+#: ``law`` run for each, on the paper scenario with the law's declared default gains
+LAWS = laws.with_firmware()
+
+
+def _controller(law: str) -> str | None:
+    """The --controller of a law on the paper scenario (None: the scenario's own law)."""
+    return None if law == DEFAULT else law
+
+
 @pytest.fixture(scope="module")
 def src() -> Path:
     return nt.source_dir("paper")
+
+
+@pytest.fixture(scope="module", params=LAWS)
+def law_src(request: pytest.FixtureRequest) -> Path:
+    """The firmware folder of each law on the paper scenario."""
+    return nt.source_dir("paper", controller=_controller(request.param))
+
+
+def test_every_law_has_a_firmware_step() -> None:
+    """Every declared law renders a firmware folder with the same API, from its own
+    generated controller, and its sampled-data loop is generated."""
+    from ssmr_codegen.controllers import DECLARATIONS
+
+    assert set(LAWS) == set(DECLARATIONS)
+    api = None
+    for law in LAWS:
+        fw = writer.render("paper", controller=_controller(law))
+        assert fw.law == law
+        h = fw.files["ssmr_controller.h"]
+        protos = re.findall(r"^\S[^\n]*\bssmr_\w+\([^;]*\);", h, re.M)
+        api = api or protos
+        assert protos == api, law  # the same init/step API, word for word
+        own = laws.law(law)
+        for name in own.foreign:  # another law's gains: no field, never read
+            assert f" {name};" not in h
+        for a in own.arrays:
+            for n in a.names:
+                assert f"#define SSMR_{a.prefix}_{n.upper()} " in h
+        assert (build.GENERATED_DIR / f"{own.sampled}.c").exists()
 
 
 # --- generation ----------------------------------------------------------------------------
@@ -150,20 +191,20 @@ def test_transformed_double_equals_generated_bit_for_bit(tmp_path: Path) -> None
 
 # --- strict builds ---------------------------------------------------------------------------
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
-def test_strict_builds(src: Path, cc: str, tmp_path: Path) -> None:
+def test_strict_builds(law_src: Path, cc: str, tmp_path: Path) -> None:
     if not shutil.which(cc):
         pytest.skip(f"{cc} not installed (.ci/run installs it)")
     for real in ("double", "float"):
         for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c", "example_plant.c"):
-            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(src / file)]
+            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(law_src / file)]
             r = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
             assert r.returncode == 0 and not r.stderr, f"{cc} {real} {file}:\n{r.stderr}"
 
 
-def test_float_build_has_no_double_arithmetic(src: Path) -> None:
+def test_float_build_has_no_double_arithmetic(law_src: Path) -> None:
     """No double libm call or double literal is left for the float build to promote."""
     for file in ("ssmr_controller.c", "ssmr_controller_frozen.c"):
-        text = (src / file).read_text()
+        text = (law_src / file).read_text()
         law = text[text.index("static void ssmr_law(") :]
         law = law[: law.index("\n}\n")]
         assert not re.search(r"\b(sqrt|pow|sin|cos|tanh|fabs|exp|log)\(", law)
@@ -234,18 +275,20 @@ def test_valgrind_clean(src: Path, tmp_path: Path) -> None:
         ("general", {"tau_max": 150.0, "anti_windup": 0}),
     ],
 )
-def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_firmware_equals_python_rule(law: str, variant: str, settings: dict[str, float]) -> None:
     """The C step in double equals the same discrete rule in Python over the toolkit's
-    compiled controller, bit for bit, over the paper scenario's first 2 s."""
-    fw = nt.FirmwareController(variant, "double")
+    compiled controller (the law's own), bit for bit, over the paper scenario's first 2 s."""
+    fw = nt.FirmwareController(variant, "double", controller=_controller(law))
     assert fw.init(**settings) == nt.OK
-    p = config.load("paper").params()
+    p = writer.scenario_for("paper", _controller(law)).law_params()
     py = nt.PythonStep(
         p,
         tau_max=settings.get("tau_max", registry.NO_TAU_LIMIT),
         tau_rate_max=settings.get("tau_rate_max", 0.0),
         anti_windup=bool(settings.get("anti_windup", 1)),
         variant="fast" if variant == "frozen" else "generic",
+        law=law,
     )
     a = nt.closed_loop(fw.step, T=2.0)
     b = nt.closed_loop(py.step, T=2.0)
@@ -257,12 +300,13 @@ def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -
         assert (np.abs(a["tau"]) == settings["tau_max"]).any()  # the limit was reached
 
 
-def test_float_controller_within_1mm_of_double() -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_float_controller_within_1mm_of_double(law: str) -> None:
     """Controller in float, plant in double: no NaN, tracked-point error within 1 mm of the
     all-double run after 5 s (first 20 s of the paper scenario, across the mu_x step)."""
     runs = {}
     for real in ("double", "float"):
-        fw = nt.FirmwareController("general", real)
+        fw = nt.FirmwareController("general", real, controller=_controller(law))
         assert fw.init() == nt.OK
         runs[real] = nt.closed_loop(fw.step, T=20.0)
     d, f = runs["double"], runs["float"]
@@ -335,8 +379,9 @@ R0 = np.array([2.01, 1.0, 0.8, 0.5, 0.2, 0.0, 0.0])
 
 @pytest.mark.parametrize("variant", ["general", "frozen"])
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_bad_measurement_and_reference(variant: str, real: str) -> None:
-    fw = nt.FirmwareController(variant, real)
+@pytest.mark.parametrize("law", LAWS)
+def test_bad_measurement_and_reference(law: str, variant: str, real: str) -> None:
+    fw = nt.FirmwareController(variant, real, controller=_controller(law))
     assert fw.init(hold_periods=3) == nt.OK
     status, tau_good = fw.step(Y0, R0)
     assert status == nt.OK and np.isfinite(tau_good).all()
@@ -361,8 +406,9 @@ def test_bad_measurement_and_reference(variant: str, real: str) -> None:
     assert status == nt.OK and np.isfinite(tau).all() and fw.state.held == 0
 
 
-def test_hold_zero_periods_gives_zero_torque() -> None:
-    fw = nt.FirmwareController("general", "double")
+@pytest.mark.parametrize("law", LAWS)
+def test_hold_zero_periods_gives_zero_torque(law: str) -> None:
+    fw = nt.FirmwareController("general", "double", controller=_controller(law))
     assert fw.init(hold_periods=0) == nt.OK
     fw.step(Y0, R0)
     status, tau = fw.step(np.full(5, np.nan), R0)
@@ -370,9 +416,10 @@ def test_hold_zero_periods_gives_zero_torque() -> None:
 
 
 @pytest.mark.parametrize("variant", ["general", "frozen"])
-def test_bad_params_name_the_field(variant: str) -> None:
-    fw = nt.FirmwareController(variant, "double")
-    fields = writer.all_fields(config.load("paper"))
+@pytest.mark.parametrize("law", LAWS)
+def test_bad_params_name_the_field(law: str, variant: str) -> None:
+    fw = nt.FirmwareController(variant, "double", controller=_controller(law))
+    fields = writer.all_fields(writer.scenario_for("paper", _controller(law)))
     for idx, field in enumerate(fields):
         fw.lib.ssmr_config_default(ctypes.byref(fw.config))
         bad = math.nan if field.kind == "real" else int(field.hi) + 1

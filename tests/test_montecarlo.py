@@ -499,9 +499,8 @@ def test_resume_completes_every_controller(tmp_path: Path) -> None:
     assert json.loads((cut / "summary.json").read_text())["engine"]["runs_run"] == 8
 
 
-def test_baselines_in_sampled_mode_are_refused(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_baselines_run_in_sampled_mode(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Each law runs its own firmware step in a sampled study (the same draws for both)."""
     out = tmp_path / "s"
     code, err = cli(
         [
@@ -519,7 +518,10 @@ def test_baselines_in_sampled_mode_are_refused(
         ],
         capsys,
     )
-    assert code == 2 and err.count("\n") == 1 and "--controllers smc: not applicable" in err, err
-    assert not out.exists()
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["by_controller"]) == {"ntsmc", "smc"}
+    table = rows(out)
+    assert len(table) == 4 and {r["controller"] for r in table} == {"ntsmc", "smc"}
     code, err = cli(["--n", "2", *FAST, "--controllers", "ntsmc,ntsmc"], capsys)
     assert code == 2 and "named twice" in err and err.count("\n") == 1

@@ -11,13 +11,21 @@ import numpy as np
 import pytest
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.firmware import native, sampled, writer
+from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.firmware import laws, native, sampled, writer
 from ssmr_codegen.runtime import config, engine
 from ssmr_codegen.simulate import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLED = 'simulation.control="sampled"'
 POSE = ("X", "Y", "theta", "v", "omega", "X_ref", "Y_ref", "theta_ref")
+#: every law with a firmware step: sampled mode runs each through its own
+LAWS = laws.with_firmware()
+
+
+def _law(law: str) -> list[str]:
+    """The override selecting ``law`` (none for the default, so its runs stay as they were)."""
+    return [] if law == DEFAULT else [f'controller.type="{law}"']
 
 
 @pytest.fixture(scope="module")
@@ -33,11 +41,13 @@ def _pose(r: engine.Result) -> np.ndarray:
     return np.column_stack([r.state(k) for k in POSE])
 
 
-def test_generated_loop_embeds_the_firmware_step_verbatim() -> None:
-    """generated/ssmr_sampled.c holds the firmware's header and general source as written
-    by the firmware writer (only the source's own #include of the header is dropped)."""
-    text = (ROOT / "generated" / "ssmr_sampled.c").read_text()
-    fw = writer.render("paper")
+@pytest.mark.parametrize("law", LAWS)
+def test_generated_loop_embeds_the_firmware_step_verbatim(law: str) -> None:
+    """Each law's generated/ssmr_sampled*.c holds its firmware's header and general source
+    as written by the firmware writer (only the source's own #include of the header is
+    dropped)."""
+    text = (ROOT / "generated" / f"{sampled.file_name(law)}.c").read_text()
+    fw = writer.render("paper", controller=None if law == DEFAULT else law)
     assert fw.files["ssmr_controller.h"] in text
     body = fw.files["ssmr_controller.c"].replace('#include "ssmr_controller.h"\n', "", 1)
     assert body in text
@@ -45,16 +55,18 @@ def test_generated_loop_embeds_the_firmware_step_verbatim() -> None:
 
 
 @pytest.mark.parametrize("rate,substeps", [(1000.0, 1), (200.0, 5)])
+@pytest.mark.parametrize("law", LAWS)
 def test_sampled_equals_the_documented_discrete_scheme(
-    lib: build.Library, rate: float, substeps: int
+    lib: build.Library, law: str, rate: float, substeps: int
 ) -> None:
     """No limits, no noise: the C loop equals, bit for bit, the hand-written scheme of
     firmware/native.py (PythonStep: the firmware rule in Python over the compiled law;
-    closed_loop: RK4 of the plant with the torque held)."""
-    r = _run(lib, "simulation.T=2.0", f"simulation.control_rate={rate}")
+    closed_loop: RK4 of the plant with the torque held), for every law."""
+    r = _run(lib, *_law(law), "simulation.T=2.0", f"simulation.control_rate={rate}")
+    assert r.sampled is not None and r.sampled["control"] == "sampled"
     T_c = 1.0 / rate
-    p = config.load("paper").params()
-    step = native.PythonStep(p, T_c=T_c, tau_max=config.NO_TAU_LIMIT, variant="generic")
+    p = config.load("paper", _law(law)).law_params()
+    step = native.PythonStep(p, T_c=T_c, tau_max=config.NO_TAU_LIMIT, variant="generic", law=law)
     ref = native.closed_loop(step.step, "paper", T=2.0, T_c=T_c, substeps=substeps)
     mine = _pose(r)[::substeps]
     np.testing.assert_array_equal(mine, ref["x"])
@@ -78,11 +90,12 @@ def test_sampled_approaches_the_continuous_run_first_order(lib: build.Library) -
 
 
 @pytest.mark.parametrize("lag", [0.0, 0.01])
+@pytest.mark.parametrize("law", LAWS)
 def test_applied_torque_within_limit_and_held_between_instants(
-    lib: build.Library, lag: float
+    lib: build.Library, law: str, lag: float
 ) -> None:
-    r = _run(lib, "simulation.T=3.0", "simulation.control_rate=200", "actuator.tau_max=150",
-             f"actuator.motor_lag={lag}")  # fmt: skip
+    r = _run(lib, *_law(law), "simulation.T=3.0", "simulation.control_rate=200",
+             "actuator.tau_max=150", f"actuator.motor_lag={lag}")  # fmt: skip
     for side in ("left", "right"):
         tau = r.signal(f"tau_{side}")
         assert np.abs(tau).max() <= 150.0
@@ -188,8 +201,9 @@ def test_sampled_series_holds_command_and_measurement(tmp_path: Path) -> None:
         assert (out / fig).is_file()
 
 
-def test_generated_loop_builds_with_the_firmware_strict_flags(tmp_path: Path) -> None:
-    src = ROOT / "generated" / "ssmr_sampled.c"
+@pytest.mark.parametrize("law", LAWS)
+def test_generated_loop_builds_with_the_firmware_strict_flags(tmp_path: Path, law: str) -> None:
+    src = ROOT / "generated" / f"{sampled.file_name(law)}.c"
     for cc in ("gcc", "clang"):
         if shutil.which(cc) is None:
             continue

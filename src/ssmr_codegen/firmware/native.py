@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout, registry
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.firmware import laws as lw
 from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
@@ -189,9 +190,10 @@ class PythonStep:
     """The discrete rule of ssmr_step in Python over the toolkit's compiled controller.
 
     Same operations in the same order as the C step (double), valid inputs only. ``p`` is
-    the packed parameter vector (layout.PARAMS); ``xc0`` the controller's initial states
-    x_c(0) (layout.CONTROLLER_STATES), None for the paper scenario's, which ssmr_init sets
-    (the X_ICR estimator starts at the robot's position and X_ICR0, not at zeros).
+    the law's packed parameter vector (layout.law_params); ``xc0`` the controller's initial
+    states x_c(0) (layout.CONTROLLER_STATES), None for the paper scenario's, which
+    ssmr_init sets (the X_ICR estimator starts at the robot's position and X_ICR0, not at
+    zeros). ``law`` is the law (a baseline runs its own controller_<law>, variant ignored).
     """
 
     p: np.ndarray
@@ -201,22 +203,23 @@ class PythonStep:
     anti_windup: bool = True
     variant: str = "generic"
     xc0: np.ndarray | None = None
+    law: str = DEFAULT
 
     def __post_init__(self) -> None:
-        self.f = build.load().controller_function(self.variant)
-        nr, nn, ng, no = (len(a.names) for a in lw.law().arrays)
+        fw = lw.law(self.law)
+        self.f = build.load().controller_function(self.variant if fw.fast else self.law)
         p = self.p
-        self.parts = (p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng])
-        self.options = p[nr + nn + ng : nr + nn + ng + no]
+        arrays = [p[a.offset : a.offset + len(a.names)] for a in fw.arrays]
+        self.options = arrays[[a.name for a in fw.arrays].index("options")]
+        self.parts = tuple(arrays)
         xc0 = config.load("paper").initial_state()[layout.XC] if self.xc0 is None else self.xc0
         self.xc = np.array(xc0, dtype=float)
         assert self.xc.shape == (len(layout.CONTROLLER_STATES),), "xc0: one per x_c entry"
         self.tau = np.zeros(2)
 
     def step(self, y: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
-        robot, nominal, gains = self.parts
         y = np.array(y, dtype=float)
-        out = self.f(y[:3], y[3:5], r[:3], r[3:7], self.xc, robot, nominal, gains, self.options)
+        out = self.f(y[:3], y[3:5], r[:3], r[3:7], self.xc, *self.parts)
         tau_cmd, xc_dot, S = out[0].copy(), out[1].copy(), out[2].copy()
         tau = np.empty(2)
         rate_step = self.tau_rate_max * self.T_c
