@@ -20,10 +20,9 @@ import pytest
 
 from ssmr_codegen import build, layout, registry
 from ssmr_codegen.controllers import DEFAULT
-from ssmr_codegen.firmware import laws
+from ssmr_codegen.firmware import laws, writer
 from ssmr_codegen.firmware import native as nt
 from ssmr_codegen.firmware import transform as tr
-from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
 
 FILES = {
