@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.firmware import native
+from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.firmware import laws, native
 from ssmr_codegen.fmu import cosim, writer
 from ssmr_codegen.runtime import config
 
@@ -333,3 +334,25 @@ def test_sanitizers(tmp_path: Path, model: str) -> None:
     assert res.returncode == 0, res.stdout + res.stderr
     assert "parameter a = -1 is out of its range" in res.stdout
     assert "GUID {wrong} does not match" in res.stdout
+
+
+@pytest.mark.parametrize("law", [n for n in laws.with_firmware() if n != DEFAULT])
+def test_controller_fmu_of_every_law_equals_its_firmware(tmp_path: Path, law: str) -> None:
+    """The controller FMU of a baseline law (``--controller``) steps exactly its firmware:
+    its gains are parameters, the NTSMC's are not, and the torques match bit for bit."""
+    fmu = next(p for p in writer.write(tmp_path, "paper", controller=law) if "controller" in p.stem)
+    md = fmpy.read_model_description(str(fmu))
+    names = {v.name for v in md.modelVariables}
+    own = laws.law(law)
+    assert {n for a in own.arrays if a.name == "law_gains" for n in a.names} <= names
+    assert not names & own.foreign
+    assert law in md.description
+    fc = native.FirmwareController(controller=law)
+    assert fc.init() == native.OK
+    ref = native.closed_loop(fc.step, "paper", T=2.0)
+    step, c = cosim.controller_fmu_step(fmu)
+    try:
+        r = native.closed_loop(step, "paper", T=2.0)
+    finally:
+        c.close()
+    assert np.array_equal(r["x"], ref["x"]) and np.array_equal(r["tau"], ref["tau"])

@@ -381,9 +381,23 @@ def render(
             "SCENARIO": scenario_name,
             "FIELDS": _fields_table(fields),
             "FROZEN_SOURCE": frozen_fn.name,
+            "LAW": law.name,
+            "LAW_TITLE": _law_title(law.name),
+            "COMMAND": _command(scenario_name, law.name),
         },
     )
     return Firmware(files, digest, frozen_fn.name, law.name)
+
+
+def _law_title(name: str) -> str:
+    """The README's first line: what the law is (its declaration's first docstring line)."""
+    if name == DEFAULT:
+        return (
+            "Backstepping kinematic loop + adaptive nonsingular terminal sliding mode (NTSMC)"
+            " torque law"
+        )
+    first = DECLARATIONS[name].doc.strip().splitlines()[0].rstrip(".")
+    return f"Backstepping kinematic loop + `{name}` torque law ({first})"
 
 
 def _fields_table(fields: list[fl.Field]) -> str:
