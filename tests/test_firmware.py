@@ -110,17 +110,23 @@ def test_literals() -> None:
 
 
 # --- the transformed law equals the generated code bit for bit ----------------------------
+#: (generated file, function) of every function the firmware rewrites: each law's
+#: controller (laws.py), the default's specialisation, the example's plant
+_TRANSFORMED = (
+    *((f"{laws.law(n).generated}.c", laws.law(n).function) for n in LAWS),
+    ("ssmr_fast.c", "controller_fast"),
+    ("ssmr_model.c", "plant_dynamics"),
+)
+
+
 def _shim(tmp: Path) -> ctypes.CDLL:
     """The transformed (unbound) laws and plant in double, with the template's macros."""
     tpl = (writer.TEMPLATES / "ssmr_controller.c.in").read_text()
     macros = tpl[tpl.index("#define SSMR_CAT_") : tpl.index("/* The control law")]
+    macros = macros.replace("@HELPERS@", writer.SQ_HELPER)
     parts = ["#include <math.h>", "typedef double ssmr_real;", "#define SSMR_REAL double", macros]
     gen = build.GENERATED_DIR
-    for file, name in (
-        ("ssmr_control.c", "controller"),
-        ("ssmr_fast.c", "controller_fast"),
-        ("ssmr_model.c", "plant_dynamics"),
-    ):
+    for file, name in _TRANSFORMED:
         fn = tr.extract((gen / file).read_text(), name)
         parts.append(tr.transform(fn, "law_" + name))
         ins, outs = tr._names(fn.signature)
@@ -149,6 +155,8 @@ def _random_inputs(rng: np.random.Generator, f: build.CompiledFunction) -> list[
             v = rng.uniform(0.1, 30, 18)
             v[[5, 6]] = rng.uniform(1.05, 1.95, 2)
             v[[11, 12]] = rng.uniform(0.05, 0.95, 2)
+        elif name == "law_gains":  # a baseline's own gains: positive
+            v = rng.uniform(0.1, 30, r * c)
         elif name == "options":
             # nominal_model, compensation, adaptation, friction, epsilon, kinematics (all four),
             # point_x, icr_margin, the X_ICR estimator's gains, command_filter, its bandwidth
@@ -174,7 +182,7 @@ def test_transformed_double_equals_generated_bit_for_bit(tmp_path: Path) -> None
     shim = _shim(tmp_path)
     lib = build.load()
     rng = np.random.default_rng(16)
-    for name in ("controller", "controller_fast", "plant_dynamics"):
+    for _, name in _TRANSFORMED:
         f = lib.function(name)
         t = getattr(shim, "t_" + name)
         for _ in range(400):

@@ -429,8 +429,9 @@ def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str,
 
 def measurements(scenario: str = "paper") -> dict[str, object]:
     """Everything the firmware README reports, for ``make bench`` to print: callgrind
-    instructions per step (-O2; unsaturated and saturated), and the Cortex-M4F footprint.
-    Rows needing a missing tool are None."""
+    instructions per step (-O2; unsaturated and saturated), and the Cortex-M4F footprint,
+    of the scenario's law; then the instructions of every other law's step (keys end in
+    the law's name). Rows needing a missing tool are None."""
     out: dict[str, object] = {}
     have_valgrind = shutil.which("valgrind") is not None
     for variant in SOURCES:
@@ -443,4 +444,15 @@ def measurements(scenario: str = "paper") -> dict[str, object]:
                     else None
                 )
         out[f"arm_{variant}"] = arm_footprint(variant, scenario)
+    # every other law's step on the same scenario (unsaturated): the same API, its own law
+    for law in lw.with_firmware():
+        if law == DEFAULT:
+            continue
+        for variant in SOURCES:
+            for real in REALS:
+                out[f"instructions_{variant}_{real}_{law}"] = (
+                    instructions_per_step(variant, real, scenario, controller=law)
+                    if have_valgrind
+                    else None
+                )
     return out

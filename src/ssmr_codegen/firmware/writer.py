@@ -181,6 +181,16 @@ def _header(law: lw.LawFirmware, fields: list[fl.Field]) -> dict[str, str]:
     }
 
 
+#: casadi_sq as a static helper (rewritten calls: transform.FUNCTIONS)
+SQ_HELPER = "\nstatic ssmr_real ssmr_sq(ssmr_real x) { return x * x; }\n"
+
+
+def helpers(code: str) -> str:
+    """The template's @HELPERS@: the helpers the law calls, and only those (a static
+    function no law calls would fail -Wunused-function)."""
+    return SQ_HELPER if "ssmr_sq(" in code else ""
+
+
 def _source(law: lw.LawFirmware, fields: list[fl.Field], code: str, frozen: bool) -> dict[str, str]:
     packed = {a.name for a in law.arrays}
     defaults = [f"  cfg->{f.name} = {_c_value(f, f.default)};" for f in fields]
@@ -207,10 +217,8 @@ def _source(law: lw.LawFirmware, fields: list[fl.Field], code: str, frozen: bool
         ]
     initial = [f"  st->xc[{f.index}] = cfg->{f.name};" for f in fields if f.array == "xc"]
     names = [f'    case {f.code}: return "{f.name}";' for f in fields]
-    # helpers of the law only where it calls them (-Wunused-function)
-    helpers = "\nstatic ssmr_real ssmr_sq(ssmr_real x) { return x * x; }\n"
     return {
-        "HELPERS": helpers if "ssmr_sq(" in code else "",
+        "HELPERS": helpers(code),
         "LAW": code,
         "DEFAULTS": "\n".join(defaults),
         "CHECKS": "\n".join(checks),
