@@ -7,6 +7,7 @@ do not depend on a `make firmware` having run.
 from __future__ import annotations
 
 import ctypes
+import json
 import math
 import os
 import re
@@ -481,3 +482,27 @@ def test_frozen_build_of_a_general_scenario(tmp_path: Path) -> None:
         r = subprocess.run([str(exe), "10"], capture_output=True, text=True, check=True)
         err = float(re.search(r"final tracked-point error = (\S+) m", r.stdout).group(1))
         assert err < 0.005
+
+
+@pytest.mark.parametrize("controller", ["foo", "", "ntsmc;rm"])
+def test_unknown_controller_is_one_line_exit_2(
+    controller: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "fw"
+    assert writer.main(["--controller", controller, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--controller {controller}: is not a law or preset" in err
+    assert "smc" in err and not out.exists()
+
+
+def test_controller_option_writes_that_laws_step(tmp_path: Path) -> None:
+    """``--controller smc`` writes the smc step (marker and README say so) with the same
+    files as the default's, and builds with the example."""
+    out = tmp_path / "fw"
+    assert writer.main(["--controller", "smc", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == FILES | {writer.MARKER}
+    marker = json.loads((out / writer.MARKER).read_text())
+    assert marker["controller"] == "smc"
+    assert "CONTROLLER=smc" in (out / "README.md").read_text()
+    h = (out / "ssmr_controller.h").read_text()
+    assert " smc_lambda_1;" in h and " beta_1;" not in h

@@ -241,17 +241,23 @@ T = 1.0
 
 # --- 13: tuning only where every law really runs ----------------------------------------
 def test_tuning_refuses_a_scenario_the_baselines_cannot_run(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     def no_build() -> None:
         raise AssertionError("tuning started instead of refusing")
 
     monkeypatch.setattr(build, "load", no_build)
-    for name in ("paper_realistic", "paper_sampled"):
-        assert tuning.main(["--config", name]) == EXIT_CONFIG
-        err = capsys.readouterr().err
-        assert err.startswith("error: ") and err.count("\n") == 1 and "does not run on" in err
-    assert tuning.runnable_by_every_law("paper").name == "paper"
+    # every law runs sampled through its own firmware step: sampled scenarios are fine
+    for name in ("paper", "paper_realistic", "paper_sampled"):
+        assert tuning.runnable_by_every_law(name).name == name
+    # a baseline on MuJoCo measures exactly (its generated law, not the firmware's sensor
+    # model): a scenario with sensor noise there is one the baselines cannot run
+    f = tmp_path / "noisy_mujoco.toml"
+    toml = 'base = "paper_mujoco"\n[simulation]\ncontrol = "sampled"\n[sensor]\npos_noise = 0.001\n'
+    f.write_text(toml, encoding="utf-8")
+    assert tuning.main(["--config", str(f)]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "does not run on" in err
 
 
 # --- 14: default folders name the controllers -------------------------------------------

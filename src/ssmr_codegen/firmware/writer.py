@@ -1,7 +1,9 @@
 """Write the firmware folder (dist/firmware/): the controller as a standalone C library.
 
-Inputs: generated/ssmr_control.c (controller), generated/ssmr_fast.c (controller_fast),
-generated/ssmr_model.c (the example's plant), layout.py (names), runtime/config.py (ranges),
+Inputs: the law's generated controller (generated/ssmr_control.c ``controller`` and
+generated/ssmr_fast.c ``controller_fast`` for the NTSMC, generated/ssmr_<law>.c
+``controller_<law>`` for a baseline: see laws.py), generated/ssmr_model.c (the example's
+plant), layout.py (names), runtime/config.py (ranges),
 the templates next to this file and one scenario (defaults and the frozen values). Every file
 carries the sha256 of all of them and the tool versions; no timestamps, so regenerating
 gives byte-identical files.
