@@ -24,7 +24,6 @@ from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.firmware import laws, writer
 from ssmr_codegen.firmware import native as nt
 from ssmr_codegen.firmware import transform as tr
-from ssmr_codegen.runtime import config
 
 FILES = {
     "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
@@ -323,15 +322,21 @@ def test_float_controller_within_1mm_of_double(law: str) -> None:
     assert np.abs(f["e_pos"] - d["e_pos"])[after].max() < 1e-3
 
 
-def test_anti_windup_direction_matches_the_law() -> None:
-    """The sign table of the step: d tau_i / d x_c,k = TAU_SIGN[i][j] * dir_k * (positive),
-    with dir = 1 for e_z and for b_hat with the as-printed compensation, sign(S_j) else.
-    Central differences of the compiled controller at random points."""
-    f = build.load().controller
+@pytest.mark.parametrize("law", LAWS)
+def test_anti_windup_direction_matches_the_law(law: str) -> None:
+    """The sign table of the step (one for every law): d tau_i / d x_c,k = TAU_SIGN[i][j] *
+    dir_k * (positive), with dir = 1 for e_z and for b_hat with the as-printed compensation,
+    sign(S_j) else (a baseline's torque does not depend on b_hat). Central differences of
+    the law's compiled controller at random points."""
+    own = laws.law(law)
+    f = build.load().controller_function("generic" if own.fast else law)
     rng = np.random.default_rng(3)
-    p = config.load("paper").params()
+    p = writer.scenario_for("paper", _controller(law)).law_params()
+    # the arguments after the shared robot, nominal, gains, options (a baseline's law_gains)
+    extra = [p[a.offset : a.offset + len(a.names)] for a in own.arrays[4:]]
     nr, nn, ng = len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS)
     tau_sign = ((1, -1), (1, 1))
+    checked = set()
     for _ in range(60):
         options = p[nr + nn + ng : nr + nn + ng + len(layout.OPTIONS)].copy()
         options[1] = rng.integers(3)  # compensation
@@ -342,7 +347,7 @@ def test_anti_windup_direction_matches_the_law() -> None:
         est = [*(q[:2] + rng.normal(size=2) * 0.01), p[nr + 2]]
         xc = np.concatenate([rng.normal(size=2) * 0.1, rng.uniform(0, 3, 4), est, eta])
         args = [q, eta, rng.normal(size=3), np.array([0.5, 0.2, 0.0, 0.0]), xc, p[:nr],
-                p[nr : nr + nn], p[nr + nn : nr + nn + ng], options]  # fmt: skip
+                p[nr : nr + nn], p[nr + nn : nr + nn + ng], options, *extra]  # fmt: skip
         out = f(*args)
         S = out[2].copy()
         for k in range(layout.N_XC_WINDUP):
@@ -356,6 +361,10 @@ def test_anti_windup_direction_matches_the_law() -> None:
             for i in range(2):
                 if abs(d[i]) > 1e-6:
                     assert np.sign(d[i]) == tau_sign[i][j] * direction, (k, i, options, d)
+                    checked.add((k, i))
+    # not vacuous: the torque moved with e_z at some points (smc's only inside its boundary
+    # layer |S| < phi, which these random points mostly miss on the forward channel)
+    assert any(k < 2 for k, _ in checked), checked
 
 
 def test_anti_windup_limits_the_integral_state() -> None:
@@ -443,9 +452,13 @@ def test_bad_params_name_the_field(law: str, variant: str) -> None:
 
 
 # --- measurements ---------------------------------------------------------------------------
-def test_instruction_budget() -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_instruction_budget(law: str) -> None:
+    """Every law's step fits the NTSMC's budget (the baselines measured 804-1075 frozen,
+    933-1456 general at -O2, double: docs/real_robot.md)."""
     if not shutil.which("valgrind"):
         pytest.skip("valgrind not found")
+    c = _controller(law)
     # The robust kinematic loop (point, icr_estimate, the command filter) selects its terms
     # with exact 0/1 weights, so that the com and icr_point results stay bit-identical; a C
     # compiler may not fold x * 0.0 under IEEE rules, so the frozen step still computes the
@@ -453,8 +466,8 @@ def test_instruction_budget() -> None:
     # 1709 -> 2089 general (-O3). The budgets of the step without them were 900 and 1800
     # (bench_targets keeps those targets, reported as missed); folding the weights with
     # selects that vanish once the options are literals is what would win them back.
-    assert nt.instructions_per_step("frozen", "double") <= 1200
-    assert nt.instructions_per_step("general", "double", opt="-O3") <= 2150
+    assert nt.instructions_per_step("frozen", "double", controller=c) <= 1200
+    assert nt.instructions_per_step("general", "double", opt="-O3", controller=c) <= 2150
 
 
 def test_cortex_m4f_cross_build() -> None:

@@ -394,6 +394,7 @@ def render(
             "LAW": law.name,
             "LAW_TITLE": _law_title(law.name),
             "COMMAND": _command(scenario_name, law.name),
+            "LAW_STATES": _law_states(law.name),
         },
     )
     return Firmware(files, digest, frozen_fn.name, law.name)
@@ -408,6 +409,19 @@ def _law_title(name: str) -> str:
         )
     first = DECLARATIONS[name].doc.strip().splitlines()[0].rstrip(".")
     return f"Backstepping kinematic loop + `{name}` torque law ({first})"
+
+
+def _law_states(name: str) -> str:
+    """What the README adds about a baseline's states (the NTSMC's are described above)."""
+    if name == DEFAULT:
+        return ""
+    return (
+        f"\n\nOf the torque loop's states `{name}` integrates e_z (19) only: b0_hat and"
+        " b1_hat have rate 0 and keep their initial values (every law shares the state"
+        " layout, so the step, the FMU and the recorded files are the same for each), and it"
+        " has no compensation option, so the anti-windup rule above acts on e_z alone. The"
+        " kinematic loop's states (X_ICR estimator, command filter) are those of every law."
+    )
 
 
 def _fields_table(fields: list[fl.Field]) -> str:
