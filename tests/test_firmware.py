@@ -7,6 +7,7 @@ do not depend on a `make firmware` having run.
 from __future__ import annotations
 
 import ctypes
+import json
 import math
 import os
 import re
@@ -19,10 +20,10 @@ import numpy as np
 import pytest
 
 from ssmr_codegen import build, layout, registry
+from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.firmware import laws, writer
 from ssmr_codegen.firmware import native as nt
 from ssmr_codegen.firmware import transform as tr
-from ssmr_codegen.firmware import writer
-from ssmr_codegen.runtime import config
 
 FILES = {
     "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
@@ -30,9 +31,48 @@ FILES = {
 }  # fmt: skip
 
 
+#: every law with a firmware step (its declaration says so): the tests below that take
+#: ``law`` run for each, on the paper scenario with the law's declared default gains
+LAWS = laws.with_firmware()
+
+
+def _controller(law: str) -> str | None:
+    """The --controller of a law on the paper scenario (None: the scenario's own law)."""
+    return None if law == DEFAULT else law
+
+
 @pytest.fixture(scope="module")
 def src() -> Path:
     return nt.source_dir("paper")
+
+
+@pytest.fixture(scope="module", params=LAWS)
+def law_src(request: pytest.FixtureRequest) -> Path:
+    """The firmware folder of each law on the paper scenario."""
+    return nt.source_dir("paper", controller=_controller(request.param))
+
+
+def test_every_law_has_a_firmware_step() -> None:
+    """Every declared law renders a firmware folder with the same API, from its own
+    generated controller, and its sampled-data loop is generated."""
+    from ssmr_codegen.controllers import DECLARATIONS
+
+    assert set(LAWS) == set(DECLARATIONS)
+    api = None
+    for law in LAWS:
+        fw = writer.render("paper", controller=_controller(law))
+        assert fw.law == law
+        h = fw.files["ssmr_controller.h"]
+        protos = re.findall(r"^\S[^\n]*\bssmr_\w+\([^;]*\);", h, re.M)
+        api = api or protos
+        assert protos == api, law  # the same init/step API, word for word
+        own = laws.law(law)
+        for name in own.foreign:  # another law's gains: no field, never read
+            assert f" {name};" not in h
+        for a in own.arrays:
+            for n in a.names:
+                assert f"#define SSMR_{a.prefix}_{n.upper()} " in h
+        assert (build.GENERATED_DIR / f"{own.sampled}.c").exists()
 
 
 # --- generation ----------------------------------------------------------------------------
@@ -70,17 +110,23 @@ def test_literals() -> None:
 
 
 # --- the transformed law equals the generated code bit for bit ----------------------------
+#: (generated file, function) of every function the firmware rewrites: each law's
+#: controller (laws.py), the default's specialisation, the example's plant
+_TRANSFORMED = (
+    *((f"{laws.law(n).generated}.c", laws.law(n).function) for n in LAWS),
+    ("ssmr_fast.c", "controller_fast"),
+    ("ssmr_model.c", "plant_dynamics"),
+)
+
+
 def _shim(tmp: Path) -> ctypes.CDLL:
     """The transformed (unbound) laws and plant in double, with the template's macros."""
     tpl = (writer.TEMPLATES / "ssmr_controller.c.in").read_text()
     macros = tpl[tpl.index("#define SSMR_CAT_") : tpl.index("/* The control law")]
+    macros = macros.replace("@HELPERS@", writer.SQ_HELPER)
     parts = ["#include <math.h>", "typedef double ssmr_real;", "#define SSMR_REAL double", macros]
     gen = build.GENERATED_DIR
-    for file, name in (
-        ("ssmr_control.c", "controller"),
-        ("ssmr_fast.c", "controller_fast"),
-        ("ssmr_model.c", "plant_dynamics"),
-    ):
+    for file, name in _TRANSFORMED:
         fn = tr.extract((gen / file).read_text(), name)
         parts.append(tr.transform(fn, "law_" + name))
         ins, outs = tr._names(fn.signature)
@@ -109,6 +155,8 @@ def _random_inputs(rng: np.random.Generator, f: build.CompiledFunction) -> list[
             v = rng.uniform(0.1, 30, 18)
             v[[5, 6]] = rng.uniform(1.05, 1.95, 2)
             v[[11, 12]] = rng.uniform(0.05, 0.95, 2)
+        elif name == "law_gains":  # a baseline's own gains: positive
+            v = rng.uniform(0.1, 30, r * c)
         elif name == "options":
             # nominal_model, compensation, adaptation, friction, epsilon, kinematics (all four),
             # point_x, icr_margin, the X_ICR estimator's gains, command_filter, its bandwidth
@@ -134,7 +182,7 @@ def test_transformed_double_equals_generated_bit_for_bit(tmp_path: Path) -> None
     shim = _shim(tmp_path)
     lib = build.load()
     rng = np.random.default_rng(16)
-    for name in ("controller", "controller_fast", "plant_dynamics"):
+    for _, name in _TRANSFORMED:
         f = lib.function(name)
         t = getattr(shim, "t_" + name)
         for _ in range(400):
@@ -150,20 +198,20 @@ def test_transformed_double_equals_generated_bit_for_bit(tmp_path: Path) -> None
 
 # --- strict builds ---------------------------------------------------------------------------
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
-def test_strict_builds(src: Path, cc: str, tmp_path: Path) -> None:
+def test_strict_builds(law_src: Path, cc: str, tmp_path: Path) -> None:
     if not shutil.which(cc):
         pytest.skip(f"{cc} not installed (.ci/run installs it)")
     for real in ("double", "float"):
         for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c", "example_plant.c"):
-            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(src / file)]
+            cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(law_src / file)]
             r = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
             assert r.returncode == 0 and not r.stderr, f"{cc} {real} {file}:\n{r.stderr}"
 
 
-def test_float_build_has_no_double_arithmetic(src: Path) -> None:
+def test_float_build_has_no_double_arithmetic(law_src: Path) -> None:
     """No double libm call or double literal is left for the float build to promote."""
     for file in ("ssmr_controller.c", "ssmr_controller_frozen.c"):
-        text = (src / file).read_text()
+        text = (law_src / file).read_text()
         law = text[text.index("static void ssmr_law(") :]
         law = law[: law.index("\n}\n")]
         assert not re.search(r"\b(sqrt|pow|sin|cos|tanh|fabs|exp|log)\(", law)
@@ -234,18 +282,20 @@ def test_valgrind_clean(src: Path, tmp_path: Path) -> None:
         ("general", {"tau_max": 150.0, "anti_windup": 0}),
     ],
 )
-def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_firmware_equals_python_rule(law: str, variant: str, settings: dict[str, float]) -> None:
     """The C step in double equals the same discrete rule in Python over the toolkit's
-    compiled controller, bit for bit, over the paper scenario's first 2 s."""
-    fw = nt.FirmwareController(variant, "double")
+    compiled controller (the law's own), bit for bit, over the paper scenario's first 2 s."""
+    fw = nt.FirmwareController(variant, "double", controller=_controller(law))
     assert fw.init(**settings) == nt.OK
-    p = config.load("paper").params()
+    p = writer.scenario_for("paper", _controller(law)).law_params()
     py = nt.PythonStep(
         p,
         tau_max=settings.get("tau_max", registry.NO_TAU_LIMIT),
         tau_rate_max=settings.get("tau_rate_max", 0.0),
         anti_windup=bool(settings.get("anti_windup", 1)),
         variant="fast" if variant == "frozen" else "generic",
+        law=law,
     )
     a = nt.closed_loop(fw.step, T=2.0)
     b = nt.closed_loop(py.step, T=2.0)
@@ -257,12 +307,13 @@ def test_firmware_equals_python_rule(variant: str, settings: dict[str, float]) -
         assert (np.abs(a["tau"]) == settings["tau_max"]).any()  # the limit was reached
 
 
-def test_float_controller_within_1mm_of_double() -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_float_controller_within_1mm_of_double(law: str) -> None:
     """Controller in float, plant in double: no NaN, tracked-point error within 1 mm of the
     all-double run after 5 s (first 20 s of the paper scenario, across the mu_x step)."""
     runs = {}
     for real in ("double", "float"):
-        fw = nt.FirmwareController("general", real)
+        fw = nt.FirmwareController("general", real, controller=_controller(law))
         assert fw.init() == nt.OK
         runs[real] = nt.closed_loop(fw.step, T=20.0)
     d, f = runs["double"], runs["float"]
@@ -271,15 +322,21 @@ def test_float_controller_within_1mm_of_double() -> None:
     assert np.abs(f["e_pos"] - d["e_pos"])[after].max() < 1e-3
 
 
-def test_anti_windup_direction_matches_the_law() -> None:
-    """The sign table of the step: d tau_i / d x_c,k = TAU_SIGN[i][j] * dir_k * (positive),
-    with dir = 1 for e_z and for b_hat with the as-printed compensation, sign(S_j) else.
-    Central differences of the compiled controller at random points."""
-    f = build.load().controller
+@pytest.mark.parametrize("law", LAWS)
+def test_anti_windup_direction_matches_the_law(law: str) -> None:
+    """The sign table of the step (one for every law): d tau_i / d x_c,k = TAU_SIGN[i][j] *
+    dir_k * (positive), with dir = 1 for e_z and for b_hat with the as-printed compensation,
+    sign(S_j) else (a baseline's torque does not depend on b_hat). Central differences of
+    the law's compiled controller at random points."""
+    own = laws.law(law)
+    f = build.load().controller_function("generic" if own.fast else law)
     rng = np.random.default_rng(3)
-    p = config.load("paper").params()
+    p = writer.scenario_for("paper", _controller(law)).law_params()
+    # the arguments after the shared robot, nominal, gains, options (a baseline's law_gains)
+    extra = [p[a.offset : a.offset + len(a.names)] for a in own.arrays[4:]]
     nr, nn, ng = len(layout.ROBOT), len(layout.NOMINAL), len(layout.GAINS)
     tau_sign = ((1, -1), (1, 1))
+    checked = set()
     for _ in range(60):
         options = p[nr + nn + ng : nr + nn + ng + len(layout.OPTIONS)].copy()
         options[1] = rng.integers(3)  # compensation
@@ -290,7 +347,7 @@ def test_anti_windup_direction_matches_the_law() -> None:
         est = [*(q[:2] + rng.normal(size=2) * 0.01), p[nr + 2]]
         xc = np.concatenate([rng.normal(size=2) * 0.1, rng.uniform(0, 3, 4), est, eta])
         args = [q, eta, rng.normal(size=3), np.array([0.5, 0.2, 0.0, 0.0]), xc, p[:nr],
-                p[nr : nr + nn], p[nr + nn : nr + nn + ng], options]  # fmt: skip
+                p[nr : nr + nn], p[nr + nn : nr + nn + ng], options, *extra]  # fmt: skip
         out = f(*args)
         S = out[2].copy()
         for k in range(layout.N_XC_WINDUP):
@@ -304,6 +361,10 @@ def test_anti_windup_direction_matches_the_law() -> None:
             for i in range(2):
                 if abs(d[i]) > 1e-6:
                     assert np.sign(d[i]) == tau_sign[i][j] * direction, (k, i, options, d)
+                    checked.add((k, i))
+    # not vacuous: the torque moved with e_z at some points (smc's only inside its boundary
+    # layer |S| < phi, which these random points mostly miss on the forward channel)
+    assert any(k < 2 for k, _ in checked), checked
 
 
 def test_anti_windup_limits_the_integral_state() -> None:
@@ -335,8 +396,9 @@ R0 = np.array([2.01, 1.0, 0.8, 0.5, 0.2, 0.0, 0.0])
 
 @pytest.mark.parametrize("variant", ["general", "frozen"])
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_bad_measurement_and_reference(variant: str, real: str) -> None:
-    fw = nt.FirmwareController(variant, real)
+@pytest.mark.parametrize("law", LAWS)
+def test_bad_measurement_and_reference(law: str, variant: str, real: str) -> None:
+    fw = nt.FirmwareController(variant, real, controller=_controller(law))
     assert fw.init(hold_periods=3) == nt.OK
     status, tau_good = fw.step(Y0, R0)
     assert status == nt.OK and np.isfinite(tau_good).all()
@@ -361,8 +423,9 @@ def test_bad_measurement_and_reference(variant: str, real: str) -> None:
     assert status == nt.OK and np.isfinite(tau).all() and fw.state.held == 0
 
 
-def test_hold_zero_periods_gives_zero_torque() -> None:
-    fw = nt.FirmwareController("general", "double")
+@pytest.mark.parametrize("law", LAWS)
+def test_hold_zero_periods_gives_zero_torque(law: str) -> None:
+    fw = nt.FirmwareController("general", "double", controller=_controller(law))
     assert fw.init(hold_periods=0) == nt.OK
     fw.step(Y0, R0)
     status, tau = fw.step(np.full(5, np.nan), R0)
@@ -370,9 +433,10 @@ def test_hold_zero_periods_gives_zero_torque() -> None:
 
 
 @pytest.mark.parametrize("variant", ["general", "frozen"])
-def test_bad_params_name_the_field(variant: str) -> None:
-    fw = nt.FirmwareController(variant, "double")
-    fields = writer.all_fields(config.load("paper"))
+@pytest.mark.parametrize("law", LAWS)
+def test_bad_params_name_the_field(law: str, variant: str) -> None:
+    fw = nt.FirmwareController(variant, "double", controller=_controller(law))
+    fields = writer.all_fields(writer.scenario_for("paper", _controller(law)))
     for idx, field in enumerate(fields):
         fw.lib.ssmr_config_default(ctypes.byref(fw.config))
         bad = math.nan if field.kind == "real" else int(field.hi) + 1
@@ -388,9 +452,13 @@ def test_bad_params_name_the_field(variant: str) -> None:
 
 
 # --- measurements ---------------------------------------------------------------------------
-def test_instruction_budget() -> None:
+@pytest.mark.parametrize("law", LAWS)
+def test_instruction_budget(law: str) -> None:
+    """Every law's step fits the NTSMC's budget (the baselines measured 804-1075 frozen,
+    933-1456 general at -O2, double: docs/real_robot.md)."""
     if not shutil.which("valgrind"):
         pytest.skip("valgrind not found")
+    c = _controller(law)
     # The robust kinematic loop (point, icr_estimate, the command filter) selects its terms
     # with exact 0/1 weights, so that the com and icr_point results stay bit-identical; a C
     # compiler may not fold x * 0.0 under IEEE rules, so the frozen step still computes the
@@ -398,8 +466,8 @@ def test_instruction_budget() -> None:
     # 1709 -> 2089 general (-O3). The budgets of the step without them were 900 and 1800
     # (bench_targets keeps those targets, reported as missed); folding the weights with
     # selects that vanish once the options are literals is what would win them back.
-    assert nt.instructions_per_step("frozen", "double") <= 1200
-    assert nt.instructions_per_step("general", "double", opt="-O3") <= 2150
+    assert nt.instructions_per_step("frozen", "double", controller=c) <= 1200
+    assert nt.instructions_per_step("general", "double", opt="-O3", controller=c) <= 2150
 
 
 def test_cortex_m4f_cross_build() -> None:
@@ -427,3 +495,27 @@ def test_frozen_build_of_a_general_scenario(tmp_path: Path) -> None:
         r = subprocess.run([str(exe), "10"], capture_output=True, text=True, check=True)
         err = float(re.search(r"final tracked-point error = (\S+) m", r.stdout).group(1))
         assert err < 0.005
+
+
+@pytest.mark.parametrize("controller", ["foo", "", "ntsmc;rm"])
+def test_unknown_controller_is_one_line_exit_2(
+    controller: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "fw"
+    assert writer.main(["--controller", controller, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--controller {controller}: is not a law or preset" in err
+    assert "smc" in err and not out.exists()
+
+
+def test_controller_option_writes_that_laws_step(tmp_path: Path) -> None:
+    """``--controller smc`` writes the smc step (marker and README say so) with the same
+    files as the default's, and builds with the example."""
+    out = tmp_path / "fw"
+    assert writer.main(["--controller", "smc", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == FILES | {writer.MARKER}
+    marker = json.loads((out / writer.MARKER).read_text())
+    assert marker["controller"] == "smc"
+    assert "CONTROLLER=smc" in (out / "README.md").read_text()
+    h = (out / "ssmr_controller.h").read_text()
+    assert " smc_lambda_1;" in h and " beta_1;" not in h

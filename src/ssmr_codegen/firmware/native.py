@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout, registry
+from ssmr_codegen.controllers import DEFAULT
+from ssmr_codegen.firmware import laws as lw
 from ssmr_codegen.firmware import writer
 from ssmr_codegen.runtime import config
 from ssmr_codegen.spec import Spec
@@ -40,22 +42,33 @@ OK, E_NULL, E_MEASUREMENT, E_REFERENCE, E_NONFINITE, E_PARAM = 0, 1, 2, 3, 4, 10
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[int, np.ndarray]]
 
 
-def source_dir(scenario: str = "paper", out: Path | None = None) -> Path:
-    """Write the firmware folder of ``scenario`` under build/firmware/ (or ``out``)."""
-    out = out or BUILD_DIR / f"src-{scenario}"
-    writer.write(out, scenario)
+def _tag(scenario: str, controller: str | None) -> str:
+    return scenario if controller is None else f"{scenario}-{controller}"
+
+
+def source_dir(
+    scenario: str = "paper", out: Path | None = None, controller: str | None = None
+) -> Path:
+    """Write the firmware folder of ``scenario`` (with ``controller``, a law or preset
+    name, if given) under build/firmware/ (or ``out``)."""
+    out = out or BUILD_DIR / f"src-{_tag(scenario, controller)}"
+    writer.write(out, scenario, controller=controller)
     return out
 
 
 def compile_library(
-    variant: str = "general", real: str = "double", scenario: str = "paper", cc: str = "cc"
+    variant: str = "general",
+    real: str = "double",
+    scenario: str = "paper",
+    cc: str = "cc",
+    controller: str | None = None,
 ) -> Path:
     """build/firmware/libssmr_fw_<variant>_<real>.so from the rendered sources (cached)."""
-    src = source_dir(scenario)
+    src = source_dir(scenario, controller=controller)
     flags = [*STRICT, "-O2", "-fPIC", "-shared", f"-DSSMR_REAL={real}"]
     text = (src / SOURCES[variant]).read_text() + (src / "ssmr_controller.h").read_text()
     digest = hashlib.sha256((text + " ".join([cc, *flags])).encode()).hexdigest()[:16]
-    lib = BUILD_DIR / f"libssmr_fw_{scenario}_{variant}_{real}_{digest}.so"
+    lib = BUILD_DIR / f"libssmr_fw_{_tag(scenario, controller)}_{variant}_{real}_{digest}.so"
     if not lib.exists():
         tmp = lib.with_suffix(f".{os.getpid()}.tmp")
         cmd = [cc, *flags, "-o", str(tmp), str(src / SOURCES[variant]), "-lm"]
@@ -64,18 +77,21 @@ def compile_library(
     return lib
 
 
-def _structs(real: str, scenario: str) -> dict[str, type[ctypes.Structure]]:
+def _structs(
+    real: str, scenario: str, controller: str | None = None
+) -> dict[str, type[ctypes.Structure]]:
     """ctypes mirrors of the header's structs (same field lists as the writer's)."""
     R = REALS[real]
     ct: dict[str, Any] = {"real": R, "int": ctypes.c_int, "long": ctypes.c_long}
-    fields = writer.all_fields(config.load(scenario))
+    s = writer.scenario_for(scenario, controller)
+    fields = writer.all_fields(s)
 
     class Config(ctypes.Structure):
         _fields_ = [(f.name, ct[f.kind]) for f in fields]
 
     class Params(ctypes.Structure):
         _fields_ = [
-            *[(a, R * len(n)) for a, n in writer.ARRAYS],
+            *[(a.name, R * len(a.names)) for a in writer.law_of(s).arrays],
             *[(n, R) for n in ("T_c", "tau_max", "tau_rate_step")],
             *[(f"meas_{n}_max", R) for n in ("pos", "theta", "v", "omega")],
             *[(f"ref_{n}_max", R) for n in ("v", "omega", "acc", "alpha")],
@@ -109,12 +125,20 @@ class FirmwareController:
     ``config`` holds the ssmr_config struct (defaults of the scenario); change fields, then
     call :meth:`init`. :meth:`step` takes y = [X, Y, theta, v, omega] and
     r = [X_ref, Y_ref, theta_ref, v_ref, omega_ref, v_ref_dot, omega_ref_dot].
+    ``controller`` (a law or preset name) selects the law on the scenario (default: its own).
     """
 
-    def __init__(self, variant: str = "general", real: str = "double", scenario: str = "paper"):
+    def __init__(
+        self,
+        variant: str = "general",
+        real: str = "double",
+        scenario: str = "paper",
+        controller: str | None = None,
+    ):
         self.variant, self.real = variant, real
-        self.lib = ctypes.CDLL(str(compile_library(variant, real, scenario)))
-        s = _structs(real, scenario)
+        lib = compile_library(variant, real, scenario, controller=controller)
+        self.lib = ctypes.CDLL(str(lib))
+        s = _structs(real, scenario, controller)
         self.config = s["config"]()
         self.params = s["params"]()
         self.state = s["state"]()
@@ -166,9 +190,10 @@ class PythonStep:
     """The discrete rule of ssmr_step in Python over the toolkit's compiled controller.
 
     Same operations in the same order as the C step (double), valid inputs only. ``p`` is
-    the packed parameter vector (layout.PARAMS); ``xc0`` the controller's initial states
-    x_c(0) (layout.CONTROLLER_STATES), None for the paper scenario's, which ssmr_init sets
-    (the X_ICR estimator starts at the robot's position and X_ICR0, not at zeros).
+    the law's packed parameter vector (layout.law_params); ``xc0`` the controller's initial
+    states x_c(0) (layout.CONTROLLER_STATES), None for the paper scenario's, which
+    ssmr_init sets (the X_ICR estimator starts at the robot's position and X_ICR0, not at
+    zeros). ``law`` is the law (a baseline runs its own controller_<law>, variant ignored).
     """
 
     p: np.ndarray
@@ -178,22 +203,23 @@ class PythonStep:
     anti_windup: bool = True
     variant: str = "generic"
     xc0: np.ndarray | None = None
+    law: str = DEFAULT
 
     def __post_init__(self) -> None:
-        self.f = build.load().controller_function(self.variant)
-        nr, nn, ng, no = (len(n) for _, n in writer.ARRAYS)
+        fw = lw.law(self.law)
+        self.f = build.load().controller_function(self.variant if fw.fast else self.law)
         p = self.p
-        self.parts = (p[:nr], p[nr : nr + nn], p[nr + nn : nr + nn + ng])
-        self.options = p[nr + nn + ng : nr + nn + ng + no]
+        arrays = [p[a.offset : a.offset + len(a.names)] for a in fw.arrays]
+        self.options = arrays[[a.name for a in fw.arrays].index("options")]
+        self.parts = tuple(arrays)
         xc0 = config.load("paper").initial_state()[layout.XC] if self.xc0 is None else self.xc0
         self.xc = np.array(xc0, dtype=float)
         assert self.xc.shape == (len(layout.CONTROLLER_STATES),), "xc0: one per x_c entry"
         self.tau = np.zeros(2)
 
     def step(self, y: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
-        robot, nominal, gains = self.parts
         y = np.array(y, dtype=float)
-        out = self.f(y[:3], y[3:5], r[:3], r[3:7], self.xc, robot, nominal, gains, self.options)
+        out = self.f(y[:3], y[3:5], r[:3], r[3:7], self.xc, *self.parts)
         tau_cmd, xc_dot, S = out[0].copy(), out[1].copy(), out[2].copy()
         tau = np.empty(2)
         rate_step = self.tau_rate_max * self.T_c
@@ -313,11 +339,13 @@ def instructions_per_step(
     calls: int = 200,
     opt: str = "-O2",
     tau_max: float = registry.NO_TAU_LIMIT,
+    controller: str | None = None,
 ) -> float:
     """Callgrind instruction count of one ssmr_step (mean over ``calls``, libm included),
     host build with ``opt``, steady periods near the paper's circle; unsaturated unless
-    ``tau_max`` is small (then the anti-windup path runs every period)."""
-    src = source_dir(scenario)
+    ``tau_max`` is small (then the anti-windup path runs every period). ``controller``: a
+    law or preset name on the scenario (default: the scenario's own law)."""
+    src = source_dir(scenario, controller=controller)
     valgrind = _tool("valgrind")
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
@@ -401,8 +429,9 @@ def arm_footprint(variant: str = "frozen", scenario: str = "paper") -> dict[str,
 
 def measurements(scenario: str = "paper") -> dict[str, object]:
     """Everything the firmware README reports, for ``make bench`` to print: callgrind
-    instructions per step (-O2; unsaturated and saturated), and the Cortex-M4F footprint.
-    Rows needing a missing tool are None."""
+    instructions per step (-O2; unsaturated and saturated), and the Cortex-M4F footprint,
+    of the scenario's law; then the instructions of every other law's step (keys end in
+    the law's name). Rows needing a missing tool are None."""
     out: dict[str, object] = {}
     have_valgrind = shutil.which("valgrind") is not None
     for variant in SOURCES:
@@ -415,4 +444,15 @@ def measurements(scenario: str = "paper") -> dict[str, object]:
                     else None
                 )
         out[f"arm_{variant}"] = arm_footprint(variant, scenario)
+    # every other law's step on the same scenario (unsaturated): the same API, its own law
+    for law in lw.with_firmware():
+        if law == DEFAULT:
+            continue
+        for variant in SOURCES:
+            for real in REALS:
+                out[f"instructions_{variant}_{real}_{law}"] = (
+                    instructions_per_step(variant, real, scenario, controller=law)
+                    if have_valgrind
+                    else None
+                )
     return out
