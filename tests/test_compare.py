@@ -55,7 +55,7 @@ def test_a_baselines_row_equals_simulate_with_its_type(tmp_path: Path) -> None:
     assert simulate(["--no-plots", "--out", str(alone), *sets]) == 0
     summary = json.loads((alone / "summary.json").read_text())
     assert summary["scenario"]["controller"]["type"] == "smc"
-    assert "say nothing about that law" in summary["lyapunov"]["note"]
+    assert summary["lyapunov"] is None  # smc declares no Lyapunov function
     assert row == compare.row_from("smc", {"metrics": summary["metrics"]}, "")
 
 

@@ -149,7 +149,11 @@ def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) ->
     import numpy as np
 
     from ssmr_codegen.report.series import Decimator
+    from ssmr_codegen.report.styles import law_styles
 
+    # every controller its own colour, dash and marker, narrower lines drawn later: a law
+    # whose curve equals another's stays visible beneath it
+    styles = law_styles(names)
     fig_e, ax_e = plt.subplots(figsize=(7, 3.6))
     fig_t, ax_t = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
     fig_p, ax_p = plt.subplots(figsize=(5.5, 5.5))
@@ -176,13 +180,14 @@ def write_overlays(folder: Path, names: list[str], scenario: config.Scenario) ->
                 for lst, col in ((px, "X"), (py, "Y"), (rx, "X_ref"), (ry, "Y_ref")):
                     lst.append(f[col][sl][pick])
         lines = d.result()
-        ax_e.semilogy(*lines["e"], lw=1.0, label=name)
-        ax_t[0].plot(*lines["tau_left"], lw=0.8, label=name)
-        ax_t[1].plot(*lines["tau_right"], lw=0.8, label=name)
+        st = styles[name]
+        ax_e.semilogy(*lines["e"], label=name, **st)
+        ax_t[0].plot(*lines["tau_left"], label=name, **st)
+        ax_t[1].plot(*lines["tau_right"], label=name, **st)
         if not ref_drawn:
             ax_p.plot(np.concatenate(rx), np.concatenate(ry), "k--", lw=1.0, label="reference")
             ref_drawn = True
-        ax_p.plot(np.concatenate(px), np.concatenate(py), lw=1.0, label=f"{name} (centre of mass)")
+        ax_p.plot(np.concatenate(px), np.concatenate(py), label=f"{name} (centre of mass)", **st)
     ax_e.set(
         xlabel="t [s]",
         ylabel="position error of the tracked point [m]",

@@ -33,7 +33,7 @@ import numpy as np
 
 from ssmr_codegen import build, cli, layout, session
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
-from ssmr_codegen.controllers import DECLARATIONS
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.report import render
 from ssmr_codegen.runtime import analysis, config, engine, feasibility
@@ -119,10 +119,18 @@ def _fmt(v: Any) -> str:
 
 
 def print_summary(
-    name: str, m: dict[str, Any], lyap: dict[str, Any], timings: dict[str, float], out: Path
+    name: str,
+    m: dict[str, Any],
+    lyap: dict[str, Any] | None,
+    timings: dict[str, float],
+    out: Path,
+    law: str = DEFAULT,
 ) -> None:
-    worst = lyap["worst_V_dot"][:3]
-    rows = [
+    """The run's summary lines. The reaching time is shown only for a law whose declaration
+    has a sliding surface, the Lyapunov section only for one with a Lyapunov function
+    (``lyap`` is None then)."""
+    decl = DECLARATIONS[law]
+    rows: list[tuple[str, Any]] = [
         ("position error RMS after transient [m]", m["position_error_rms_after_transient_m"]),
         ("position error max after transient [m]", m["position_error_max_after_transient_m"]),
         ("final position error [m]", m["final_position_error_m"]),
@@ -131,7 +139,43 @@ def print_summary(
         ("max |tau| after transient [N m]", m["max_abs_torque_after_transient_Nm"]),
         ("chattering index TV(tau)/T [N m/s]", m["chattering_index_Nm_per_s"]),
         ("control energy int tau^T tau dt [N^2 m^2 s]", m["control_energy_N2m2s"]),
-        ("reaching time |S_i| < tol [s]", m["reaching_time_s"]),
+    ]
+    if decl.surface:
+        rows.append(("reaching time |S_i| < tol [s]", m["reaching_time_s"]))
+    if lyap is not None:
+        rows += _lyapunov_rows(lyap)
+    rows += [
+        ("simulation loop [ms]", 1e3 * timings["loop_s"]),
+        ("closed-loop RK4 steps per second", timings["steps_per_s"]),
+        ("whole command [s]", timings["total_s"]),
+    ]
+    width = max(len(k) for k, _ in rows)
+    print(f"scenario {name}: results in {out}")
+    for k, v in rows:
+        print(f"  {k:<{width}}  {_fmt(v)}")
+    if lyap is None:
+        print(f"  note: {no_lyapunov_note(law)}")
+        return
+    verdict = lyap["verdict"]
+    if verdict["control_periods_V_rises"] is not None or (
+        verdict["steps_V_rises"] and not verdict["samples_V_dot_positive"]
+    ):  # sampled mode, or V rising where V_dot says it falls: what V_dot means here
+        print(f"  note: {verdict['meaning']}")
+    if "note" in lyap:
+        print(f"  note: {lyap['note']}")
+
+
+def no_lyapunov_note(law: str) -> str:
+    """Why a run of ``law`` has no Lyapunov section, no lyapunov.png and NaN V, V_dot."""
+    decl = DECLARATIONS[law]
+    what = "Lyapunov function" + ("" if decl.surface else " and no sliding surface")
+    tail = "" if decl.surface else ", its recorded S is the velocity error e_z_dot"
+    return f"{law} declares no {what}: no Lyapunov verdict, the series' V and V_dot are NaN{tail}"
+
+
+def _lyapunov_rows(lyap: dict[str, Any]) -> list[tuple[str, Any]]:
+    worst = lyap["worst_V_dot"][:3]
+    return [
         ("Lyapunov (32)", lyap["verdict"]["statement"]),
         ("  with b fitted on this run's M0^-1 rho: b0", lyap["bounds"]["b0"]),
         ("  b1", lyap["bounds"]["b1"]),
@@ -153,21 +197,7 @@ def print_summary(
                 ]
             ),
         ),
-        ("simulation loop [ms]", 1e3 * timings["loop_s"]),
-        ("closed-loop RK4 steps per second", timings["steps_per_s"]),
-        ("whole command [s]", timings["total_s"]),
     ]
-    width = max(len(k) for k, _ in rows)
-    print(f"scenario {name}: results in {out}")
-    for k, v in rows:
-        print(f"  {k:<{width}}  {_fmt(v)}")
-    verdict = lyap["verdict"]
-    if verdict["control_periods_V_rises"] is not None or (
-        verdict["steps_V_rises"] and not verdict["samples_V_dot_positive"]
-    ):  # sampled mode, or V rising where V_dot says it falls: what V_dot means here
-        print(f"  note: {verdict['meaning']}")
-    if "note" in lyap:
-        print(f"  note: {lyap['note']}")
 
 
 def _progress(label: str, t0: float) -> Callable[[int, int], None] | None:
@@ -228,6 +258,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
     from ssmr_codegen.report import outputs
     from ssmr_codegen.report.series import FigureCollector
 
+    law = DECLARATIONS[scenario.controller.type]
     renderer = state.get("renderer")
     sizes = outputs.estimate_bytes(scenario)
     if sum(sizes.values()) > LARGE_OUTPUT_BYTES:
@@ -263,14 +294,18 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             for drawer, names in enumerate(render.SPLIT):
                 renderer.submit(d, staging, names, drawer)
         t_reach = analysis.observed_reaching_time(m["reaching_time_s"])
-        second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
+        # the check of (32) only for a law that declares a Lyapunov function (the NTSMC's
+        # V says nothing about another law): the others record V, V_dot as NaN
+        second = None
+        if law.lyapunov:
+            second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
         lyap_fig = None
-        if renderer is not None:
+        if renderer is not None and second is not None:
             lyap_fig = FigureCollector(scenario, (b0, b1), trajectory=False)
         writer = outputs.SeriesWriter(staging, scenario, lib)
 
         def draw_lyapunov() -> None:
-            if renderer is not None and lyap_fig is not None:
+            if renderer is not None and lyap_fig is not None and second is not None:
                 d = dataclasses.replace(
                     lyap_fig.result(), windows=windows, verdict=second.verdict()
                 )
@@ -278,6 +313,9 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
 
         def again(b: engine.Block) -> tuple[np.ndarray, np.ndarray]:
             cli.raise_if_terminated()
+            if second is None:
+                nan = np.full(b.t.size, np.nan)
+                return nan, nan
             V, V_dot = second.update(b)
             if lyap_fig is not None:
                 lyap_fig.update(b, V, V_dot)
@@ -321,12 +359,9 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             return EXIT_CONFIG
         cli.error(f"{exc}; no results were written")
         return EXIT_FAULT
-    lyap = second.result()
-    if not DECLARATIONS[scenario.controller.type].lyapunov:  # (32) is the NTSMC's function
-        lyap["note"] = (
-            f"V of (32) and the bound (48) are the NTSMC's, evaluated on the S of "
-            f"{scenario.controller.type} with b_hat held: they say nothing about that law"
-        )
+    lyap = None if second is None else second.result()
+    if not law.surface:  # its recorded S is the velocity error: no reaching time
+        m["reaching_time_s"] = [None] * len(m["reaching_time_s"])
     timings = dict(info1.timings)
     timings["steps_per_s"] = scenario.n_steps / info1.loop_seconds
     timings["second_pass_loop_s"] = second_loop_s
@@ -360,7 +395,7 @@ def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int
             session.io_code(exc),
         ) from None
     state["written"] = ses.commit()
-    print_summary(scenario.name, m, lyap, timings, out_arg)
+    print_summary(scenario.name, m, lyap, timings, out_arg, law.name)
     if info1.sampled is not None:
         sm = info1.sampled
         print(

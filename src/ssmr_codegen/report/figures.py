@@ -82,7 +82,10 @@ FIGURES = (
 
 
 def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) -> list[Path]:
-    """Write the figures (all, or those named in ``only``) into ``out``; returns the files."""
+    """Write the figures (all, or those named in ``only``) into ``out``; returns the files.
+
+    Fig. 8 is drawn only for a law whose declaration has a sliding surface, lyapunov.png only
+    for one with a Lyapunov function (:class:`ssmr_codegen.controllers.Declaration`)."""
     win = d.windows
     files: list[Path] = []
 
@@ -128,13 +131,14 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
         [("tau_left", "τ_left", "-"), ("tau_right", "τ_right", "-")],
         "fig7_torque.png",
     )
-    series(
-        "Fig. 8: sliding surface",
-        "S",
-        [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
-        "fig8_sliding_surface.png",
-    )
-    if wanted("lyapunov.png"):
+    if d.surface:  # a law without a sliding surface records its velocity error as S
+        series(
+            "Fig. 8: sliding surface" + (f" of {d.law}" if d.law else ""),
+            "S",
+            [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
+            "fig8_sliding_surface.png",
+        )
+    if d.lyapunov and wanted("lyapunov.png"):  # V of (32) is the NTSMC's, not every law's
         _lyapunov(d, out, files)
     if d.sampled:  # where command and measurement differ from what the robot got and did
         series(

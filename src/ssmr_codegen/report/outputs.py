@@ -362,10 +362,12 @@ def strict(value: Any) -> Any:
 def summary(
     s: Scenario,
     metrics: dict[str, Any],
-    lyap: dict[str, Any],
+    lyap: dict[str, Any] | None,
     timings: dict[str, float],
     run: dict[str, Any],
 ) -> dict[str, Any]:
+    """summary.json's content; ``lyap`` is None for a law that declares no Lyapunov
+    function (controllers.Declaration.lyapunov): its ``lyapunov`` section is null."""
     return {
         "tool": TOOL,
         "kind": KIND,

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ssmr_codegen.controllers import DECLARATIONS as LAWS
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime.analysis import rises, wrap
 from ssmr_codegen.runtime.config import Scenario
@@ -168,6 +169,12 @@ class FigureData:
     #: a plug-in plant's own rows (decimated), e.g. MuJoCo's tilt, loads, X_ICR
     plant: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     x_icr0: float = 0.0  # the controller's nominal X_ICR, m (drawn with the emergent one)
+    #: the law's declaration (controllers.Declaration): its recorded S is a sliding surface
+    #: (Fig. 8 is drawn only then), it has a Lyapunov function the toolkit checks
+    #: (lyapunov.png is drawn only then); the law's name for the titles
+    surface: bool = True
+    lyapunov: bool = True
+    law: str = ""
 
 
 class FigureCollector:
@@ -204,6 +211,7 @@ class FigureCollector:
         self.path: dict[str, list[np.ndarray]] = {k: [] for k in PATH}
         self.windows = _Windows(WINDOW_NAMES)
         self.plant_decl = PLANTS[s.plant.model]
+        self.law = LAWS[s.controller.type]
         names = self.plant_decl.signal_names
         self.plant = Decimator(n, names) if names and trajectory else None
 
@@ -296,4 +304,7 @@ class FigureCollector:
             sampled=Spec.of(self.s).options.sampled or self.plant_decl.sampled,
             plant=self.plant.result() if self.plant is not None and self.plant.seen else {},
             x_icr0=self.s.nominal.x_icr0,
+            surface=self.law.surface,
+            lyapunov=bool(self.law.lyapunov),
+            law=self.law.name,
         )

@@ -225,9 +225,14 @@ def figure_png(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ssmr_codegen.report.styles import law_styles, scatter_style, step_style
+
     controllers = list(by_controller)
     ok = {c: [r for r in rows if r["controller"] == c and not r["diverged"]] for c in controllers}
     several = len(controllers) > 1
+    # one colour, dash and marker per controller, and narrower lines drawn later: no law is
+    # hidden under another that gives the same curve
+    style = law_styles(controllers)
     label = {c: f"{c} ({by_controller[c]['diverged']} diverged)" for c in controllers}
     if kind in ("ecdf", "histogram"):
         # several controllers: the same bins for all, so the histograms compare
@@ -245,7 +250,11 @@ def figure_png(
                 v = v[np.isfinite(v)]
                 if kind == "ecdf":
                     ax.step(
-                        v, np.arange(1, v.size + 1) / max(v.size, 1), where="post", label=label[c]
+                        v,
+                        np.arange(1, v.size + 1) / max(v.size, 1),
+                        where="post",
+                        label=label[c],
+                        **(style[c] if several else {}),
                     )
                 else:
                     ax.hist(
@@ -253,6 +262,7 @@ def figure_png(
                         bins=bins[m] if several else min(50, max(5, v.size // 20)),
                         histtype="step" if several else "bar",
                         label=label[c],
+                        **(step_style(style[c]) if several else {}),
                     )
             ax.set_ylabel("share of runs" if kind == "ecdf" else "runs")
             ax.set_xlabel(m)
@@ -280,7 +290,10 @@ def figure_png(
         for ax, p in zip(axes[0], top, strict=True):
             for c in controllers:
                 y = np.array([r["final_position_error_m"] for r in ok[c]], dtype=float)
-                ax.scatter([r[p] for r in ok[c]], y, s=6, alpha=0.6, label=c)
+                if several:
+                    ax.scatter([r[p] for r in ok[c]], y, s=10, label=c, **scatter_style(style[c]))
+                else:
+                    ax.scatter([r[p] for r in ok[c]], y, s=6, alpha=0.6, label=c)
             ax.set_xlabel(p)
             ax.set_ylabel("final position error [m]")
             ax.set_title(

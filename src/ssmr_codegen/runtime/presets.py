@@ -35,6 +35,18 @@ def overrides(name: str) -> list[str]:
     out = [] if law == DEFAULT else [f'controller.type="{law}"']
     if scenario:
         c = config.load(scenario).controller
-        out += [f'controller.{f.name}="{getattr(c, f.name)}"' for f in fields(c)
+        out += [f"controller.{f.name}={_toml(getattr(c, f.name))}" for f in fields(c)
                 if f.name not in _SCENARIO_OWN]  # fmt: skip
     return out
+
+
+def _toml(value: object) -> str:
+    """A --set value as TOML: strings quoted, numbers as Python writes them (a float
+    round-trips), tuples as arrays (the [controller] section has numeric keys too)."""
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
