@@ -589,3 +589,40 @@ def slip_closed_loop(x, w, p, sp, tyre="ellipse"):
         [tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, c["b0_hat_dot"], c["b1_hat_dot"]]
     )
     return x_dot, y, z
+
+
+def baseline_slip_closed_loop(law, x, w, p, sp, tyre="ellipse"):
+    """A baseline's closed loop on the slip plant: x (24) as :func:`slip_closed_loop`, p =
+    (the default's 48 parameters, its gains); returns x_dot (24), y, z (21)."""
+    robot, nominal, gains, options, plant = split_params(p[:48])
+    lg = p[48:]
+    q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:19]
+    vy, spins = x[19], x[20:24]
+    mu_x, mu_y, _x_icr, _x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
+    sp = dict(sp)
+    sp.setdefault("mu_l", mu_y)
+    sp.setdefault("rolling", mu_x)
+    ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
+    c = baseline_controller(
+        law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg, xc[6:9], xc[9:11]
+    )
+    tau = c["tau"]
+    xs = np.array([eta[0], vy, eta[1], *spins])
+    xs_dot, z = slip_plant(xs, tau, (td1, td2), robot, plant[2], plant[3], sp, tyre)
+    etad = np.array([xs_dot[0], xs_dot[2]])
+    th = q[2]
+    qd = np.array([np.cos(th) * eta[0] - np.sin(th) * vy, np.sin(th) * eta[0] + np.cos(th) * vy,
+                   eta[1]])  # fmt: skip
+    qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
+    M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
+    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    # S_dot along the true motion: v_y is the constrained model's -X_ICR omega
+    _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9],
+                                   icr_w=-vy)  # fmt: skip
+    zcdd = command_filter(zc, zcdd, options, xc[9:11])[1]
+    S_dot = zcdd - etad + (lg[0:2] * c["e_z_dot"] if law == "smc" else 0.0)
+    zero = np.zeros(4)
+    x_dot = np.concatenate([qd, qrd, etad, c["e_z_dot"], zero, c["est_dot"], c["cmd_dot"],
+                            [xs_dot[1]], xs_dot[3:7]])  # fmt: skip
+    y = np.concatenate([tau, c["S"], rho, c["z_c_dot"], c["e"], S_dot, etad, zero])
+    return x_dot, y, z

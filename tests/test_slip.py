@@ -16,9 +16,12 @@ import sympy as sp
 import hand
 from ssmr_codegen import build, layout
 from ssmr_codegen import model as mdl
+from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.plants import slip as decl
 from ssmr_codegen.plants.slip import model as sm
 from ssmr_codegen.runtime import config, engine, slip
+from ssmr_codegen.runtime.presets import NAMES as PRESETS
+from ssmr_codegen.runtime.presets import overrides as preset_overrides
 from ssmr_codegen.simulate import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -293,3 +296,42 @@ def test_on_plant_shows_the_paper_law_and_the_corrected_design(
     assert paper["side_traction_limit_Nm"] == pytest.approx(116 * 9.81 / 2 * 0.2)
     assert paper["stopped_at_s"] is not None  # diverges
     assert "paper" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("law", BASELINES)
+@pytest.mark.parametrize("tyre", sm.TYRES)
+def test_every_baselines_slip_closed_loop_matches_the_hand_closed_loop(law: str, tyre: str) -> None:
+    """Each baseline's closed loop on the slip plant (generated from its declaration through
+    the shared wiring): its controller on the measured (q, [v_x, omega]), the slip plant,
+    S_dot along the true motion with v_y; random states exercise every sub-vector."""
+    s = config.load("corrected", [*SLIP, f'controller.type="{law}"', f'plant.tyre="{tyre}"',
+                                  "plant.com_height=0.3", "plant.rolling=0.1"])  # fmt: skip
+    p, ps = s.law_params(), slip.slip_params(s)
+    assert len(p) > len(layout.PARAMS)  # the law's own gains follow the default's p
+    f = lib().function(f"slip_closed_loop_{tyre}_{law}")
+    sp_ = dict(mu_t=1.0, rolling=0.1, h=0.3, J=s.plant.wheel_inertia, v_s=0.05, drive="side")
+    rng = np.random.default_rng(13)
+    for _ in range(10):
+        x = slip.initial_state(s) + rng.normal(0.0, 0.3, slip.NX)
+        w = np.array([0.15, 0.35, -0.18, 0.0, *rng.normal(0, 3, 2), 0.5, 0.2, 0.01, -0.02])
+        x_dot, y, z = (a.copy() for a in f(x, w, p, ps))
+        hx, hy, hz = hand.baseline_slip_closed_loop(law, x, w, p, sp_, tyre)
+        np.testing.assert_allclose(x_dot, hx, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(y, hy, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(z, hz, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_law_runs_on_the_slip_plant(name: str) -> None:
+    """Every law and preset runs in continuous mode on the slip plant, through its own
+    closed loop (a baseline's: slip_loop_<tyre>_<law>), and records the plant's rows."""
+    s = config.load("paper", [*SLIP, *preset_overrides(name), "initial.q=[0, 0, 0]",
+                              "initial.eta=[0, 0]", "simulation.T=3"])  # fmt: skip
+    kept: list[engine.Block] = []
+    info = engine.run(s, lib(), kept.append)
+    law = s.controller.type
+    assert info.variant.startswith("slip_ellipse") and info.variant.endswith(
+        f"_{law}" if law in BASELINES else ("", "_fast")
+    )
+    assert all(b.plant is not None and b.plant.shape[1] == len(slip.COLUMNS) for b in kept)
+    assert np.isfinite(info.final_state).all() and info.n_steps == s.n_steps

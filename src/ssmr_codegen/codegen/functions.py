@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 import itertools
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -296,26 +296,53 @@ def _at(v: ca.SX, block: Block, names: Sequence[str]) -> ca.SX:
     return v[block.slice(*names)]
 
 
-def simulation_functions(
-    plant: Sequence[ca.Function],
-    control: Sequence[ca.Function],
-    suffix: str = "",
-    of_law: Law | None = None,
-    step: ca.Function | None = None,
-) -> list[ca.Function]:
-    """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
-    the multi-step chunk and the Lyapunov map.
+@dataclass(frozen=True)
+class PlantRates:
+    """What a plant adds to the closed loop at one state (see :func:`wire_closed_loop`).
 
-    The closed loop wires sensor -> controller -> actuator -> plant by argument name; every
-    sub-vector of x, w and p is looked up by the layout's names. ``of_law`` is a baseline
-    (its signals; its ``law_gains`` argument is appended to p), default the layout's law.
-    ``step`` replaces the RK4 step of this closed loop (same signature; the chunk maps it).
+    q_dot (3), eta_dot (2): the rates of the shared pose and body velocities; states: the
+    rates of the plant's own states, appended to x_dot after the law's (None: it has none);
+    outputs: its extra outputs of the closed loop after x_dot and y (the slip plant's z).
     """
-    the_law = of_law or law()
-    extra = len(the_law.args.get("law_gains", ())) if of_law is not None else 0
-    funcs = {f.name().removesuffix(suffix): f for f in (*plant, *control)}
-    nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS) + extra
-    x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
+
+    q_dot: ca.SX
+    eta_dot: ca.SX
+    states: ca.SX | None = None
+    outputs: tuple[ca.SX, ...] = ()
+
+
+#: a plant's part of the closed loop: (env, funcs) -> its rates. ``env`` holds every named
+#: sub-vector of x, w, p and the applied torque ``tau``; the plant may add entries to it
+#: (and replace functions in ``funcs``, e.g. the law's functions of the true motion)
+PlantStage = Callable[[dict[str, ca.SX], dict[str, ca.Function]], PlantRates]
+
+
+def constrained_plant(env: dict[str, ca.SX], funcs: dict[str, ca.Function]) -> PlantRates:
+    """The paper's plant: eta_dot from plant_dynamics, q_dot from the constrained
+    kinematics at the world's X_ICR."""
+    plant_f = funcs["plant_dynamics"]
+    eta_dot = plant_f(*[env[n] for n in plant_f.name_in()])
+    q_dot = funcs["kinematics"](env["q"], env["eta"], env["x_icr"])
+    return PlantRates(q_dot, eta_dot)
+
+
+def wire_closed_loop(
+    x: ca.SX,
+    w: ca.SX,
+    p: ca.SX,
+    funcs: dict[str, ca.Function],
+    the_law: Law,
+    plant: PlantStage,
+    law_gains: bool = False,
+) -> tuple[ca.SX, ca.SX, tuple[ca.SX, ...]]:
+    """(x_dot, y, the plant's extra outputs) of the closed loop, any plant, any law.
+
+    Wires sensor -> controller -> actuator -> ``plant`` by argument name; every sub-vector
+    of x (layout.STATE first; a plant's own states after it), w and p is looked up by the
+    layout's names. ``funcs``: the controller (``controller``), the law's own functions,
+    ``lumped_uncertainty`` and ``reference``, by name without suffix, plus whatever the
+    plant stage reads. ``law_gains``: a baseline's own gains follow the default's p.
+    """
     P = layout.PARAMS_BLOCK
     env: dict[str, ca.SX] = {
         "q": _at(x, _S, Q), "q_ref": _at(x, _S, Q_REF), "eta": _at(x, _S, ETA),
@@ -325,16 +352,16 @@ def simulation_functions(
         "world": _at(w, _W, WORLD), "tau_d": _at(w, _W, TAU_D), "ref": _at(w, _W, REF),
         "x_icr": w[_W.index("x_icr")],
     }  # fmt: skip
-    if extra:  # a baseline's own gains, after the default's p
+    if law_gains:  # a baseline's own gains, after the default's p
         env["law_gains"] = p[len(layout.PARAMS) :]
     q_meas, eta_meas = sensor()(env["q"], env["eta"])
     measured = env | {"q": q_meas, "eta": eta_meas}
     ctrl = funcs["controller"]
     outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in ctrl.name_in()]), strict=True))
     env["tau"] = actuator()(outs["tau"])
-    plant_f = funcs["plant_dynamics"]
-    env["eta_dot"] = plant_f(*[env[n] for n in plant_f.name_in()])
-    q_dot = funcs["kinematics"](env["q"], env["eta"], env["x_icr"])
+    funcs = dict(funcs)
+    rates = plant(env, funcs)
+    env["eta_dot"] = rates.eta_dot
     q_ref_dot = funcs["reference"](env["q_ref"], _at(w, _W, REF[:2]))
 
     def call(name: str) -> dict[str, ca.SX]:
@@ -352,8 +379,56 @@ def simulation_functions(
         "v_dot": eta_dot[0], "omega_dot": eta_dot[1],
     }  # fmt: skip
     value |= {n: results[f][o][i] for n, (f, o, i) in the_law.signals.items()}
-    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"])
+    parts = [rates.q_dot, q_ref_dot, eta_dot, outs["xc_dot"]]
+    x_dot = ca.vertcat(*parts, *([] if rates.states is None else [rates.states]))
     y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
+    return x_dot, y, rates.outputs
+
+
+def rk4_function(
+    name: str, closed: ca.Function, x: ca.SX, p: ca.SX, extra: Sequence[ca.SX] = ()
+) -> ca.Function:
+    """One classical RK4 step of ``closed`` ((x, w, p, *extra) -> (x_dot, *outputs)):
+    (x, W, h, p, *extra) -> (x_next, *outputs at the step's start); W holds the RK4 samples
+    of w (start, middle, end) as columns."""
+    W = ca.SX.sym("W", closed.size1_in(1), layout.RK4_SAMPLES)
+    h = ca.SX.sym("h")
+    k1, *start = closed(x, W[:, 0], p, *extra)
+    k2 = closed(x + h / 2 * k1, W[:, 1], p, *extra)[0]
+    k3 = closed(x + h / 2 * k2, W[:, 1], p, *extra)[0]
+    k4 = closed(x + h * k3, W[:, 2], p, *extra)[0]
+    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(
+        name,
+        [x, W, h, p, *extra],
+        [x_next, *start],
+        ["x", "W", "h", "p", *closed.name_in()[3:]],
+        ["x_next", *closed.name_out()[1:]],
+        {"cse": True},
+    )
+
+
+def simulation_functions(
+    plant: Sequence[ca.Function],
+    control: Sequence[ca.Function],
+    suffix: str = "",
+    of_law: Law | None = None,
+    step: ca.Function | None = None,
+) -> list[ca.Function]:
+    """Closed-loop right-hand side and one RK4 step (names + suffix); without a suffix also
+    the multi-step chunk and the Lyapunov map.
+
+    The closed loop is :func:`wire_closed_loop` with the paper's plant
+    (:func:`constrained_plant`). ``of_law`` is a baseline (its signals; its ``law_gains``
+    argument is appended to p), default the layout's law. ``step`` replaces the RK4 step of
+    this closed loop (same signature; the chunk maps it).
+    """
+    the_law = of_law or law()
+    extra = len(the_law.args.get("law_gains", ())) if of_law is not None else 0
+    funcs = {f.name().removesuffix(suffix): f for f in (*plant, *control)}
+    nx, nw, np_ = len(layout.STATE), len(layout.EXOGENOUS), len(layout.PARAMS) + extra
+    x, w, p = ca.SX.sym("x", nx), ca.SX.sym("w", nw), ca.SX.sym("p", np_)
+    x_dot, y, _ = wire_closed_loop(x, w, p, funcs, the_law, constrained_plant, bool(extra))
     closed_loop = ca.Function(
         "closed_loop" + suffix,
         [x, w, p],
@@ -362,22 +437,7 @@ def simulation_functions(
         ["x_dot", "y"],
         {"cse": True},
     )
-
-    W = ca.SX.sym("W", nw, layout.RK4_SAMPLES)
-    h = ca.SX.sym("h")
-    k1, y0 = closed_loop(x, W[:, 0], p)
-    k2, _ = closed_loop(x + h / 2 * k1, W[:, 1], p)
-    k3, _ = closed_loop(x + h / 2 * k2, W[:, 1], p)
-    k4, _ = closed_loop(x + h * k3, W[:, 2], p)
-    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    rk4 = step or ca.Function(
-        "rk4_step" + suffix,
-        [x, W, h, p],
-        [x_next, y0],
-        ["x", "W", "h", "p"],
-        ["x_next", "y"],
-        {"cse": True},
-    )
+    rk4 = step or rk4_function("rk4_step" + suffix, closed_loop, x, p)
     if suffix:
         return [closed_loop, rk4]
 

@@ -18,7 +18,8 @@ from ssmr_codegen import model as mdl
 from ssmr_codegen.codegen import functions as fn
 from ssmr_codegen.codegen.emit import _sane_test, _work_arrays
 from ssmr_codegen.codegen.translate import Translator
-from ssmr_codegen.controllers.base import FunctionSpec
+from ssmr_codegen.controllers import BASELINES
+from ssmr_codegen.controllers.base import FunctionSpec, Law
 from ssmr_codegen.plants import slip as decl
 from ssmr_codegen.plants.slip import model as sm
 
@@ -87,10 +88,13 @@ def plant_function(tyre: sm.TyreKind) -> ca.Function:
     )
 
 
-def true_motion_function(spec: FunctionSpec, fast: bool = False) -> ca.Function:
+def true_motion_function(
+    spec: FunctionSpec, table: dict[str, tuple[sp.Symbol, ...]], fast: bool = False
+) -> ca.Function:
     """A law function of the true motion with X_ICR = -v_y / omega: its ``x_icr`` input
     becomes ``v_y``. X_ICR enters the constrained kinematics only as -X_ICR omega, so after
-    expansion no division by omega is left (checked)."""
+    expansion no division by omega is left (checked). ``table``: the argument symbols by
+    name (functions.args and the law's own)."""
     swap = {mdl.x_icr: -sm.v_y / mdl.omega}
     outputs = []
     for name, expr in spec.outputs:
@@ -98,100 +102,86 @@ def true_motion_function(spec: FunctionSpec, fast: bool = False) -> ca.Function:
         if any(sp.denom(sp.together(z)).has(mdl.omega) for z in e):
             raise AssertionError(f"{spec.name}: X_ICR does not enter as X_ICR omega")
         outputs.append((name, e))
-    inputs = [("v_y", (sm.v_y,)) if n == "x_icr" else (n, fn.args()[n]) for n in spec.inputs]
+    inputs = [("v_y", (sm.v_y,)) if n == "x_icr" else (n, table[n]) for n in spec.inputs]
     fixed = fn.fast_fixed() if fast else None
     return fn.sx_function(f"{spec.name}_slip", inputs, outputs, fixed)
 
 
-def closed_loop_functions(tyre: sm.TyreKind, fast: bool = False) -> list[ca.Function]:
-    """slip_closed_loop_<tyre> (x[19], w[10], p, ps) -> (x_dot, y, z) and
-    slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start);
-    ``fast``: the same with the controller of the fast variant (layout.FAST_FIXED; names
-    end in ``_fast``), for the scenarios build.select_variant gives "fast".
+def _reference() -> ca.Function:
+    return fn.sx_function(
+        "reference", [*fn.sig("q_ref"), ("ref", (fn.ctl.v_ref, fn.ctl.omega_ref))],
+        [("q_ref_dot", fn.ctl.reference_rates())],
+    )  # fmt: skip
 
-    x = [layout.STATE, plants.slip.STATES]; the wiring is that of
-    functions.simulation_functions with the slip plant in place of the constrained one.
-    """
-    law = fn.law()
-    suffix = fn.FAST_SUFFIX if fast else ""
-    control = fn.control_functions(fn.fast_fixed() if fast else None, suffix)
-    funcs = {f.name().removesuffix(suffix): f for f in control}
-    nw, np_ = len(layout.EXOGENOUS), len(layout.PARAMS)
-    x, w = ca.SX.sym("x", NX), ca.SX.sym("w", nw)
-    p, ps = ca.SX.sym("p", np_), ca.SX.sym("ps", len(decl.PARAMS))
-    S, W_, P = layout.STATE_BLOCK, layout.EXOGENOUS_BLOCK, layout.PARAMS_BLOCK
-    env: dict[str, ca.SX] = {
-        "q": fn._at(x, S, fn.Q), "q_ref": fn._at(x, S, fn.Q_REF), "eta": fn._at(x, S, fn.ETA),
-        "xc": fn._at(x, S, fn.XC), "robot": fn._at(p, P, layout.ROBOT),
-        "nominal": fn._at(p, P, layout.NOMINAL), "gains": fn._at(p, P, layout.GAINS),
-        "options": fn._at(p, P, layout.OPTIONS), "plant": fn._at(p, P, layout.PLANT_BLOCK.names),
-        "world": fn._at(w, W_, fn.WORLD), "tau_d": fn._at(w, W_, fn.TAU_D),
-        "ref": fn._at(w, W_, fn.REF), "x_icr": w[W_.index("x_icr")],
-    }  # fmt: skip
-    q_meas, eta_meas = fn.sensor()(env["q"], env["eta"])
-    measured = env | {"q": q_meas, "eta": eta_meas}
-    ctrl = funcs["controller"]
-    outs = dict(zip(ctrl.name_out(), ctrl.call([measured[n] for n in ctrl.name_in()]), strict=True))
-    tau = fn.actuator()(outs["tau"])
-    env["tau"] = tau
-    v_y = x[NX0]
-    xs = ca.vertcat(env["eta"][0], v_y, env["eta"][1], x[NX0 + 1 : NX])
+
+def slip_plant(tyre: sm.TyreKind, x: ca.SX, ps: ca.SX, of_law: Law, fast: bool) -> fn.PlantStage:
+    """The slip plant's part of the closed loop (functions.PlantStage): its state
+    [v_y, spin_1..4] follows layout.STATE in ``x``; eta = [v_x, omega]. The law's functions
+    of the true motion (S_dot along it) read the constrained plant's X_ICR, which enters
+    only as the lateral velocity -X_ICR omega: here they read v_y itself."""
     core_in = [ca.SX.sym("xs", 7), ca.SX.sym("tau", 2), ca.SX.sym("tau_d", 2),
                ca.SX.sym("world", 4), ca.SX.sym("robot", len(layout.ROBOT_BLOCK)),
                ca.SX.sym("plant", len(layout.PLANT_BLOCK)),
                ca.SX.sym("ps", len(decl.PARAMS))]  # fmt: skip
     core = ca.Function("slip_core", core_in, list(_plant_core(tyre, *core_in)))
-    xs_dot, z = core(xs, tau, env["tau_d"], env["world"], env["robot"], env["plant"], ps)
-    theta, vx, om = env["q"][2], env["eta"][0], env["eta"][1]
-    q_dot = ca.vertcat(ca.cos(theta) * vx - ca.sin(theta) * v_y,
-                       ca.sin(theta) * vx + ca.cos(theta) * v_y, om)  # fmt: skip
-    ref = fn.sx_function(
-        "reference", [*fn.sig("q_ref"), ("ref", (fn.ctl.v_ref, fn.ctl.omega_ref))],
-        [("q_ref_dot", fn.ctl.reference_rates())],
-    )  # fmt: skip
-    q_ref_dot = ref(env["q_ref"], fn._at(w, W_, fn.REF[:2]))
-    eta_dot = ca.vertcat(xs_dot[0], xs_dot[2])
-    env["eta_dot"] = eta_dot
+    table = fn.args() | of_law.args
 
-    env["v_y"] = v_y
-    # the law's functions of the true motion (S_dot along it) read the constrained plant's
-    # X_ICR, which enters only as the lateral velocity -X_ICR omega: here it is v_y itself
-    funcs |= {f.name: true_motion_function(f, fast) for f in law.functions if "x_icr" in f.inputs}
+    def stage(env: dict[str, ca.SX], funcs: dict[str, ca.Function]) -> fn.PlantRates:
+        v_y = x[NX0]
+        xs = ca.vertcat(env["eta"][0], v_y, env["eta"][1], x[NX0 + 1 : NX])
+        xs_dot, z = core(xs, env["tau"], env["tau_d"], env["world"], env["robot"], env["plant"], ps)
+        theta, vx, om = env["q"][2], env["eta"][0], env["eta"][1]
+        q_dot = ca.vertcat(ca.cos(theta) * vx - ca.sin(theta) * v_y,
+                           ca.sin(theta) * vx + ca.cos(theta) * v_y, om)  # fmt: skip
+        env["v_y"] = v_y
+        funcs |= {f.name: true_motion_function(f, table, fast) for f in of_law.functions
+                  if "x_icr" in f.inputs}  # fmt: skip
+        return fn.PlantRates(q_dot, ca.vertcat(xs_dot[0], xs_dot[2]),
+                             ca.vertcat(xs_dot[1], xs_dot[3:7]), (z,))  # fmt: skip
 
-    def call(name: str) -> dict[str, ca.SX]:
-        f = funcs[name]
-        return dict(zip(f.name_out(), f.call([env[n] for n in f.name_in()]), strict=True))
+    return stage
 
-    results = {"controller": outs}
-    for name in {src[0] for src in law.signals.values()} - {"controller"}:
-        results[name] = call(name)
-    rho = call("lumped_uncertainty")["rho"]
-    z_c_dot, e = outs["z_c_dot"], outs["e"]
-    value = {
-        "tau_left": tau[0], "tau_right": tau[1], "rho_1": rho[0], "rho_2": rho[1],
-        "v_c": z_c_dot[0], "omega_c": z_c_dot[1], "e_x": e[0], "e_y": e[1], "e_theta": e[2],
-        "v_dot": eta_dot[0], "omega_dot": eta_dot[1],
-    }  # fmt: skip
-    value |= {n: results[f][o][i] for n, (f, o, i) in law.signals.items()}
-    x_dot = ca.vertcat(q_dot, q_ref_dot, eta_dot, outs["xc_dot"], xs_dot[1], xs_dot[3:7])
-    y = ca.vertcat(*[value[n] for n in layout.SIGNALS])
+
+def closed_loop_functions(
+    tyre: sm.TyreKind, fast: bool = False, of_law: str | None = None
+) -> list[ca.Function]:
+    """slip_closed_loop_<tyre> (x[19], w[10], p, ps) -> (x_dot, y, z) and
+    slip_rk4_step_<tyre> (x, W[10x3], h, p, ps) -> (x_next, y, z) (y, z at the step start);
+    ``fast``: the same with the controller of the fast variant (layout.FAST_FIXED; names
+    end in ``_fast``), for the scenarios build.select_variant gives "fast"; ``of_law``: a
+    baseline's closed loop instead (names end in ``_<law>``; p = (p, its gains), as in its
+    generated set on the paper's plant).
+
+    x = [layout.STATE, plants.slip.STATES]; the wiring is functions.wire_closed_loop, the
+    constrained plant's, with :func:`slip_plant` in its place.
+    """
+    if of_law is None:
+        the_law = fn.law()
+        suffix = fn.FAST_SUFFIX if fast else ""
+        control = fn.control_functions(fn.fast_fixed() if fast else None, suffix)
+        n_gains = 0
+    else:
+        assert not fast, "a baseline has no fast variant"
+        from ssmr_codegen.codegen import baselines
+
+        the_law = baselines.baseline_law(of_law)
+        suffix = f"_{of_law}"
+        lumped = [f for f in fn.control_functions() if f.name() == "lumped_uncertainty"]
+        control = [*baselines.control_set(of_law), *lumped]
+        n_gains = len(layout.LAW_GAINS_BLOCKS[of_law])
+    funcs = {f.name().removesuffix(suffix): f for f in control}
+    funcs["reference"] = _reference()
+    nw, np_ = len(layout.EXOGENOUS), len(layout.PARAMS) + n_gains
+    x, w = ca.SX.sym("x", NX), ca.SX.sym("w", nw)
+    p, ps = ca.SX.sym("p", np_), ca.SX.sym("ps", len(decl.PARAMS))
+    plant = slip_plant(tyre, x, ps, the_law, fast)
+    x_dot, y, (z,) = fn.wire_closed_loop(x, w, p, funcs, the_law, plant, bool(n_gains))
     tag = "_" + tyre + suffix
     closed = ca.Function(
         "slip_closed_loop" + tag, [x, w, p, ps], [x_dot, y, z],
         ["x", "w", "p", "ps"], ["x_dot", "y", "z"], {"cse": True},
     )  # fmt: skip
-    W = ca.SX.sym("W", nw, layout.RK4_SAMPLES)
-    hh = ca.SX.sym("h")
-    k1, y0, z0 = closed(x, W[:, 0], p, ps)
-    k2, _, _ = closed(x + hh / 2 * k1, W[:, 1], p, ps)
-    k3, _, _ = closed(x + hh / 2 * k2, W[:, 1], p, ps)
-    k4, _, _ = closed(x + hh * k3, W[:, 2], p, ps)
-    x_next = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function(
-        "slip_rk4_step" + tag, [x, W, hh, p, ps], [x_next, y0, z0],
-        ["x", "W", "h", "p", "ps"], ["x_next", "y", "z"], {"cse": True},
-    )  # fmt: skip
-    return [closed, step]
+    return [closed, fn.rk4_function("slip_rk4_step" + tag, closed, x, p, (ps,))]
 
 
 def checked_loop(tyre: str, step: ca.Function) -> tuple[str, str]:
@@ -203,7 +193,7 @@ def checked_loop(tyre: str, step: ca.Function) -> tuple[str, str]:
     sane = f"{name}_sane"
     doc = (
         f"/* {name}: n steps of {step.name()} from x0[{NX}] with W[{nw}x3n] (the RK4 samples\n"
-        f" * of w per step, column-major), h[1], p[{len(layout.PARAMS)}] and "
+        f" * of w per step, column-major), h[1], p[{step.size1_in(3)}] and "
         f"ps[{len(decl.PARAMS)}];"
         f" writes X[{NX}xn] (state\n"
         f" * after each step), Y[{ny}xn] and Z[{NZ}xn] (signals and plant outputs at its start).\n"
@@ -250,21 +240,30 @@ NOTE = (
     "The slip plant (src/ssmr_codegen/plants/slip/model.py) in closed loop with the\n"
     "generic controller: slip_closed_loop_<tyre>, slip_rk4_step_<tyre>, slip_plant_<tyre>\n"
     "for tyre = ellipse, pacejka; the same with the fast variant's controller (names end\n"
-    "in _fast, layout.py FAST_FIXED); slip_loop_<tyre>[_fast]: checked C loops of the steps."
+    "in _fast, layout.py FAST_FIXED); slip_loop_<tyre>[_fast]: checked C loops of the steps.\n"
+    "Each baseline law's closed loop on the slip plant: slip_closed_loop_<tyre>_<law>,\n"
+    "slip_rk4_step_<tyre>_<law>, slip_loop_<tyre>_<law>, with p_law = (p, its gains) as in\n"
+    "generated/ssmr_<law>.c."
 )
 
 
 def generated_set() -> fn.GeneratedSet:
-    """generated/ssmr_slip.c: for each friction law its plant, closed loop and RK4 step."""
+    """generated/ssmr_slip.c: for each friction law its plant, closed loop and RK4 step
+    with the default law (generic and fast), then those of every baseline law (declared in
+    ssmr_codegen.controllers)."""
     functions: list[ca.Function] = []
     for tyre in sm.TYRES:
         functions += [plant_function(tyre), *closed_loop_functions(tyre)]
         functions += closed_loop_functions(tyre, fast=True)
+    for tyre in sm.TYRES:
+        for law in BASELINES:
+            functions += closed_loop_functions(tyre, of_law=law)
     steps = {f.name(): f for f in functions}
+    suffixes = ("", fn.FAST_SUFFIX, *(f"_{law}" for law in BASELINES))
     loops = tuple(
         checked_loop(t + suffix, steps[f"slip_rk4_step_{t}{suffix}"])
         for t in sm.TYRES
-        for suffix in ("", fn.FAST_SUFFIX)
+        for suffix in suffixes
     )
     return fn.GeneratedSet(decl.GENERATED, tuple(functions), NOTE, defines(), loops)
 

@@ -533,7 +533,7 @@ RK4_STABLE = 2.78
 
 def check_plant(s: Scenario, need: Any) -> None:
     """[plant] model: the slip plant's keys within their ranges, and only with the slip
-    plant; the slip plant runs the default law in continuous mode."""
+    plant; the slip plant runs every law, in continuous mode."""
     p = s.plant
     default = Plant(p.friction, p.epsilon)
     if p.model != "slip":
@@ -593,12 +593,6 @@ def check_plant(s: Scenario, need: Any) -> None:
         s.simulation.control,
         'plant.model = "slip" runs in continuous mode only (the sampled loop is built on '
         "the constrained plant)",
-    )
-    need(
-        s.controller.type == DEFAULT,
-        "controller.type",
-        s.controller.type,
-        f'plant.model = "slip" runs the default law "{DEFAULT}" only',
     )
 
 

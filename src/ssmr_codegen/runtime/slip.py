@@ -112,18 +112,27 @@ def run(
     """engine.run for the slip plant: the same blocks, each with ``plant`` (m, len(COLUMNS)).
 
     One C call per block (``slip_loop_<tyre>``, ``_fast`` with the fast variant's
-    controller: ``variant``, by default build.select_variant's choice), which stops at the
+    controller: ``variant``, by default build.select_variant's choice; ``_<law>`` for a
+    baseline law, whose variant is its name, as on the paper's plant), which stops at the
     first step that is not finite or exceeds the divergence bounds; a wheel that leaves the
     ground stops the run too. Raises engine.SimulationFaultError.
     """
     h = scenario.simulation.dt
     n = scenario.n_steps
-    p = scenario.params()
-    # the fast variant's controller where the scenario's options are those it fixes
-    variant = variant or build.select_variant(p)
-    if variant not in build.VARIANTS:
-        raise ValueError(f"variant {variant!r}: the slip plant has {', '.join(build.VARIANTS)}")
-    tyre = _tyre(scenario) + ("_fast" if variant == "fast" else "")
+    law = scenario.controller.type
+    if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own closed loop and a longer p
+        if variant not in (None, law):
+            raise ValueError(f"variant {variant!r} does not implement the law {law!r}")
+        p, variant = scenario.law_params(), law
+        tyre = f"{_tyre(scenario)}_{law}"
+    else:
+        p = scenario.params()
+        # the fast variant's controller where the scenario's options are those it fixes
+        variant = variant or build.select_variant(p)
+        if variant not in build.VARIANTS:
+            known = ", ".join(build.VARIANTS)
+            raise ValueError(f"variant {variant!r}: the slip plant has {known}")
+        tyre = _tyre(scenario) + ("_fast" if variant == "fast" else "")
     loop = lib.c_function(f"{decl.LOOP}_{tyre}")
     ptr = ctypes.c_void_p
     loop.restype = ctypes.c_int
