@@ -418,7 +418,7 @@ def _cheap(command: str) -> contextlib.ExitStack:
     elif command == "side_by_side":
         from ssmr_codegen import side_by_side
 
-        mp.setattr(side_by_side, "run_all", lambda lib: {})
+        mp.setattr(side_by_side, "run_all", lambda lib, *a: {})
         mp.setattr(side_by_side, "document", lambda runs: side_by_side.HEADER + "| t |\n")
         mp.setattr(side_by_side, "FIGURES", {})
     elif command == "tuning":

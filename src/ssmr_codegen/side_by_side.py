@@ -1,13 +1,16 @@
 """The paper's design as printed against the corrected one, side by side.
 
-Usage: ``ssmr side-by-side [--out FILE.md] [--figures DIR]`` (or ``python -m
-ssmr_codegen.side_by_side``)
+Usage: ``ssmr side-by-side [--plant MODEL] [--set KEY=VALUE ...] [--out FILE.md]
+[--figures DIR]`` (or ``python -m ssmr_codegen.side_by_side``)
 
 Runs the ``paper`` and ``paper_sin`` scenarios with the printed design, with the ICR-point
 loop alone, and with the corrected design (the controller options of
 ``scenarios/corrected.toml``), and prints one Markdown table: tracking error after the
 transient and after reaching, final error, torque, chattering, reaching time and the fitted
-uncertainty bounds. Writes nothing unless ``--out`` / ``--figures`` are given.
+uncertainty bounds. ``--plant`` runs every design on another simulated plant ([plant]
+model: constrained, the paper's and the default; slip; mujoco); a design that diverges or
+tips the robot over gets a column that says when and why. Writes nothing unless ``--out`` /
+``--figures`` are given.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, cli, layout
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
+from ssmr_codegen.plants import DEFAULT as DEFAULT_PLANT
 from ssmr_codegen.runtime import analysis, config, engine, tracking
 from ssmr_codegen.spec import Spec
 
@@ -82,14 +87,26 @@ DESIGNS: dict[str, Callable[[], list[str]]] = {
 
 @dataclass(frozen=True)
 class Run:
-    """One simulated design on one scenario, with everything the table needs."""
+    """One simulated design on one scenario, with everything the table needs (``fault``:
+    how a run that stopped ended, its other fields then empty)."""
 
     scenario: config.Scenario
-    result: engine.Result
+    result: engine.Result | None
     lyapunov: dict[str, Any]
     row: dict[str, Any]
-    parts: tracking.LyapunovParts
+    parts: tracking.LyapunovParts | None
     V_dot: np.ndarray
+    fault: str = ""
+
+
+#: the row of a run that stopped: how it ended
+STOPPED = "run stopped"
+
+
+def stopped(s: config.Scenario, exc: engine.SimulationFaultError) -> Run:
+    """The Run of a design that diverged or tipped the robot over."""
+    why = str(exc).removeprefix("simulation stopped ")  # at t = ... s: what (why)
+    return Run(s, None, {}, {STOPPED: why}, None, np.zeros(0), why)
 
 
 def _signals(r: engine.Result, *names: str) -> np.ndarray:
@@ -182,12 +199,20 @@ def _cell(text: str) -> str:
 
 
 def markdown_table(runs: dict[tuple[str, str], Run]) -> str:
-    """One row per metric, one column per (scenario, design)."""
+    """One row per metric, one column per (scenario, design); a run that stopped has the
+    row :data:`STOPPED` and blank cells elsewhere."""
     keys = list(runs)
     header = "| metric | " + " | ".join(f"{sc}: {d}" for sc, d in keys) + " |"
     lines = [header, "|---" * (len(keys) + 1) + "|"]
-    for metric in next(iter(runs.values())).row:
-        cells = " | ".join(_cell(_fmt(runs[k].row[metric])) for k in keys)
+    metrics: list[str] = []
+    if any(r.fault for r in runs.values()):
+        metrics.append(STOPPED)
+    for r in runs.values():
+        metrics += [m for m in r.row if m not in metrics]
+    for metric in metrics:
+        cells = " | ".join(
+            _cell(_fmt(runs[k].row[metric])) if metric in runs[k].row else "" for k in keys
+        )
         lines.append(f"| {_cell(metric)} | {cells} |")
     return "\n".join(lines) + "\n"
 
@@ -257,15 +282,38 @@ def notes(runs: dict[tuple[str, str], Run]) -> str:
 """
 
 
+def plant_of(runs: dict[tuple[str, str], Run]) -> str:
+    """The [plant] model the runs ran on."""
+    return next(iter(runs.values())).scenario.plant.model
+
+
 def document(runs: dict[tuple[str, str], Run]) -> str:
-    return HEADER + "\n" + markdown_table(runs) + notes(runs)
+    """The Markdown document: the header, the table and, on the paper's plant, the notes
+    (their sentences are about its runs); on another plant a line naming it."""
+    plant = plant_of(runs)
+    if plant == DEFAULT_PLANT and not any(r.fault for r in runs.values()):
+        return HEADER + "\n" + markdown_table(runs) + notes(runs)
+    head = (
+        f'\nEvery run on the `{plant}` plant (`[plant] model = "{plant}"`; '
+        "docs/physics.md); the controllers keep the paper's nominal model.\n"
+    )
+    return HEADER + head + "\n" + markdown_table(runs)
 
 
-def run_all(lib: build.Library | None = None) -> dict[tuple[str, str], Run]:
+def run_all(
+    lib: build.Library | None = None, plant: str = DEFAULT_PLANT, extra: Sequence[str] = ()
+) -> dict[tuple[str, str], Run]:
+    """Every design on every scenario, on ``plant``, with the ``extra`` overrides after the
+    design's (a design that stops gets a :func:`stopped` Run)."""
+    on = [] if plant == DEFAULT_PLANT else [f'plant.model="{plant}"']
     runs = {}
     for sc in SCENARIOS:
         for design, overrides in DESIGNS.items():
-            runs[(sc, design)] = evaluate(config.load(sc, overrides()), lib)
+            s = config.load(sc, [*overrides(), *on, *extra])
+            try:
+                runs[(sc, design)] = evaluate(s, lib)
+            except engine.SimulationFaultError as exc:
+                runs[(sc, design)] = stopped(s, exc)
     return runs
 
 
@@ -276,6 +324,7 @@ def lyapunov_parts_figure(run: Run, title: str) -> Any:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    assert run.result is not None and run.parts is not None, "a run that stopped"
     t, p = run.result.t, run.parts
     fig, ax = plt.subplots(figsize=(8, 4.5))
     floor = 1e-16  # log scale: exact zeros drawn at the floor
@@ -304,6 +353,7 @@ def path_figure(run: Run, title: str) -> Any:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    assert run.result is not None, "a run that stopped"
     x = run.result.x
     offset = _tracked_offset(run.scenario)
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -375,6 +425,12 @@ def main(argv: list[str] | None = None) -> int:
         "this command wrote it)",
     )
     parser.add_argument("--figures", help="write the Lyapunov-parts PNGs into this folder")
+    parser.add_argument(
+        "--plant",
+        default=DEFAULT_PLANT,
+        help=f"the simulated plant of every run: {', '.join(PLANTS)} (default {DEFAULT_PLANT})",
+    )
+    cli.add_overrides(parser, "override a scenario value for every run (repeatable)")
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:
@@ -384,11 +440,20 @@ def main(argv: list[str] | None = None) -> int:
         import io
 
         _check_targets(args)
+        if args.plant not in PLANTS:
+            raise session.CommandError(
+                f"--plant {args.plant}: unknown; available: {', '.join(PLANTS)}"
+            )
+        # every run's scenario is checked before the first one runs
+        on = [] if args.plant == DEFAULT_PLANT else [f'plant.model="{args.plant}"']
+        for sc in SCENARIOS:
+            for overrides in DESIGNS.values():
+                config.load(sc, [*overrides(), *on, *args.overrides])
         try:
             lib = build.load()
         except (build.BuildError, OSError) as exc:
             raise session.CommandError(str(exc).splitlines()[0], cli.EXIT_BUILD) from None
-        runs = run_all(lib)
+        runs = run_all(lib, args.plant, args.overrides)
         text = document(runs)
         sys.stdout.write(text)
         if args.out:
@@ -399,6 +464,8 @@ def main(argv: list[str] | None = None) -> int:
             folder = Path(args.figures)
             for (sc, design), (path_png, parts_png) in FIGURES.items():
                 run = runs[(sc, design)]
+                if run.result is None:  # it stopped: no figure (the table says when)
+                    continue
                 for name, fig in (
                     (path_png, path_figure(run, f"{sc}: {design}")),
                     (parts_png, lyapunov_parts_figure(run, f"{sc}: {design}")),
