@@ -67,6 +67,11 @@ compare: setup
 on-plant: setup
 	$(PY) -m ssmr_codegen.on_plant --plant slip
 
+# Every law on the paper's and the corrected scenario on the three plants (docs/physics.md).
+.PHONY: physics
+physics: setup
+	$(PY) -m ssmr_codegen.physics --out docs/physics.md --figures docs/figures --json docs/physics.json
+
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup
 	$(PY) -m ssmr_codegen.montecarlo --config paper_mc --n 1000 --seed 1

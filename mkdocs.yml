@@ -38,6 +38,7 @@ markdown_extensions:
   - pymdownx.inlinehilite
 exclude_docs: |
   bench.json
+  physics.json
   hooks.py
   figures/README.md
 validation:
@@ -74,6 +75,7 @@ nav:
       - The Lyapunov verdict: verdicts.md
       - Contact physics, the slip plant: slip-plant.md
       - Contact physics, MuJoCo: mujoco.md
+      - Every law on three plants: physics.md
       - The robust kinematic loop: robust.md
       - Architecture: design/architecture.md
   - Performance: performance.md

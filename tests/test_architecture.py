@@ -42,6 +42,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
         "bench_models",
         "bench_system",
         "on_plant",
+        "physics",
         "mcap_export",
         "generate",
         "side_by_side",

@@ -33,6 +33,9 @@ COMMANDS: dict[str, Command] = {
     "side-by-side": Command(
         "ssmr_codegen.side_by_side", "the paper's printed law against the corrected design"
     ),
+    "physics": Command(
+        "ssmr_codegen.physics", "every law on the paper's, the slip and the MuJoCo plant"
+    ),
     "firmware": Command(
         "ssmr_codegen.firmware.writer", "the controller as a standalone C library for a robot"
     ),
