@@ -111,3 +111,13 @@ def test_every_controller_has_its_own_dash_and_marker_and_later_ones_are_narrowe
     orders = [st[n]["zorder"] for n in names]
     assert widths == sorted(widths, reverse=True) and len(set(widths)) == len(names)
     assert orders == sorted(orders) and len(set(orders)) == len(names)
+
+
+def test_a_run_on_the_slip_plant_draws_its_contact_figure(tmp_path: Path) -> None:
+    """The slip plant records loads and X_ICR but no tilt (planar): its figures are drawn
+    from what it records (the contact figure used to assume MuJoCo's tilt rows)."""
+    out = tmp_path / "slip"
+    sets = ["--set", 'plant.model="slip"', "--set", "simulation.T=1"]
+    assert simulate(["--out", str(out), *sets]) == 0
+    assert (out / "fig11_contact.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "fig7_torque.png").exists() and (out / "lyapunov.png").exists()

@@ -160,27 +160,44 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
     return files
 
 
-#: a plant with contact (MuJoCo): tilt, normal forces and the emergent X_ICR
+#: a plant with contact (slip, MuJoCo): tilt (MuJoCo), normal forces and the emergent X_ICR
 CONTACT_FIGURE = "fig11_contact.png"
+TILT_ROWS = ("roll", "pitch", "tilt")
 
 
 def _contact(d: FigureData, out: Path, files: list[Path]) -> None:
-    fig = _figure(7, 7.2)
-    axes = fig.subplots(3, 1, sharex=True)
-    for key, label in (("roll", "roll"), ("pitch", "pitch"), ("tilt", "tilt")):
-        t, y = d.plant[key]
-        axes[0].plot(t, np.degrees(y), label=label, lw=1.0)
-    axes[0].set_ylabel("angle [deg]")
-    axes[0].set_title("Chassis tilt, wheel loads and the emergent X_ICR")
-    for key in sorted(k for k in d.plant if k.startswith("N_")):
-        axes[1].plot(*d.plant[key], label=key, lw=0.8)
-    axes[1].set_ylabel("normal force [N]")
-    t, y = d.plant["x_icr_emergent"]
-    axes[2].plot(t, y, ".", ms=1.5, label="X_ICR = -v_y/ω")
-    axes[2].axhline(d.x_icr0, color="k", ls=":", lw=1.0, label="X_ICR0 (controller)")
-    axes[2].set_ylim(-1.0, 1.0)
-    axes[2].set_ylabel("X_ICR [m]")
-    axes[2].set_xlabel("t [s]")
+    """One panel for each of what the plant records: the chassis tilt (MuJoCo; a planar
+    plant has none), the wheels' normal forces, the emergent X_ICR against X_ICR0."""
+    tilt = [k for k in TILT_ROWS if k in d.plant]
+    loads = sorted(k for k in d.plant if k.startswith("N_"))
+    icr = "x_icr_emergent" in d.plant
+    panels = [name for name, on in (("tilt", tilt), ("loads", loads), ("icr", icr)) if on]
+    if not panels:
+        return
+    fig = _figure(7, 2.4 * len(panels) + 0.0)
+    axes = np.atleast_1d(fig.subplots(len(panels), 1, sharex=True))
+    ax_of = dict(zip(panels, axes, strict=True))
+    if tilt:
+        for key in tilt:
+            t, y = d.plant[key]
+            ax_of["tilt"].plot(t, np.degrees(y), label=key, lw=1.0)
+        ax_of["tilt"].set_ylabel("angle [deg]")
+    for key in loads:
+        ax_of["loads"].plot(*d.plant[key], label=key, lw=0.8)
+    if loads:
+        ax_of["loads"].set_ylabel("normal force [N]")
+    if icr:
+        t, y = d.plant["x_icr_emergent"]
+        ax_of["icr"].plot(t, y, ".", ms=1.5, label="X_ICR = -v_y/ω")
+        ax_of["icr"].axhline(d.x_icr0, color="k", ls=":", lw=1.0, label="X_ICR0 (controller)")
+        ax_of["icr"].set_ylim(-1.0, 1.0)
+        ax_of["icr"].set_ylabel("X_ICR [m]")
+    what = ["chassis tilt"] if tilt else []
+    what += ["wheel loads"] if loads else []
+    what += ["the emergent X_ICR"] if icr else []
+    axes[0].set_title(", ".join(what[:-1]).capitalize() + (" and " if len(what) > 1 else "")
+                      + (what[-1] if len(what) > 1 else what[0].capitalize()))  # fmt: skip
+    axes[-1].set_xlabel("t [s]")
     for ax in axes:
         _shade(ax, d.windows)
         ax.grid(alpha=0.3)
