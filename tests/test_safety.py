@@ -641,7 +641,7 @@ def test_side_by_side_out_refuses_a_file_it_did_not_write(
     from ssmr_codegen import side_by_side
 
     doc = side_by_side.HEADER + "\n| table |\n"
-    monkeypatch.setattr(side_by_side, "run_all", lambda lib: {})
+    monkeypatch.setattr(side_by_side, "run_all", lambda lib, *a: {})
     monkeypatch.setattr(side_by_side, "document", lambda runs: doc)
     mine = tmp_path / "notes.md"
     mine.write_text("my notes\n")
@@ -670,7 +670,7 @@ def test_side_by_side_out_refuses_a_file_it_did_not_write(
         if target.name == "link.md":
             target.symlink_to(ours)
         monkeypatch.undo()
-        monkeypatch.setattr(side_by_side, "run_all", lambda lib: {})
+        monkeypatch.setattr(side_by_side, "run_all", lambda lib, *a: {})
         monkeypatch.setattr(side_by_side, "document", lambda runs: doc)
         assert side_by_side.main(["--out", str(target)]) == 2
 
