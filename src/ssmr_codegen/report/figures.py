@@ -82,7 +82,10 @@ FIGURES = (
 
 
 def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) -> list[Path]:
-    """Write the figures (all, or those named in ``only``) into ``out``; returns the files."""
+    """Write the figures (all, or those named in ``only``) into ``out``; returns the files.
+
+    Fig. 8 is drawn only for a law whose declaration has a sliding surface, lyapunov.png only
+    for one with a Lyapunov function (:class:`ssmr_codegen.controllers.Declaration`)."""
     win = d.windows
     files: list[Path] = []
 
@@ -128,13 +131,14 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
         [("tau_left", "τ_left", "-"), ("tau_right", "τ_right", "-")],
         "fig7_torque.png",
     )
-    series(
-        "Fig. 8: sliding surface",
-        "S",
-        [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
-        "fig8_sliding_surface.png",
-    )
-    if wanted("lyapunov.png"):
+    if d.surface:  # a law without a sliding surface records its velocity error as S
+        series(
+            "Fig. 8: sliding surface" + (f" of {d.law}" if d.law else ""),
+            "S",
+            [("S_1", "S_1", "-"), ("S_2", "S_2", "-")],
+            "fig8_sliding_surface.png",
+        )
+    if d.lyapunov and wanted("lyapunov.png"):  # V of (32) is the NTSMC's, not every law's
         _lyapunov(d, out, files)
     if d.sampled:  # where command and measurement differ from what the robot got and did
         series(
@@ -156,33 +160,44 @@ def write_figures(d: FigureData, out: Path, only: frozenset[str] | None = None) 
     return files
 
 
-#: a plant with contact (MuJoCo): tilt, normal forces and the emergent X_ICR
+#: a plant with contact (slip, MuJoCo): tilt (MuJoCo), normal forces and the emergent X_ICR
 CONTACT_FIGURE = "fig11_contact.png"
+TILT_ROWS = ("roll", "pitch", "tilt")
 
 
 def _contact(d: FigureData, out: Path, files: list[Path]) -> None:
-    fig = _figure(7, 7.2)
-    axes = fig.subplots(3, 1, sharex=True)
-    # a planar plant (slip) has no tilt: its panel says so instead of failing
-    tilts = [k for k in ("roll", "pitch", "tilt") if k in d.plant]
-    for angle in tilts:
-        t, y = d.plant[angle]
-        axes[0].plot(t, np.degrees(y), label=angle, lw=1.0)
-    if not tilts:
-        axes[0].text(
-            0.5, 0.5, "planar plant: no tilt", ha="center", va="center", transform=axes[0].transAxes
-        )
-    axes[0].set_ylabel("angle [deg]")
-    axes[0].set_title("Chassis tilt, wheel loads and the emergent X_ICR")
-    for key in sorted(k for k in d.plant if k.startswith("N_")):
-        axes[1].plot(*d.plant[key], label=key, lw=0.8)
-    axes[1].set_ylabel("normal force [N]")
-    t, y = d.plant["x_icr_emergent"]
-    axes[2].plot(t, y, ".", ms=1.5, label="X_ICR = -v_y/ω")
-    axes[2].axhline(d.x_icr0, color="k", ls=":", lw=1.0, label="X_ICR0 (controller)")
-    axes[2].set_ylim(-1.0, 1.0)
-    axes[2].set_ylabel("X_ICR [m]")
-    axes[2].set_xlabel("t [s]")
+    """One panel for each of what the plant records: the chassis tilt (MuJoCo; a planar
+    plant has none), the wheels' normal forces, the emergent X_ICR against X_ICR0."""
+    tilt = [k for k in TILT_ROWS if k in d.plant]
+    loads = sorted(k for k in d.plant if k.startswith("N_"))
+    icr = "x_icr_emergent" in d.plant
+    panels = [name for name, on in (("tilt", tilt), ("loads", loads), ("icr", icr)) if on]
+    if not panels:
+        return
+    fig = _figure(7, 2.4 * len(panels) + 0.0)
+    axes = np.atleast_1d(fig.subplots(len(panels), 1, sharex=True))
+    ax_of = dict(zip(panels, axes, strict=True))
+    if tilt:
+        for key in tilt:
+            t, y = d.plant[key]
+            ax_of["tilt"].plot(t, np.degrees(y), label=key, lw=1.0)
+        ax_of["tilt"].set_ylabel("angle [deg]")
+    for key in loads:
+        ax_of["loads"].plot(*d.plant[key], label=key, lw=0.8)
+    if loads:
+        ax_of["loads"].set_ylabel("normal force [N]")
+    if icr:
+        t, y = d.plant["x_icr_emergent"]
+        ax_of["icr"].plot(t, y, ".", ms=1.5, label="X_ICR = -v_y/ω")
+        ax_of["icr"].axhline(d.x_icr0, color="k", ls=":", lw=1.0, label="X_ICR0 (controller)")
+        ax_of["icr"].set_ylim(-1.0, 1.0)
+        ax_of["icr"].set_ylabel("X_ICR [m]")
+    what = ["chassis tilt"] if tilt else []
+    what += ["wheel loads"] if loads else []
+    what += ["the emergent X_ICR"] if icr else []
+    axes[0].set_title(", ".join(what[:-1]).capitalize() + (" and " if len(what) > 1 else "")
+                      + (what[-1] if len(what) > 1 else what[0].capitalize()))  # fmt: skip
+    axes[-1].set_xlabel("t [s]")
     for ax in axes:
         _shade(ax, d.windows)
         ax.grid(alpha=0.3)
