@@ -50,6 +50,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("simulate",),
     ("compare",),
     ("montecarlo",),
+    ("tune",),
     ("api",),
     ("bench", "__main__"),
     ("__init__",),

@@ -38,7 +38,10 @@ COMMANDS: dict[str, Command] = {
     ),
     "fmu": Command("ssmr_codegen.fmu.__main__", "FMI 2.0 FMUs of the plant and the controller"),
     "bench": Command("ssmr_codegen.bench", "timings and instruction counts (from a checkout)"),
-    "tuning": Command("ssmr_codegen.tuning", "gains of each law tuned on a scenario"),
+    "tune": Command(
+        "ssmr_codegen.tune", "a law's gains tuned on scenarios and Monte Carlo draws (Dask)"
+    ),
+    "tuning": Command("ssmr_codegen.tuning", "the baselines' default gains (peak-torque match)"),
     "generate": Command(
         "ssmr_codegen.generate", "derive and regenerate the C (in a checkout, for developers)"
     ),

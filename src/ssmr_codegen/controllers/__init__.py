@@ -49,6 +49,8 @@ class Declaration:
     tuning : its bandwidth tuning rule, None for a law tuned by hand (the paper's gains).
     presets : named variants: preset name -> the shipped scenario whose ``[controller]``
         options it takes (the law and its gains stay the scenario's own).
+    gain_options : gains that act only under one option value: gain name -> (option,
+        value); a tuner leaves such a gain alone unless the scenario selects that value.
     """
 
     name: str
@@ -65,6 +67,9 @@ class Declaration:
     generated: str = ""
     tuning: TuningRule | None = None
     presets: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    gain_options: Mapping[str, tuple[str, str]] = field(
+        default_factory=lambda: MappingProxyType({})
+    )
 
     def block(self, what: str) -> Block:
         return Block(f"{self.name}.{what}", getattr(self, what))
@@ -87,6 +92,7 @@ def _declare(module: object, law: str) -> Declaration:
         generated=getattr(m, "GENERATED", f"ssmr_{law}"),
         tuning=getattr(m, "tuning", None),
         presets=MappingProxyType(dict(getattr(m, "PRESETS", {}))),
+        gain_options=MappingProxyType(dict(getattr(m, "GAIN_OPTIONS", {}))),
     )
 
 

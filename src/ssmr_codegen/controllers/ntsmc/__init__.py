@@ -16,6 +16,12 @@ FIRMWARE = True
 GENERATED = "ssmr_sim"
 #: the corrected design: the paper's law with the options of scenarios/corrected.toml
 PRESETS = {"ntsmc_corrected": "corrected"}
+#: gains that act only under one option value (the others leave them unread)
+GAIN_OPTIONS = {
+    "phi": ("compensation", "saturation"),
+    "kappa": ("adaptation", "leakage"),
+    "delta": ("adaptation", "dead_zone"),
+}
 
 
 class Compensation(Option):
