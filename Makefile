@@ -12,7 +12,7 @@ ifneq ($(strip $(MARCH)),)
 export SSMR_MARCH := $(MARCH)
 endif
 
-.PHONY: setup generate build test lint typecheck pytest docs simulate bench fuzz compare montecarlo clean
+.PHONY: setup generate build test lint typecheck pytest docs simulate bench fuzz compare montecarlo tune clean
 
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
@@ -66,6 +66,16 @@ compare: setup
 .PHONY: on-plant
 on-plant: setup
 	$(PY) -m ssmr_codegen.on_plant --plant slip
+
+# A law's gains tuned through the compiled loop on 32 draws of paper_mc (docs/tuning.md),
+# e.g. `make tune CONTROLLER=smc`. Needs the tune extra (cma, pymoo); installed here on first
+# use. BUDGET candidates, each run on every draw.
+CONTROLLER ?= ntsmc
+BUDGET ?= 200
+.PHONY: tune
+tune: setup
+	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
+	$(PY) -m ssmr_codegen.tune --config paper_mc --controller $(CONTROLLER) --budget $(BUDGET)
 
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup

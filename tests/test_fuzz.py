@@ -454,10 +454,19 @@ def _argv(command: str, cfg: str, out: str | None, flag: str, number: int) -> li
         return ["--out", target] if flag != "figures" else ["--figures", target]
     if command == "tuning":
         return ["--config", cfg, *(["--check"] if number % 2 else [])]
+    if command == "tune":
+        if flag == "resume":
+            folder = ("bad_study", "junk_study", "mine", cfg)[number % 4]
+            return ["--resume", folder, "--workers", "0"]
+        budget = (1, 2, 0)[number % 3]
+        return ["--config", cfg, "--controller", "smc", "--budget", str(budget), "--workers",
+                "0", "--no-plots", *SHORT_RUN, *o]  # fmt: skip
     raise AssertionError(command)
 
 
-COMMANDS = ("compare", "montecarlo", "firmware", "fmu", "side_by_side", "tuning", "simulate")
+COMMANDS = (
+    "compare", "montecarlo", "firmware", "fmu", "side_by_side", "tuning", "tune", "simulate"
+)  # fmt: skip
 
 
 @pytest.mark.parametrize("command", COMMANDS)

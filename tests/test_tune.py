@@ -254,6 +254,9 @@ def test_same_seed_same_candidates_whatever_the_workers_and_resume_replays(
     log = (here / "evaluations.jsonl").read_text().splitlines()
     assert sorted(log) == sorted((there / "evaluations.jsonl").read_text().splitlines())
     assert history(here) == history(there)
+    # the tuned paper_mc keeps its study section: montecarlo checks it on other draws
+    s, extras = config.load_with_extras(str(here / "tuned.toml"))
+    assert extras["montecarlo"]["parameters"] and s.controller.type == "smc"
     # an interrupted tuning: the first candidates logged, the rest run on --resume
     assert run([*base, "--workers", "0", "--out", str(cut)], capsys)[0] == 0
     (cut / "evaluations.jsonl").write_text("\n".join(log[:4]) + "\n" + log[4][:10])
@@ -325,3 +328,16 @@ def test_pareto_front_is_feasible_and_non_dominated(
     ]
     for a in feasible:  # every candidate is on the front or dominated by a point of it
         assert a in front or any(b[0] <= a[0] and b[1] <= a[1] for b in front)
+
+
+def test_without_the_tune_extra_one_line_says_how_to_install_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "cma" else real(name, *a))  # fmt: skip
+    code, err = run([*FAST, "--out", str(tmp_path / "t")], capsys)
+    assert code == 2 and "ssmr-codegen[tune]" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "t").exists()

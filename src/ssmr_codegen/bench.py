@@ -13,6 +13,7 @@ both variants. Tests never assert any of this.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import re
 import shutil
@@ -637,6 +638,10 @@ def main(argv: list[str] | None = None) -> int:
         results |= bench_system.bench_memory()
         results |= bench_system.bench_montecarlo()
         results |= bench_system.bench_firmware()
+        if importlib.util.find_spec("cma") is not None:  # the tune extra
+            from ssmr_codegen import tune
+
+            results |= tune.bench()
     results["targets"] = TARGETS
     print(table(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -33,6 +33,8 @@ TARGETS = {
     "firmware_instructions_frozen_double": 900.0,
     "firmware_instructions_general_double": 1800.0,
     "slip_step_vs_constrained": 2.0,
+    "tune_2000_evaluations_s": 60.0,
+    "tune_overhead_share": 0.1,
 }
 #: targets that are lower bounds (speed-ups); every other target is an upper bound
 HIGHER_IS_BETTER = frozenset({"speedup_vs_numpy", "montecarlo_parallel_speedup"})
@@ -82,6 +84,8 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "montecarlo_s": ("Monte Carlo, 1000 runs of 50 s", "s"),
     "montecarlo_parallel_speedup": ("Monte Carlo, 2 workers vs 1", "x"),
     "montecarlo_overhead_share": ("Monte Carlo, engine overhead share", ""),
+    "tune_2000_evaluations_s": ("`ssmr tune`, 2000 candidates of 50 s, 2 workers", "s"),
+    "tune_overhead_share": ("`ssmr tune`, optimiser's share of evaluation time", ""),
     "firmware_instructions_frozen_double": ("firmware step, frozen, double, -O2, instructions", ""),
     "firmware_instructions_general_double": (
         "firmware step, general, double, -O2, instructions",

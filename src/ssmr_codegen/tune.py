@@ -151,6 +151,7 @@ class Case:
     base: config.Scenario
     spec: sampling.StudySpec | None  # None: the scenario itself, one run
     draws: int
+    montecarlo: dict[str, Any] | None = None  # its [montecarlo] table, for tuned.toml
 
 
 @dataclass(frozen=True)
@@ -796,7 +797,8 @@ def load_problem(settings: dict[str, Any], library: str) -> Problem:
                 f"--tau-max {tau_max:g}: {base.name} runs in sampled mode, whose loop "
                 "saturates at [actuator] tau_max; set that with --set actuator.tau_max=..."
             )
-        cases.append(Case(base.name, base, spec, settings["draws"] if spec else 1))
+        draws = settings["draws"] if spec else 1
+        cases.append(Case(base.name, base, spec, draws, extras.get("montecarlo")))
     gains = make_gains(settings, cases[0].base)
     shown = [config.as_dict(c.base) for c in cases]
     key = hashlib.sha256(
@@ -1207,15 +1209,32 @@ def write_tuned(path: Path, problem: Problem, e: Evaluation, settings: dict[str,
         sec = getattr(s, section)
         values = {f.name: getattr(sec, f.name) for f in dataclasses.fields(sec)}
         doc[section] = {k: v for k, v in values.items() if v is not None}
+    if problem.cases[0].montecarlo is not None:
+        # the study section too: `ssmr montecarlo --config tuned.toml` checks the gains on
+        # other draws (another --seed) than those they were tuned on
+        doc["montecarlo"] = problem.cases[0].montecarlo
     head = "# Written by ssmr-codegen tune: the scenario with the tuned gains, standalone.\n"
     fsutil.atomic_write_text(path, head + tomli_w.dumps(doc))
     out_files.check_reruns(path, s, name)
     return name
 
 
+def _check_extra() -> None:
+    """The optimisers come with the tune extra; without it, one line that says so."""
+    import importlib.util
+
+    missing = [m for m in ("cma", "pymoo") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise session.CommandError(
+            f"tune needs the tune extra ({', '.join(missing)} missing): install it with "
+            "pip install 'ssmr-codegen[tune]' (make tune does so in a checkout)"
+        )
+
+
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     t_start = time.perf_counter()
     settings = settings_of(args)
+    _check_extra()
     if args.workers is not None and args.workers < 0:
         raise cli.RefusedError(f"--workers {args.workers}: must be >= 0")
     try:
@@ -1356,6 +1375,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     b = run.evals[i_best]
     shown = ", ".join(f"{g.name} = {v:.4g}" for g, v in zip(problem.gains, b.values, strict=True))
     before = f" (start {start.objective:.4g})" if start is not None and start.feasible else ""
+    if idx is not None:
+        before = f" at the least-error end of a front of {len(idx)} (front.csv)"
     print(
         f"tune {problem.controller}: {problem.objective} ({problem.robust}) {b.objective:.4g}"
         f"{before} with {shown}; {len(run.evals)} candidates, {evaluator.runs} runs now at "
@@ -1413,3 +1434,38 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# --- make bench --------------------------------------------------------------------------
+#: the bench row: candidates of the 50 s paper scenario, one run each
+BENCH_EVALUATIONS = 2000
+
+
+def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> dict[str, Any]:
+    """``make bench``'s tuning row: ``ssmr tune`` of the SMC's gains with ``evaluations``
+    candidates of the 50 s paper scenario (one run each) on a LocalCluster, the cluster's
+    start included; the tuner's own share of the time (optimiser, log, bookkeeping) against
+    the evaluations, and the workers' time not spent in runs."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="ssmr-bench-tune-") as tmp:
+        out = Path(tmp) / "t"
+        argv = ["--config", "paper", "--controller", "smc", "--budget", str(evaluations),
+                "--no-plots", "--out", str(out)]  # fmt: skip
+        if workers is not None:
+            argv += ["--workers", str(workers)]
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = main(argv)
+        wall = time.perf_counter() - t0
+        if code != 0:
+            raise RuntimeError(f"the tuning bench failed (exit {code})")
+        engine_info = json.loads((out / SUMMARY).read_text())["engine"]
+    return {
+        "tune_2000_evaluations_s": wall * BENCH_EVALUATIONS / evaluations,
+        "tune_evaluations_per_s": evaluations / wall,
+        "tune_runs_per_s_in_evaluation": engine_info["runs_per_s"],
+        "tune_overhead_share": engine_info["tuner_overhead_share"],
+        "tune_engine_overhead_share": engine_info["engine_overhead_share"],
+        "tune_optimiser_s": engine_info["optimiser_s"],
+    }
