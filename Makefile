@@ -77,6 +77,20 @@ tune: setup
 	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
 	$(PY) -m ssmr_codegen.tune --config paper_mc --controller $(CONTROLLER) --budget $(BUDGET)
 
+# The tuned comparison of docs/tuning.md: every controller tuned by CMA-ES with the same
+# budget, draws and constraints, first its own gains (A), then with the kinematic gains (B),
+# into results/tune-compare/. About 40 min on 2 cores.
+TUNE_COMPARE = --config paper_mc --draws 4 --budget 80 --seed 1 --tau-max 150 \
+	--constraint tv\<=200 --constraint saturation_duty\<=0.02
+.PHONY: tune-compare
+tune-compare: setup
+	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
+	for c in kanayama_pi computed_torque smc ntsmc ntsmc_corrected; do \
+	  $(PY) -m ssmr_codegen.tune $(TUNE_COMPARE) --controller $$c --out results/tune-compare/A-$$c || exit $$?; \
+	  g=$$($(PY) -c "from ssmr_codegen import tune; print(','.join(tune.gains_with_kinematics('$$c', 'paper_mc')))"); \
+	  $(PY) -m ssmr_codegen.tune $(TUNE_COMPARE) --controller $$c --gains $$g --out results/tune-compare/B-$$c || exit $$?; \
+	done
+
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup
 	$(PY) -m ssmr_codegen.montecarlo --config paper_mc --n 1000 --seed 1

@@ -57,6 +57,7 @@ nav:
       - Real-robot conditions: real_robot.md
       - Compare control laws: tutorials/compare.md
       - Monte Carlo studies: tutorials/montecarlo.md
+      - Tune gains, a fair comparison: tuning.md
       - Firmware: tutorials/firmware.md
       - FMU export: tutorials/fmu.md
   - Reference:

@@ -677,6 +677,12 @@ def default_gains(controller: str, s: config.Scenario) -> list[str]:
     return out
 
 
+def gains_with_kinematics(controller: str, scenario: str) -> list[str]:
+    """The kinematic gains and the law's default ones (``--gains`` of a whole-loop tuning)."""
+    s = config.load(scenario, overrides(controller))
+    return [*(e.name for e in layout.KINEMATIC_GAINS), *default_gains(controller, s)]
+
+
 def _start_value(s: config.Scenario, entry: Any) -> float:
     _, field, index = entry.section_field
     v = getattr(s.gains, field)

@@ -1,4 +1,8 @@
-"""``python -m ssmr_codegen.tuning``: the baselines' default gains, tuned once, fairly.
+"""``python -m ssmr_codegen.tuning``: the baselines' shipped default gains (peak-torque match).
+
+The declared defaults of the baselines come from here. To tune any law's gains on a
+criterion that matters (tracking error under constraints on chattering and saturation,
+over Monte Carlo draws), use ``ssmr tune`` (:mod:`ssmr_codegen.tune`, docs/tuning.md).
 
 Criterion: **the same peak torque** max_t |tau| (both sides, the whole run: summary.json's
 ``max_abs_torque_Nm``) as the paper's NTSMC with its printed gains on the ``paper``
