@@ -319,6 +319,9 @@ def test_pareto_front_is_feasible_and_non_dominated(
     with (out / "front.csv").open() as fh:
         front = [(float(r["objective"]), float(r["tv_Nm_per_s"])) for r in csv.DictReader(fh)]
     assert front and (out / "front.png").is_file()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["start"]["gains"]["pi_kp_1"] == pytest.approx(2848.0)  # in the first population
+    assert len(summary["front"]) == len(front)
     for a in front:
         assert not any(b[0] <= a[0] and b[1] <= a[1] and b != a for b in front)
     feasible = [

@@ -1328,7 +1328,8 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     )
     if not args.no_plots:
         plot(folder, problem, run, idx, title)
-    start = run.evals[0] if not settings["pareto"] else None
+    # the start: the first candidate of both optimisers (NSGA-II: of its first population)
+    start = run.evals[0] if run.evals else None
     summary: dict[str, Any] = {
         "tool": TOOL,
         "kind": KIND,
@@ -1443,23 +1444,24 @@ if __name__ == "__main__":
 
 
 # --- make bench --------------------------------------------------------------------------
-#: the bench row: candidates of the 50 s paper scenario, one run each
+#: the bench row: candidates of the 50 s paper_mc scenario (its draw 0), one run each
 BENCH_EVALUATIONS = 2000
 
 
 def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> dict[str, Any]:
     """``make bench``'s tuning row: ``ssmr tune`` of the SMC's gains with ``evaluations``
-    candidates of the 50 s paper scenario (one run each) on a LocalCluster, the cluster's
-    start included; the tuner's own share of the time (optimiser, log, bookkeeping) against
-    the evaluations, and the workers' time not spent in runs."""
+    candidates of the 50 s paper_mc scenario (one run each) on a LocalCluster, the
+    cluster's start included, and as its peer in the same invocation a Monte Carlo study
+    of as many runs of the same law (the machine is shared: compare the ratio). The
+    tuner's own share is the optimiser, the log and the bookkeeping against the time its
+    candidates took to evaluate."""
     import tempfile
 
+    more = [] if workers is None else ["--workers", str(workers)]
     with tempfile.TemporaryDirectory(prefix="ssmr-bench-tune-") as tmp:
-        out = Path(tmp) / "t"
-        argv = ["--config", "paper", "--controller", "smc", "--budget", str(evaluations),
-                "--no-plots", "--out", str(out)]  # fmt: skip
-        if workers is not None:
-            argv += ["--workers", str(workers)]
+        out, peer = Path(tmp) / "t", Path(tmp) / "mc"
+        argv = ["--config", "paper_mc", "--draws", "1", "--controller", "smc", "--budget",
+                str(evaluations), "--no-plots", "--out", str(out), *more]  # fmt: skip
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):
             code = main(argv)
@@ -1467,6 +1469,13 @@ def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> d
         if code != 0:
             raise RuntimeError(f"the tuning bench failed (exit {code})")
         engine_info = json.loads((out / SUMMARY).read_text())["engine"]
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = montecarlo.main(["--config", "paper_mc", "--controllers", "smc", "--n",
+                                    str(evaluations), "--out", str(peer), *more])  # fmt: skip
+        mc_wall = time.perf_counter() - t0
+        if code != 0:
+            raise RuntimeError(f"the tuning bench's Monte Carlo peer failed (exit {code})")
     return {
         "tune_2000_evaluations_s": wall * BENCH_EVALUATIONS / evaluations,
         "tune_evaluations_per_s": evaluations / wall,
@@ -1474,4 +1483,6 @@ def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> d
         "tune_overhead_share": engine_info["tuner_overhead_share"],
         "tune_engine_overhead_share": engine_info["engine_overhead_share"],
         "tune_optimiser_s": engine_info["optimiser_s"],
+        "tune_peer_montecarlo_runs_per_s": evaluations / mc_wall,
+        "tune_vs_montecarlo_throughput": mc_wall / wall,
     }
