@@ -344,3 +344,12 @@ def test_without_the_tune_extra_one_line_says_how_to_install_it(
     code, err = run([*FAST, "--out", str(tmp_path / "t")], capsys)
     assert code == 2 and "ssmr-codegen[tune]" in err and err.count("\n") == 1, err
     assert not (tmp_path / "t").exists()
+
+
+def test_several_scenarios_each_with_its_draws() -> None:
+    args = tune.parse_args(["--config", "paper_mc,paper_sin", "--controller", "smc",
+                            "--draws", "5"])  # fmt: skip
+    problem = tune.load_problem(tune.settings_of(args), "lib")
+    assert [(c.name, c.draws) for c in problem.cases] == [("paper_mc", 5), ("paper_sin", 1)]
+    assert problem.runs == [(0, d) for d in range(5)] + [(1, 0)]
+    assert all(c.base.controller.type == "smc" for c in problem.cases)
