@@ -353,3 +353,21 @@ def test_several_scenarios_each_with_its_draws() -> None:
     assert [(c.name, c.draws) for c in problem.cases] == [("paper_mc", 5), ("paper_sin", 1)]
     assert problem.runs == [(0, d) for d in range(5)] + [(1, 0)]
     assert all(c.base.controller.type == "smc" for c in problem.cases)
+
+
+def test_draws_run_as_in_a_monte_carlo_study_on_one_set_of_signals() -> None:
+    from ssmr_codegen import build
+    from ssmr_codegen.runtime import sampling
+
+    s, extras = config.load_with_extras("paper_mc", ["simulation.T=3"])
+    spec = sampling.parse_spec(s.source, extras["montecarlo"])
+    problem = tune.Problem("mc", "ntsmc", (tune.Case("paper_mc", s, spec, 3),), (),
+                           "final_position_error_m", (), "mean", 7)  # fmt: skip
+    study = batch.Study("mc", (("ntsmc", s),), spec, 7)
+    lib, cache, theirs = build.load(), [], []  # type: ignore[var-annotated]
+    for d in range(3):
+        mine = tune.run_case(problem, (), 0, d, lib, cache)
+        row = batch.run_one(study, d, "ntsmc", lib, batch._signals(theirs, s))
+        for k in batch.METRICS:
+            assert (math.isnan(row[k]) and math.isnan(mine[k])) or mine[k] == row[k], k
+    assert len(cache) == 1  # the base's signals, adjusted per draw: not one set per run

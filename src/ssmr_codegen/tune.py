@@ -242,7 +242,10 @@ def run_case(
     else:
         sample = sampling.draw(case.spec, problem.seed, draw)
         s = sampling.apply(base, sample, (problem.seed, draw)).scenario
-    signals = _signals(cache, s)
+    # the base's signals, adjusted to the sample in place (as a study does): the applied
+    # scenario's own schedules differ per draw, so keying on them would sample every run's
+    # signals afresh and keep them all
+    signals = _signals(cache, base)
     metrics = analysis.Metrics(s, full=False)
     sat = Saturation(problem.tau_max)
 
