@@ -12,7 +12,7 @@ ifneq ($(strip $(MARCH)),)
 export SSMR_MARCH := $(MARCH)
 endif
 
-.PHONY: setup generate build test lint typecheck pytest docs simulate bench fuzz compare montecarlo clean
+.PHONY: setup generate build test lint typecheck pytest docs simulate bench fuzz compare montecarlo tune clean
 
 # (Re)install only when .venv is missing or pyproject.toml changed.
 setup: $(STAMP)
@@ -71,6 +71,29 @@ on-plant: setup
 .PHONY: physics
 physics: setup
 	$(PY) -m ssmr_codegen.physics --out docs/physics.md --figures docs/figures --json docs/physics.json
+
+# A law's gains tuned through the compiled loop on 32 draws of paper_mc (docs/tuning.md),
+# e.g. `make tune CONTROLLER=smc`. Needs the tune extra (cma, pymoo); installed here on first
+# use. BUDGET candidates, each run on every draw.
+BUDGET ?= 200
+.PHONY: tune
+tune: setup
+	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
+	$(PY) -m ssmr_codegen.tune --config paper_mc --controller $(or $(strip $(CONTROLLER)),ntsmc) --budget $(BUDGET)
+
+# The tuned comparison of docs/tuning.md: every controller tuned by CMA-ES with the same
+# budget, draws and constraints, first its own gains (A), then with the kinematic gains (B),
+# into results/tune-compare/. About 40 min on 2 cores.
+TUNE_COMPARE = --config paper_mc --draws 4 --budget 80 --seed 1 --tau-max 150 \
+	--constraint tv\<=200 --constraint saturation_duty\<=0.02
+.PHONY: tune-compare
+tune-compare: setup
+	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
+	for c in kanayama_pi computed_torque smc ntsmc ntsmc_corrected; do \
+	  $(PY) -m ssmr_codegen.tune $(TUNE_COMPARE) --controller $$c --out results/tune-compare/A-$$c || exit $$?; \
+	  g=$$($(PY) -c "from ssmr_codegen import tune; print(','.join(tune.gains_with_kinematics('$$c', 'paper_mc')))"); \
+	  $(PY) -m ssmr_codegen.tune $(TUNE_COMPARE) --controller $$c --gains $$g --out results/tune-compare/B-$$c || exit $$?; \
+	done
 
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup

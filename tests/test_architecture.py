@@ -51,6 +51,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("simulate",),
     ("compare",),
     ("montecarlo",),
+    ("tune",),
     ("api",),
     ("bench", "__main__"),
     ("__init__",),
