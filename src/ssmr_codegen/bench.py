@@ -635,7 +635,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         results |= bench_system.bench_mujoco(3)
         results |= bench_system.bench_memory()
-        results |= bench_system.bench_montecarlo()
+        from ssmr_codegen import bench_baselines
+
+        results |= bench_system.bench_montecarlo(peer=bench_baselines.bench_numba_batch)
         results |= bench_system.bench_firmware()
     results["targets"] = TARGETS
     print(table(results))

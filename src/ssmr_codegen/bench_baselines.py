@@ -77,7 +77,9 @@ def _make_rhs(
 
     friction = jit(friction)
 
-    def rhs(x: Any, w_: Any) -> tuple[Any, ...]:
+    # mp, Ip default to the scenario's: the single run omits them (Numba then folds them as
+    # constants, like every other parameter); the batch passes each sample's
+    def rhs(x: Any, w_: Any, mp: Any = mp, Ip: Any = Ip) -> tuple[Any, ...]:
         X, Y, th, Xr, Yr, thr, v, w = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
         ez1, ez2, b01, b02, b11, b12 = x[8], x[9], x[10], x[11], x[12], x[13]
         Xh, Yh, xh, vcf, wcf = x[14], x[15], x[16], x[17], x[18]
@@ -190,6 +192,143 @@ def numba_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tupl
         return X.T
 
     return compile_s, go
+
+
+def numba_batch_runner(
+    x0: np.ndarray,
+    plant_mi: np.ndarray,
+    edits: np.ndarray,
+    rows: np.ndarray,
+    h: float,
+    t_after: float,
+    p: np.ndarray,
+) -> tuple[float, Callable[[], np.ndarray]]:
+    """The study as one would batch it by hand: a Numba ``@njit(parallel=True)`` prange over
+    samples, each an RK4 loop like :func:`numba_runner`'s keeping only its final state and
+    its largest position error after the transient.
+
+    x0 (ns, NX) start states; plant_mi (ns, 2) each sample's true mass and inertia; edits
+    (ns, len(layout.BATCH_EDITS)) and rows (layout.BATCH_ROWS, 3n + 1): the sample's
+    exogenous signals as the C batch builds them (base rows plus each sample's offsets,
+    disturbance window and reference). Returns (compile seconds, run) where run() gives
+    (ns, NX + 1): final state, max |e| after the transient.
+    """
+    numba = importlib.import_module("numba")  # optional (bench extra); untyped
+
+    @numba.njit(cache=False)
+    def sgn(x: float) -> float:
+        return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+    rhs = numba.njit(_make_rhs(math.sin, math.cos, sgn, p, numba.njit))
+    R = {k: i for i, k in enumerate(layout.BATCH_ROWS)}
+    C = {k: i for i, k in enumerate(layout.BATCH_EDITS)}
+    r_mu = (R["mu_x"], R["mu_y"], R["x_icr"])
+    r_delta = (R["delta_mu_x"], R["delta_mu_y"], R["delta_x_icr"])
+    c_mode = (C["mu_x_mode"], C["mu_y_mode"], C["x_icr_mode"])
+    c_nom = (C["mu_x_nominal"], C["mu_y_nominal"], C["x_icr_nominal"])
+    c_off = (C["mu_x_offset"], C["mu_y_offset"], C["x_icr_offset"])
+    r_t, r_rate, r_dot = R["t"], R["x_icr_rate"], R["x_icr_dot"]
+    r_d1, r_d2 = R["tau_d1"], R["tau_d2"]
+    c_dm, c_a, c_t0, c_t1 = (C[k] for k in ("disturbance_mode", "disturbance_amplitude",
+                                             "disturbance_t0", "disturbance_t1"))  # fmt: skip
+    nw = len(layout.EXOGENOUS)
+
+    @numba.njit(cache=False)
+    def column(Bt: np.ndarray, e: np.ndarray, c: int, w: np.ndarray) -> None:
+        for q in range(nw):
+            w[q] = Bt[c, q]
+        for i in range(3):
+            if e[c_mode[i]] == 1.0:
+                w[r_mu[i]] = e[c_nom[i]] + (e[c_off[i]] + Bt[c, r_delta[i]])
+        if e[c_mode[2]] == 1.0:
+            w[r_dot] = Bt[c, r_rate]
+        if e[c_dm] == 1.0:
+            t = Bt[c, r_t]
+            on = 1.0 if e[c_t0] <= t <= e[c_t1] else 0.0
+            w[r_d1] = w[r_d2] = e[c_a] * on
+
+    @numba.njit(parallel=True, cache=False)
+    def run(X0: np.ndarray, MI: np.ndarray, E: np.ndarray, Bt: np.ndarray, n: int,
+            out: np.ndarray) -> None:  # fmt: skip
+        for s in numba.prange(X0.shape[0]):
+            x = X0[s].copy()
+            t = np.empty(NX)
+            w = np.empty((3, nw))
+            mp, Ip = MI[s, 0], MI[s, 1]
+            worst = 0.0
+            for k in range(n):
+                for j in range(3):
+                    column(Bt, E[s], 3 * k + j, w[j])
+                k1 = rhs(x, w[0], mp, Ip)
+                for i in range(NX):
+                    t[i] = x[i] + h / 2 * k1[i]
+                k2 = rhs(t, w[1], mp, Ip)
+                for i in range(NX):
+                    t[i] = x[i] + h / 2 * k2[i]
+                k3 = rhs(t, w[1], mp, Ip)
+                for i in range(NX):
+                    t[i] = x[i] + h * k3[i]
+                k4 = rhs(t, w[2], mp, Ip)
+                for i in range(NX):
+                    x[i] = x[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+                if (k + 1) * h >= t_after:
+                    # the error of the tracked point in the robot frame has the same length
+                    e_ = math.hypot(x[3] - x[0], x[4] - x[1])
+                    worst = max(worst, e_)
+            out[s, :NX] = x
+            out[s, NX] = worst
+
+    n = (rows.shape[1] - 1) // 3
+    Bt = np.ascontiguousarray(rows.T)  # (3n + 1, rows): each column one contiguous row
+    X0 = np.ascontiguousarray(x0, dtype=float)
+    MI = np.ascontiguousarray(plant_mi, dtype=float)
+    E = np.ascontiguousarray(edits, dtype=float)
+    t0 = time.perf_counter()
+    run(X0[:1], MI[:1], E[:1], Bt, 2, np.empty((1, NX + 1)))  # compiles
+    compile_s = time.perf_counter() - t0
+
+    def go() -> np.ndarray:
+        out = np.empty((X0.shape[0], NX + 1))
+        run(X0, MI, E, Bt, n, out)
+        return out
+
+    return compile_s, go
+
+
+def bench_numba_batch(n: int, seed: int = 1) -> dict[str, Any]:
+    """The samples of the study above (paper_mc, --seed 1) through the Numba prange batch of
+    :func:`numba_batch_runner`, compile time excluded; {} when Numba is not installed."""
+    import sys
+
+    from ssmr_codegen.runtime import batch, config, sampling
+
+    s, extras = config.load_with_extras("paper_mc", [])
+    spec = sampling.parse_spec(s.source, extras["montecarlo"])
+    signals = batch.BaseSignals(s)
+    values = [sampling.draw(spec, seed, i) for i in range(n)]
+    applied = [sampling.apply(s, v, (seed, i)).scenario for i, v in enumerate(values)]
+    x0 = np.array([a.initial_state() for a in applied])
+    i_m, i_I = layout.PARAMS.index("plant_m"), layout.PARAMS.index("plant_I")
+    plant = np.array([[a.params()[i_m], a.params()[i_I]] for a in applied])
+    edits = np.array([signals.edits(v) for v in values])
+    sim = s.simulation
+    try:
+        compile_s, run = numba_batch_runner(
+            x0, plant, edits, signals.base_rows(), sim.dt, sim.transient, s.params()
+        )
+    except ImportError as exc:
+        print(f"bench: skipping the Numba batch ({exc})", file=sys.stderr)
+        return {}
+    t0 = time.perf_counter()
+    out = run()
+    wall = time.perf_counter() - t0
+    return {
+        "numba_batch_runs": n,
+        "numba_batch_s": wall,
+        "numba_batch_compile_s": compile_s,
+        "numba_batch_runs_per_s": n / wall,
+        "numba_batch_median_max_error_m": float(np.median(out[:, -1])),
+    }
 
 
 def jax_runner(x0: np.ndarray, W: np.ndarray, h: float, p: np.ndarray) -> tuple[float, Runner]:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +133,11 @@ def _study(tmp: Path, n: int, workers: int | None, tag: str) -> dict[str, Any]:
     }
 
 
-def bench_montecarlo(n: int = 1000, n_scaling: int = 300) -> dict[str, Any]:
+def bench_montecarlo(
+    n: int = 1000,
+    n_scaling: int = 300,
+    peer: Callable[[int], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """1000 runs of the 50 s paper scenario on the default LocalCluster (start-up included),
     and the same smaller study on 1 and on 2 workers, back to back.
 
@@ -141,27 +146,44 @@ def bench_montecarlo(n: int = 1000, n_scaling: int = 300) -> dict[str, Any]:
     fixed start-up of about a second pulls towards 1 on a few hundred runs. The CPU
     milliseconds per run (in the workers) give the time on a quiet machine when other work
     shares the cores: about runs x CPU per run / workers + the start-up and finish.
+    ``peer(n)`` runs right after the big study (the Numba prange batch of the same samples,
+    ``numba_batch_runs_per_s``); ``mc_runs_per_s / numba_batch_runs_per_s`` is the ratio.
     """
     with tempfile.TemporaryDirectory() as tmp:
         big = _study(Path(tmp), n, None, "big")
+        # right after the study, its peer on the same n samples (bench.py: the Numba batch)
+        numba = peer(n) if peer is not None else {}
         one = _study(Path(tmp), n_scaling, 1, "one")
         two = _study(Path(tmp), n_scaling, 2, "two")
-    return {
-        "montecarlo_runs": n,
-        "montecarlo_s": big["wall_s"],
-        # CPU per run in the workers, and of the command's own process (start-up, scheduler)
-        "montecarlo_run_cpu_ms": 1000 * big["run_cpu_seconds_in_workers"] / n,
-        "montecarlo_parent_cpu_s": big["parent_cpu_s"],
-        "montecarlo_runs_per_s": n / big["wall_s"],
-        "montecarlo_cluster_start_s": big.get("cluster_start_s"),
-        "montecarlo_overhead_share": big.get("engine_overhead_share"),
-        "montecarlo_workers": big.get("workers"),
-        "montecarlo_scaling_runs": n_scaling,
-        "montecarlo_1_worker_study_s": one["study_s"],
-        "montecarlo_2_workers_study_s": two["study_s"],
-        "montecarlo_parallel_speedup": one["run_phase_s"] / two["run_phase_s"],
-        "montecarlo_parallel_speedup_with_start": one["study_s"] / two["study_s"],
-    }
+    mc_runs_per_s = n / big["wall_s"]
+    vs: dict[str, Any] = {}
+    if numba:
+        vs = {"mc_vs_numba_batch": mc_runs_per_s / numba["numba_batch_runs_per_s"]}
+    return (
+        numba
+        | vs
+        | {
+            "mc_runs_per_s": mc_runs_per_s,
+            # the C batch's own seconds: the rest of the workers' time is Python, Dask, idling
+            "montecarlo_c_share": big["c_seconds_in_workers"] / (big["study_s"] * big["workers"])
+            if big.get("c_seconds_in_workers") is not None
+            else None,
+            "montecarlo_runs": n,
+            "montecarlo_s": big["wall_s"],
+            # CPU per run in the workers, and of the command's own process (start-up, scheduler)
+            "montecarlo_run_cpu_ms": 1000 * big["run_cpu_seconds_in_workers"] / n,
+            "montecarlo_parent_cpu_s": big["parent_cpu_s"],
+            "montecarlo_runs_per_s": n / big["wall_s"],
+            "montecarlo_cluster_start_s": big.get("cluster_start_s"),
+            "montecarlo_overhead_share": big.get("engine_overhead_share"),
+            "montecarlo_workers": big.get("workers"),
+            "montecarlo_scaling_runs": n_scaling,
+            "montecarlo_1_worker_study_s": one["study_s"],
+            "montecarlo_2_workers_study_s": two["study_s"],
+            "montecarlo_parallel_speedup": one["run_phase_s"] / two["run_phase_s"],
+            "montecarlo_parallel_speedup_with_start": one["study_s"] / two["study_s"],
+        }
+    )
 
 
 def table_lines(r: dict[str, Any]) -> list[str]:
@@ -194,6 +216,13 @@ def table_lines(r: dict[str, Any]) -> list[str]:
             f" 2 workers {r['montecarlo_parallel_speedup']:.2f}x faster than 1 in the run phase"
             f" ({r['montecarlo_parallel_speedup_with_start']:.2f}x with the start) on"
             f" {r['montecarlo_scaling_runs']} runs (target >= 1.8x)"
+        )
+    if "numba_batch_runs_per_s" in r:
+        out.append(
+            f"Monte Carlo study {r['mc_runs_per_s']:.1f} runs/s (whole command, cluster start"
+            f" included) vs a Numba prange batch of the same {r['numba_batch_runs']} samples"
+            f" {r['numba_batch_runs_per_s']:.1f} runs/s (compile excluded), back to back:"
+            f" {r['mc_vs_numba_batch']:.2f}x (target >= 1.5x)"
         )
     return out
 

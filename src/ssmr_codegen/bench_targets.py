@@ -28,6 +28,7 @@ TARGETS = {
     "montecarlo_s": 12.0,
     "montecarlo_parallel_speedup": 1.8,
     "montecarlo_overhead_share": 0.1,
+    "mc_vs_numba_batch": 1.5,
     "runtime_loop_vs_harness": 1.1,
     "baseline_final_error_agreement_m": 1e-6,
     "firmware_instructions_frozen_double": 900.0,
@@ -35,7 +36,9 @@ TARGETS = {
     "slip_step_vs_constrained": 2.0,
 }
 #: targets that are lower bounds (speed-ups); every other target is an upper bound
-HIGHER_IS_BETTER = frozenset({"speedup_vs_numpy", "montecarlo_parallel_speedup"})
+HIGHER_IS_BETTER = frozenset(
+    {"speedup_vs_numpy", "montecarlo_parallel_speedup", "mc_vs_numba_batch"}
+)
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,7 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "montecarlo_s": ("Monte Carlo, 1000 runs of 50 s", "s"),
     "montecarlo_parallel_speedup": ("Monte Carlo, 2 workers vs 1", "x"),
     "montecarlo_overhead_share": ("Monte Carlo, engine overhead share", ""),
+    "mc_vs_numba_batch": ("Monte Carlo study vs Numba prange batch, runs/s", "x"),
     "firmware_instructions_frozen_double": ("firmware step, frozen, double, -O2, instructions", ""),
     "firmware_instructions_general_double": (
         "firmware step, general, double, -O2, instructions",

@@ -364,6 +364,41 @@ DIVERGENCE_BOUNDS: dict[str, float] = {
     "tau_left": 1e7, "tau_right": 1e7,
 }  # fmt: skip
 
+#: per-sample edits of the exogenous rows a study samples (columns of E in ``<loop>_batch``
+#: of codegen/emit.py, filled by runtime/batch.py): mode 0 keeps the base row; the plant
+#: rows mu_x, mu_y, x_icr: mode 1 nominal + (offset + delta(t)), mode 2 nominal + delta(t);
+#: x_icr_dot with x_icr's mode 1: zero + rate(t); the disturbance: A * (t0 <= t <= t1) on
+#: both rows; a constant reference: its value, and 0 for its derivative
+BATCH_EDITS = (
+    "mu_x_mode", "mu_x_nominal", "mu_x_offset",
+    "mu_y_mode", "mu_y_nominal", "mu_y_offset",
+    "x_icr_mode", "x_icr_nominal", "x_icr_offset", "x_icr_dot_zero",
+    "disturbance_mode", "disturbance_amplitude", "disturbance_t0", "disturbance_t1",
+    "v_ref_mode", "v_ref", "omega_ref_mode", "omega_ref",
+)  # fmt: skip
+#: rows of B in ``<loop>_batch``: w (layout.EXOGENOUS), then the sample times and the
+#: schedules' own values the edits add to (delta of mu_x, mu_y, x_icr; rate of x_icr)
+BATCH_ROWS = (*EXOGENOUS, "t", "delta_mu_x", "delta_mu_y", "delta_x_icr", "x_icr_rate")
+#: what ``<loop>_batch`` reduces per sample (rows of its output R)
+BATCH_OUT = (
+    "status",  # 0 finished, 1 stopped at a step that diverged (the runtime re-runs it)
+    "steps",  # steps run
+    "sum_sq_after",  # sum of |e|^2 over the samples after the transient
+    "count_after",
+    "pos_max_after",
+    "tau_max",
+    "tau_max_after",
+    "S_1_max_after",
+    "S_2_max_after",
+    "tv_left",  # total variation of tau (sum of |tau_k+1 - tau_k|)
+    "tv_right",
+    "energy",  # left Riemann sum of tau_l^2 + tau_r^2 (times dt)
+    "S_1_last_above",  # last sample index with |S_i| >= tol, -1 if none
+    "S_2_last_above",
+    "final_pos",  # |e| at t_N
+    "final_e_theta",  # e_theta at t_N (not wrapped)
+)
+
 #: RK4 samples of w per step: at t, t + h/2 and t + h
 RK4_SAMPLES = 3
 #: steps per call of the generated multi-step function

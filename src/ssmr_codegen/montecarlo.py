@@ -829,7 +829,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         elif client is not None:
             stack.callback(client.close)
         with log_path.open("ab", buffering=0) as log:
-            run_seconds = [0.0, 0.0]  # wall, CPU
+            run_seconds = [0.0, 0.0, 0.0]  # wall, CPU, in the C batch
             warm: list[Any] = []
 
             def on_rows(result: batch.BatchResult) -> None:
@@ -839,6 +839,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
                     done[(r["index"], r["controller"])] = r
                 run_seconds[0] += result.run_seconds
                 run_seconds[1] += result.run_cpu_seconds
+                run_seconds[2] += result.c_seconds
                 report(len(done))
 
             if not todo:
@@ -858,6 +859,9 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             runs_per_s=ran / study_s if ran else None,
             run_seconds_in_workers=run_seconds[0],
             run_cpu_seconds_in_workers=run_seconds[1],
+            # of the run seconds, those in the C batch (many samples per call, metrics in
+            # C): the rest is drawing the samples, packing them, building the rows
+            c_seconds_in_workers=run_seconds[2],
             # this process's own CPU (start-up, scheduler, results); workers forked from
             # the fork server are not its children, so the OS does not count them here
             parent_cpu_s=time.process_time(),

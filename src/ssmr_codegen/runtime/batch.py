@@ -9,6 +9,7 @@ exact and much cheaper than re-evaluating the schedules.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import math
 import os
@@ -23,8 +24,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ssmr_codegen import build, layout
+from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.runtime import analysis, config, engine, expr, sampling
-from ssmr_codegen.runtime.config import Scenario
+from ssmr_codegen.runtime.config import SAMPLE_BLOCK_STEPS, Scenario
+from ssmr_codegen.spec import Spec
 
 #: the metrics of a run, flattened to scalars (columns of runs.csv)
 METRICS = (
@@ -163,6 +166,60 @@ class BaseSignals:
         # schedule, else the key of :meth:`_window_key`
         self.held: list[tuple[Any, ...] | None] = [None] * len(self.out)
         self.held_ref: list[dict[str, str]] = [{} for _ in self.out]
+        self._base_rows: np.ndarray | None = None
+
+    def base_rows(self) -> np.ndarray:
+        """The rows B of ``<loop>_batch`` (layout.BATCH_ROWS x (3n + 1), row-major): the base
+        w at every RK4 sample and at t_N, the sample times, the schedules' own values."""
+        if self._base_rows is None:
+            cols = [*(w.shape[1] for w in self.blocks), 1]
+            full = [
+                *(np.concatenate([*self.blocks, self.end], axis=1)),
+                np.concatenate(self.times),
+                *(self._joined(self.deltas[name], cols) for name, _, _ in self.PLANT),
+                self._joined(self.x_icr_rate, cols),
+            ]
+            self._base_rows = np.ascontiguousarray(np.vstack(full), dtype=float)
+            assert self._base_rows.shape[0] == len(layout.BATCH_ROWS)
+        return self._base_rows
+
+    @staticmethod
+    def _joined(parts: list[Any], sizes: list[int]) -> np.ndarray:
+        """Per-block values (arrays, or a scalar of a constant schedule) as one row."""
+        return np.concatenate(
+            [
+                np.broadcast_to(np.asarray(v, dtype=float), (m,))
+                for v, m in zip(parts, sizes, strict=True)
+            ]
+        )
+
+    def edits(self, values: dict[str, float]) -> np.ndarray:
+        """A sample's edits of the base rows (layout.BATCH_EDITS): what :meth:`_write` does
+        to them, as numbers for the C batch (same operands, same operations)."""
+        s, e = self.s, np.zeros(len(layout.BATCH_EDITS))
+        col = {n: i for i, n in enumerate(layout.BATCH_EDITS)}
+        for name, nominal_key, _ in self.PLANT:
+            nominal = values.get(f"nominal.{nominal_key}", getattr(s.nominal, nominal_key))
+            if f"plant.{name}" in values:
+                offset = values[f"plant.{name}"] - nominal
+                e[col[f"{name}_mode"]] = 1.0
+                e[col[f"{name}_offset"]] = offset
+                if name == "x_icr":
+                    e[col["x_icr_dot_zero"]] = -0.0 if repr(offset).startswith("-") else 0.0
+            elif f"nominal.{nominal_key}" in values:
+                e[col[f"{name}_mode"]] = 2.0
+            e[col[f"{name}_nominal"]] = nominal
+        if "disturbance.amplitude" in values:
+            t0 = values["disturbance.start"]
+            e[col["disturbance_mode"]] = 1.0
+            e[col["disturbance_amplitude"]] = values["disturbance.amplitude"]
+            e[col["disturbance_t0"]] = t0
+            e[col["disturbance_t1"]] = t0 + values["disturbance.duration"]
+        for name in ("v_ref", "omega_ref"):
+            if f"reference.{name}" in values:
+                e[col[f"{name}_mode"]] = 1.0
+                e[col[name]] = float(values[f"reference.{name}"])
+        return e
 
     @staticmethod
     def inputs_of(s: Scenario) -> tuple[Any, ...]:
@@ -286,14 +343,170 @@ def run_one(
         row.update(dict.fromkeys(METRICS, math.nan))
         row.update(diverged=True, fault_t_s=exc.t, fault_signal=exc.signal, meets_criterion=False)
         return row
-    row.update(_flatten(metrics.result()))
+    _finish_row(row, metrics.result(), study, controller)
+    return row
+
+
+#: the exported C batch of each variant (codegen/emit.py batch_loop)
+_BATCH_SUFFIX = "_batch"
+#: cfg of ``<loop>_batch``: step, start of "after the transient", reaching tolerance
+_OUT = {name: i for i, name in enumerate(layout.BATCH_OUT)}
+
+
+class BatchKernel:
+    """``<loop>_batch`` of one variant: many samples per C call, each reduced in C to the
+    numbers of a row (layout.BATCH_OUT), with the operations and summation order of
+    :class:`analysis.Metrics` (so the same bits; tests compare the two)."""
+
+    def __init__(self, lib: build.Library, variant: str) -> None:
+        loop = lib.chunk_function(variant)
+        self.n_params = loop.n_params
+        self.name = loop.name + _BATCH_SUFFIX
+        self._fn = lib.c_function(self.name)
+        i64, ptr = ctypes.c_longlong, ctypes.c_void_p
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [i64, i64, i64, ptr, ptr, ptr, ptr, ptr, i64, ptr, ptr, ptr]
+        self._work = np.zeros(5 * SAMPLE_BLOCK_STEPS)
+
+    def __call__(
+        self,
+        scenario: Scenario,
+        x0: np.ndarray,
+        P: np.ndarray,
+        E: np.ndarray,
+        B: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Run samples x0 (ns, nx), P (ns, n_params), E (ns, len(BATCH_EDITS)) on the base
+        rows B of ``scenario``'s signals: (R (ns, len(BATCH_OUT)), final states (ns, nx))."""
+        sim = scenario.simulation
+        n = scenario.n_steps
+        ns, nx = x0.shape
+        if P.shape != (ns, self.n_params) or E.shape != (ns, len(layout.BATCH_EDITS)):
+            raise ValueError(f"{self.name}: inputs of mismatched shapes")
+        if B.shape != (len(layout.BATCH_ROWS), 3 * n + 1) or not B.flags.c_contiguous:
+            raise ValueError(f"{self.name}: B must be row-major ({len(layout.BATCH_ROWS)}, 3n + 1)")
+        t_after = sim.transient if sim.transient <= n * sim.dt else -math.inf
+        cfg = np.array([sim.dt, t_after, sim.reaching_tolerance])
+        x0, P, E = (np.ascontiguousarray(a, dtype=float) for a in (x0, P, E))
+        R = np.zeros((ns, len(layout.BATCH_OUT)))
+        XF = np.zeros((ns, nx))
+        rc = self._fn(ns, n, SAMPLE_BLOCK_STEPS, cfg.ctypes.data, x0.ctypes.data,
+                      P.ctypes.data, E.ctypes.data, B.ctypes.data, B.shape[1],
+                      self._work.ctypes.data, R.ctypes.data, XF.ctypes.data)  # fmt: skip
+        if rc != 0:
+            raise RuntimeError(f"{self.name} returned an error")
+        return R, XF
+
+
+def batchable(s: Scenario) -> bool:
+    """Whether runs of ``s`` can go through the C batch: the continuous loop of the
+    paper's plant (sampled mode and plug-in plants with runners of their own go through
+    :func:`run_one`)."""
+    return not Spec.of(s).options.sampled and PLANTS[s.plant.model].runner is None
+
+
+def metrics_of(out: np.ndarray, s: Scenario) -> dict[str, Any]:
+    """:meth:`analysis.Metrics.result` (``full=False``) from a row of the C batch."""
+    sim = s.simulation
+    o = {name: float(out[i]) for name, i in _OUT.items()}
+    n_total = s.n_steps + 1
+    reach = []
+    for k in (int(o["S_1_last_above"]), int(o["S_2_last_above"])):
+        reach.append(0.0 if k < 0 else (None if k + 1 >= n_total else float((k + 1) * sim.dt)))
+    tv = np.array([o["tv_left"], o["tv_right"]])
+    return {
+        "position_error_rms_after_transient_m": math.sqrt(
+            o["sum_sq_after"] / int(o["count_after"])
+        ),
+        "position_error_max_after_transient_m": o["pos_max_after"],
+        "final_position_error_m": o["final_pos"],
+        "final_heading_error_rad": float(analysis.wrap(np.array([o["final_e_theta"]]))[0]),
+        "max_abs_torque_Nm": o["tau_max"],
+        "max_abs_torque_after_transient_Nm": o["tau_max_after"],
+        "chattering_index_Nm_per_s": [float(x) for x in tv / sim.T],
+        "control_energy_N2m2s": o["energy"],
+        "reaching_time_s": reach,
+        "max_abs_S_after_transient": [o["S_1_max_after"], o["S_2_max_after"]],
+    }
+
+
+def _finish_row(
+    row: dict[str, Any], metrics: dict[str, Any], study: Study, controller: str
+) -> None:
+    """Complete a finished run's row (shared by the NumPy and the C path)."""
+    row.update(_flatten(metrics))
     if controller in study.without_surface:
         row.update(dict.fromkeys(SURFACE_METRICS, math.nan))
     row.update(diverged=False, fault_t_s=math.nan, fault_signal="")
     row["meets_criterion"] = bool(
         row["final_position_error_m"] < study.spec.final_error_criterion_m
     )
-    return row
+
+
+def run_samples(
+    study: Study,
+    runs: list[tuple[int, str]],
+    lib: build.Library,
+    cache: list[BaseSignals] | None = None,
+    timings: dict[str, float] | None = None,
+) -> list[dict[str, Any]]:
+    """The rows of ``runs`` (the same as :func:`run_one`'s), many samples per C call.
+
+    Runs of one controller and variant go through one call of the C batch
+    (:class:`BatchKernel`): the per-run Python work left is drawing the sample and packing
+    its parameters (``timings["c_s"]`` adds the seconds spent in C). A run that diverges
+    is run again through :func:`run_one`, which words the fault; runs the C batch does not
+    cover (:func:`batchable`) go there directly.
+    """
+    cache = [] if cache is None else cache
+    rows: list[dict[str, Any] | None] = [None] * len(runs)
+    groups: dict[tuple[str, str], list[tuple[int, dict[str, Any], Scenario, np.ndarray]]] = {}
+    for pos, (index, controller) in enumerate(runs):
+        base = study.base(controller)
+        if not batchable(base):
+            rows[pos] = run_one(study, index, controller, lib, _signals(cache, base))
+            continue
+        values = sampling.draw(study.spec, study.seed, index)
+        applied = sampling.apply(base, values, (study.seed, index)).scenario
+        law = applied.controller.type
+        if law in layout.LAW_GAINS_BLOCKS:
+            p, variant = applied.law_params(), law
+        else:
+            p = applied.params()
+            variant = build.select_variant(p)
+        row: dict[str, Any] = {"index": index, "controller": controller, **values}
+        groups.setdefault((controller, variant), []).append((pos, row, applied, p))
+    for (controller, variant), members in groups.items():
+        base = study.base(controller)
+        signals = _signals(cache, base)
+        kernel = _kernel(lib, variant)
+        names = study.spec.names
+        x0 = np.array([a.initial_state() for _, _, a, _ in members])
+        P = np.array([p for _, _, _, p in members])
+        E = np.array([signals.edits({k: r[k] for k in names}) for _, r, _, _ in members])
+        B = signals.base_rows()
+        t0 = time.perf_counter()
+        R, _ = kernel(base, x0, P, E, B)
+        if timings is not None:
+            timings["c_s"] = timings.get("c_s", 0.0) + time.perf_counter() - t0
+        for (pos, row, applied, _), out in zip(members, R, strict=True):
+            if out[_OUT["status"]] != 0.0:  # diverged: the NumPy path words the fault
+                rows[pos] = run_one(study, row["index"], controller, lib, signals)
+                continue
+            _finish_row(row, metrics_of(out, applied), study, controller)
+            rows[pos] = row
+    assert all(r is not None for r in rows)
+    return [r for r in rows if r is not None]
+
+
+_KERNELS: dict[tuple[int, str], BatchKernel] = {}
+
+
+def _kernel(lib: build.Library, variant: str) -> BatchKernel:
+    key = (id(lib), variant)
+    if key not in _KERNELS:
+        _KERNELS[key] = BatchKernel(lib, variant)
+    return _KERNELS[key]
 
 
 @dataclass(frozen=True)
@@ -304,6 +517,8 @@ class BatchResult:
     rows: list[dict[str, Any]]
     run_seconds: float
     run_cpu_seconds: float = 0.0
+    #: of run_seconds, the seconds in the C batch (the rest: drawing, packing, NumPy)
+    c_seconds: float = 0.0
 
 
 def run_batch(
@@ -311,9 +526,12 @@ def run_batch(
     runs: list[tuple[int, str]],
     lib_bytes: bytes | None = None,
     lib_digest: str = "",
+    in_c: bool = True,
 ) -> BatchResult:
     """Run ``runs``, (sample index, controller) pairs of a study (in a worker, or in-process
-    without lib_bytes)."""
+    without lib_bytes). ``in_c``: many samples per C call, metrics reduced in C
+    (:func:`run_samples`); False runs each through :func:`run_one` (the NumPy reduction).
+    Both give the same rows."""
     cached = _WORKER_CACHE.get(study.key)
     if cached is None:
         lib = library_from_bytes(lib_bytes, lib_digest) if lib_bytes else build.load()
@@ -322,5 +540,10 @@ def run_batch(
         _WORKER_CACHE[study.key] = cached
     lib, signals = cached
     t0, cpu0 = time.perf_counter(), time.process_time()
-    rows = [run_one(study, i, c, lib, _signals(signals, study.base(c))) for i, c in runs]
-    return BatchResult(rows, time.perf_counter() - t0, time.process_time() - cpu0)
+    timings: dict[str, float] = {}
+    if in_c:
+        rows = run_samples(study, runs, lib, signals, timings)
+    else:
+        rows = [run_one(study, i, c, lib, _signals(signals, study.base(c))) for i, c in runs]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    return BatchResult(rows, wall, cpu, timings.get("c_s", 0.0))
