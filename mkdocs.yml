@@ -76,4 +76,5 @@ nav:
       - Contact physics, MuJoCo: mujoco.md
       - The robust kinematic loop: robust.md
       - Architecture: design/architecture.md
+      - Study throughput, C batch and lanes: batch.md
   - Performance: performance.md

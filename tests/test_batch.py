@@ -133,3 +133,42 @@ def test_kernel_refuses_mismatched_inputs() -> None:
         kernel(s, s.initial_state()[None, :], p[None, :-1], E, batch.BaseSignals(s).base_rows())
     with pytest.raises(ValueError, match="row-major"):
         kernel(s, s.initial_state()[None, :], p[None, :], E, np.zeros((3, 3)))
+
+
+def test_lanes_give_the_scalar_batchs_bits_in_any_lane() -> None:
+    # the fast variant (paper_mc's) and every baseline step have a lane form; an odd number
+    # of samples leaves spare lanes in the last group, a reversed order moves every sample
+    # to another lane
+    lib = build.load()
+    kernel = batch._kernel(lib, "fast")
+    assert kernel.lanes >= 2 and kernel.name == "sim_loop_fast_lanes_batch"
+    for law in ("smc", "kanayama_pi", "computed_torque"):
+        assert batch._kernel(lib, law).lanes >= 2, law
+    assert batch._kernel(lib, "generic").lanes == 1  # a conditional call: no lane form
+    study = study_of("paper_mc", ["simulation.T=3"], seed=11)
+    runs = [(i, "ntsmc") for i in range(5)]
+    scalar = batch.run_samples(study, runs, lib, lanes=False)
+    same_rows(scalar, batch.run_samples(study, runs, lib))
+    same_rows(scalar, batch.run_samples(study, runs[::-1], lib)[::-1])
+    same_rows(scalar[2:3], batch.run_samples(study, runs[2:3], lib))
+
+
+def test_translate_refuses_what_it_cannot_vectorise() -> None:
+    from ssmr_codegen.codegen import lanes
+
+    wrapper = (
+        "CASADI_SYMBOL_EXPORT int f(const casadi_real** arg, casadi_real** res, casadi_int* iw,"
+        " casadi_real* w, int mem){\n  return casadi_f0(arg, res, iw, w, mem);\n}\n"
+    )
+    head = (
+        "static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,"
+        " casadi_real* w, int mem) {\n  casadi_real a0, a1;\n"
+    )
+    ok = head + "  a0=arg[0]? arg[0][0] : 0;\n  a1=sin(a0);\n  a1=(2.*a1);\n"
+    ok += "  if (res[0]!=0) res[0][0]=a1;\n  return 0;\n}\n"
+    text = lanes.translate(ok + wrapper, "f", "f_lanes")
+    assert text is not None and "ssmr_vsin(a0)" in text and "(ssmr_vb(2.)*a1)" in text
+    # a work array (a call of another function) has no lane form
+    bad = ok.replace("  a1=sin(a0);\n", "  a1=casadi_f1(arg1, res1, iw, w, 0);\n")
+    assert lanes.translate(bad + wrapper, "f", "f_lanes") is None
+    assert lanes.translate(ok, "f", "f_lanes") is None  # no exported wrapper

@@ -81,9 +81,15 @@ GENERATED_FILES = (
 )  # fmt: skip
 
 
+#: sets whose RK4 step has a lane form (codegen/lanes.py): generated/<set>_lanes.c
+LANE_FILES = ("ssmr_fast", "ssmr_kanayama_pi", "ssmr_computed_torque", "ssmr_smc")
+
+
 def generated_outputs(root: Path) -> list[Path]:
     d = root / "generated"
-    return [d / f"{n}{ext}" for n in GENERATED_FILES for ext in (".c", ".h")]
+    return [d / f"{n}{ext}" for n in GENERATED_FILES for ext in (".c", ".h")] + [
+        d / f"{n}_lanes.c" for n in LANE_FILES
+    ]
 
 
 def write_generated(root: Path, digest: str) -> list[Path]:

@@ -14,6 +14,7 @@ from pathlib import Path
 import casadi as ca
 
 from ssmr_codegen import layout
+from ssmr_codegen.codegen import lanes
 from ssmr_codegen.codegen.functions import STEP_LOOPS, GeneratedSet
 from ssmr_codegen.layout import BATCH_EDITS, BATCH_OUT, BATCH_ROWS
 from ssmr_codegen.provenance import Stamp
@@ -299,7 +300,8 @@ def emit_set(gset: GeneratedSet, input_hash: str, versions: dict[str, str]) -> d
             " */\n",
             f" * {loop}, {loop}_checked, {loop}_batch: C loops of {step} (see below)\n */\n",
         )
-    return {f"{gset.file}.c": head + c_code, f"{gset.file}.h": head + h_code}
+    out = {f"{gset.file}.c": head + c_code, f"{gset.file}.h": head + h_code}
+    return out | lanes_file(gset, c_code, input_hash, versions)
 
 
 def _batch_column(dst: str, col: str, pad: str) -> str:
@@ -346,49 +348,16 @@ def closed_loop_of(step: str) -> str:
     return "closed_loop" + step[len("rk4_step") :]
 
 
-def batch_loop(
-    loop: str,
-    step: str,
-    closed_loop: str,
-    nx: int,
-    n_params: int,
-    sizes: tuple[int, int, int, int],
-) -> tuple[str, str]:
-    """``<loop>_batch``: many samples of one study in one call, metrics reduced in C.
-
-    Each sample runs the steps of ``<loop>_checked`` (same step, same per-step test) on the
-    base exogenous rows with its own edits (:data:`BATCH_EDITS`), its own x0 and p, and
-    keeps no series: it reduces :data:`BATCH_OUT` as it goes. The sums follow NumPy's
-    pairwise order over blocks of ``block`` samples (runtime/analysis.py Metrics: one
-    NumPy reduction per block), so the row has the bits of the NumPy reduction.
-    """
-    nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
+def _reduction_helpers(prefix: str) -> str:
+    """Static C helpers of a batch kernel: ``<prefix>_update`` (one sample's metrics from its
+    signals y, block-local index i of m), ``<prefix>_close`` (the block's sums) and
+    ``<prefix>_pwsum`` (NumPy's pairwise sum, its order and so its bits)."""
     sig = {n: i for i, n in enumerate(layout.SIGNALS)}
     o = {n: i for i, n in enumerate(BATCH_OUT)}
-    sz_arg, sz_res, sz_iw, sz_w = sizes
-    name = f"{loop}_batch"
-    pw = f"{loop}_pwsum"
-    doc = (
-        f"/* {name}: ns samples of n steps of {step} (as {loop}_checked), reduced to\n"
-        f" * metrics in C. x0[{nx} x ns], P[{n_params} x ns], E[{len(BATCH_EDITS)} x ns]"
-        " (per-sample edits of\n"
-        f" * the exogenous rows), B: {len(BATCH_ROWS)} rows of 3n + 1 columns, row r at B + r *"
-        " ldb\n"
-        " * (w at the RK4 samples of every step, then at t_N; the sample times; the\n"
-        " * schedules' own values), cfg = {h, t_after, reaching tolerance}, block: samples per\n"
-        f" * reduction block, work[5 * block]. Writes R[{len(BATCH_OUT)} x ns] and the final"
-        f" states XF[{nx} x ns].\n"
-        " * Returns 0, or -1 if a step failed to evaluate. */\n"
-    )
-    proto = (
-        f"int {name}(casadi_int ns, casadi_int n, casadi_int block, const casadi_real* cfg,\n"
-        "    const casadi_real* x0, const casadi_real* P, const casadi_real* E0,\n"
-        "    const casadi_real* B, casadi_int ldb, casadi_real* work, casadi_real* R,\n"
-        "    casadi_real* XF)"
-    )
+    pw = f"{prefix}_pwsum"
     i_tl, i_tr = sig["tau_left"], sig["tau_right"]
     i_s1, i_s2 = sig["S_1"], sig["S_2"]
-    i_ex, i_ey, i_th = sig["e_x"], sig["e_y"], sig["e_theta"]
+    i_ex, i_ey = sig["e_x"], sig["e_y"]
     # one sample's metric update from y (signals at sample k of block-local index i, of m)
     update = (
         "static void {upd}(casadi_real* o, casadi_real* work, casadi_int block,\n"
@@ -420,7 +389,7 @@ def batch_loop(
         "    if (fabs(y[c ? {s2} : {s1}]) >= tol) o[{last1} + c] = (casadi_real)k;\n"
         "}}\n"
     ).format(
-        upd=f"{loop}_batch_update", tl=i_tl, tr=i_tr, ex=i_ex, ey=i_ey, s1=i_s1, s2=i_s2,
+        upd=f"{prefix}_update", tl=i_tl, tr=i_tr, ex=i_ex, ey=i_ey, s1=i_s1, s2=i_s2,
         pmax=o["pos_max_after"], tmaxa=o["tau_max_after"], s1max=o["S_1_max_after"],
         s2max=o["S_2_max_after"], cnt=o["count_after"], tmax=o["tau_max"],
         last1=o["S_1_last_above"],
@@ -436,7 +405,7 @@ def batch_loop(
         "  o[{en}] += (last ? 0.0 : {pw}(work + 3 * block, 2 * m)) * h;\n"
         "}}\n"
     ).format(
-        cls=f"{loop}_batch_close", ssq=o["sum_sq_after"], tvl=o["tv_left"], tvr=o["tv_right"],
+        cls=f"{prefix}_close", ssq=o["sum_sq_after"], tvl=o["tv_left"], tvr=o["tv_right"],
         en=o["energy"], pw=pw,
     )  # fmt: skip
     pwsum = (
@@ -462,10 +431,51 @@ def batch_loop(
         f"  return {pw}(a, n2) + {pw}(a + n2, n - n2);\n"
         "}\n"
     )
+    return pwsum + update + close
+
+
+def batch_loop(
+    loop: str,
+    step: str,
+    closed_loop: str,
+    nx: int,
+    n_params: int,
+    sizes: tuple[int, int, int, int],
+) -> tuple[str, str]:
+    """``<loop>_batch``: many samples of one study in one call, metrics reduced in C.
+
+    Each sample runs the steps of ``<loop>_checked`` (same step, same per-step test) on the
+    base exogenous rows with its own edits (:data:`BATCH_EDITS`), its own x0 and p, and
+    keeps no series: it reduces :data:`BATCH_OUT` as it goes. The sums follow NumPy's
+    pairwise order over blocks of ``block`` samples (runtime/analysis.py Metrics: one
+    NumPy reduction per block), so the row has the bits of the NumPy reduction.
+    """
+    nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
+    sig = {n: i for i, n in enumerate(layout.SIGNALS)}
+    o = {n: i for i, n in enumerate(BATCH_OUT)}
+    sz_arg, sz_res, sz_iw, sz_w = sizes
+    name = f"{loop}_batch"
+    doc = (
+        f"/* {name}: ns samples of n steps of {step} (as {loop}_checked), reduced to\n"
+        f" * metrics in C. x0[{nx} x ns], P[{n_params} x ns], E[{len(BATCH_EDITS)} x ns]"
+        " (per-sample edits of\n"
+        f" * the exogenous rows), B: {len(BATCH_ROWS)} rows of 3n + 1 columns, row r at B + r *"
+        " ldb\n"
+        " * (w at the RK4 samples of every step, then at t_N; the sample times; the\n"
+        " * schedules' own values), cfg = {h, t_after, reaching tolerance}, block: samples per\n"
+        f" * reduction block, work[5 * block]. Writes R[{len(BATCH_OUT)} x ns] and the final"
+        f" states XF[{nx} x ns].\n"
+        " * Returns 0, or -1 if a step failed to evaluate. */\n"
+    )
+    proto = (
+        f"int {name}(casadi_int ns, casadi_int n, casadi_int block, const casadi_real* cfg,\n"
+        "    const casadi_real* x0, const casadi_real* P, const casadi_real* E0,\n"
+        "    const casadi_real* B, casadi_int ldb, casadi_real* work, casadi_real* R,\n"
+        "    casadi_real* XF)"
+    )
+    i_ex, i_ey, i_th = sig["e_x"], sig["e_y"], sig["e_theta"]
     body = (
-        pwsum
-        + update
-        + close
+        _reduction_helpers(name)
         + doc
         + "CASADI_SYMBOL_EXPORT "
         + proto
@@ -533,3 +543,185 @@ def batch_loop(
         + "}\n"
     )
     return body, doc + proto + ";\n"
+
+
+def lane_batch(
+    loop: str,
+    lane_step: str,
+    closed_loop: str,
+    nx: int,
+    n_params: int,
+    sizes: tuple[int, int, int, int],
+) -> str:
+    """``<loop>_lanes_batch``: :func:`batch_loop` with SSMR_LANES samples in the lanes of one
+    vector step (codegen/lanes.py), same arguments, work[5 * block * SSMR_LANES]; and
+    ``<loop>_lanes()``, the number of lanes. Each lane's sample is reduced by the scalar
+    helpers from its own copy of x and y, so a row does not depend on its lane, on the
+    other samples or on how many there are. A lane whose sample stopped (or a spare lane
+    of the last group, which repeats the last sample) keeps stepping from its last state,
+    its results unused."""
+    nw, ny = len(layout.EXOGENOUS), len(layout.SIGNALS)
+    sig = {n: i for i, n in enumerate(layout.SIGNALS)}
+    o = {n: i for i, n in enumerate(BATCH_OUT)}
+    nout, ne = len(BATCH_OUT), len(BATCH_EDITS)
+    sz_arg, sz_res, sz_iw, sz_w = sizes
+    name = f"{loop}_lanes_batch"
+    pre = f"{loop}_lanes"
+    L = "SSMR_LANES"
+    doc = (
+        f"/* {name}: {loop}_batch (same arguments and results), SSMR_LANES samples a\n"
+        f" * vector step; work[5 * block * SSMR_LANES]. {pre}(): SSMR_LANES. */\n"
+    )
+    proto = (
+        f"int {name}(casadi_int ns, casadi_int n, casadi_int block, const casadi_real* cfg,\n"
+        "    const casadi_real* x0, const casadi_real* P, const casadi_real* E0,\n"
+        "    const casadi_real* B, casadi_int ldb, casadi_real* work, casadi_real* R,\n"
+        "    casadi_real* XF)"
+    )
+    every = f"for (l = 0; l < {L}; ++l)"
+    return (
+        _reduction_helpers(pre)
+        + doc
+        + f"CASADI_SYMBOL_EXPORT int {pre}(void) {{\n  return {L};\n}}\n\n"
+        + "CASADI_SYMBOL_EXPORT "
+        + proto
+        + " {\n"
+        + f"  ssmr_v xv[{nx}], xnv[{nx}], yv[{ny}], wv[{3 * nw}], pv[{n_params}], hv;\n"
+        + "  const ssmr_v* arg[4];\n  ssmr_v* res[2];\n"
+        + f"  const casadi_real* argc[{max(sz_arg, 3)}];\n"
+        + f"  casadi_real* resc[{max(sz_res, 2)}];\n"
+        + f"  casadi_int iwc[{max(sz_iw, 1)}];\n"
+        + f"  casadi_real wc[{max(sz_w, 1)}];\n"
+        + f"  casadi_real xl[{L}][{nx}], xn[{nx}], xd[{nx}], y[{ny}], wk[{3 * nw}];\n"
+        + f"  casadi_real prev[{L}][2], spare[{L}][{nout}];\n"
+        + f"  const casadi_real* Es[{L}];\n  const casadi_real* ps[{L}];\n"
+        + f"  casadi_real* os[{L}];\n"
+        + f"  casadi_int na[{L}], nd[{L}], ss[{L}];\n  int alive[{L}], l;\n"
+        + "  casadi_real h = cfg[0], t_after = cfg[1], tol = cfg[2];\n"
+        + "  casadi_int g, k, k0, i, m, j, c, q;\n"
+        + "  const casadi_real* E;\n  casadi_real* o;\n"
+        + "  hv = ssmr_vb(h);\n"
+        + "  arg[0] = xv;\n  arg[1] = wv;\n  arg[2] = &hv;\n  arg[3] = pv;\n"
+        + "  res[0] = xnv;\n  res[1] = yv;\n"
+        + f"  for (g = 0; g < ns; g += {L}) {{\n"
+        + f"    {every} {{\n"
+        + "      ss[l] = g + l < ns ? g + l : ns - 1;\n"
+        + f"      Es[l] = E0 + {ne} * ss[l];\n"
+        + f"      ps[l] = P + {n_params} * ss[l];\n"
+        + f"      os[l] = g + l < ns ? R + {nout} * ss[l] : spare[l];\n"
+        + f"      for (q = 0; q < {nout}; ++q) os[l][q] = 0.0;\n"
+        + f"      os[l][{o['S_1_last_above']}] = os[l][{o['S_2_last_above']}] = -1.0;\n"
+        + f"      for (q = 0; q < {nx}; ++q) xv[q][l] = xl[l][q] = x0[{nx} * ss[l] + q];\n"
+        + f"      for (q = 0; q < {n_params}; ++q) pv[q][l] = ps[l][q];\n"
+        + "      prev[l][0] = prev[l][1] = 0.0;\n"
+        + "      alive[l] = 1;\n"
+        + "    }\n"
+        + "    for (k0 = 0; k0 < n; k0 += m) {\n"
+        + "      m = n - k0 < block ? n - k0 : block;\n"
+        + f"      {every} na[l] = nd[l] = 0;\n"
+        + "      for (i = 0; i < m; ++i) {\n"
+        + "        k = k0 + i;\n"
+        + f"        {every} {{\n"
+        + "          E = Es[l];\n"
+        + "          for (j = 0; j < 3; ++j) {\n"
+        + "            c = 3 * k + j;\n"
+        + _batch_column(f"wk + j * {nw}", "c", "            ")
+        + "          }\n"
+        + f"          for (q = 0; q < {3 * nw}; ++q) wv[q][l] = wk[q];\n"
+        + "        }\n"
+        + f"        if ({lane_step}(arg, res)) return -1;\n"
+        + f"        {every} {{\n"
+        + "          if (alive[l]) {\n"
+        + f"            for (q = 0; q < {nx}; ++q) xn[q] = xnv[q][l];\n"
+        + f"            for (q = 0; q < {ny}; ++q) y[q] = yv[q][l];\n"
+        + f"            if ({loop}_sane(xn, y)) {{\n"
+        + f"              {pre}_update(os[l], work + 5 * block * l, block, y, k, i, m,\n"
+        + "                  (casadi_real)k * h >= t_after, tol, prev[l], &na[l], &nd[l]);\n"
+        + f"              for (q = 0; q < {nx}; ++q) xl[l][q] = xn[q];\n"
+        + "            } else {\n"
+        + f"              os[l][{o['status']}] = 1.0;\n"
+        + f"              os[l][{o['steps']}] = (casadi_real)k;\n"
+        + "              alive[l] = 0;\n"
+        + "            }\n"
+        + "          }\n"
+        + "          /* a stopped lane steps again from its last state: finite inputs */\n"
+        + f"          for (q = 0; q < {nx}; ++q) xv[q][l] = xl[l][q];\n"
+        + "        }\n"
+        + "      }\n"
+        + f"      {every}\n"
+        + f"        if (alive[l]) {pre}_close(os[l], work + 5 * block * l, block, m, na[l],"
+        + " nd[l], 0, h);\n"
+        + "    }\n"
+        + "    /* the signals at t_N, from the final state, lane by lane (scalar closed loop) */\n"
+        + f"    {every} {{\n"
+        + "      if (!alive[l]) continue;\n"
+        + "      E = Es[l];\n"
+        + "      o = os[l];\n"
+        + _batch_column("wk", "3 * n", "      ")
+        + "      argc[0] = xl[l];\n      argc[1] = wk;\n      argc[2] = ps[l];\n"
+        + "      resc[0] = xd;\n      resc[1] = y;\n"
+        + f"      if ({closed_loop}(argc, resc, iwc, wc, 0)) return -1;\n"
+        + f"      if (!{loop}_sane(xl[l], y)) {{\n"
+        + f"        o[{o['status']}] = 1.0;\n"
+        + f"        o[{o['steps']}] = (casadi_real)n;\n"
+        + "        continue;\n"
+        + "      }\n"
+        + "      na[l] = nd[l] = 0;\n"
+        + f"      {pre}_update(o, work + 5 * block * l, block, y, n, 0, 1,"
+        + " (casadi_real)n * h >= t_after,\n"
+        + "          tol, prev[l], &na[l], &nd[l]);\n"
+        + f"      {pre}_close(o, work + 5 * block * l, block, 1, na[l], nd[l], 1, h);\n"
+        + f"      o[{o['steps']}] = (casadi_real)n;\n"
+        + f"      o[{o['final_pos']}] = hypot(y[{sig['e_x']}], y[{sig['e_y']}]);\n"
+        + f"      o[{o['final_e_theta']}] = y[{sig['e_theta']}];\n"
+        + "    }\n"
+        + f"    {every}\n"
+        + "      if (g + l < ns)\n"
+        + f"        for (q = 0; q < {nx}; ++q) XF[{nx} * ss[l] + q] = xl[l][q];\n"
+        + "  }\n"
+        + "  return 0;\n"
+        + "}\n"
+    )
+
+
+def lanes_file(
+    gset: GeneratedSet, c_code: str, input_hash: str, versions: dict[str, str]
+) -> dict[str, str]:
+    """``<file>_lanes.c``: the lane batch of a set whose RK4 step translates
+    (codegen/lanes.py), else nothing. A file of its own: GCC vector extensions stay out of
+    the strict C99 sources that the harness and the firmware compile."""
+    if gset.file not in STEP_LOOPS:
+        return {}
+    loop, step = STEP_LOOPS[gset.file]
+    step_fn = next(f for f in gset.functions if f.name() == step)
+    closed = next(f for f in gset.functions if f.name() == closed_loop_of(step))
+    lane_step = f"{loop}_lanes_step"
+    translated = lanes.translate(c_code, step, lane_step)
+    if translated is None:
+        return {}
+    a, r, i, w = (int(getattr(closed, k)()) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w"))
+    nx, n_params = step_fn.size1_in(0), step_fn.size1_in(3)
+    text = (
+        stamp(input_hash, versions).banner(
+            "c",
+            extra=[
+                f"{loop}_lanes_batch: {loop}_batch with SSMR_LANES samples per vector step,",
+                f"  the lanes translated from {step} of {gset.file}.c (codegen/lanes.py):",
+                "  lane-wise IEEE operations and the scalar libm per lane, so every lane",
+                "  gives the scalar step's bits.",
+                f"{lane_step}: {step}'s {_operations(step_fn)}, one sample per lane",
+            ],
+        )
+        + "\n#include <math.h>\n\n"
+        + "#define casadi_real double\n#define casadi_int long long int\n"
+        + "#define CASADI_SYMBOL_EXPORT\n\n"
+        + f"int {closed.name()}(const casadi_real** arg, casadi_real** res, casadi_int* iw,"
+        + " casadi_real* w, int mem);\n"
+        + f"int {loop}_sane(const casadi_real* x, const casadi_real* y);\n\n"
+        + lanes.PRELUDE
+        + "\n"
+        + translated
+        + "\n"
+        + lane_batch(loop, lane_step, closed.name(), nx, n_params, (a, r, i, w))
+    )
+    return {f"{gset.file}_lanes.c": text}

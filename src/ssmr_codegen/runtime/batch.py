@@ -17,6 +17,7 @@ import shutil
 import stat
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -349,7 +350,7 @@ def run_one(
 
 #: the exported C batch of each variant (codegen/emit.py batch_loop)
 _BATCH_SUFFIX = "_batch"
-#: cfg of ``<loop>_batch``: step, start of "after the transient", reaching tolerance
+#: a column of the C batch's output R (layout.BATCH_OUT), by name
 _OUT = {name: i for i, name in enumerate(layout.BATCH_OUT)}
 
 
@@ -358,15 +359,27 @@ class BatchKernel:
     numbers of a row (layout.BATCH_OUT), with the operations and summation order of
     :class:`analysis.Metrics` (so the same bits; tests compare the two)."""
 
-    def __init__(self, lib: build.Library, variant: str) -> None:
+    def __init__(self, lib: build.Library, variant: str, lanes: bool = True) -> None:
+        """``lanes``: use ``<loop>_lanes_batch`` (SIMD lanes across samples) where the
+        variant has one (generated/<file>_lanes.c), else the scalar ``<loop>_batch``."""
         loop = lib.chunk_function(variant)
         self.n_params = loop.n_params
+        self.nx = lib.step_function(variant).input_shapes[0][0]
+        self.lanes = 1
         self.name = loop.name + _BATCH_SUFFIX
+        if lanes:
+            try:
+                count = lib.c_function(loop.name + "_lanes")
+            except AttributeError:
+                pass  # no lane form of this variant's step
+            else:
+                count.restype, count.argtypes = ctypes.c_int, []
+                self.lanes = int(count())
+                self.name = loop.name + "_lanes" + _BATCH_SUFFIX
         self._fn = lib.c_function(self.name)
         i64, ptr = ctypes.c_longlong, ctypes.c_void_p
         self._fn.restype = ctypes.c_int
         self._fn.argtypes = [i64, i64, i64, ptr, ptr, ptr, ptr, ptr, i64, ptr, ptr, ptr]
-        self._work = np.zeros(5 * SAMPLE_BLOCK_STEPS)
 
     def __call__(
         self,
@@ -377,11 +390,13 @@ class BatchKernel:
         B: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Run samples x0 (ns, nx), P (ns, n_params), E (ns, len(BATCH_EDITS)) on the base
-        rows B of ``scenario``'s signals: (R (ns, len(BATCH_OUT)), final states (ns, nx))."""
+        rows B of ``scenario``'s signals: (R (ns, len(BATCH_OUT)), final states (ns, nx)).
+        Re-entrant: each call has its own work array, and ctypes releases the GIL."""
         sim = scenario.simulation
         n = scenario.n_steps
         ns, nx = x0.shape
-        if P.shape != (ns, self.n_params) or E.shape != (ns, len(layout.BATCH_EDITS)):
+        shapes = (nx, P.shape, E.shape)
+        if shapes != (self.nx, (ns, self.n_params), (ns, len(layout.BATCH_EDITS))):
             raise ValueError(f"{self.name}: inputs of mismatched shapes")
         if B.shape != (len(layout.BATCH_ROWS), 3 * n + 1) or not B.flags.c_contiguous:
             raise ValueError(f"{self.name}: B must be row-major ({len(layout.BATCH_ROWS)}, 3n + 1)")
@@ -390,9 +405,10 @@ class BatchKernel:
         x0, P, E = (np.ascontiguousarray(a, dtype=float) for a in (x0, P, E))
         R = np.zeros((ns, len(layout.BATCH_OUT)))
         XF = np.zeros((ns, nx))
+        work = np.empty(5 * SAMPLE_BLOCK_STEPS * self.lanes)
         rc = self._fn(ns, n, SAMPLE_BLOCK_STEPS, cfg.ctypes.data, x0.ctypes.data,
                       P.ctypes.data, E.ctypes.data, B.ctypes.data, B.shape[1],
-                      self._work.ctypes.data, R.ctypes.data, XF.ctypes.data)  # fmt: skip
+                      work.ctypes.data, R.ctypes.data, XF.ctypes.data)  # fmt: skip
         if rc != 0:
             raise RuntimeError(f"{self.name} returned an error")
         return R, XF
@@ -449,14 +465,16 @@ def run_samples(
     lib: build.Library,
     cache: list[BaseSignals] | None = None,
     timings: dict[str, float] | None = None,
+    lanes: bool = True,
 ) -> list[dict[str, Any]]:
     """The rows of ``runs`` (the same as :func:`run_one`'s), many samples per C call.
 
     Runs of one controller and variant go through one call of the C batch
-    (:class:`BatchKernel`): the per-run Python work left is drawing the sample and packing
-    its parameters (``timings["c_s"]`` adds the seconds spent in C). A run that diverges
-    is run again through :func:`run_one`, which words the fault; runs the C batch does not
-    cover (:func:`batchable`) go there directly.
+    (:class:`BatchKernel`, in SIMD lanes where the variant has them, unless ``lanes`` is
+    False: the rows are the same bits either way): the per-run Python work left is drawing
+    the sample and packing its parameters (``timings["c_s"]`` adds the seconds spent in C).
+    A run that diverges is run again through :func:`run_one`, which words the fault; runs
+    the C batch does not cover (:func:`batchable`) go there directly.
     """
     cache = [] if cache is None else cache
     rows: list[dict[str, Any] | None] = [None] * len(runs)
@@ -479,7 +497,7 @@ def run_samples(
     for (controller, variant), members in groups.items():
         base = study.base(controller)
         signals = _signals(cache, base)
-        kernel = _kernel(lib, variant)
+        kernel = _kernel(lib, variant, lanes)
         names = study.spec.names
         x0 = np.array([a.initial_state() for _, _, a, _ in members])
         P = np.array([p for _, _, _, p in members])
@@ -499,14 +517,17 @@ def run_samples(
     return [r for r in rows if r is not None]
 
 
-_KERNELS: dict[tuple[int, str], BatchKernel] = {}
+#: each loaded library's kernels, by (variant, lanes)
+_KERNELS: weakref.WeakKeyDictionary[build.Library, dict[tuple[str, bool], BatchKernel]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
-def _kernel(lib: build.Library, variant: str) -> BatchKernel:
-    key = (id(lib), variant)
-    if key not in _KERNELS:
-        _KERNELS[key] = BatchKernel(lib, variant)
-    return _KERNELS[key]
+def _kernel(lib: build.Library, variant: str, lanes: bool = True) -> BatchKernel:
+    mine = _KERNELS.setdefault(lib, {})
+    if (variant, lanes) not in mine:
+        mine[variant, lanes] = BatchKernel(lib, variant, lanes)
+    return mine[variant, lanes]
 
 
 @dataclass(frozen=True)
