@@ -151,6 +151,25 @@ def test_lanes_give_the_scalar_batchs_bits_in_any_lane() -> None:
     same_rows(scalar, batch.run_samples(study, runs, lib))
     same_rows(scalar, batch.run_samples(study, runs[::-1], lib)[::-1])
     same_rows(scalar[2:3], batch.run_samples(study, runs[2:3], lib))
+    # 2 lanes (the portable section) and 4 (AVX2, where the CPU has it): the same bits
+    if kernel.lanes == 4:
+        s = study.base("ntsmc")
+        sig = batch.BaseSignals(s)
+        values = [sampling.draw(study.spec, study.seed, i) for i, _ in runs]
+        applied = [
+            sampling.apply(s, v, (study.seed, i)).scenario
+            for (i, _), v in zip(runs, values, strict=True)
+        ]
+        args = (
+            s,
+            np.array([a.initial_state() for a in applied]),
+            np.array([a.params() for a in applied]),
+            np.array([sig.edits(v) for v in values]),
+            sig.base_rows(),
+        )
+        two = batch.BatchKernel(lib, "fast", width=2)(*args)
+        four = batch.BatchKernel(lib, "fast", width=4)(*args)
+        assert two[0].tobytes() == four[0].tobytes() and two[1].tobytes() == four[1].tobytes()
 
 
 def test_translate_refuses_what_it_cannot_vectorise() -> None:

@@ -554,8 +554,8 @@ def lane_batch(
     sizes: tuple[int, int, int, int],
 ) -> str:
     """``<loop>_lanes_batch``: :func:`batch_loop` with SSMR_LANES samples in the lanes of one
-    vector step (codegen/lanes.py), same arguments, work[5 * block * SSMR_LANES]; and
-    ``<loop>_lanes()``, the number of lanes. Each lane's sample is reduced by the scalar
+    vector step (codegen/lanes.py), same arguments, work[5 * block * SSMR_LANES] (made
+    concrete per width by lanes.for_width). Each lane's sample is reduced by the scalar
     helpers from its own copy of x and y, so a row does not depend on its lane, on the
     other samples or on how many there are. A lane whose sample stopped (or a spare lane
     of the last group, which repeats the last sample) keeps stepping from its last state,
@@ -570,7 +570,7 @@ def lane_batch(
     L = "SSMR_LANES"
     doc = (
         f"/* {name}: {loop}_batch (same arguments and results), SSMR_LANES samples a\n"
-        f" * vector step; work[5 * block * SSMR_LANES]. {pre}(): SSMR_LANES. */\n"
+        " * vector step; work[5 * block * SSMR_LANES]. */\n"
     )
     proto = (
         f"int {name}(casadi_int ns, casadi_int n, casadi_int block, const casadi_real* cfg,\n"
@@ -582,7 +582,6 @@ def lane_batch(
     return (
         _reduction_helpers(pre)
         + doc
-        + f"CASADI_SYMBOL_EXPORT int {pre}(void) {{\n  return {L};\n}}\n\n"
         + "CASADI_SYMBOL_EXPORT "
         + proto
         + " {\n"
@@ -701,14 +700,26 @@ def lanes_file(
         return {}
     a, r, i, w = (int(getattr(closed, k)()) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w"))
     nx, n_params = step_fn.size1_in(0), step_fn.size1_in(3)
+    section = (
+        lanes.PRELUDE
+        + "\n"
+        + translated
+        + "\n"
+        + lane_batch(loop, lane_step, closed.name(), nx, n_params, (a, r, i, w))
+    )
+    two, four = (lanes.for_width(section, k, loop) for k in lanes.WIDTHS)
+    args = "ns, n, block, cfg, x0, P, E0, B, ldb, work, R, XF"
+    # 4 lanes where the CPU has AVX2: a section compiled for it (GCC's target pragma; the
+    # rest of the library stays portable), chosen at run time; the widths give the same bits
+    avx = "defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)"
     text = (
         stamp(input_hash, versions).banner(
             "c",
             extra=[
-                f"{loop}_lanes_batch: {loop}_batch with SSMR_LANES samples per vector step,",
-                f"  the lanes translated from {step} of {gset.file}.c (codegen/lanes.py):",
-                "  lane-wise IEEE operations and the scalar libm per lane, so every lane",
-                "  gives the scalar step's bits.",
+                f"{loop}_lanes_batch: {loop}_batch with 2 samples per vector step, or 4 on",
+                f"  a CPU with AVX2 ({loop}_lanes() says which); the lanes translated from",
+                f"  {step} of {gset.file}.c (codegen/lanes.py): lane-wise IEEE operations",
+                "  and the scalar libm per lane, so every lane gives the scalar step's bits.",
                 f"{lane_step}: {step}'s {_operations(step_fn)}, one sample per lane",
             ],
         )
@@ -718,10 +729,28 @@ def lanes_file(
         + f"int {closed.name()}(const casadi_real** arg, casadi_real** res, casadi_int* iw,"
         + " casadi_real* w, int mem);\n"
         + f"int {loop}_sane(const casadi_real* x, const casadi_real* y);\n\n"
-        + lanes.PRELUDE
-        + "\n"
-        + translated
-        + "\n"
-        + lane_batch(loop, lane_step, closed.name(), nx, n_params, (a, r, i, w))
+        + two
+        + f'\n#if {avx}\n#pragma GCC push_options\n#pragma GCC target("avx2")\n'
+        + four
+        + "#pragma GCC pop_options\n#define SSMR_LANES4 1\n#endif\n\n"
+        + f"/* {loop}_lanes: the lanes per vector step of {loop}_lanes_batch. */\n"
+        + f"CASADI_SYMBOL_EXPORT int {loop}_lanes(void) {{\n"
+        + "#ifdef SSMR_LANES4\n"
+        + '  if (__builtin_cpu_supports("avx2")) return 4;\n'
+        + "#endif\n"
+        + "  return 2;\n"
+        + "}\n\n"
+        + f"/* {loop}_lanes_batch: {loop}_lanes4_batch where the CPU has AVX2, else\n"
+        + f" * {loop}_lanes2_batch (the same bits). */\n"
+        + "CASADI_SYMBOL_EXPORT "
+        + f"int {loop}_lanes_batch(casadi_int ns, casadi_int n, casadi_int block,\n"
+        + "    const casadi_real* cfg, const casadi_real* x0, const casadi_real* P,\n"
+        + "    const casadi_real* E0, const casadi_real* B, casadi_int ldb, casadi_real* work,\n"
+        + "    casadi_real* R, casadi_real* XF) {\n"
+        + "#ifdef SSMR_LANES4\n"
+        + f'  if (__builtin_cpu_supports("avx2")) return {loop}_lanes4_batch({args});\n'
+        + "#endif\n"
+        + f"  return {loop}_lanes2_batch({args});\n"
+        + "}\n"
     )
     return {f"{gset.file}_lanes.c": text}

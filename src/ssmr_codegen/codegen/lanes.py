@@ -12,6 +12,10 @@ arithmetic. Every lane computes what the scalar code computes, bit for bit:
 - sqrt, sin, cos and every other libm call run per lane through the scalar libm, so lanes
   never use a vector libm (libmvec differs from the scalar libm in the last bits).
 
+A lanes file holds the kernel twice: 2 lanes (SSE2, NEON: the portable build) and, on
+x86-64 with GCC, 4 lanes compiled for AVX2 (a target pragma around that section only),
+chosen at run time by what the CPU has. Both widths give the same bits.
+
 A statement of any other shape (a call of another CasADi function, a work array) makes
 :func:`translate` return None: that set then has no lanes and its studies run the scalar
 batch. tests/test_batch.py checks lane rows against the NumPy reduction bit for bit.
@@ -22,9 +26,9 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 
-#: lanes per vector: 4 where the compiler targets AVX (SSE2 has 2 doubles a register, and
-#: 32-byte vectors without AVX change the ABI), else 2 (SSE2, NEON)
-LANES_MACRO = "#if defined(__AVX__)\n#define SSMR_LANES 4\n#else\n#define SSMR_LANES 2\n#endif\n"
+#: lanes per vector of each section of a lanes file: 2 (SSE2 and NEON registers hold 2
+#: doubles) everywhere, 4 in a section compiled for AVX2 where the CPU has it
+WIDTHS = (2, 4)
 
 #: libm functions a lane form calls per lane (the scalar libm: the scalar bits)
 UNARY = ("sqrt", "sin", "cos", "tan", "exp", "log", "tanh", "atan", "asin", "acos", "floor", "ceil")
@@ -73,13 +77,15 @@ _RULES: list[Rule] = [
 ]  # fmt: skip
 
 #: the vector type, its mask type and the exact lane-wise helpers the translation uses
+#: (SSMR_LANES and the ssmr_ names are made concrete per width by :func:`for_width`)
 PRELUDE = (
-    LANES_MACRO + "typedef double ssmr_v __attribute__((vector_size(8 * SSMR_LANES)));\n"
+    "typedef double ssmr_v __attribute__((vector_size(8 * SSMR_LANES)));\n"
     "typedef long long int ssmr_m __attribute__((vector_size(8 * SSMR_LANES)));\n"
     "static const ssmr_v SSMR_VZ = {0};\n"
     "/* every lane x */\n"
     "static inline ssmr_v ssmr_vb(double x) {\n"
-    "  ssmr_v r;\n  int l;\n  for (l = 0; l < SSMR_LANES; ++l) r[l] = x;\n  return r;\n}\n"
+    "  ssmr_v r = SSMR_VZ;\n  int l;\n"
+    "  for (l = 0; l < SSMR_LANES; ++l) r[l] = x;\n  return r;\n}\n"
     "/* a comparison's lanes (-1 / 0) as 1.0 / 0.0, like the scalar (a < b) */\n"
     "static inline ssmr_v ssmr_vt(ssmr_m m) { return (ssmr_v)(m & (ssmr_m)ssmr_vb(1.0)); }\n"
     "static inline ssmr_v ssmr_vsel(ssmr_m m, ssmr_v a, ssmr_v b) {\n"
@@ -98,13 +104,14 @@ PRELUDE = (
     "/* libm per lane: the scalar functions, so the scalar bits */\n"
     + "".join(
         f"static inline ssmr_v ssmr_v{f}(ssmr_v x) {{\n"
-        f"  ssmr_v r;\n  int l;\n  for (l = 0; l < SSMR_LANES; ++l) r[l] = {f}(x[l]);\n"
+        f"  ssmr_v r = SSMR_VZ;\n  int l;\n  for (l = 0; l < SSMR_LANES; ++l) r[l] = {f}(x[l]);\n"
         "  return r;\n}\n"
         for f in UNARY
     )
     + "".join(
         f"static inline ssmr_v ssmr_v{f}(ssmr_v x, ssmr_v y) {{\n"
-        f"  ssmr_v r;\n  int l;\n  for (l = 0; l < SSMR_LANES; ++l) r[l] = {f}(x[l], y[l]);\n"
+        "  ssmr_v r = SSMR_VZ;\n  int l;\n"
+        f"  for (l = 0; l < SSMR_LANES; ++l) r[l] = {f}(x[l], y[l]);\n"
         "  return r;\n}\n"
         for f in BINARY
     )
@@ -147,3 +154,12 @@ def translate(code: str, step: str, name: str) -> str | None:
         else:
             return None
     return f"static int {name}(const ssmr_v** arg, ssmr_v** res) {{\n" + "\n".join(out) + "\n}\n"
+
+
+def for_width(section: str, width: int, loop: str) -> str:
+    """A lanes section (:data:`PRELUDE`, a translated step, its kernel) for ``width`` lanes:
+    SSMR_LANES, the vector types and helpers, and the ``<loop>_lanes`` names get the width,
+    so sections of several widths live in one file."""
+    text = section.replace("SSMR_LANES", str(width)).replace("SSMR_VZ", f"SSMR_VZ{width}")
+    text = re.sub(r"\bssmr_", f"ssmr{width}_", text)
+    return text.replace(f"{loop}_lanes", f"{loop}_lanes{width}")

@@ -359,9 +359,12 @@ class BatchKernel:
     numbers of a row (layout.BATCH_OUT), with the operations and summation order of
     :class:`analysis.Metrics` (so the same bits; tests compare the two)."""
 
-    def __init__(self, lib: build.Library, variant: str, lanes: bool = True) -> None:
-        """``lanes``: use ``<loop>_lanes_batch`` (SIMD lanes across samples) where the
-        variant has one (generated/<file>_lanes.c), else the scalar ``<loop>_batch``."""
+    def __init__(
+        self, lib: build.Library, variant: str, lanes: bool = True, width: int | None = None
+    ) -> None:
+        """``lanes``: use ``<loop>_lanes_batch`` (SIMD lanes across samples, as many as the
+        CPU's vectors hold) where the variant has one (generated/<file>_lanes.c), else the
+        scalar ``<loop>_batch``; ``width`` (2 or 4) forces ``<loop>_lanes<width>_batch``."""
         loop = lib.chunk_function(variant)
         self.n_params = loop.n_params
         self.nx = lib.step_function(variant).input_shapes[0][0]
@@ -374,8 +377,9 @@ class BatchKernel:
                 pass  # no lane form of this variant's step
             else:
                 count.restype, count.argtypes = ctypes.c_int, []
-                self.lanes = int(count())
-                self.name = loop.name + "_lanes" + _BATCH_SUFFIX
+                self.lanes = int(count()) if width is None else width
+                self.name = loop.name + "_lanes" + ("" if width is None else str(width))
+                self.name += _BATCH_SUFFIX
         self._fn = lib.c_function(self.name)
         i64, ptr = ctypes.c_longlong, ctypes.c_void_p
         self._fn.restype = ctypes.c_int
