@@ -79,4 +79,5 @@ nav:
       - Every law on three plants: physics.md
       - The robust kinematic loop: robust.md
       - Architecture: design/architecture.md
+      - Study throughput, C batch and lanes: batch.md
   - Performance: performance.md

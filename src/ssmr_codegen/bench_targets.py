@@ -28,6 +28,7 @@ TARGETS = {
     "montecarlo_s": 12.0,
     "montecarlo_parallel_speedup": 1.8,
     "montecarlo_overhead_share": 0.1,
+    "mc_vs_numba_batch": 1.5,
     "runtime_loop_vs_harness": 1.1,
     "baseline_final_error_agreement_m": 1e-6,
     "firmware_instructions_frozen_double": 900.0,
@@ -37,7 +38,9 @@ TARGETS = {
     "tune_overhead_share": 0.1,
 }
 #: targets that are lower bounds (speed-ups); every other target is an upper bound
-HIGHER_IS_BETTER = frozenset({"speedup_vs_numpy", "montecarlo_parallel_speedup"})
+HIGHER_IS_BETTER = frozenset(
+    {"speedup_vs_numpy", "montecarlo_parallel_speedup", "mc_vs_numba_batch"}
+)
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,7 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "montecarlo_overhead_share": ("Monte Carlo, engine overhead share", ""),
     "tune_2000_evaluations_s": ("`ssmr tune`, 2000 candidates of 50 s, 2 workers", "s"),
     "tune_overhead_share": ("`ssmr tune`, optimiser's share of evaluation time", ""),
+    "mc_vs_numba_batch": ("Monte Carlo study vs Numba prange batch, runs/s", "x"),
     "firmware_instructions_frozen_double": ("firmware step, frozen, double, -O2, instructions", ""),
     "firmware_instructions_general_double": (
         "firmware step, general, double, -O2, instructions",
