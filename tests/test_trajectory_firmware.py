@@ -19,6 +19,9 @@ from ssmr_codegen.simulate import main as simulate_main
 #: shipped scenarios whose sampled run has exact measurements and no motor lag (the example
 #: models neither sensors nor motors)
 EXACT = ["paper", "paper_sin", "corrected", "figure_eight", "lane_change", "recorded_drive"]
+#: shipped scenarios the example could run exactly but that are not part of the check above
+#: (a sampled twin of one in EXACT, or a study whose base is one)
+NOT_CHECKED = ["paper_sampled", "paper_mc"]
 
 
 @pytest.mark.parametrize("name", EXACT)
@@ -91,3 +94,20 @@ def test_wrapped_headings_give_the_same_torque(real: str) -> None:
     assert fw.init() == nt.OK
     _, a = fw.step(np.array([0.1, -0.05, 0.3, 0.4, 0.1]), np.array([0, 0, 0.2, 0.5, 0.2, 0, 0]))
     assert np.isfinite(a).all()
+
+
+def test_every_shipped_scenario_is_matched_by_the_example_or_says_what_it_leaves_out(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A scenario the example cannot reproduce (sensors, motor lag, a contact plant) gets a
+    note naming what it leaves out; every other shipped one is checked above to 1e-6 m."""
+    from ssmr_codegen.runtime import config
+
+    for name in config.shipped_scenarios():
+        differs = writer.example_differs(config.load(name))
+        assert (not differs) == (name in EXACT) or name in NOT_CHECKED, (name, differs)
+    assert writer.main(["--scenario", "paper_realistic", "--out", str(tmp_path / "fw")]) == 0
+    out = capsys.readouterr().out
+    assert "does not model [sensor] pos_noise, theta_noise" in out and "motor_lag" in out
+    assert writer.main(["--scenario", "paper", "--out", str(tmp_path / "fw")]) == 0
+    assert "note:" not in capsys.readouterr().out

@@ -510,6 +510,21 @@ def write(
     return fw
 
 
+def example_differs(s: config.Scenario) -> list[str]:
+    """What the example main.c does not model of scenario ``s`` (empty: it prints the final
+    error ``simulate`` gives in sampled mode, within 1e-6 m). The example runs the paper's
+    constrained plant with exact measurements and an ideal motor."""
+    out = [f'[plant] model = "{s.plant.model}"'] if s.plant.model != "constrained" else []
+    sensor = s.sensor
+    noise = [n for n in ("pos_noise", "theta_noise", "v_noise", "omega_noise")
+             if getattr(sensor, n) > 0.0]  # fmt: skip
+    out += [f"[sensor] {', '.join(noise)}"] if noise else []
+    out += ["[sensor] counts_per_rev"] if sensor.counts_per_rev > 0 else []
+    out += ["[sensor] delay"] if sensor.delay > 0 else []
+    out += ["[actuator] motor_lag"] if s.actuator.motor_lag > 0.0 else []
+    return out
+
+
 def _controller_names() -> list[str]:
     from ssmr_codegen.runtime import presets
 
@@ -555,6 +570,12 @@ def main(argv: list[str] | None = None) -> int:
             f"wrote {len(fw.files)} files to {out}: {fw.law} firmware step"
             f" (frozen law from {fw.frozen_source})"
         )
+        differs = example_differs(config.load(a.scenario))
+        if differs:
+            print(
+                "note: the example main.c runs the paper's plant with exact measurements and "
+                f"does not model {'; '.join(differs)}: its printed error is not simulate's"
+            )
         return 0
 
     return session.run_command(body)
