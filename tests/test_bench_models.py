@@ -27,3 +27,15 @@ def test_lambdified_model_equals_compiled_closed_loop(scenario: str) -> None:
         )
         got = rhs(x, w, p)
         assert np.allclose(got, x_dot, rtol=1e-11, atol=1e-11 * np.max(np.abs(x_dot)))
+
+
+def test_the_bench_feeds_the_controller_inputs_of_its_shape() -> None:
+    """make bench times the compiled controller on these inputs: one per argument, each of
+    the generated function's size (a new controller state must not break the bench)."""
+    from ssmr_codegen import bench, build
+    from ssmr_codegen.runtime import config
+
+    f = build.load().controller
+    args = bench.controller_inputs(config.load("paper"))
+    assert [a.shape for a in args] == [b.shape for b in f.inputs]
+    assert all(np.isfinite(np.asarray(out, dtype=float)).all() for out in f(*args))

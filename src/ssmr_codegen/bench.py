@@ -48,17 +48,20 @@ def median_time(fn: Callable[[], object], repeat: int, number: int = 1) -> float
 
 
 def controller_inputs(s: config.Scenario) -> list[np.ndarray]:
+    """The controller's inputs at a state off the reference: the law's states x_c nonzero,
+    the rest of x_c (the X_ICR estimator, the command filter) at the scenario's start, and
+    the parameter blocks cut by name from the packed vector."""
     p = s.params()
+    xc = s.initial_state()[layout.XC].copy()
+    xc[:6] = [0.01, -0.02, 0.1, 0.1, 0.05, 0.05]  # e_z, b0_hat, b1_hat
+    blocks = (layout.ROBOT_BLOCK, layout.NOMINAL_BLOCK, layout.GAINS_BLOCK, layout.OPTIONS_BLOCK)
     return [
         np.array([2.0, 1.0, 0.78]),
         np.array([0.4, 0.1]),
         np.array([0.1, 0.2, 0.3]),
         np.array([0.5, 0.2, 0.0, 0.0]),
-        np.array([0.01, -0.02, 0.1, 0.1, 0.05, 0.05]),
-        p[0:7],
-        p[7:10],
-        p[10:28],
-        p[28:34],
+        xc,
+        *(p[layout.PARAMS_BLOCK.slice(*b.names)] for b in blocks),
     ]
 
 
