@@ -194,11 +194,19 @@ static int run(loop_fn loop, double T) {
 
 typedef int (*casadi_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
+/* the controller states x_c: every state from e_z1 on */
+#define NXC (SSMR_N_STATE - SSMR_STATE_E_Z1)
+/* the initialiser of controller_loop's x_c lists 11 values: refuse to build if x_c grows */
+typedef char nxc_is_11[(NXC == 11) ? 1 : -1];
+
 /* n_calls controller evaluations at a fixed mid-run state; returns the mean tau_left. */
 static int controller_loop(casadi_fn controller_f, long n_calls, double *mean_tau) {
     double q[3] = {2.0, 1.0, 0.78}, eta[2] = {0.4, 0.1}, q_ref[3] = {0.1, 0.2, 0.3};
-    double ref[4] = {0.5, 0.2, 0.0, 0.0}, xc[6] = {0.01, -0.02, 0.1, 0.1, 0.05, 0.05};
-    double tau[2], xc_dot[6], S[2], z_c_dot[2], e[3], z_c_ddot[2];
+    /* x_c: the law's e_z, b0_hat, b1_hat, then the X_ICR estimator (at the robot, X_ICR0)
+       and the command filter (at eta); sized by the generated header, checked below */
+    double ref[4] = {0.5, 0.2, 0.0, 0.0};
+    double xc[NXC] = {0.01, -0.02, 0.1, 0.1, 0.05, 0.05, 2.0, 1.0, -0.18, 0.4, 0.1};
+    double tau[2], xc_dot[NXC], S[2], z_c_dot[2], e[3], z_c_ddot[2];
     double acc = 0.0;
     long i;
     g_arg[0] = q; g_arg[1] = eta; g_arg[2] = q_ref; g_arg[3] = ref; g_arg[4] = xc;

@@ -39,3 +39,18 @@ def test_the_bench_feeds_the_controller_inputs_of_its_shape() -> None:
     args = bench.controller_inputs(config.load("paper"))
     assert [a.shape for a in args] == [b.shape for b in f.inputs]
     assert all(np.isfinite(np.asarray(out, dtype=float)).all() for out in f(*args))
+
+
+def test_the_c_harness_times_the_controller_on_the_benchs_inputs() -> None:
+    """The harness's controller timing loop evaluates both variants at the bench's inputs
+    (its x_c sized by the generated header): both give the Python call's torque."""
+    import json
+    import subprocess
+
+    from ssmr_codegen import bench
+
+    r = json.loads(subprocess.run([str(build.build_harness()), "bench", "1000"],
+                                  capture_output=True, text=True, check=True).stdout)  # fmt: skip
+    tau = build.load().controller(*bench.controller_inputs(config.load("paper")))[0][0]
+    assert r["check"] == pytest.approx(tau, rel=1e-5)
+    assert r["check_fast"] == pytest.approx(tau, rel=1e-5)

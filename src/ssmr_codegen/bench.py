@@ -648,8 +648,9 @@ def main(argv: list[str] | None = None) -> int:
 
             results |= tune.bench()
     results["targets"] = TARGETS
-    print(table(results))
+    # the measurements first: a table that cannot be drawn must not lose them
     args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(table(results))
     print(f"wrote {args.out}")
     return 0
 
