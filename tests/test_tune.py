@@ -274,13 +274,13 @@ def test_ctrl_c_keeps_the_finished_candidates(
     out = tmp_path / "t"
     real, calls = tune.run_jobs, [0]
 
-    def stop_at_the_fifth(*a: object, **k: object) -> tune.JobsResult:
-        calls[0] += 1
-        if calls[0] == 5:
+    def stop_at_the_second(*a: object, **k: object) -> tune.JobsResult:
+        calls[0] += 1  # the start, then the first generation (one task in this process)
+        if calls[0] == 2:
             raise KeyboardInterrupt
         return real(*a, **k)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(tune, "run_jobs", stop_at_the_fifth)
+    monkeypatch.setattr(tune, "run_jobs", stop_at_the_second)
     code, err = run(
         ["--config", "paper", "--controller", "smc", "--budget", "9", *FAST, "--out", str(out)],
         capsys,
@@ -371,3 +371,44 @@ def test_draws_run_as_in_a_monte_carlo_study_on_one_set_of_signals() -> None:
         for k in batch.METRICS:
             assert (math.isnan(row[k]) and math.isnan(mine[k])) or mine[k] == row[k], k
     assert len(cache) == 1  # the base's signals, adjusted per draw: not one set per run
+
+
+@pytest.mark.parametrize("controller", ["smc", "ntsmc"])
+def test_candidates_in_the_c_batch_give_the_rows_of_run_case_bit_for_bit(
+    controller: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Several candidates (each its own gains) x draws in one C call, in lanes or not:
+    every row is run_case's, and run_case is not called (no silent fallback)."""
+    from ssmr_codegen import build
+    from ssmr_codegen.runtime import sampling
+    from ssmr_codegen.runtime.presets import overrides
+
+    s, extras = config.load_with_extras("paper_mc", ["simulation.T=3", *overrides(controller)])
+    spec = sampling.parse_spec(s.source, extras["montecarlo"])
+    settings = {"controller": controller, "gains": None, "bounds": []}
+    gains = tune.make_gains(settings, s)
+    problem = tune.Problem("c", controller, (tune.Case("paper_mc", s, spec, 3),), gains,
+                           "final_position_error_m", (), "mean", 7)  # fmt: skip
+    assert problem.in_c(0)
+    cands = [problem.values(u) for u in np.random.default_rng(3).random((3, len(gains)))]
+    jobs = [(k, v, 0, d) for k, v in enumerate(cands) for d in range(3)]
+    lib, cache = build.load(), []  # type: ignore[var-annotated]
+    want = [tune.run_case(problem, v, c, d, lib, cache) for _, v, c, d in jobs]
+    real, calls = tune.run_case, [0]
+
+    def counted(*a: object, **k: object) -> dict[str, object]:
+        calls[0] += 1
+        return real(*a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(tune, "run_case", counted)
+    for lanes in (True, False):
+        got = tune.run_in_c(problem, jobs, lib, cache, lanes=lanes)
+        assert [(k, c, d) for k, c, d, _ in got] == [(k, c, d) for k, _, c, d in jobs]
+        for (_, _, _, row), ref in zip(got, want, strict=True):
+            assert set(row) == set(ref)
+            for key, v in ref.items():
+                nan = isinstance(v, float) and math.isnan(v) and math.isnan(row[key])
+                assert nan or row[key] == v, (key, v, row[key])
+    assert calls[0] == 0
+    # a torque limit: the saturation duty is counted by the NumPy path, not the C batch
+    assert not dataclasses.replace(problem, tau_max=150.0).in_c(0)

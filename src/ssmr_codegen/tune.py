@@ -94,6 +94,8 @@ ROBUST = ("mean", "worst")
 INFEASIBLE = 1e6
 #: runs per Dask task at most (tasks shrink towards the end of a generation)
 BATCH_SIZE = 8
+#: through the C batch: runs per task at most, and the widest lane group (AVX2)
+C_BATCH_SIZE, LANES = 32, 4
 DEFAULT_BUDGET, DEFAULT_DRAWS, PARETO_POPSIZE = 200, 32, 24
 
 
@@ -188,6 +190,24 @@ class Problem:
                 fields[g.field] = tuple(old)
         return dataclasses.replace(s, gains=dataclasses.replace(s.gains, **fields))
 
+    def scenario_of(
+        self, values: Vector, case_index: int, draw: int
+    ) -> tuple[config.Scenario, config.Scenario, dict[str, float]]:
+        """One run of a candidate: (the case's base with its gains, the scenario run, the
+        sample's values, empty for a case without draws)."""
+        case = self.cases[case_index]
+        base = self.with_gains(case.base, values)
+        if case.spec is None:
+            return base, base, {}
+        sample = sampling.draw(case.spec, self.seed, draw)
+        return base, sampling.apply(base, sample, (self.seed, draw)).scenario, sample
+
+    def in_c(self, case_index: int) -> bool:
+        """Whether the runs of a case go through the C batch (:func:`batch.batchable`):
+        only without --tau-max, whose saturation duty the C reduction does not count (the
+        duty under no limit is 0 exactly, as :class:`Saturation` gives it)."""
+        return self.tau_max is None and batch.batchable(self.cases[case_index].base)
+
 
 # --- running candidates (in the workers) ---------------------------------------------------
 class Saturation:
@@ -234,14 +254,7 @@ def run_case(
 ) -> dict[str, Any]:
     """One run of a candidate: its metrics (batch.METRICS, TV, SATURATION) and whether it
     diverged."""
-    case = problem.cases[case_index]
-    base = problem.with_gains(case.base, values)
-    if case.spec is None:
-        sample: dict[str, float] = {}
-        s = base
-    else:
-        sample = sampling.draw(case.spec, problem.seed, draw)
-        s = sampling.apply(base, sample, (problem.seed, draw)).scenario
+    base, s, sample = problem.scenario_of(values, case_index, draw)
     # the base's signals, adjusted to the sample in place (as a study does): the applied
     # scenario's own schedules differ per draw, so keying on them would sample every run's
     # signals afresh and keep them all
@@ -289,8 +302,66 @@ def run_jobs(
         _WORKER_CACHE[problem.key] = cached
     lib, cache = cached
     t0, cpu0 = time.perf_counter(), time.process_time()
-    rows = [(k, c, d, run_case(problem, v, c, d, lib, cache)) for k, v, c, d in jobs]
+    rows = run_in_c(problem, jobs, lib, cache)
     return JobsResult(rows, time.perf_counter() - t0, time.process_time() - cpu0)
+
+
+def run_in_c(
+    problem: Problem,
+    jobs: list[tuple[int, tuple[float, ...], int, int]],
+    lib: build.Library,
+    cache: list[batch.BaseSignals],
+    lanes: bool = True,
+) -> list[tuple[int, int, int, dict[str, Any]]]:
+    """The rows of ``jobs`` (the same bits as :func:`run_case`'s), many runs per C call.
+
+    The runs of one case and generated variant go through one call of the C batch
+    (:class:`batch.BatchKernel`, in SIMD lanes where the variant has them), each with its
+    own gains (a row of the batch's parameters), start and sample edits, its metrics
+    reduced in C. A run that diverges is run again through :func:`run_case`, which names
+    the fault; cases the C batch does not cover (:meth:`Problem.in_c`) go there directly.
+    """
+    out: list[tuple[int, int, int, dict[str, Any]] | None] = [None] * len(jobs)
+    groups: dict[tuple[int, str], list[tuple[int, config.Scenario, dict[str, float], Any]]] = {}
+    for pos, (k, v, c, d) in enumerate(jobs):
+        if not problem.in_c(c):
+            out[pos] = (k, c, d, run_case(problem, v, c, d, lib, cache))
+            continue
+        _, s, sample = problem.scenario_of(v, c, d)
+        law = s.controller.type
+        if law in layout.LAW_GAINS_BLOCKS:  # as engine.run chooses the generated set
+            p, variant = s.law_params(), law
+        else:
+            p = s.params()
+            variant = build.select_variant(p)
+        groups.setdefault((c, variant), []).append((pos, s, sample, p))
+    for (c, variant), members in groups.items():
+        base = problem.cases[c].base  # the signals and the run's length: not the gains'
+        signals = _signals(cache, base)
+        x0 = np.array([s.initial_state() for _, s, _, _ in members])
+        P = np.array([p for _, _, _, p in members])
+        E = np.array([signals.edits(sample) for _, _, sample, _ in members])
+        B = signals.base_rows()
+        kernel = batch._kernel(lib, variant, lanes)
+        # a call costs a whole lane group per started group: a remainder that fills at
+        # most half a group runs in the scalar batch instead (the same bits either way)
+        n = len(members)
+        cut = n if n % kernel.lanes > kernel.lanes // 2 else n - n % kernel.lanes
+        parts = [(kernel, 0, cut), (batch._kernel(lib, variant, False), cut, n)]
+        R = np.vstack([k(base, x0[a:b], P[a:b], E[a:b], B)[0] for k, a, b in parts if b > a])
+        for (pos, s, _, _), r in zip(members, R, strict=True):
+            k, v, _, d = jobs[pos]
+            if r[batch._OUT["status"]] != 0.0:  # diverged: the NumPy path names the fault
+                out[pos] = (k, c, d, run_case(problem, v, c, d, lib, cache))
+                continue
+            row: dict[str, Any] = batch._flatten(batch.metrics_of(r, s))
+            row[TV] = 0.5 * (
+                row["chattering_index_left_Nm_per_s"] + row["chattering_index_right_Nm_per_s"]
+            )
+            row[SATURATION] = 0.0  # no limit (Problem.in_c): as Saturation.duty() gives it
+            out[pos] = (k, c, d, {**row, "diverged": False, "fault": ""})
+    assert all(r is not None for r in out)
+    return [r for r in out if r is not None]
 
 
 # --- one candidate's evaluation ------------------------------------------------------------
@@ -908,7 +979,12 @@ class Evaluator:
 
     def tasks(self, cands: list[tuple[int, tuple[float, ...]]]) -> list[list[Any]]:
         jobs = [(k, v, c, d) for k, v in cands for c, d in self.problem.runs]
-        return montecarlo._batches(jobs, BATCH_SIZE, self.slots)  # type: ignore[arg-type]
+        if not any(self.problem.in_c(c) for c in range(len(self.problem.cases))):
+            return montecarlo._batches(jobs, BATCH_SIZE, self.slots)  # type: ignore[arg-type]
+        # the C batch: an equal share of the generation per worker (its runs take the same
+        # time), as many runs per call as that gives (they fill the lanes)
+        size = min(C_BATCH_SIZE, -(-len(jobs) // self.slots))
+        return [jobs[i : i + size] for i in range(0, len(jobs), size)]
 
     def evaluate(
         self,
