@@ -92,10 +92,11 @@ OBJECTIVES = ("rms", "final", "max")
 ROBUST = ("mean", "worst")
 #: a penalised value above every feasible objective (metres): the offset of Deb's rules
 INFEASIBLE = 1e6
-#: runs per Dask task at most (tasks shrink towards the end of a generation)
+#: through the NumPy path: runs per Dask task at most (tasks shrink towards the end of a
+#: generation)
 BATCH_SIZE = 8
-#: through the C batch: runs per task at most, and the widest lane group (AVX2)
-C_BATCH_SIZE, LANES = 32, 4
+#: through the C batch: runs per task at most
+C_BATCH_SIZE = 32
 DEFAULT_BUDGET, DEFAULT_DRAWS, PARETO_POPSIZE = 200, 32, 24
 
 
