@@ -39,6 +39,8 @@ class Parameter:
     unit: str
     description: str
     admissible: Callable[[Scenario, float], str | None]  # None if ok, else what is allowed
+    #: what the scenario must be for the parameter to act at all (None if it does)
+    requires: Callable[[Scenario], str | None] = lambda s: None
 
 
 def _between(lo: float, hi: float, unit: str) -> Callable[[Scenario, float], str | None]:
@@ -69,31 +71,20 @@ def _entry(
     return _between(e.lo, e.hi, e.unit if unit is None else unit)
 
 
-def _contact(lo: float, hi: float) -> Callable[[Scenario, float], str | None]:
-    """A range, on a plant that models wheel-ground contact (the paper's plant has none)."""
-    inside = _between(lo, hi, "")
-
-    def check(s: Scenario, v: float) -> str | None:
-        if s.plant.model != "slip":
-            return f'needs [plant] model = "slip" (this plant is "{s.plant.model}")'
-        return inside(s, v)
-
-    return check
+def _slip_plant(s: Scenario) -> str | None:
+    """Traction acts on a plant that models wheel-ground contact (the paper's has none)."""
+    if s.plant.model != "slip":
+        return f'needs [plant] model = "slip" (this plant is "{s.plant.model}")'
+    return None
 
 
-def _unicycle(
-    inside: Callable[[Scenario, float], str | None],
-) -> Callable[[Scenario, float], str | None]:
-    """A range of the unicycle reference's schedules, which a path, table or waypoints
-    reference replaces with its own (sampling them would change nothing)."""
-
-    def check(s: Scenario, v: float) -> str | None:
-        if s.reference.kind != "unicycle":
-            return (f'needs [reference] kind = "unicycle" (this reference is '
-                    f'"{s.reference.kind}", whose speed comes from its path)')  # fmt: skip
-        return inside(s, v)
-
-    return check
+def _unicycle_reference(s: Scenario) -> str | None:
+    """The unicycle reference's schedules, which a path, table or waypoints reference
+    replaces with its own (sampling them would change nothing)."""
+    if s.reference.kind != "unicycle":
+        return (f'needs [reference] kind = "unicycle" (this reference is '
+                f'"{s.reference.kind}", whose speed comes from its path)')  # fmt: skip
+    return None
 
 
 def _unit(key: str) -> str:
@@ -113,7 +104,8 @@ PARAMETERS = {
         Parameter("plant.inertia", _unit("plant.inertia"),
                   "true yaw inertia (the controller keeps robot.I)", _record("plant.inertia")),
         Parameter("plant.mu_traction", "", "true traction coefficient of a contact plant (the "
-                  "slip plant's friction-ellipse longitudinal mu)", _contact(0.05, 5.0)),
+                  "slip plant's friction-ellipse longitudinal mu)", _between(0.05, 5.0, ""),
+                  _slip_plant),
         Parameter("nominal.mu_x0", "", "the controller's nominal mu_x", _record("nominal.mu_x0")),
         Parameter("nominal.mu_y0", "", "the controller's nominal mu_y", _record("nominal.mu_y0")),
         Parameter("nominal.x_icr0", "m", "the controller's nominal X_ICR", _icr),
@@ -127,10 +119,10 @@ PARAMETERS = {
         Parameter("initial.X", "m", "initial X", _entry("X", layout.STATE_BLOCK)),
         Parameter("initial.Y", "m", "initial Y", _entry("Y", layout.STATE_BLOCK)),
         Parameter("initial.theta", "rad", "initial heading", _entry("theta", layout.STATE_BLOCK)),
-        Parameter("reference.v_ref", "m/s", "constant reference speed",
-                  _unicycle(_entry("v_ref"))),
+        Parameter("reference.v_ref", "m/s", "constant reference speed", _entry("v_ref"),
+                  _unicycle_reference),
         Parameter("reference.omega_ref", "rad/s", "constant reference yaw rate",
-                  _unicycle(_entry("omega_ref"))),
+                  _entry("omega_ref"), _unicycle_reference),
     )
 }  # fmt: skip
 DISTRIBUTIONS = {
@@ -326,11 +318,12 @@ def parse_spec(file: str, section: object) -> StudySpec:
 def check_support(file: str, spec: StudySpec, s: Scenario) -> None:
     """Refuse distributions that can give values outside a parameter's physical range."""
     for d in spec.distributions:
+        missing = PARAMETERS[d.name].requires(s)
+        if missing is not None:
+            raise ConfigError(file, f"montecarlo.parameters.{d.name}", {**d.args}, missing)
         lo, hi = d.support()
         for v in (lo, hi):
             why = PARAMETERS[d.name].admissible(s, v)
-            if why is not None and not why.startswith("must lie"):  # not a range: any value
-                raise ConfigError(file, f"montecarlo.parameters.{d.name}", {**d.args}, why)
             if why is not None:
                 raise ConfigError(
                     file,
@@ -357,17 +350,19 @@ def check_corners(file: str, spec: StudySpec, s: Scenario) -> None:
         return
     for corner in product(*(bounds for _, bounds in box)):
         values = {name: v for (name, _), v in zip(box, corner, strict=True)}
-        sample = apply(s, values).scenario
+        check_plant(apply(s, values).scenario, _need_at(file, values))
 
-        def need(
-            cond: bool, key: str, value: object, allowed: str, values: dict[str, float] = values
-        ) -> None:
-            if not cond:
-                at = ", ".join(f"{k} = {v:g}" for k, v in values.items())
-                raise ConfigError(file, "montecarlo.parameters", at,
-                                  f"gives {key} = {value}, which {allowed}")  # fmt: skip
 
-        check_plant(sample, need)
+def _need_at(file: str, values: dict[str, float]) -> Callable[[bool, str, object, str], None]:
+    """The scenario checks' ``need``, worded for the corner ``values`` of a study's box."""
+
+    def need(cond: bool, key: str, value: object, allowed: str) -> None:
+        if not cond:
+            at = ", ".join(f"{k} = {v:g}" for k, v in values.items())
+            raise ConfigError(file, "montecarlo.parameters", at,
+                              f"gives {key} = {value}, which {allowed}")  # fmt: skip
+
+    return need
 
 
 def draw(spec: StudySpec, seed: int, index: int) -> dict[str, float]:
