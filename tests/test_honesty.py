@@ -240,8 +240,8 @@ T = 1.0
 
 
 # --- 13: tuning only where every law really runs ----------------------------------------
-def test_tuning_refuses_a_scenario_the_baselines_cannot_run(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+def test_tuning_takes_every_scenario_every_law_runs_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     def no_build() -> None:
         raise AssertionError("tuning started instead of refusing")
@@ -250,14 +250,12 @@ def test_tuning_refuses_a_scenario_the_baselines_cannot_run(
     # every law runs sampled through its own firmware step: sampled scenarios are fine
     for name in ("paper", "paper_realistic", "paper_sampled"):
         assert tuning.runnable_by_every_law(name).name == name
-    # a baseline on MuJoCo measures exactly (its generated law, not the firmware's sensor
-    # model): a scenario with sensor noise there is one the baselines cannot run
+    # every law runs on MuJoCo through its own firmware step, sensor model included: a
+    # MuJoCo scenario with sensor noise is one every law runs on
     f = tmp_path / "noisy_mujoco.toml"
     toml = 'base = "paper_mujoco"\n[simulation]\ncontrol = "sampled"\n[sensor]\npos_noise = 0.001\n'
     f.write_text(toml, encoding="utf-8")
-    assert tuning.main(["--config", str(f)]) == EXIT_CONFIG
-    err = capsys.readouterr().err
-    assert err.startswith("error: ") and err.count("\n") == 1 and "does not run on" in err
+    assert tuning.runnable_by_every_law(str(f)).sensor.pos_noise == 0.001
 
 
 # --- 14: default folders name the controllers -------------------------------------------

@@ -324,8 +324,9 @@ def test_the_paper_plant_outputs_are_unchanged() -> None:
 
 
 def test_a_baseline_runs_sampled_on_the_mujoco_plant(lib: build.Library) -> None:
-    """A baseline has no firmware step: its generated law runs at the control rate, the
-    torque held and saturated to tau_max between instants."""
+    """A baseline runs its own firmware step at the control rate, the torque held and
+    saturated to tau_max between instants (tests/test_mujoco_laws.py: every law, with the
+    sensor models)."""
     s = config.load(
         "paper_mujoco_rest",
         ['controller.type="kanayama_pi"', "simulation.T=0.5", 'simulation.control="sampled"',
@@ -337,14 +338,6 @@ def test_a_baseline_runs_sampled_on_the_mujoco_plant(lib: build.Library) -> None
     held = tau[:-1].reshape(-1, 5)  # 200 Hz: five 1 ms steps per period
     assert (held == held[:, :1]).all()
     assert r.sampled is not None and r.sampled["control_periods"] == 100
-
-
-def test_a_baseline_refuses_the_firmware_sensor_model() -> None:
-    with pytest.raises(config.ConfigError, match=r"sensor\.pos_noise"):
-        config.load(
-            "paper_mujoco_rest",
-            ['controller.type="smc"', 'simulation.control="sampled"', "sensor.pos_noise=0.01"],
-        )
 
 
 def test_a_study_sample_of_the_mujoco_plant_reloads_exactly(tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import layout, registry
-from ssmr_codegen.controllers import BASELINES, DECLARATIONS, DEFAULT
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.plants import DEFAULT_PLANT
 from ssmr_codegen.plants import slip as slip_plant
@@ -653,26 +653,16 @@ def check_contact(s: Scenario, need: Any, file: str = "") -> None:
         mj.wheel_mass,
         f"four wheels must weigh less than the robot ({mass:g} kg)",
     )
-    if s.controller.type in BASELINES:
-        # on this plant a baseline runs its generated law sampled (plants/mujoco/run.py),
-        # measuring exactly: the firmware's sensor model and rate limit do not apply
-        sen, act = s.sensor, s.actuator
-        for name, sec, default in (("sensor", sen, Sensor()),):
-            for f in fields(sec):
-                value = getattr(sec, f.name)
-                need(
-                    value == getattr(default, f.name),
-                    f"{name}.{f.name}",
-                    value,
-                    f'needs controller.type = "{DEFAULT}" on plant.model = "mujoco" (the sensor '
-                    "model is the firmware's)",
-                )
-        need(
-            act.tau_rate_max == 0,
-            "actuator.tau_rate_max",
-            act.tau_rate_max,
-            f'needs controller.type = "{DEFAULT}" on plant.model = "mujoco"',
-        )
+    # every law runs on this plant through its own firmware step (plants/mujoco/run.py),
+    # with the sensor model, delay and torque limits of sampled mode
+    need(
+        bool(DECLARATIONS[s.controller.type].firmware),
+        "controller.type",
+        s.controller.type,
+        'has no firmware step, which plant.model = "mujoco" runs (laws with one: '
+        + ", ".join(n for n, d in DECLARATIONS.items() if d.firmware)
+        + ")",
+    )
     need(
         s.actuator.motor_lag == 0,
         "actuator.motor_lag",
@@ -731,8 +721,7 @@ def check_sampled(s: Scenario, need: Any) -> None:
     # the sampled loop runs the firmware's discrete step: only laws that declare one
     with_step = [n for n, d in DECLARATIONS.items() if d.firmware]
     need(
-        # the MuJoCo plant runs a baseline's generated law sampled instead (check_contact)
-        DECLARATIONS[s.controller.type].firmware or s.plant.model == "mujoco",
+        bool(DECLARATIONS[s.controller.type].firmware),
         "controller.type",
         s.controller.type,
         'has no firmware step, which simulation.control = "sampled" runs (laws with one: '

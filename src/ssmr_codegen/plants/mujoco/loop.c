@@ -1,12 +1,16 @@
-/* The MuJoCo closed loop: the firmware step (ssmr_step) at the control rate on the
+/* The MuJoCo closed loop: a law's firmware step (ssmr_step) at the control rate on the
  * measured chassis state, the held torque on the wheels' tendons, mj_step in between.
  * No Python in the per-step path: one call per block of recording steps.
  *
- * Compiled by ssmr_codegen/plants/mujoco/native.py against the mujoco wheel's libmujoco
- * and build/libssmr.so (the generated plant's reference kinematics and closed_loop, used
- * here for the reference pose and the recorded diagnostic signals). The firmware step, the
- * sensor model and the delay are those of generated/ssmr_sampled.c, included verbatim, so
- * the controller is exactly the one the sampled-mode runs and the robot execute. */
+ * Compiled by ssmr_codegen/plants/mujoco/native.py, once per law, against the mujoco
+ * wheel's libmujoco and build/libssmr.so (the generated plant's reference kinematics and
+ * the law's closed loop, used here for the reference pose and the recorded diagnostic
+ * signals). The firmware step, the sensor model and the delay are those of the law's
+ * sampled loop, included verbatim: MJL_SAMPLED names it (generated/ssmr_sampled.c, the
+ * default law's, unless given), and MJL_CLOSED_LOOP the closed loop it records with
+ * (closed_loop_<law>; unset for the default law, which picks closed_loop or its frozen
+ * closed_loop_fast as its sampled loop does). So the controller is exactly the one the
+ * sampled-mode runs and the robot execute, for every law. */
 
 #include <math.h>
 #include <stddef.h>
@@ -14,7 +18,10 @@
 
 #include <mujoco/mujoco.h>
 
-#include "ssmr_sampled.c"
+#ifndef MJL_SAMPLED
+#define MJL_SAMPLED "ssmr_sampled.c"
+#endif
+#include MJL_SAMPLED
 
 #define MJL_EXPORT __attribute__((visibility("default")))
 #define MJL_NW 4
@@ -28,13 +35,8 @@
 /* a wheel whose lowest point is this far above the floor is off the ground, m */
 #define MJL_LIFT 0.01
 
-/* A generated CasADi function (closed_loop_<law>: x, w, p -> x_dot, y; no work arrays). */
-typedef int (*mjl_casadi)(const double **arg, double **res, long long int *iw, double *w,
-                          int mem);
-
 typedef struct {
   ssmr_sampled_ctx c;     /* firmware state, settings, sensor model, counters */
-  mjl_casadi law;         /* a baseline law's closed loop; NULL: the firmware's ssmr_step */
   mjModel *m;
   mjData *d;
   long sub;               /* MuJoCo steps per recording step */
@@ -138,16 +140,14 @@ static void mjl_measure(mjl_ctx *L, double *x, double *P) {
 /* ref0: X_ref, Y_ref, theta_ref at t = 0 and the initial heading theta (unwrapped).
  * cfg: sub, dt, r, mu_lateral, rolling, mu_x0, mu_y0, max_tilt (rad), airborne (s),
  * half the capsule length (m), the static loads (4, N), then int-valued: qadr, dadr, body, wq[4], wd[4], wb[4], wg[4], pair[4].
- * p: the law's packed parameters; s: sampled SETTINGS; xc0 (SSMR_N_XC); law: a baseline's
- * closed_loop_<law> (its torque and state rates), or NULL for the firmware step (ntsmc).
+ * p: the law's packed parameters (layout.law_params); s: sampled SETTINGS; xc0 (SSMR_N_XC).
  * The model's initial state must be set (mj_forward done) before. Returns 0 or 1. */
 MJL_EXPORT int mjl_init(mjl_ctx *L, mjModel *m, mjData *d, const double *cfg, const double *p,
-                        const double *s, const double *xc0, const double *ref0, void *law) {
+                        const double *s, const double *xc0, const double *ref0) {
   int w, k;
   if (L == NULL || m == NULL || d == NULL) return 1;
   memset(L, 0, sizeof(*L));
   if (ssmr_sampled_init(&L->c, p, s, xc0) != 0) return 1;
-  L->law = (mjl_casadi)law;
   L->m = m;
   L->d = d;
   L->sub = (long)cfg[0];
@@ -196,39 +196,6 @@ static double mjl_lowest(const mjl_ctx *L) {
   return low;
 }
 
-/* A control instant of a baseline law (no firmware step exists for it): the law's torque
- * at the measured state, saturated to tau_max and held; its states advanced by forward
- * Euler over the period, as the firmware advances the NTSMC's. Exact measurement. */
-static void mjl_law_instant(mjl_ctx *L, const double *x, const double *w, const double *p) {
-  ssmr_sampled_ctx *c = &L->c;
-  const double *arg[3];
-  double *res[2];
-  double x_dot[SSMR_SAMPLED_NX], y[SSMR_SAMPLED_NY];
-  const double T_c = c->fw.T_c, lim = c->fw.tau_max;
-  int i, sat = 0;
-  arg[0] = x; arg[1] = w; arg[2] = p;
-  res[0] = x_dot; res[1] = y;
-  L->law(arg, res, NULL, NULL, 0);
-  c->st.tau_cmd[0] = y[SSMR_SAMPLED_TAU_LEFT];
-  c->st.tau_cmd[1] = y[SSMR_SAMPLED_TAU_RIGHT];
-  for (i = 0; i < 2; ++i) {
-    double t = c->st.tau_cmd[i];
-    if (!isfinite(t)) t = 0.0;
-    if (t > lim) { t = lim; sat |= 1 << i; }
-    if (t < -lim) { t = -lim; sat |= 1 << i; }
-    c->tau_hold[i] = t;
-  }
-  for (i = 0; i < SSMR_N_XC; ++i) c->st.xc[i] += T_c * x_dot[8 + i];
-  c->y_used[0] = x[0]; c->y_used[1] = x[1]; c->y_used[2] = x[2];
-  c->y_used[3] = x[6]; c->y_used[4] = x[7];
-  c->status = 0;
-  c->saturated = sat;
-  c->n_saturated[0] += (sat & 1) != 0;
-  c->n_saturated[1] += (sat & 2) != 0;
-  c->n_saturated[2] += sat != 0;
-  c->period += 1;
-}
-
 /* RK4 of the reference pose over one recording step (w at t, t + h/2, t + h). */
 static void mjl_reference(mjl_ctx *L, const double *w0, const double *wm, const double *w1) {
   const double *arg[2];
@@ -256,7 +223,7 @@ static int mjl_finite(const mjl_ctx *L) {
 
 /* n recording steps. x (SSMR_SAMPLED_NX): out, the state after the block (measured plant, reference,
  * controller state). W: w at t, t + h/2, t + h per step (10 x 3n, column-major); noise: 5
- * per control instant in these steps; p: layout.PARAMS. X (SSMR_SAMPLED_NX x n), Y (SSMR_SAMPLED_NY x n),
+ * per control instant in these steps; p: the law's packed parameters. X (SSMR_SAMPLED_NX x n), Y (SSMR_SAMPLED_NY x n),
  * Z (NZ x n), P (MJL_NP x n): the rows at the start of each step. Returns MJL_OK, or a
  * fault code with L->fault_step (the step after which it was found) and fault_value. */
 MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *noise,
@@ -280,8 +247,7 @@ MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *no
     c->phi[0] = d->qpos[L->wq[0]];
     c->phi[1] = d->qpos[L->wq[1]];
     if (c->k % c->m == 0) {
-      if (L->law != NULL) mjl_law_instant(L, x, w0, p);
-      else ssmr_sampled_instant(c, x, w0, noise + 5 * used_noise);
+      ssmr_sampled_instant(c, x, w0, noise + 5 * used_noise);
       used_noise += 1;
     }
     c->tau_app[0] = c->tau_hold[0];
@@ -289,9 +255,12 @@ MJL_EXPORT int mjl_loop(mjl_ctx *L, double *x, const double *W, const double *no
     for (i = 0; i < SSMR_SAMPLED_NX; ++i) Xj[i] = x[i];
     arg[0] = x; arg[1] = w0; arg[2] = p;
     res[0] = x_dot; res[1] = Yj;
-    if (L->law != NULL) L->law(arg, res, NULL, NULL, 0);
-    else if (c->fast) closed_loop_fast(arg, res, NULL, NULL, 0);
+#ifdef MJL_CLOSED_LOOP
+    MJL_CLOSED_LOOP(arg, res, NULL, NULL, 0);
+#else
+    if (c->fast) closed_loop_fast(arg, res, NULL, NULL, 0);
     else closed_loop(arg, res, NULL, NULL, 0);
+#endif
     /* the plant's inputs over this step: torque, friction with the uncertainty added,
      * the disturbance tau_d~ = [force along the heading, yaw torque], resisting as in (9) */
     d->ctrl[0] = c->tau_app[0];

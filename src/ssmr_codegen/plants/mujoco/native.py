@@ -1,8 +1,10 @@
 """Compile plants/mujoco/loop.c against the mujoco wheel's libmujoco and build/libssmr.so.
 
-The library (build/libssmr_mujoco.so) is rebuilt only when its inputs change: loop.c,
-generated/ssmr_sampled.c (the firmware step it includes), the MuJoCo version and headers,
-the compiler and its flags. MuJoCo's Python bindings and this library share one loaded
+One library per law (build/libssmr_mujoco.so for the default law, libssmr_mujoco_<law>.so
+for another), each with that law's sampled loop generated/<firmware stem>.c included, so
+that every law runs on MuJoCo through its own firmware step. A library is rebuilt only
+when its inputs change: loop.c, the law's sampled loop, the MuJoCo version and headers,
+the compiler and its flags. MuJoCo's Python bindings and these libraries share one loaded
 libmujoco, so a model compiled by the bindings is stepped by the C loop directly.
 """
 
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmr_codegen import build
+from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.fsutil import atomic_write_text, hash_files
 
 LOOP_SOURCE = Path(__file__).resolve().parent / "loop.c"
@@ -49,14 +52,35 @@ def _flags() -> tuple[str, ...]:
     return (*build.cflags(), "-fvisibility=hidden")
 
 
+def law_flags(law: str = DEFAULT) -> tuple[str, ...]:
+    """The defines that select ``law``'s sampled loop in loop.c: none for the default law
+    (loop.c includes generated/ssmr_sampled.c and records with closed_loop or
+    closed_loop_fast); else MJL_SAMPLED, its generated/<firmware stem>.c, and
+    MJL_CLOSED_LOOP, closed_loop_<law>."""
+    if law not in DECLARATIONS or not DECLARATIONS[law].firmware:
+        with_step = ", ".join(n for n, d in DECLARATIONS.items() if d.firmware)
+        raise ValueError(f"law = {law!r} has no firmware step (laws with one: {with_step})")
+    if law == DEFAULT:
+        return ()
+    return (
+        f'-DMJL_SAMPLED="{DECLARATIONS[law].firmware}.c"',
+        f"-DMJL_CLOSED_LOOP=closed_loop_{law}",
+    )
+
+
 def library(
-    generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR, real: str = "double"
+    generated: Path = build.GENERATED_DIR,
+    out: Path = build.BUILD_DIR,
+    real: str = "double",
+    law: str = DEFAULT,
 ) -> Path:
-    """build/libssmr_mujoco.so (libssmr_mujoco_float.so with the firmware step in single
-    precision), compiled if missing or stale (needs build/libssmr.so)."""
+    """build/libssmr_mujoco.so with ``law``'s firmware step (libssmr_mujoco_<law>.so for a
+    law other than the default; ``_float`` appended with the step in single precision),
+    compiled if missing or stale (needs build/libssmr.so)."""
     if real not in REALS:
         raise ValueError(f"real must be one of {REALS}, not {real!r}")
     flags = _flags() if real == "double" else (*_flags(), f"-DSSMR_REAL={real}")
+    flags = (*flags, *law_flags(law))
     from ssmr_codegen.plants.mujoco import engine as _engine
 
     mujoco: Any = _engine()
@@ -65,7 +89,7 @@ def library(
     include, root = mujoco_dirs()
     libmj = _libmujoco(root)
     assert libmj is not None
-    sampled = generated / "ssmr_sampled.c"
+    sampled = generated / f"{DECLARATIONS[law].firmware}.c"
     digest = hash_files(
         [
             LOOP_SOURCE,
@@ -77,7 +101,8 @@ def library(
         None,
         [build.compiler(), *flags, mujoco.__version__, build.source_hash(generated)],
     )
-    name = LIB_NAME if real == "double" else LIB_NAME.replace(".so", f"_{real}.so")
+    tag = ("" if law == DEFAULT else f"_{law}") + ("" if real == "double" else f"_{real}")
+    name = LIB_NAME.replace(".so", f"{tag}.so")
     lib = out / name
     stamp = out / (name + ".sha256")
     if lib.exists() and stamp.exists() and stamp.read_text().strip() == digest:
@@ -118,7 +143,7 @@ class Loop:
         self.ctx_bytes = self._lib.mjl_ctx_bytes
         self.ctx_bytes.restype, self.ctx_bytes.argtypes = ctypes.c_long, []
         self.init = self._lib.mjl_init
-        self.init.restype, self.init.argtypes = ctypes.c_int, [ptr] * 9
+        self.init.restype, self.init.argtypes = ctypes.c_int, [ptr] * 8
         self.loop = self._lib.mjl_loop
         self.loop.restype = ctypes.c_int
         self.loop.argtypes = [ptr] * 5 + [ctypes.c_long] + [ptr] * 4
@@ -134,9 +159,13 @@ _LOADED: dict[Path, Loop] = {}
 
 
 def load(
-    generated: Path = build.GENERATED_DIR, out: Path = build.BUILD_DIR, real: str = "double"
+    generated: Path = build.GENERATED_DIR,
+    out: Path = build.BUILD_DIR,
+    real: str = "double",
+    law: str = DEFAULT,
 ) -> Loop:
-    path = library(generated, out, real)
+    """The loaded C loop of ``law``'s firmware step (see :func:`library`)."""
+    path = library(generated, out, real, law)
     if path not in _LOADED:
         _LOADED[path] = Loop(path)
     return _LOADED[path]

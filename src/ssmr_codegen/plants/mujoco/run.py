@@ -1,8 +1,10 @@
 """Run a scenario on the MuJoCo plant: :func:`ssmr_codegen.runtime.engine.run`'s interface.
 
-One C call per block (plants/mujoco/loop.c): every recording step dt the measured chassis
-state, at each control instant the firmware step (sensor model and delay of sampled mode),
-the held torque on the wheel tendons, and dt / [mujoco] timestep calls of mj_step. Blocks
+One C call per block (plants/mujoco/loop.c, compiled with the law's sampled loop): every
+recording step dt the measured chassis state, at each control instant the law's firmware
+step (its gains, its states, the sensor model, the delay and the torque limits of sampled
+mode, for every law alike), the held torque on the wheel tendons, and dt / [mujoco]
+timestep calls of mj_step. Blocks
 carry the shared rows (x, y, z as in sampled mode) and the plant's own rows
 (:data:`ssmr_codegen.plants.mujoco.SIGNALS`). A robot that tips over, leaves the ground or
 makes MuJoCo's solver non-finite stops the run with :class:`engine.SimulationFaultError`.
@@ -19,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from ssmr_codegen import build, layout
-from ssmr_codegen.controllers import BASELINES
 from ssmr_codegen.plants.mujoco import SIGNALS, WHEELS, mjcf, native
 from ssmr_codegen.runtime import engine
 from ssmr_codegen.runtime.config import SAMPLE_BLOCK_STEPS, Scenario
@@ -194,16 +195,16 @@ def run(
     period = engine.period_steps(scenario)
     nx, ny, nz, npl = len(layout.STATE), len(layout.SIGNALS), len(engine.EXTRA), len(NAMES)
     law = scenario.controller.type
-    law_ptr = None
-    if law in BASELINES:  # no firmware step for it: its generated closed loop, sampled
+    if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own set and a longer p, as sampled
         if variant not in (None, law):
-            raise ValueError(f"variant {variant!r} does not implement the law {law!r}")
+            raise ValueError(
+                f"variant = {variant!r} does not implement the law {law!r} (allowed: {law!r})"
+            )
         p, variant = scenario.law_params(), law
-        law_ptr = ctypes.cast(lib.c_function(f"closed_loop_{law}"), ctypes.c_void_p)
     else:
         p = scenario.params()
         variant = variant or build.select_variant(p)
-    c_loop = native.load(real=scenario.mujoco.firmware_real)
+    c_loop = native.load(real=scenario.mujoco.firmware_real, law=law)
     closed_loop = lib.closed_loop_function(variant)
     t_build = time.perf_counter()
     m, d = model(scenario)
@@ -215,9 +216,7 @@ def run(
     ctx = ctypes.create_string_buffer(int(c_loop.ctx_bytes()))
     ptr = ctypes.c_void_p
     pointers = (cfg, p, settings, xc0, ref0)
-    status = c_loop.init(
-        ctx, ptr(m._address), ptr(d._address), *(a.ctypes.data for a in pointers), law_ptr
-    )
+    status = c_loop.init(ctx, ptr(m._address), ptr(d._address), *(a.ctypes.data for a in pointers))
     if status != 0:
         raise ValueError("mjl_init refused the settings")
     build_s = time.perf_counter() - t_build
