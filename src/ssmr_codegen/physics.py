@@ -251,7 +251,11 @@ Coulomb contact, which can tip over; [MuJoCo](mujoco.md)). Each from the paper's
 2.2 m off the reference, and at rest on the reference. The controllers keep the paper's
 nominal model; only the simulated plant changes. On `corrected` the `ntsmc` row is the
 corrected design (ICR-point loop, `sign` compensation), and every baseline runs on its
-ICR-point kinematic loop; `ntsmc_corrected` on `paper` is the same design.
+ICR-point kinematic loop; `ntsmc_corrected` on `paper` is the same design. On MuJoCo every
+law runs through its own firmware step at 1 kHz, with the torque held between instants;
+these scenarios give it exact measurements and no torque limit. With sensor and actuator
+models every law gets the same ones
+([every law's run on MuJoCo](mujoco.md#every-laws-run-on-this-plant)).
 
 Columns: how the run ended (a run stops when it diverges or the robot tips over), the
 tracked point's position error after the transient, RMS and at the end (finished runs
