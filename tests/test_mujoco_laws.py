@@ -83,6 +83,24 @@ def test_every_controller_runs_on_mujoco_with_the_sensor_models(
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_every_controller_gets_the_torque_rate_limit_on_mujoco(
+    name: str, lib: build.Library
+) -> None:
+    """[actuator] tau_rate_max acts in the step of every law: the held torque moves by at
+    most tau_rate_max T_c per period, and the limit binds (the command moves more)."""
+    rate = 2000.0  # N m/s: 10 N m per 5 ms period
+    s = _scenario(name, "simulation.T=0.3", f"actuator.tau_rate_max={rate}")
+    r = engine.simulate(s, lib)
+    m = engine.period_steps(s)
+    T_c = m * s.simulation.dt
+    held = _z(r, "tau_held_left", "tau_held_right")[0:-1:m]
+    cmd = _z(r, "tau_cmd_left", "tau_cmd_right")[0:-1:m]
+    steps = np.abs(np.diff(np.vstack([np.zeros(2), held]), axis=0))
+    assert steps.max() <= rate * T_c * (1 + 1e-12)
+    assert np.abs(cmd - held).max() > 1.0
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_the_first_command_on_mujoco_is_the_sampled_modes(name: str, lib: build.Library) -> None:
     """From the same state and measurement (the same seed, so the same noise) the law's
     step on MuJoCo commands what it commands in sampled mode on the constrained plant."""
