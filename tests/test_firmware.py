@@ -27,7 +27,7 @@ from ssmr_codegen.firmware import transform as tr
 
 FILES = {
     "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
-    "example_plant.h", "main.c", "Makefile", "CMakeLists.txt", "README.md",
+    "example_plant.h", "example_noise.c", "main.c", "Makefile", "CMakeLists.txt", "README.md",
 }  # fmt: skip
 
 
@@ -202,7 +202,8 @@ def test_strict_builds(law_src: Path, cc: str, tmp_path: Path) -> None:
     if not shutil.which(cc):
         pytest.skip(f"{cc} not installed (.ci/run installs it)")
     for real in ("double", "float"):
-        for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c", "example_plant.c"):
+        for file in ("ssmr_controller.c", "ssmr_controller_frozen.c", "main.c", "example_plant.c",
+                     "example_noise.c"):  # fmt: skip
             cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-c", str(law_src / file)]
             r = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
             assert r.returncode == 0 and not r.stderr, f"{cc} {real} {file}:\n{r.stderr}"
@@ -245,7 +246,8 @@ def test_makefile_and_cmake_examples(src: Path, tmp_path: Path) -> None:
 
 def _example(src: Path, tmp: Path, real: str, extra: list[str]) -> Path:
     exe = tmp / f"ex_{real}"
-    files = [str(src / f) for f in ("main.c", "example_plant.c", "ssmr_controller.c")]
+    files = [str(src / f) for f in ("main.c", "example_plant.c", "example_noise.c",
+                                    "ssmr_controller.c")]  # fmt: skip
     cmd = ["gcc", *nt.STRICT, "-O1", "-g", f"-DSSMR_REAL={real}", *extra, "-o", str(exe)]
     r = subprocess.run([*cmd, *files, "-lm"], capture_output=True, text=True)
     if r.returncode != 0 and "asan" in r.stderr:
@@ -488,7 +490,7 @@ def test_frozen_build_of_a_general_scenario(tmp_path: Path) -> None:
     cc = shutil.which("clang") or "gcc"
     for real in ("double", "float"):
         exe = tmp_path / f"ex_{real}"
-        files = [str(tmp_path / f) for f in ("main.c", "example_plant.c")]
+        files = [str(tmp_path / f) for f in ("main.c", "example_plant.c", "example_noise.c")]
         files.append(str(tmp_path / "ssmr_controller_frozen.c"))
         cmd = [cc, *nt.STRICT, "-O2", f"-DSSMR_REAL={real}", "-o", str(exe), *files, "-lm"]
         subprocess.run(cmd, check=True)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
 from ssmr_codegen import cli, layout, provenance, templates
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
 from ssmr_codegen.firmware import fields as fl
@@ -240,6 +242,11 @@ def _fast_applies(p: list[float]) -> bool:
 
 
 def _plant_source(model_c: str, head: str) -> str:
+    """example_plant.c: the plant of generated/ssmr_model.c (as ex_* functions) inside the
+    world of the sampled loop (templates/world.c.in, the very text generated/ssmr_sampled.c
+    holds)."""
+    from ssmr_codegen.firmware import sampled
+
     funcs = [
         ("plant_dynamics", "ex_plant_dynamics"),
         ("kinematics", "ex_kinematics"),
@@ -248,7 +255,45 @@ def _plant_source(model_c: str, head: str) -> str:
     body = [tr.transform(tr.extract(model_c, n), new) for n, new in funcs]
     return _fill(
         (TEMPLATES / "example_plant.c.in").read_text(encoding="utf-8"),
-        {"BANNER": head, "PLANT": "\n".join(body)},
+        {
+            "BANNER": head,
+            "PLANT": "\n".join(body),
+            "ROBOT_R": str(layout.ROBOT.index("r")),
+            "ROBOT_C": str(layout.ROBOT.index("c")),
+            "WORLD": sampled.world().rstrip("\n"),
+        },
+    )
+
+
+def _noise_source(s: config.Scenario, head: str) -> str:
+    """example_noise.c: the standard normals the sampled run of ``s`` hands its sensor model
+    (:func:`ssmr_codegen.runtime.engine.sampled_noise`, the same seed and draws), one row per
+    control instant; none when every noise standard deviation is 0. A column whose deviation
+    is 0 holds only the sign of its draw (0 * draw is then exactly +-0, as in the run)."""
+    sen = s.sensor
+    sd = [sen.pos_noise, sen.theta_noise, sen.v_noise, sen.omega_noise]
+    used = [sd[0] > 0, sd[0] > 0, sd[1] > 0, sd[2] > 0, sd[3] > 0]
+    table = np.zeros((0, layout.NOISE_PER_INSTANT))
+    if any(used):  # imported only then: `make generate` renders the paper's folder
+        from ssmr_codegen.runtime import engine
+
+        table = engine.sampled_noise(s)
+
+    def cell(x: float, exact: bool) -> str:
+        return repr(float(x)) if exact else ("-0." if x < 0 else "0.")
+
+    rows = [", ".join(cell(x, u) for x, u in zip(r, used, strict=True)) for r in table]
+    body = ",\n".join(f"  {{{r}}}" for r in rows) if rows else "  {0., 0., 0., 0., 0.}"
+    what = (
+        f"{len(rows)} control instants, [sensor] seed = {sen.seed}"
+        if rows
+        else "none: the scenario's sensors have no noise"
+    )
+    return (
+        f"{head}\n/* The sensor noise of the example: {what}. */\n"
+        '#include "example_plant.h"\n\n'
+        f"const long ex_noise_rows = {len(rows)};\n"
+        f"const double ex_noise[][5] = {{\n{body}\n}};\n"
     )
 
 
@@ -352,9 +397,20 @@ def render(
         schedules.append(sc.reference_table(s.trajectory.evaluate, sim.T))
         reference = "  ex_reference_table(t, w + 6);"
     period = max(1, round(1.0 / (sim.control_rate * sim.dt)))
+    # the sampled loop's own settings (layout.SAMPLED_SETTINGS): the step's torque limit is
+    # the lower of tau_max and the traction limit, as simulate's
+    settings = dict(zip(layout.SAMPLED_SETTINGS, layout.sampled_settings(s, period, False),
+                        strict=True))  # fmt: skip
+    sen = s.sensor
     example = {
         "BANNER": head("Example: the closed loop of the scenario against the plant."),
-        "Q0": ", ".join(repr(float(x)) for x in s.initial_state()[[0, 1, 2, 6, 7, 3, 4, 5]]),
+        "Q0": ", ".join(repr(float(x)) for x in s.initial_state()[0:8]),
+        "SENSOR_SD": ", ".join(
+            repr(float(x)) for x in (sen.pos_noise, sen.theta_noise, sen.v_noise, sen.omega_noise)
+        ),
+        "COUNTS_PER_REV": repr(float(sen.counts_per_rev)),
+        "DELAY": str(int(sen.delay)),
+        "MOTOR_LAG": repr(float(act.motor_lag)),
         "SCHEDULES": "\n".join(schedules),
         "MU_X0": repr(float(s.nominal.mu_x0)),
         "MU_Y0": repr(float(s.nominal.mu_y0)),
@@ -366,16 +422,18 @@ def render(
         ),
         "DT": repr(float(sim.dt)),
         "PERIOD_STEPS": str(period),
-        "TAU_MAX": repr(float(act.tau_max)),
-        "TAU_RATE_MAX": repr(float(act.tau_rate_max)),
+        "TAU_MAX": repr(float(settings["tau_max"])),
+        "TAU_RATE_MAX": repr(float(settings["tau_rate_max"])),
         "ANTI_WINDUP": "1" if act.anti_windup == "on" else "0",
         "T_END": repr(float(s.simulation.T)),
         "SCENARIO": scenario_name,
     }
     files["main.c"] = templates.render(TEMPLATES / "main.c.in", example)
     files["example_plant.h"] = templates.render(
-        TEMPLATES / "example_plant.h.in", {"BANNER": example["BANNER"]}
+        TEMPLATES / "example_plant.h.in",
+        {"BANNER": example["BANNER"], "MAX_DELAY": str(config.MAX_DELAY_PERIODS)},
     )
+    files["example_noise.c"] = _noise_source(s, head("Example: the scenario's sensor noise."))
     files["Makefile"] = _fill(
         (TEMPLATES / "Makefile.in").read_text(encoding="utf-8"),
         {"BANNER": head("Plain Makefile of the firmware folder.", "hash")},
@@ -395,9 +453,18 @@ def render(
             "LAW_TITLE": _law_title(law.name),
             "COMMAND": _command(scenario_name, law.name),
             "LAW_STATES": _law_states(law.name),
+            "EXAMPLE_STATUS": _example_status(s),
         },
     )
     return Firmware(files, digest, frozen_fn.name, law.name)
+
+
+def _example_status(s: config.Scenario) -> str:
+    """The README's sentence on whether the example reproduces this scenario."""
+    differs = example_differs(s)
+    if not differs:
+        return "This scenario runs on the paper's plant: the example reproduces it."
+    return f"This scenario is not reproduced: {'; '.join(differs)}."
 
 
 def _law_title(name: str) -> str:
@@ -438,10 +505,10 @@ def _fields_table(fields: list[fl.Field]) -> str:
 #: the files the firmware folder holds, exactly (render() writes these)
 FILES = (
     "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
-    "example_plant.h", "main.c", "Makefile", "CMakeLists.txt", "README.md",
+    "example_plant.h", "example_noise.c", "main.c", "Makefile", "CMakeLists.txt", "README.md",
 )  # fmt: skip
 #: what the folder's own Makefile builds in it (``make``, ``make lib``): regular files only
-BUILD_PRODUCTS = ("ssmr_controller.o", "libssmr_controller.a", "ssmr_example")
+BUILD_PRODUCTS = ("ssmr_controller.o", "libssmr_controller.a", "ssmr_example", "build.config")
 #: the folder's marker: it says the folder is a firmware folder of this tool
 MARKER = "ssmr_firmware.json"
 TOOL, KIND = "ssmr-codegen", "firmware"
@@ -510,19 +577,29 @@ def write(
     return fw
 
 
+#: why the example cannot print simulate's final error on a plant other than the paper's
+#: (its world is the constrained plant of generated/ssmr_model.c)
+NOT_REPRODUCED = {
+    "slip": (
+        "simulate runs the slip plant in continuous mode only (the law evaluated at every "
+        "RK4 stage), so there is no sampled run of the firmware step to reproduce"
+    ),
+    "mujoco": (
+        "the MuJoCo contact plant is stepped by MuJoCo's C library, which the example does not link"
+    ),
+}
+
+
 def example_differs(s: config.Scenario) -> list[str]:
-    """What the example main.c does not model of scenario ``s`` (empty: it prints the final
-    error ``simulate`` gives in sampled mode, within 1e-6 m). The example runs the paper's
-    constrained plant with exact measurements and an ideal motor."""
-    out = [f'[plant] model = "{s.plant.model}"'] if s.plant.model != "constrained" else []
-    sensor = s.sensor
-    noise = [n for n in ("pos_noise", "theta_noise", "v_noise", "omega_noise")
-             if getattr(sensor, n) > 0.0]  # fmt: skip
-    out += [f"[sensor] {', '.join(noise)}"] if noise else []
-    out += ["[sensor] counts_per_rev"] if sensor.counts_per_rev > 0 else []
-    out += ["[sensor] delay"] if sensor.delay > 0 else []
-    out += ["[actuator] motor_lag"] if s.actuator.motor_lag > 0.0 else []
-    return out
+    """Why the example main.c does not reproduce scenario ``s`` (empty: it prints the final
+    error ``simulate`` gives in sampled mode at the scenario's control rate, within 1e-6 m,
+    with the scenario's sensors, delay, motor lag and torque limit and the noise draws of
+    its seed). The example's world is the paper's constrained plant."""
+    model = s.plant.model
+    if model == "constrained":
+        return []
+    why = NOT_REPRODUCED.get(model, "the example has the paper's constrained plant only")
+    return [f'[plant] model = "{model}": {why}']
 
 
 def _controller_names() -> list[str]:
@@ -573,8 +650,8 @@ def main(argv: list[str] | None = None) -> int:
         differs = example_differs(config.load(a.scenario))
         if differs:
             print(
-                "note: the example main.c runs the paper's plant with exact measurements and "
-                f"does not model {'; '.join(differs)}: its printed error is not simulate's"
+                "note: the example main.c runs the paper's constrained plant, so its printed "
+                f"error is not simulate's: {'; '.join(differs)}"
             )
         return 0
 

@@ -141,10 +141,30 @@ def derived_name(base: str, suffix: str) -> str:
     return name
 
 
+def portable(s: Scenario) -> Scenario:
+    """``s`` as a standalone file names it: a ``table`` reference's file as the absolute
+    path of the file it was read from, since the file (a kept run in kept/, worst_run.toml)
+    sits in another folder than the scenario that named the file relative to itself, and
+    may be re-run from any working directory. A shipped file (found by name among the
+    shipped scenarios) keeps its name, which finds it from anywhere."""
+    from dataclasses import replace
+
+    from ssmr_codegen.runtime.trajectory import shipped_file
+
+    traj, r = s.trajectory, s.reference
+    if traj is None or not traj.file or not r.file:
+        return s
+    if str(shipped_file(r.file).resolve()) == traj.file:
+        return s
+    return replace(s, reference=replace(r, file=traj.file))
+
+
 def scenario_toml(s: Scenario, name: str, description: str) -> str:
     """A standalone scenario file that ``simulate`` runs exactly as ``s``, written with a
     TOML writer: any string a scenario may hold (comments in a schedule, emoji, quotes,
-    control characters) is quoted correctly."""
+    control characters) is quoted correctly. A reference file is named as :func:`portable`
+    says."""
+    s = portable(s)
     doc: dict[str, Any] = {"name": name, "description": description}
     for section in SECTIONS:
         if section == "mujoco" and s.plant.model != "mujoco":
@@ -169,7 +189,7 @@ def check_reruns(path: Path, s: Scenario, name: str) -> None:
         back = load(str(path))
     except ConfigError as exc:
         raise RerunError(f"{path.name} does not load back: {exc}") from None
-    want = {**as_dict(s), "name": name, "source": str(path)}
+    want = {**as_dict(portable(s)), "name": name, "source": str(path)}
     got = as_dict(back)
     for key in ("description",):
         want.pop(key), got.pop(key)

@@ -380,6 +380,33 @@ def _bind_sampled(lib: build.Library, stem: str) -> tuple[Any, Any, Any, Any]:
     return init, loop, size, counters
 
 
+def _instants(k: int, steps: int, m: int) -> int:
+    """How many control instants k' = 0, m, 2m, ... fall in [k, k + steps)."""
+    return -(-(k + steps) // m) - (-(-k // m))
+
+
+def block_noise(rng: np.random.Generator, k: int, steps: int, m: int) -> np.ndarray:
+    """The standard normals of the control instants in [k, k + steps): (count,
+    NOISE_PER_INSTANT), drawn from ``rng`` in time order (one row at least, drawn and unused
+    when the block holds no instant)."""
+    count = _instants(k, steps, m)
+    return np.ascontiguousarray(rng.standard_normal((max(count, 1), layout.NOISE_PER_INSTANT)))
+
+
+def sampled_noise(scenario: Scenario, block: int = SAMPLE_BLOCK_STEPS) -> np.ndarray:
+    """(instants, NOISE_PER_INSTANT): the standard normals :func:`run_sampled` hands its
+    sensor model at each control instant of the run, in order, when the exogenous blocks
+    are the schedules' own (``block`` steps each, as ``simulate`` samples them): the same
+    seed and the same draws, so the firmware example can tabulate them."""
+    n, m = scenario.n_steps, period_steps(scenario)
+    rng = np.random.default_rng(scenario.sensor.seed)
+    rows = []
+    for k in range(0, n, block):
+        steps = min(block, n - k)
+        rows.append(block_noise(rng, k, steps, m)[: _instants(k, steps, m)])
+    return np.concatenate(rows) if rows else np.zeros((0, layout.NOISE_PER_INSTANT))
+
+
 def run_sampled(
     scenario: Scenario,
     lib: build.Library,
@@ -434,9 +461,7 @@ def run_sampled(
         # stride): a row-major block, as a Monte Carlo study's are, is copied, not misread
         W = np.asfortranarray(W)
         steps = W.shape[1] // 3
-        # control instants k = 0, m, 2m, ... that fall in [k, k + steps)
-        count = -(-(k + steps) // m) - (-(-k // m))
-        noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), layout.NOISE_PER_INSTANT)))
+        noise = block_noise(rng, k, steps, m)
         t_loop = time.perf_counter()
         sampling += t_loop - t_start
         X[:, steps] = 0.0

@@ -65,6 +65,8 @@ class Trajectory:
     key: str
     evaluate: Signals = field(compare=False, repr=False)
     info: dict[str, Any] = field(default_factory=dict, compare=False)
+    #: ``table``: the file (or rosbag2 folder) it was read from, absolute; "" otherwise
+    file: str = field(default="", compare=False)
 
 
 def kinematics_from_derivatives(
@@ -421,14 +423,19 @@ KIND_KEYS = {
 LOG_SUFFIXES = (".mcap", ".db3")
 
 
+def shipped_file(name: str) -> Path:
+    """Where a reference file of that name sits among the shipped scenarios."""
+    from importlib import resources
+
+    return Path(str(resources.files("ssmr_codegen") / "scenarios")) / name
+
+
 def _locate(name: str, folder: Path) -> Path:
     """``name`` relative to the scenario's folder, else among the shipped scenarios."""
     p = Path(name)
     if p.is_absolute() or (folder / p).exists():
         return p if p.is_absolute() else folder / p
-    from importlib import resources
-
-    shipped = Path(str(resources.files("ssmr_codegen") / "scenarios")) / p
+    shipped = shipped_file(name)
     return shipped if shipped.exists() else folder / p
 
 
@@ -482,6 +489,7 @@ def resolve(s: Any, shown: str, folder: Path) -> Any:
         else:
             data = read_csv(where, shown)
         traj = table(shown, str(where), data, s.simulation.T, r.smoothing, r.theta_smoothing)
+        traj = replace(traj, file=str(where.resolve()))
     else:
         traj = waypoints(shown, r.waypoints, r.v_max, r.a_max, r.omega_max)
     return replace(s, reference=replace(r, q_ref0=traj.q0), trajectory=traj)
