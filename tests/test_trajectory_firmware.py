@@ -75,6 +75,22 @@ def test_example_prints_the_final_error_of_simulate(name: str, tmp_path: Path) -
     assert abs(got - want) < 1e-6, (got, want)
 
 
+@pytest.mark.parametrize("law", ["smc", "kanayama_pi", "computed_torque"])
+def test_every_laws_example_reproduces_the_realistic_scenario(law: str, tmp_path: Path) -> None:
+    """`make firmware CONTROLLER=<law>` on paper_realistic: each baseline's own step in the
+    same world prints what simulate prints for that law."""
+    fw = tmp_path / "fw"
+    writer.write(fw, "paper_realistic", controller=law)
+    got, stdout = _example_error(fw, tmp_path / "ex")
+    assert "step rejected" not in stdout
+    sets = [f'controller.type="{law}"', 'output.series="none"']
+    args = ["--config", "paper_realistic", "--set", sets[0], "--set", sets[1]]
+    args += ["--out", str(tmp_path / "sim"), "--no-plots"]
+    assert simulate_main(args) == 0
+    summary = json.loads((tmp_path / "sim" / "summary.json").read_text())
+    assert abs(got - summary["metrics"]["final_position_error_m"]) < 1e-6
+
+
 def test_the_example_follows_the_sensor_noise_of_its_seed(tmp_path: Path) -> None:
     """paper_realistic with another [sensor] seed: the tabulated draws change with it and the
     example still prints simulate's error (a table that ignored the seed would not)."""
