@@ -176,6 +176,9 @@ def test_every_shipped_scenario_is_reproduced_by_the_example_or_says_why_not(
     assert 'model = "slip": simulate runs the slip plant in continuous mode only' in out
     readme = (tmp_path / "fw" / "README.md").read_text()
     assert "robust_mujoco" in readme and "continuous mode only" in readme
+    assert "This scenario is not reproduced" in readme
+    assert "Not so for this scenario" in (tmp_path / "fw" / "main.c").read_text()
+    assert "Not so for" not in writer.render("paper_realistic").files["main.c"]
 
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make")

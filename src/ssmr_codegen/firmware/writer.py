@@ -427,6 +427,7 @@ def render(
         "ANTI_WINDUP": "1" if act.anti_windup == "on" else "0",
         "T_END": repr(float(s.simulation.T)),
         "SCENARIO": scenario_name,
+        "EXAMPLE_NOTE": _example_note(s),
     }
     files["main.c"] = templates.render(TEMPLATES / "main.c.in", example)
     files["example_plant.h"] = templates.render(
@@ -457,6 +458,18 @@ def render(
         },
     )
     return Firmware(files, digest, frozen_fn.name, law.name)
+
+
+def _example_note(s: config.Scenario) -> str:
+    """main.c's header lines on a scenario the example does not reproduce ("" otherwise)."""
+    import textwrap
+
+    differs = example_differs(s)
+    if not differs:
+        return ""
+    why = "; ".join(differs)
+    text = f"Not so for this scenario: the example runs the paper's constrained plant, and {why}."
+    return "".join(f"\n * {line}" for line in textwrap.wrap(text, 88))
 
 
 def _example_status(s: config.Scenario) -> str:
