@@ -327,6 +327,40 @@ SIGNALS = SIGNALS_BLOCK.names
 #: x_c, the law's own states, and where they sit in x
 CONTROLLER_STATES = tuple(e.name for e in CONTROLLER.states)
 XC = STATE_BLOCK.slice(*CONTROLLER_STATES)
+
+
+def within(outer: slice, inner: slice) -> slice:
+    """``inner`` (a slice of a block) counted from the start of ``outer``: the view of an
+    array that holds only ``outer``'s entries (a pose q of shape (N, 3), say)."""
+    if not (outer.start <= inner.start and inner.stop <= outer.stop):
+        raise ValueError(f"{inner} is not inside {outer}")
+    return slice(inner.start - outer.start, inner.stop - outer.start)
+
+
+# --- named views: the parts of x, w and p that code takes apart (never numeric slices) --------
+#: q = [X, Y, theta], the pose of the centre of mass, in x
+Q = STATE_BLOCK.slice("X", "Y", "theta")
+#: q_ref = [X_ref, Y_ref, theta_ref], the reference pose, in x
+Q_REF = STATE_BLOCK.slice("X_ref", "Y_ref", "theta_ref")
+#: eta = [v, omega], the body velocities, in x
+ETA = STATE_BLOCK.slice("v", "omega")
+#: [X, Y] of a pose array (N, 3) = [X, Y, theta] (q or q_ref alone)
+XY = within(Q, STATE_BLOCK.slice("X", "Y"))
+#: the true plant in w: [mu_x, mu_y, x_icr, x_icr_dot] (the plant functions' ``world``)
+W_WORLD = EXOGENOUS_BLOCK.slice("mu_x", "mu_y", "x_icr", "x_icr_dot")
+#: the disturbance in w: S^T tau_d = [tau_d1 (N), tau_d2 (N m)]
+W_TAU_D = EXOGENOUS_BLOCK.slice("tau_d1", "tau_d2")
+#: the reference velocities in w: [v_ref, omega_ref] (the reference generator's input)
+W_REF = EXOGENOUS_BLOCK.slice("v_ref", "omega_ref")
+#: the reference velocities and their rates in w: [v_ref, omega_ref, v_ref_dot, omega_ref_dot]
+W_REF_RATES = EXOGENOUS_BLOCK.slice("v_ref", "omega_ref", "v_ref_dot", "omega_ref_dot")
+#: [c, r] (half track, wheel radius) in the robot block
+ROBOT_CR = ROBOT_BLOCK.slice("c", "r")
+#: b0_hat and b1_hat of an array of the four estimates (N, 4) = [b0_hat1, b0_hat2, b1_hat1,
+#: b1_hat2], the adaptive law's (the NTSMC's states; in that order in its declaration)
+B_HAT = Block("b_hat", tuple(Entry(n) for n in ("b0_hat1", "b0_hat2", "b1_hat1", "b1_hat2")))
+B0_HAT = B_HAT.slice("b0_hat1", "b0_hat2")
+B1_HAT = B_HAT.slice("b1_hat1", "b1_hat2")
 SAMPLED_SETTINGS = SAMPLED_SETTINGS_BLOCK.names
 SAMPLED_EXTRA = SAMPLED_EXTRA_BLOCK.names
 

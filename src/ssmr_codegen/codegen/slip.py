@@ -137,7 +137,7 @@ def slip_plant(tyre: sm.TyreKind, x: ca.SX, ps: ca.SX, of_law: Law, fast: bool) 
         funcs |= {f.name: true_motion_function(f, table, fast) for f in of_law.functions
                   if "x_icr" in f.inputs}  # fmt: skip
         return fn.PlantRates(q_dot, ca.vertcat(xs_dot[0], xs_dot[2]),
-                             ca.vertcat(xs_dot[1], xs_dot[3:7]), (z,))  # fmt: skip
+                             ca.vertcat(xs_dot[1], xs_dot[decl.SPINS]), (z,))  # fmt: skip
 
     return stage
 

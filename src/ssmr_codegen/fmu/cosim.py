@@ -135,15 +135,15 @@ def samples(s: config.Scenario, n: int, h: float) -> Samples:
     W = config.exogenous(s, t)
     D = schedules(s, t)
     refn = build.load().reference
-    x = s.initial_state()[3:6].copy()
+    x = s.initial_state()[layout.Q_REF].copy()
     ref = np.empty((n + 1, 3))
     ref[0] = x
     W0, Wm, W1 = W[:, :n], W[:, n : 2 * n], W[:, 2 * n :]
     for j in range(n):
-        k1 = refn(x, W0[6:8, j])[0].copy()
-        k2 = refn(x + h / 2 * k1, Wm[6:8, j])[0].copy()
-        k3 = refn(x + h / 2 * k2, Wm[6:8, j])[0].copy()
-        k4 = refn(x + h * k3, W1[6:8, j])[0].copy()
+        k1 = refn(x, W0[layout.W_REF, j])[0].copy()
+        k2 = refn(x + h / 2 * k1, Wm[layout.W_REF, j])[0].copy()
+        k3 = refn(x + h / 2 * k2, Wm[layout.W_REF, j])[0].copy()
+        k4 = refn(x + h * k3, W1[layout.W_REF, j])[0].copy()
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         ref[j + 1] = x
     return Samples(W0, Wm, W1, D[:, :n], D[:, n : 2 * n], D[:, 2 * n :], ref)
@@ -196,7 +196,7 @@ def plant_fmu_loop(
 
     try:
         for k in range(n):
-            r = np.concatenate([smp.ref[k], smp.W0[6:10, k]])
+            r = np.concatenate([smp.ref[k], smp.W0[layout.W_REF_RATES, k]])
             status[k], tau = step(x, r)
             taus[k] = tau
             t = k * h
@@ -255,7 +255,7 @@ def connected(
         x = p.get(PLANT_OUT)
         xs[0] = x
         for k in range(n):
-            status[k], tau = step(x, np.concatenate([smp.ref[k], smp.W0[6:10, k]]))
+            status[k], tau = step(x, np.concatenate([smp.ref[k], smp.W0[layout.W_REF_RATES, k]]))
             taus[k] = tau
             p.set(ins, np.concatenate([tau, smp.D0[:, k]]))
             p.fmu.doStep(currentCommunicationPoint=k * T_c, communicationStepSize=T_c)

@@ -136,7 +136,9 @@ LINES = (
     ("v_meas", "signal", "v_meas"),
     ("omega_meas", "signal", "omega_meas"),
 )
-PATH = ("X", "Y", "X_ref", "Y_ref", "P_X", "P_Y")
+#: the states of the path figure, then the tracked point P they are joined by
+PATH_STATES = ("X", "Y", "X_ref", "Y_ref")
+PATH = (*PATH_STATES, "P_X", "P_Y")
 #: the parts of the Lyapunov functions drawn on a log scale
 PARTS = ("surface", "estimation", "kinematic")
 WINDOW_NAMES = ("mu_x", "mu_y", "x_icr", "tau_d")
@@ -252,7 +254,7 @@ class FigureCollector:
             self.plant.update(b.t, b.plant)
         sel = (np.arange(b.k0, b.k0 + b.t.size) % self.path_every) == 0
         theta = b.state("theta")[sel]
-        for k in PATH[:4]:
+        for k in PATH_STATES:
             self.path[k].append(b.state(k)[sel].copy())
         # the tracked point P (the centre of mass itself unless kinematics = icr_point)
         self.path["P_X"].append(b.state("X")[sel] + self.offset * np.cos(theta))

@@ -465,7 +465,10 @@ def run_sampled(
     )
     wv = w_end.ravel()
     plant = p[layout.PARAMS_BLOCK.slice(*layout.PLANT_BLOCK.names)]
-    acc = lib.plant_dynamics(x[6:8], tau_app, wv[4:6], wv[0:4], p[: len(layout.ROBOT)], plant)
+    robot = p[: len(layout.ROBOT)]
+    acc = lib.plant_dynamics(
+        x[layout.ETA], tau_app, wv[layout.W_TAU_D], wv[layout.W_WORLD], robot, plant
+    )
     Y[layout.SIGNALS.index("tau_left"), 0] = tau_app[0]
     Y[layout.SIGNALS.index("tau_right"), 0] = tau_app[1]
     Y[layout.SIGNALS.index("v_dot"), 0] = acc[0][0]

@@ -390,7 +390,7 @@ def resolve_plant(s: Scenario) -> Scenario:
     if wheel is None and p.model != DEFAULT_PLANT:  # a solid 5 kg disc of the wheel radius
         wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
     i = s.initial
-    p_hat = tuple(i.q[:2]) if i.p_hat is None else i.p_hat
+    p_hat = tuple(list(i.q)[layout.XY]) if i.p_hat is None else i.p_hat
     x_icr_hat = s.nominal.x_icr0 if i.x_icr_hat is None else i.x_icr_hat
     return replace(
         s,

@@ -90,7 +90,7 @@ def _fault(X: np.ndarray, Y: np.ndarray, Z: np.ndarray, t0: float, h: float) -> 
 def _lift_off(Z: np.ndarray, t0: float, h: float) -> None:
     """A wheel whose normal load is negative has left the ground: the planar plant no longer
     describes the robot (it would pull on the ground). Raise at the first such sample."""
-    loads = Z[:4]
+    loads = Z[decl.LOADS]
     if loads.min() >= 0.0:
         return
     k = int(np.argmax((loads < 0).any(axis=0)))
@@ -248,6 +248,10 @@ class PlantStepper:
         return out
 
 
+#: where the side torques sit in a row of circle(): [xs (PLANT_STATE), tau (2), z (OUTPUTS)]
+_CIRCLING_TAU = slice(len(decl.PLANT_STATE), len(decl.PLANT_STATE) + 2)
+
+
 @dataclass(frozen=True)
 class Circling:
     """Steady circling of the slip plant: the mean over the last ``window`` seconds.
@@ -288,7 +292,7 @@ def steady_circling(
     defaults to 1 ms or :meth:`PlantSetup.stable_step`, whichever is smaller.
     """
     h = min(1e-3, setup.stable_step()) if h is None else h
-    c, r = setup.robot[2:4]
+    c, r = setup.robot[layout.ROBOT_CR]
     stepper = PlantStepper(setup, lib)
     xs = np.concatenate([[0.0, 0.0, 0.0], rolling_spins(0.0, 0.0, c, r)])
     iv = iw = 0.0
@@ -310,11 +314,11 @@ def steady_circling(
     R = np.array(rows)
     mean = R.mean(axis=0)
     spread = float(max(np.ptp(R[:, 0]), np.ptp(R[:, 2])))
-    z = mean[9:]
+    z = mean[_CIRCLING_TAU.stop :]
     return Circling(
         v=float(mean[0]), omega=float(mean[2]), v_y=float(mean[1]),
-        x_icr=float(-mean[1] / mean[2]), tau=mean[7:9], loads=z[0:4], slip_x=z[4:8],
-        slip_y=z[8:12], converged=spread < 1e-4,
+        x_icr=float(-mean[1] / mean[2]), tau=mean[_CIRCLING_TAU], loads=z[decl.LOADS],
+        slip_x=z[decl.SLIP_X], slip_y=z[decl.SLIP_Y], converged=spread < 1e-4,
     )  # fmt: skip
 
 

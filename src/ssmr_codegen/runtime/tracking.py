@@ -12,13 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssmr_codegen.layout import B0_HAT, B1_HAT, XY
+
 
 def body_point(q: np.ndarray, offset: float) -> np.ndarray:
     """Inertial [X, Y] of the body point at x = ``offset`` on the longitudinal axis, (N, 2).
 
     ``q`` is (N, 3) = [X, Y, theta] of the centre of mass.
     """
-    return q[:, 0:2] + offset * np.column_stack([np.cos(q[:, 2]), np.sin(q[:, 2])])
+    return q[:, XY] + offset * np.column_stack([np.cos(q[:, 2]), np.sin(q[:, 2])])
 
 
 @dataclass(frozen=True)
@@ -40,10 +42,10 @@ class PositionErrors:
 
 def position_errors(q: np.ndarray, q_ref: np.ndarray, offset: float) -> PositionErrors:
     """Errors of the tracked point and of the centre of mass; q, q_ref (N, 3)."""
-    d = q_ref[:, 0:2] - q[:, 0:2]
+    d = q_ref[:, XY] - q[:, XY]
     c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
     body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
-    tracked = q_ref[:, 0:2] - body_point(q, offset)
+    tracked = q_ref[:, XY] - body_point(q, offset)
     return PositionErrors(
         tracked=np.hypot(tracked[:, 0], tracked[:, 1]),
         com=np.hypot(d[:, 0], d[:, 1]),
@@ -84,7 +86,7 @@ def lyapunov_parts(
     k_y: float,
 ) -> LyapunovParts:
     """S (N, 2); b_hat (N, 4) = [b0_hat1, b0_hat2, b1_hat1, b1_hat2]; b0, b1 (2,); e (N, 3)."""
-    bb0, bb1 = b_hat[:, 0:2] - b0, b_hat[:, 2:4] - b1
+    bb0, bb1 = b_hat[:, B0_HAT] - b0, b_hat[:, B1_HAT] - b1
     return LyapunovParts(
         surface=0.5 * np.sum(S**2, axis=1),
         estimation=0.5 * alpha[0] * np.sum(bb0**2, axis=1)
@@ -101,7 +103,7 @@ def share(condition: np.ndarray, where: np.ndarray | None = None) -> float:
 
 def estimates_below(b_hat: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> bool:
     """b_hat <= b at every sample, the assumption of (36); b_hat (N, 4)."""
-    return bool(np.all(b_hat[:, 0:2] <= b0 + 1e-12) and np.all(b_hat[:, 2:4] <= b1 + 1e-12))
+    return bool(np.all(b_hat[:, B0_HAT] <= b0 + 1e-12) and np.all(b_hat[:, B1_HAT] <= b1 + 1e-12))
 
 
 @dataclass(frozen=True)

@@ -116,6 +116,22 @@ OUTPUTS = Block(
     ),
 )  # fmt: skip
 
+#: the plant alone (its generated slip_plant_<tyre>): xs = [v_x, v_y, omega, spin_1..4]
+PLANT_STATE = Block(
+    "slip_plant_state",
+    (
+        Entry("v_x", "m/s", doc="longitudinal body velocity of the CoM"),
+        STATES.entry("v_y"),
+        Entry("omega", "rad/s", doc="yaw rate"),
+        *(STATES.entry(f"spin_{i}") for i in range(1, 5)),
+    ),
+)
+#: named views of the plant's arrays
+SPINS = PLANT_STATE.slice(*(f"spin_{i}" for i in range(1, 5)))
+LOADS = OUTPUTS.slice(*(f"N_{i}" for i in range(1, 5)))
+SLIP_X = OUTPUTS.slice(*(f"slip_x{i}" for i in range(1, 5)))
+SLIP_Y = OUTPUTS.slice(*(f"slip_y{i}" for i in range(1, 5)))
+
 #: |omega| below which the emergent X_ICR is regularised (rad/s): -v_y/omega is undefined
 #: when the robot does not turn
 OMEGA_0 = 1e-3
