@@ -35,6 +35,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("report",),
     ("cli",),
     ("session",),
+    ("runner",),
     ("firmware",),
     ("fmu",),
     (
@@ -48,11 +49,10 @@ FLOORS: tuple[tuple[str, ...], ...] = (
         "side_by_side",
         "tuning",
     ),
-    ("simulate",),
-    ("compare",),
-    ("montecarlo",),
-    ("tune",),
+    ("comparison", "studies"),
     ("api",),
+    # the commands: thin shells over the API, none imports another
+    ("simulate", "compare", "montecarlo", "tune"),
     ("bench", "__main__"),
     ("__init__",),
 )
@@ -73,6 +73,8 @@ ALLOWED_UP = {
     # the loader asks MuJoCo's compiler whether it accepts the scenario's model, so a model
     # MuJoCo refuses is one line at load time, not a failure inside a run
     ("ssmr_codegen.runtime.schema", "plant_engines"),
+    # make bench's tuning row times a montecarlo study as its peer, run as a user would
+    ("ssmr_codegen.tune", "montecarlo"),
 }
 
 
@@ -168,4 +170,78 @@ def test_declarations_are_standard_library_only(unit: str) -> None:
         if _unit(name) != unit or symbolic:
             continue
         bad += [f"{name} imports {i}" for i in _imports(path) if i.split(".")[0] in third_party]
+    assert not bad, "\n".join(bad)
+
+
+#: command modules that import another command, each with its reason
+COMMAND_IMPORTS_ALLOWED = {
+    # make bench's tuning row (tune.bench) and the bench that calls it: a command timed
+    # against another as its peer, run as a user runs them
+    ("ssmr_codegen.tune", "ssmr_codegen.montecarlo"): "tune.bench times a study as its peer",
+    ("ssmr_codegen.bench", "ssmr_codegen.tune"): "make bench runs tune.bench",
+}
+
+
+def test_no_command_module_imports_another() -> None:
+    """Commands share code through the library (api, comparison, studies, runner, session),
+    never through each other's modules, argv, stderr or files."""
+    from ssmr_codegen.__main__ import COMMANDS
+
+    modules = _modules()
+    commands = {c.module.removesuffix(".__main__") if c.module.endswith("fmu.__main__")
+                else c.module for c in COMMANDS.values()}  # fmt: skip
+    bad = []
+    for name in sorted(commands):
+        for imported in _imports(modules[name]):
+            dst = _module_of(imported, modules)
+            if dst in commands and dst != name and (name, dst) not in COMMAND_IMPORTS_ALLOWED:
+                bad.append(f"{name} imports the command {dst}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_commands_go_through_the_library() -> None:
+    """compare and montecarlo get Python objects from the library: neither runs simulate's
+    main, parses its stderr or re-reads its summary.json."""
+    for name in ("compare", "montecarlo"):
+        text = (PACKAGE / f"{name}.py").read_text(encoding="utf-8")
+        imports = _imports(PACKAGE / f"{name}.py")
+        assert not any(i.startswith("ssmr_codegen.simulate") for i in imports), name
+        assert "redirect_stderr" not in text and "simulate_main" not in text, name
+
+
+def test_no_private_attribute_of_the_standard_library() -> None:
+    """``module._private`` of a standard-library module is not an interface (``os._exit``
+    is documented, and the one exception)."""
+    import sys
+
+    documented = {"_exit"}
+
+    bad = []
+    for name, path in _modules().items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        stdlib: set[str] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                stdlib |= {a.asname or a.name.split(".")[0] for a in node.names
+                           if a.name.split(".")[0] in sys.stdlib_module_names}  # fmt: skip
+            elif (
+                isinstance(node, ast.ImportFrom)
+                and node.module
+                and node.level == 0
+                and node.module.split(".")[0] in sys.stdlib_module_names
+            ):
+                stdlib |= {a.asname or a.name for a in node.names}
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Attribute)
+                and node.attr.startswith("_")
+                and not node.attr.startswith("__")
+                and node.attr not in documented
+                and isinstance(node.value, ast.Name | ast.Attribute)
+            ):
+                root = node.value
+                while isinstance(root, ast.Attribute):
+                    root = root.value
+                if isinstance(root, ast.Name) and root.id in stdlib:
+                    bad.append(f"{name}:{node.lineno}: {ast.unparse(node)}")
     assert not bad, "\n".join(bad)

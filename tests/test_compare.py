@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 from pathlib import Path
 
 import pytest
 
-from ssmr_codegen import compare
 from ssmr_codegen.simulate import main as simulate
+
+compare = importlib.import_module("ssmr_codegen.compare")  # the package's compare is the API's
 
 SHORT = ["--set", "simulation.T=8"]
 #: --controllers all, in order

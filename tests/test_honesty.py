@@ -17,10 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmr_codegen import build, montecarlo, tuning
+from ssmr_codegen import build, runner, tuning
 from ssmr_codegen.cli import EXIT_CONFIG, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM
 from ssmr_codegen.report import study as out_files
 from ssmr_codegen.runtime import analysis, batch, config, engine, sampling
+
+montecarlo = importlib.import_module("ssmr_codegen.montecarlo")  # the package's is the API's
 
 # the command module (the package's ssmr_codegen.simulate is the API function)
 simulate = importlib.import_module("ssmr_codegen.simulate")
@@ -96,7 +98,11 @@ def test_a_kept_run_that_fails_to_re_run_is_an_error_not_a_divergence(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "mc"
-    monkeypatch.setattr(simulate, "main", lambda argv: EXIT_CONFIG)  # e.g. a bad TOML
+
+    def refused(*a: object, **k: object) -> None:  # e.g. a TOML that does not load back
+        raise config.ConfigError("kept/run_0.toml", "robot.a", -1.0, "must be > 0")
+
+    monkeypatch.setattr(runner, "write_results", refused)
     code = run_study(["--config", str(study_file(tmp_path, "s")), "--n", "2", "--out",
                       str(out), "--keep", "1"])  # fmt: skip
     err = capsys.readouterr().err
@@ -130,7 +136,7 @@ def test_a_signal_while_runs_are_kept_interrupts_the_study(
         os.kill(os.getpid(), signal.SIGTERM)
         raise AssertionError("SIGTERM did not interrupt")  # pragma: no cover
 
-    monkeypatch.setattr(simulate, "_run", interrupted)  # simulate.main handles the signal
+    monkeypatch.setattr(runner, "write_results", interrupted)  # the kept run's results
     out = tmp_path / "mc"
     code = run_study(["--config", str(study_file(tmp_path, "s")), "--n", "2", "--out",
                       str(out), "--keep", "1"])  # fmt: skip
@@ -264,7 +270,7 @@ def test_tuning_refuses_a_scenario_the_baselines_cannot_run(
 def test_default_folders_name_a_non_default_controller_set(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from ssmr_codegen import compare
+    compare = importlib.import_module("ssmr_codegen.compare")  # the package's compare is the API's
 
     monkeypatch.chdir(tmp_path)
     f = study_file(tmp_path, "s")

@@ -3,6 +3,7 @@ plots of several controllers keep every one of them visible."""
 
 from __future__ import annotations
 
+import importlib
 import io
 import json
 from pathlib import Path
@@ -12,12 +13,13 @@ import numpy as np
 import pytest
 from matplotlib import image
 
-from ssmr_codegen import compare
 from ssmr_codegen.controllers import DECLARATIONS
 from ssmr_codegen.report import study
 from ssmr_codegen.report.styles import law_styles
 from ssmr_codegen.runtime import config
 from ssmr_codegen.simulate import main as simulate
+
+compare = importlib.import_module("ssmr_codegen.compare")  # the package's compare is the API's
 
 SHORT = ["--set", "simulation.T=2"]
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import shutil
@@ -358,10 +357,9 @@ def test_output_series_choice(series: str, files: list[str], tmp_path: Path) -> 
 def test_large_output_says_its_size_first(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # the command module (the package's own `simulate` is the API function)
-    cli = importlib.import_module("ssmr_codegen.simulate")
+    from ssmr_codegen import runner
 
-    monkeypatch.setattr(cli, "LARGE_OUTPUT_BYTES", 1000)
+    monkeypatch.setattr(runner, "LARGE_OUTPUT_BYTES", 1000)
     code, _, err = run_cli(
         ["--out", str(tmp_path / "o"), "--no-plots", "--set", "simulation.T=0.1"], capsys
     )

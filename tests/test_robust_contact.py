@@ -5,16 +5,18 @@ step against the double one; the Monte Carlo study's plant box checked before it
 
 from __future__ import annotations
 
+import importlib
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ssmr_codegen import montecarlo
 from ssmr_codegen.runtime import config, engine
 
 pytest.importorskip("mujoco")
+
+montecarlo = importlib.import_module("ssmr_codegen.montecarlo")  # the package's is the API's
 
 #: a start on the reference, at its speed (no initial error)
 ON_TRACK = ("initial.q=[0.0, 0.0, 0.0]", "initial.eta=[0.5, 0.2]")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import json
 import os
@@ -384,7 +385,7 @@ def test_folder_made_at_out_during_the_run_is_kept(
 def test_compare_keeps_a_folder_made_during_the_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from ssmr_codegen import compare
+    compare = importlib.import_module("ssmr_codegen.compare")  # the package's compare is the API's
 
     out = tmp_path / "cmp"
     real = compare.write_tables
@@ -622,7 +623,7 @@ def test_study_folder_names_are_exact_and_kept_is_checked(tmp_path: Path) -> Non
 
 
 def test_study_with_a_user_png_is_not_replaced(tmp_path: Path) -> None:
-    from ssmr_codegen import montecarlo
+    montecarlo = importlib.import_module("ssmr_codegen.montecarlo")  # the package's is the API's
 
     out = tmp_path / "study"
     args = ["--n", "2", "--workers", "0", "--set", "simulation.T=0.5", "--out", str(out)]
@@ -787,7 +788,7 @@ def test_full_disk_during_monte_carlo_keeps_whole_lines(tmp_path: Path) -> None:
 def test_study_marker_is_written_in_place_when_the_disk_is_full(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from ssmr_codegen import montecarlo
+    montecarlo = importlib.import_module("ssmr_codegen.montecarlo")  # the package's is the API's
 
     montecarlo._write_marker(tmp_path, {"n": 1}, "d", "running", 0)
     monkeypatch.setattr(

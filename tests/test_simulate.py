@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import itertools
 import json
 from functools import cache
@@ -224,8 +223,7 @@ def test_kept_run_writes_what_the_streamed_second_pass_writes(
     """A run that fits in memory is not run a second time; its files are the same bytes."""
     import h5py
 
-    # the command module (the package's own `simulate` is the API function)
-    simulate = importlib.import_module("ssmr_codegen.simulate")
+    from ssmr_codegen import runner
 
     args = ["--config", name, "--set", "simulation.T=2.5", "--set", "output.every=3"]
     kept, streamed = tmp_path / "kept", tmp_path / "streamed"
@@ -239,7 +237,7 @@ def test_kept_run_writes_what_the_streamed_second_pass_writes(
     monkeypatch.setattr(engine, "run", counted)
     assert main([*args, "--out", str(kept)]) == 0
     assert len(runs) == 1
-    monkeypatch.setattr(simulate, "KEEP_BYTES", 0)
+    monkeypatch.setattr(runner, "KEEP_BYTES", 0)
     assert main([*args, "--out", str(streamed)]) == 0
     assert len(runs) == 3
     names = sorted(p.name for p in kept.iterdir())

@@ -6,6 +6,8 @@ The library API (see :mod:`ssmr_codegen.api`)::
     spec = ssmr.load("paper", set={"gains.k_x": 2.0})
     res = ssmr.simulate(spec)
     res.metrics, res.series["X"], res.plot()
+    ssmr.compare("paper", controllers=["ntsmc", "smc"]).rows
+    ssmr.montecarlo("paper_mc", n=100, workers=0).summary
 
 The names are imported on first use, so that ``python -m ssmr_codegen.<command>`` and the
 ``ssmr`` command start without loading NumPy before they need it.
@@ -19,7 +21,10 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ssmr_codegen.api import (
+        ArgumentError,
         BuildError,
+        Comparison,
+        ComparisonRow,
         ConfigError,
         Lyapunov,
         Result,
@@ -27,13 +32,20 @@ if TYPE_CHECKING:
         SimulationFaultError,
         Spec,
         SsmrError,
+        StudyResult,
+        WorstRun,
+        compare,
         load,
+        montecarlo,
         scenarios,
         simulate,
     )
 
 __all__ = [
+    "ArgumentError",
     "BuildError",
+    "Comparison",
+    "ComparisonRow",
     "ConfigError",
     "Lyapunov",
     "Result",
@@ -41,7 +53,11 @@ __all__ = [
     "SimulationFaultError",
     "Spec",
     "SsmrError",
+    "StudyResult",
+    "WorstRun",
+    "compare",
     "load",
+    "montecarlo",
     "scenarios",
     "simulate",
 ]
@@ -50,7 +66,7 @@ __all__ = [
 #: API names that are also command modules (``python -m ssmr_codegen.simulate``): at the
 #: package top they are the API functions, and importing the command module does not
 #: replace them (import it as ``from ssmr_codegen.simulate import main``)
-_SHADOWED_MODULES = frozenset({"simulate"})
+_SHADOWED_MODULES = frozenset({"simulate", "compare", "montecarlo"})
 
 
 class _Package(types.ModuleType):

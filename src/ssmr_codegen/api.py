@@ -1,9 +1,13 @@
-"""The library API: load a scenario, simulate it, read and plot the results.
+"""The library API: load a scenario, simulate it, compare laws, run a Monte Carlo study.
 
 >>> import ssmr_codegen as ssmr
 >>> spec = ssmr.load("paper", set={"gains.k_x": 2.0})
 >>> res = ssmr.simulate(spec)
 >>> res.metrics["final_position_error_m"], res.series["X"], res.plot()
+>>> cmp = ssmr.compare("paper", controllers=["ntsmc", "smc"])
+>>> cmp.row("smc")["peak_torque"]
+>>> study = ssmr.montecarlo("paper_mc", n=200, workers=0)
+>>> study.summary["share_meeting_criterion"], study.worst_run.index
 
 Everything here runs the compiled generated code (compiled once, on first use) through the
 same runtime as ``ssmr simulate``: the metrics and the Lyapunov check are the numbers that
@@ -14,22 +18,31 @@ a one-line message naming the input at fault.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import metadata
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ssmr_codegen import build, layout
+from ssmr_codegen import build, cli, comparison, layout, studies
+from ssmr_codegen.comparison import Comparison
+from ssmr_codegen.comparison import Row as ComparisonRow
+from ssmr_codegen.controllers import DEFAULT
 from ssmr_codegen.runtime import analysis, config, engine
 from ssmr_codegen.runtime.loading import toml_literal
 from ssmr_codegen.spec import Spec
+from ssmr_codegen.studies import StudyResult, WorstRun
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
+    "ArgumentError",
     "BuildError",
+    "Comparison",
+    "ComparisonRow",
     "ConfigError",
     "Lyapunov",
     "Result",
@@ -37,7 +50,11 @@ __all__ = [
     "SimulationFaultError",
     "Spec",
     "SsmrError",
+    "StudyResult",
+    "WorstRun",
+    "compare",
     "load",
+    "montecarlo",
     "scenarios",
     "simulate",
 ]
@@ -54,6 +71,11 @@ class SsmrError(Exception):
 class ConfigError(SsmrError, config.ConfigError):
     """A scenario, or an override of it, is not valid (the message names file, key, value
     and what is allowed). Also a :class:`ssmr_codegen.runtime.config.ConfigError`."""
+
+
+class ArgumentError(SsmrError, ValueError):
+    """An argument of an API call is not valid (an unknown law, ``n < 1``, ...); the
+    message names it and what is allowed."""
 
 
 class BuildError(SsmrError):
@@ -138,20 +160,35 @@ def load(
         The file, a key or a value is invalid; the message names which and what is
         allowed. Nothing is simulated.
     """
-    if set is None:
-        overrides: list[str] = []
-    elif isinstance(set, Mapping):
-        overrides = [f"{k}={_toml_value(k, v)}" for k, v in set.items()]
-    elif isinstance(set, str):
-        overrides = [set]
-    else:
-        overrides = list(set)
-    try:
+    overrides = _overrides(set)
+    with _typed_errors():
         return Spec.of(config.load(scenario, overrides))
-    except ConfigError:
+
+
+def _overrides(set: Mapping[str, OverrideValue] | Sequence[str] | None) -> list[str]:
+    """``load(set=...)`` as ``--set`` strings."""
+    if set is None:
+        return []
+    if isinstance(set, Mapping):
+        return [f"{k}={_toml_value(k, v)}" for k, v in set.items()]
+    if isinstance(set, str):
+        return [set]
+    return list(set)
+
+
+@contextmanager
+def _typed_errors() -> Iterator[None]:
+    """The layers' one-line errors as this module's typed exceptions."""
+    try:
+        yield
+    except SsmrError:
         raise
     except config.ConfigError as exc:
         raise ConfigError(exc.file, exc.key, exc.value, exc.allowed) from None
+    except cli.RefusedError as exc:
+        raise ArgumentError(str(exc)) from None
+    except engine.SimulationFaultError as exc:
+        raise SimulationFaultError(str(exc), exc.t, exc.signal, exc.value, exc.at_start) from None
 
 
 @dataclass(frozen=True)
@@ -373,3 +410,155 @@ def simulate(spec: Spec | config.Scenario, *, lyapunov: bool = True) -> Result:
         "control": spec.options.control.label,
     }
     return Result(spec, metrics, check, Series(run, check), provenance)
+
+
+def compare(
+    scenario: str = "paper",
+    controllers: Sequence[str] | None = None,
+    set: Mapping[str, OverrideValue] | Sequence[str] | None = None,
+    *,
+    folder: str | Path | None = None,
+    plots: bool = False,
+) -> Comparison:
+    """Run one scenario under several control laws: one row of metrics per law.
+
+    Each law runs as ``ssmr simulate`` runs it (the same metrics as its ``summary.json``);
+    ``ssmr compare`` writes these rows as its tables.
+
+    Parameters
+    ----------
+    scenario : str, default "paper"
+        A shipped scenario name or the path of a TOML file.
+    controllers : sequence of str, optional
+        The laws and presets to compare (``"ntsmc"``, ``"smc"``, ``"ntsmc_corrected"``,
+        ...; see :data:`ssmr_codegen.comparison.controller_presets`). None: every one; a law
+        the scenario cannot run then gets a row saying why (``diverged`` None).
+    set : mapping or sequence of str, optional
+        Overrides for every law, as for :func:`load`.
+    folder : path, optional
+        Also write each law's full results folder (``folder/<law>``, as ``ssmr simulate``
+        writes it); the folder must be new or empty.
+    plots : bool, default False
+        With ``folder``: each law's figures too.
+
+    Returns
+    -------
+    Comparison
+        ``rows`` (one :class:`ComparisonRow` per law, in the table's order: position errors
+        in m, torques in N m, ``reaching_time`` in s, ``diverged``, ``fault``),
+        ``row(name)``, the scenario and the wall time.
+
+    Raises
+    ------
+    ConfigError
+        The scenario, an override, or a named law's settings on it are invalid.
+    ArgumentError
+        An unknown law.
+    SimulationFaultError
+        A law's loop is not finite at its first step (a law that diverges later gets a row).
+    BuildError
+        The compiled library is missing and cannot be built.
+    """
+    out = None if folder is None else Path(folder).expanduser()
+    if out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ArgumentError(f"folder {out}: exists and is not an empty folder; name a new one")
+    with _typed_errors():
+        p = comparison.plan(scenario, controllers, _overrides(set), flag="controllers")
+        lib = _library()
+        renderer = None
+        if plots and out is not None:
+            from ssmr_codegen.report.render import Renderer
+
+            renderer = Renderer()
+        try:
+            return comparison.run(p, lib, folder=out, renderer=renderer)
+        finally:
+            if renderer is not None:
+                renderer.close()
+
+
+def montecarlo(
+    scenario: str = "paper_mc",
+    *,
+    n: int = 1000,
+    seed: int = 1,
+    controllers: Sequence[str] = (DEFAULT,),
+    set: Mapping[str, OverrideValue] | Sequence[str] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    batch_size: int | None = None,
+    keep_by: str = "final_position_error_m",
+    worst: int = 1,
+) -> StudyResult:
+    """A Monte Carlo robustness study: ``n`` samples of the scenario's [montecarlo]
+    parameters, each run under every controller, summarised.
+
+    Run i draws its parameters with a seed made of (``seed``, i) alone: the result does not
+    depend on the number of workers. ``ssmr montecarlo`` runs the same study and also
+    writes it to a folder (resumable, with figures).
+
+    Parameters
+    ----------
+    scenario : str, default "paper_mc"
+        A scenario with a [montecarlo] section (shipped name or TOML path).
+    n : int, default 1000
+        Samples (runs per controller).
+    seed : int, default 1
+        The study seed.
+    controllers : sequence of str, default ("ntsmc",)
+        Laws to run on every sample (those of :func:`compare`).
+    set : mapping or sequence of str, optional
+        Overrides, as for :func:`load`.
+    workers : int, optional
+        Local Dask worker processes (None: one per core; 0: in this process).
+    scheduler : str, optional
+        The address of an existing Dask scheduler (its workers need this package).
+    batch_size : int, optional
+        Runs per task at most.
+    keep_by : str, default "final_position_error_m"
+        The metric that ranks the worst runs (larger is worse; diverged runs are worst).
+    worst : int, default 1
+        How many worst runs per controller to return.
+
+    Returns
+    -------
+    StudyResult
+        ``rows`` (one dict per run: index, controller, the drawn parameters, the metrics in
+        SI units, ``diverged``), ``summary`` and ``by_controller`` (quantiles, the share
+        meeting the criterion, rank correlations), ``worst_run`` / ``worst`` (each a
+        :class:`WorstRun` whose ``spec`` re-runs it with :func:`simulate`), ``info``.
+
+    Raises
+    ------
+    ConfigError
+        The scenario, its [montecarlo] section or an override is invalid.
+    ArgumentError
+        A bad argument (``n < 1``, an unknown law, ``keep_by`` not a metric).
+    BuildError
+        The compiled library is missing and cannot be built.
+    """
+    with _typed_errors():
+        flags = {"n": "n", "seed": "seed", "controllers": "controllers"}
+        chosen = studies.settings(scenario, _overrides(set), n, seed, controllers, flags)
+        studies.check_keep_by(keep_by, "keep_by")
+        if worst < 1:
+            raise ArgumentError(f"worst {worst}: must be >= 1")
+        if workers is not None and workers < 0:
+            raise ArgumentError(f"workers {workers}: must be >= 0")
+        if batch_size is not None and batch_size < 1:
+            raise ArgumentError(f"batch_size {batch_size}: must be >= 1")
+        plan = studies.plan(chosen)
+        lib = _library()
+        client = studies.connect(scheduler) if scheduler else None
+        done: dict[studies.Run, dict[str, Any]] = {}
+
+        def got(res: Any) -> None:
+            for r in res.rows:
+                done[(r["index"], r["controller"])] = r
+
+        with studies.Runner(
+            plan, lib, workers=workers, scheduler=scheduler, client=client, batch_size=batch_size
+        ) as engine_:
+            info = engine_.run(plan.runs(), got)
+        rows = [done[r] for r in plan.runs()]
+        return studies.result(plan, rows, keep_by, worst, info)

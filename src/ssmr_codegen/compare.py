@@ -12,60 +12,23 @@ input (nothing written), 4 no compiled library, 130/143 interrupted (nothing wri
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
-import io
 import json
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import cli, fsutil, session
-from ssmr_codegen.cli import EXIT_CONFIG
-from ssmr_codegen.controllers import DEFAULT
-from ssmr_codegen.runtime import config
-from ssmr_codegen.runtime.presets import NAMES as CONTROLLER_NAMES
-from ssmr_codegen.runtime.presets import has_surface, law_of, overrides
-from ssmr_codegen.simulate import main as simulate_main
+from ssmr_codegen import build, cli, comparison, fsutil, runner, session
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG
+from ssmr_codegen.comparison import COLUMNS, WITHOUT_SURFACE, controller_presets, row_from
+from ssmr_codegen.report import render
+from ssmr_codegen.runtime import config, engine
+
+__all__ = ["COLUMNS", "WITHOUT_SURFACE", "controller_presets", "main", "row_from"]
 
 TOOL, KIND, FORMAT_VERSION = "ssmr-codegen", "compare", 1
 MARKER = "comparison.json"
-
-
-def controller_presets() -> dict[str, list[str]]:
-    """Controller name -> the --set overrides that select it on any scenario: every law with
-    its declared, tuned default gains, and each law's presets (``ntsmc_corrected``: the
-    [controller] options of the shipped corrected.toml, so the two stay in step)."""
-    # the table's order: the baselines first, then the default law and its presets
-    order = sorted(CONTROLLER_NAMES, key=lambda n: law_of(n) == DEFAULT)
-    return {name: overrides(name) for name in order}
-
-
-#: controllers whose recorded S is the velocity error e_z_dot, not a sliding surface
-WITHOUT_SURFACE = frozenset(n for n in CONTROLLER_NAMES if not has_surface(n))
-
-#: (column, unit, how it is read from a summary.json)
-COLUMNS = (
-    ("controller", "", None),
-    ("diverged", "", None),
-    ("tracked_point", "", "tracked_point"),
-    ("rms_position_error", "m", "position_error_rms_after_transient_m"),
-    ("max_position_error", "m", "position_error_max_after_transient_m"),
-    ("final_position_error", "m", "final_position_error_m"),
-    ("iae", "m s", "iae_m_s"),
-    ("ise", "m^2 s", "ise_m2_s"),
-    ("itae", "m s^2", "itae_m_s2"),
-    ("final_heading_error", "rad", "final_heading_error_rad"),
-    ("rms_heading_error", "rad", "heading_error_rms_after_transient_rad"),
-    ("peak_torque", "N m", "max_abs_torque_Nm"),
-    ("rms_torque", "N m", "torque_rms_after_transient_Nm"),
-    ("control_energy", "N^2 m^2 s", "control_energy_N2m2s"),
-    ("chattering_tv_per_t", "N m/s", None),
-    ("reaching_time", "s", None),
-    ("fault", "", None),
-)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -85,23 +48,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     cli.add_overrides(p, "override a scenario value for every controller (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="skip all figures")
     return p.parse_args(argv)
-
-
-def row_from(name: str, summary: dict[str, Any] | None, fault: str) -> dict[str, Any]:
-    """One row of the comparison from a controller's summary.json (None if it diverged)."""
-    row: dict[str, Any] = {"controller": name, "diverged": summary is None, "fault": fault}
-    if summary is None:
-        return row
-    m = summary["metrics"]
-    for col, _, key in COLUMNS:
-        if key is not None:
-            row[col] = m[key]
-    row["chattering_tv_per_t"] = sum(m["chattering_index_Nm_per_s"]) / 2
-    reach = m["reaching_time_s"]
-    # a law without a sliding surface records its velocity error as S: no reaching time
-    surface = name not in WITHOUT_SURFACE
-    row["reaching_time"] = None if not surface or any(x is None for x in reach) else max(reach)
-    return row
 
 
 def _fmt(v: Any) -> str:
@@ -253,67 +199,39 @@ def default_name(scenario: str, names: list[str], default: list[str], overrides:
 
 
 def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
-    presets = controller_presets()
-    names = list(presets) if args.controllers == "all" else args.controllers.split(",")
-    try:
-        for n in names:
-            if n not in presets:
-                raise cli.RefusedError(
-                    f"--controllers {n}: unknown; available: {', '.join(presets)}, all"
-                )
-        scenario = config.load(args.config, args.overrides)
-        # every controller's scenario must be valid before anything runs; with "all", a
-        # controller the scenario cannot run gets a row saying why instead
-        skipped: dict[str, str] = {}
-        for n in names:
-            try:
-                config.load(args.config, [*presets[n], *args.overrides])
-            except config.ConfigError as exc:
-                if args.controllers != "all":
-                    raise
-                # the error without its file: "key = value: what is allowed"
-                skipped[n] = f"not applicable: {str(exc)[len(exc.file) + 2 :]}"
-        name = default_name(scenario.name, names, list(presets), args.overrides)
-        out = Path(args.out) if args.out is not None else Path("results") / name
-    except (config.ConfigError, cli.RefusedError) as exc:
-        cli.error(str(exc))
-        return EXIT_CONFIG
+    if not args.no_plots:
+        # first: the drawers import matplotlib while the comparison is set up (forked before
+        # the folder is locked); one renderer draws every law's figures
+        state["renderer"] = render.Renderer()
+    every = args.controllers == "all"
+    plan = comparison.plan(
+        args.config, None if every else args.controllers.split(","), args.overrides
+    )
+    scenario, names = plan.scenario, list(plan.controllers)
+    name = default_name(scenario.name, names, list(plan.presets), args.overrides)
+    out = Path(args.out) if args.out is not None else Path("results") / name
     ses = state["session"] = session.OutputSession(args.out, out, is_comparison_folder)
     ses.open()
     folder, staging = ses.out, ses.staging
     assert staging is not None
-    rows = []
-    t0 = time.perf_counter()
-    for n in names:
-        cli.raise_if_terminated()
-        if n in skipped:
-            rows.append(row_from(n, None, skipped[n]) | {"diverged": None})
-            print(f"  {n}: {skipped[n]}", file=sys.stderr)
-            continue
-        err = io.StringIO()
-        argv = [
-            "--config",
-            args.config,
-            "--out",
-            str(staging / n),
-            *[
-                x
-                for o in [*presets[n], *args.overrides, 'output.series="both"']
-                for x in ("--set", o)
-            ],
-            *(["--no-plots"] if args.no_plots else []),
-        ]
-        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-            code = simulate_main(argv)
-        if code == 0:
-            summary = json.loads((staging / n / "summary.json").read_text())
-            rows.append(row_from(n, summary, ""))
-        elif code == cli.EXIT_FAULT:
-            rows.append(row_from(n, None, err.getvalue().strip().removeprefix("error: ")))
-        else:
-            print(err.getvalue(), end="", file=sys.stderr)
-            return code
-        print(f"  {n}: " + ("diverged" if code else "done"), file=sys.stderr)
+    try:
+        lib = build.load()
+    except (build.BuildError, OSError) as exc:
+        raise session.CommandError(str(exc).splitlines()[0], EXIT_BUILD) from None
+
+    def said(row: comparison.Row) -> None:
+        done = "diverged" if row.diverged else "done"
+        print(f"  {row.controller}: {row.fault if row.diverged is None else done}", file=sys.stderr)
+
+    try:
+        result = comparison.run(
+            plan, lib, folder=staging, renderer=state.get("renderer"), on_row=said
+        )
+    except engine.SimulationFaultError as exc:  # not finite at the first step: a bad input
+        raise session.CommandError(
+            runner.at_start_message(scenario, exc, True), EXIT_CONFIG
+        ) from None
+    rows = [r.as_dict() for r in result.rows]
     write_tables(staging, rows, scenario)
     if not args.no_plots:
         write_overlays(staging, names, scenario)
@@ -325,7 +243,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         "controllers": names,
         "overrides": args.overrides,
         "rows": rows,
-        "seconds": time.perf_counter() - t0,
+        "seconds": result.seconds,
     }
     fsutil.atomic_write_text(staging / MARKER, json.dumps(marker, indent=2, default=str) + "\n")
     ses.commit()
@@ -335,20 +253,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    state: dict[str, Any] = {}
-
-    def body() -> int:
-        try:
-            return _run(args, state)
-        finally:
-            if state.get("session") is not None:
-                state["session"].close()
-
-    return session.run_command(body)
+    return session.command(argv, parse_args, _run)
 
 
 if __name__ == "__main__":

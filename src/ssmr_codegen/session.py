@@ -7,13 +7,15 @@ A command that writes a folder does::
         ...write into ses.staging...
         ses.commit()
 
-and runs its body through :func:`run_command`, which turns Ctrl-C, SIGTERM, a bad input, a
+and its ``main`` is :func:`command` (parse, run, close, exit status), whose body runs
+through :func:`run_command`, which turns Ctrl-C, SIGTERM, a bad input, a
 full disk or a failed figure worker into one line on stderr and an exit status. The layer
 below is :mod:`ssmr_codegen.fsutil` (atomic writes, locks, staging, swap).
 """
 
 from __future__ import annotations
 
+import argparse
 import errno
 import os
 import shutil
@@ -24,6 +26,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 from ssmr_codegen import cli, fsutil
 from ssmr_codegen.cli import EXIT_CONFIG, EXIT_IO, EXIT_SIGINT, EXIT_SIGTERM
@@ -304,6 +307,67 @@ def sigint_ignored() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+#: what a command's state may hold that :func:`command` closes, in this order: the figure
+#: drawers first (they write into the staging folder), then a Dask client, then the session
+#: (which removes the staging folder and releases the lock)
+CLOSED_IN_ORDER = ("renderer", "client", "session")
+
+
+def command(
+    argv: list[str] | None,
+    parse: Callable[[list[str] | None], argparse.Namespace],
+    run: Callable[[argparse.Namespace, dict[str, Any]], int],
+    *,
+    interrupted: Callable[[dict[str, Any]], str] | None = None,
+    on_error: Callable[[dict[str, Any], BaseException], None] | None = None,
+) -> int:
+    """A command's ``main``: parse ``argv``, run the body, clean up, one exit status.
+
+    ``run(args, state)`` does the work; it puts what must be closed into ``state`` under the
+    names of :data:`CLOSED_IN_ORDER` (``state["session"] = OutputSession(...)``), and
+    whatever ``interrupted(state)`` (what was kept, for the line after a Ctrl-C) and
+    ``on_error(state, exc)`` (a study records its status) need. Every way out is
+    :func:`run_command`'s; :class:`ssmr_codegen.cli.RefusedError` is a bad input (2).
+    ``--help`` and a bad flag return argparse's status (0, 2).
+    """
+    try:
+        args = parse(argv)
+    except SystemExit as exc:  # --help, or a bad flag already reported in one line
+        return int(exc.code or 0)
+    state: dict[str, Any] = {}
+
+    def body() -> int:
+        try:
+            return run(args, state)
+        except cli.RefusedError as exc:
+            raise CommandError(str(exc)) from None
+        finally:
+            close_state(state)
+
+    return run_command(
+        body,
+        None if interrupted is None else (lambda: interrupted(state)),
+        None if on_error is None else (lambda exc: on_error(state, exc)),
+    )
+
+
+def close_state(state: dict[str, Any]) -> None:
+    """Close what ``state`` holds (:data:`CLOSED_IN_ORDER`), each once, even if one fails."""
+    try:
+        for name in CLOSED_IN_ORDER[:-1]:
+            thing = state.pop(name, None)
+            if thing is not None:
+                if name == "client":  # a cluster that is gone already must not hide the error
+                    with suppress(Exception):
+                        thing.close()
+                else:
+                    thing.close()
+    finally:
+        ses = state.pop("session", None)
+        if ses is not None:
+            ses.close()
 
 
 def run_command(

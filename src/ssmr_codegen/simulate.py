@@ -14,7 +14,6 @@ SIGINT/SIGTERM (nothing written).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import time
@@ -29,47 +28,11 @@ if __name__ == "__main__":
     # setting of the caller's wins.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np
-
-from ssmr_codegen import build, cli, layout, session
+from ssmr_codegen import build, cli, runner, session
 from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
 from ssmr_codegen.controllers import DECLARATIONS, DEFAULT
-from ssmr_codegen.plants import DECLARATIONS as PLANTS
 from ssmr_codegen.report import render
-from ssmr_codegen.runtime import analysis, config, engine, feasibility
-from ssmr_codegen.spec import Spec
-
-#: above this many bytes of output a run says how much it will write
-LARGE_OUTPUT_BYTES = 300 * 2**20
-#: a run whose blocks take at most this many bytes is kept in memory by the first pass, so
-#: that the second one neither samples the schedules nor runs the loop again; longer runs
-#: run twice, streamed (memory does not grow with T)
-KEEP_BYTES = 64 * 2**20
-
-
-class _KeptBlocks:
-    """Copies of a run's blocks as the first pass gets them, if the whole run fits in
-    :data:`KEEP_BYTES` (``blocks`` is None otherwise)."""
-
-    def __init__(self, s: config.Scenario) -> None:
-        width = 1 + len(layout.STATE) + len(layout.SIGNALS) + len(layout.EXOGENOUS)
-        plant = PLANTS[s.plant.model]
-        if Spec.of(s).options.sampled or plant.sampled:
-            width += len(engine.EXTRA)
-        width += len(plant.signals)
-        fits = 8 * width * (s.n_steps + 1) <= KEEP_BYTES
-        self.blocks: list[engine.Block] | None = [] if fits else None
-
-    def keep(self, b: engine.Block) -> None:
-        if self.blocks is not None:
-            z = None if b.z is None else b.z.copy()
-            plant = None if b.plant is None else b.plant.copy()
-            # the same shapes and element order as the engine's views: every reduction
-            # over a kept block adds in the same order as over the block itself (b.t is
-            # made anew for each block)
-            self.blocks.append(
-                engine.Block(b.k0, b.t, b.x.copy(), b.y.copy(), b.w.copy(), z, plant, b.plant_names)
-            )
+from ssmr_codegen.runtime import config, engine, feasibility
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -223,189 +186,70 @@ def _progress(label: str, t0: float) -> Callable[[int, int], None] | None:
     return report
 
 
-def _mib(n: float) -> str:
-    return f"{n / 2**30:.1f} GB" if n >= 2**30 else f"{n / 2**20:.0f} MB"
-
-
 def _run(args: argparse.Namespace, t_start: float, state: dict[str, Any]) -> int:
     if not args.no_plots:
         # first of all: the drawers import matplotlib while this process sets the run up
         # (forked before the output folder is locked, so they hold none of its files)
         state["renderer"] = render.Renderer()
-    try:
-        scenario = config.load(args.config, args.overrides)
-    except config.ConfigError as exc:
-        cli.error(str(exc))
-        return EXIT_CONFIG
+    scenario = config.load(args.config, args.overrides)
     out_arg = Path(args.out) if args.out is not None else default_out(scenario, args.overrides)
     from ssmr_codegen.report.outputs import is_results_folder
 
-    ses = session.OutputSession(args.out, out_arg, is_results_folder)
-    state["session"] = ses
+    ses = state["session"] = session.OutputSession(args.out, out_arg, is_results_folder)
     ses.open()
     staging = ses.staging
     assert staging is not None
     try:
         lib = build.load()
     except (build.BuildError, OSError) as exc:
-        cli.error(f"{str(exc).splitlines()[0]}")
-        return EXIT_BUILD
+        raise session.CommandError(str(exc).splitlines()[0], EXIT_BUILD) from None
     try:  # a reference the actuators cannot follow: said before the run, which still runs
         feasibility.check_torque(scenario, lib)  # (saturated runs are worth studying)
     except config.ConfigError as exc:
         print(f"note: {exc}", file=sys.stderr)
-
-    from ssmr_codegen.report import outputs
-    from ssmr_codegen.report.series import FigureCollector
-
-    law = DECLARATIONS[scenario.controller.type]
-    renderer = state.get("renderer")
-    sizes = outputs.estimate_bytes(scenario)
-    if sum(sizes.values()) > LARGE_OUTPUT_BYTES:
-        files = ", ".join(f"{k} {_mib(v)}" for k, v in sizes.items())
-        print(
-            f"note: this run writes about {_mib(sum(sizes.values()))} ({files}, at most) and "
-            "needs about 200 MB of memory; [output] every = K or series = ... writes less",
-            file=sys.stderr,
-        )
-    # pass 1: metrics and the bounds (22), which the Lyapunov function needs over the run,
-    # and the data of Figures 3-8, which are drawn while the second pass runs
-    metrics = analysis.Metrics(scenario)
-    fit = analysis.BoundsFit(scenario.n_steps + 1, analysis.m0_diag(scenario))
-    trajectory = None if renderer is None else FigureCollector(scenario)
-    kept = _KeptBlocks(scenario)
-
-    def first(b: engine.Block) -> None:
-        cli.raise_if_terminated()
-        metrics.update(b)
-        fit.update(b)
-        if trajectory is not None:
-            trajectory.update(b)
-        kept.keep(b)
-
+    note = runner.output_note(scenario)
+    if note is not None:
+        print(f"note: {note}", file=sys.stderr)
     try:
-        info1 = engine.run(scenario, lib, first, _progress("pass 1/2", time.perf_counter()))
-        m = metrics.result()
-        b0, b1 = fit.bounds()
-        windows: list[tuple[str, float, float]] = []
-        if renderer is not None and trajectory is not None:
-            d = trajectory.result()
-            windows = d.windows
-            for drawer, names in enumerate(render.SPLIT):
-                renderer.submit(d, staging, names, drawer)
-        t_reach = analysis.observed_reaching_time(m["reaching_time_s"])
-        # the check of (32) only for a law that declares a Lyapunov function (the NTSMC's
-        # V says nothing about another law): the others record V, V_dot as NaN
-        second = None
-        if law.lyapunov:
-            second = analysis.LyapunovPass(scenario, b0, b1, t_reach, fit.max_rho, lib)
-        lyap_fig = None
-        if renderer is not None and second is not None:
-            lyap_fig = FigureCollector(scenario, (b0, b1), trajectory=False)
-        writer = outputs.SeriesWriter(staging, scenario, lib)
-
-        def draw_lyapunov() -> None:
-            if renderer is not None and lyap_fig is not None and second is not None:
-                d = dataclasses.replace(
-                    lyap_fig.result(), windows=windows, verdict=second.verdict()
-                )
-                renderer.submit(d, staging, render.LYAPUNOV, render.LYAPUNOV_DRAWER)
-
-        def again(b: engine.Block) -> tuple[np.ndarray, np.ndarray]:
-            cli.raise_if_terminated()
-            if second is None:
-                nan = np.full(b.t.size, np.nan)
-                return nan, nan
-            V, V_dot = second.update(b)
-            if lyap_fig is not None:
-                lyap_fig.update(b, V, V_dot)
-            return V, V_dot
-
-        second_loop_s = 0.0
-        try:
-            if kept.blocks is not None:
-                # the run is in memory: V first, so that lyapunov.png is drawn while the
-                # series is written; neither the schedules nor the loop run again
-                values = [again(b) for b in kept.blocks]
-                draw_lyapunov()
-                for b, (V, V_dot) in zip(kept.blocks, values, strict=True):
-                    cli.raise_if_terminated()
-                    writer.write(b, V, V_dot)
-            else:
-                # pass 2: the same deterministic run again, now with V, the series and the
-                # data of lyapunov.png
-                info2 = engine.run(
-                    scenario,
-                    lib,
-                    lambda b: writer.write(b, *again(b)),
-                    _progress("pass 2/2", time.perf_counter()),
-                )
-                if not (info1.final_state == info2.final_state).all():  # pragma: no cover
-                    raise AssertionError("the two passes of a deterministic run differ")
-                second_loop_s = info2.loop_seconds
-                draw_lyapunov()
-        except BaseException:
-            writer.close()  # a fault or an interrupt: the rows are short, by design
-            raise
-        writer.finish()
+        done = runner.write_results(
+            scenario,
+            staging,
+            lib,
+            overrides=args.overrides,
+            renderer=state.get("renderer"),
+            progress=lambda label: _progress(label, time.perf_counter()),
+            t_start=t_start,
+        )
     except engine.SimulationFaultError as exc:
         if exc.at_start:
-            where = scenario.source + (" with --set" if args.overrides else "")
-            cli.error(
-                f"{where}: the closed loop is not finite at the first step "
-                f"({exc.signal} = {exc.value:g} at t = {exc.t:.4g} s): the inputs are outside "
-                "what the model can evaluate; no results were written"
-            )
-            return EXIT_CONFIG
-        cli.error(f"{exc}; no results were written")
-        return EXIT_FAULT
-    lyap = None if second is None else second.result()
-    if not law.surface:  # its recorded S is the velocity error: no reaching time
-        m["reaching_time_s"] = [None] * len(m["reaching_time_s"])
-    timings = dict(info1.timings)
-    timings["steps_per_s"] = scenario.n_steps / info1.loop_seconds
-    timings["second_pass_loop_s"] = second_loop_s
-    run_info = {
-        "horizon_s": scenario.n_steps * scenario.simulation.dt,
-        "n_steps": scenario.n_steps,
-        "recorded_rows": outputs.recorded_rows(scenario),
-        "every": scenario.output.every,
-        "series_files": writer.files(),
-        "overrides": list(args.overrides),
-    }
-    if info1.sampled is not None:
-        run_info["sampled"] = info1.sampled
-        if info1.sampled["saturated_all_the_time"]:
-            print(
-                f"note: {scenario.name}: the torque limit was active in every control period "
-                "(saturation duty 1.0); the run finished, see summary.json run.sampled",
-                file=sys.stderr,
-            )
-    if info1.plant is not None:
-        run_info["plant"] = info1.plant
-    if renderer is not None:
-        renderer.wait()
-    timings["total_s"] = time.perf_counter() - t_start
-    summ = outputs.summary(scenario, m, lyap, timings, run_info)
-    try:
-        outputs.write_summary(staging, summ)
+            raise session.CommandError(
+                runner.at_start_message(scenario, exc, bool(args.overrides)), EXIT_CONFIG
+            ) from None
+        raise session.CommandError(f"{exc}; no results were written", EXIT_FAULT) from None
     except OSError as exc:
         raise session.CommandError(
             f"--out {out_arg}: cannot write results ({session.describe_os_error(exc)})",
             session.io_code(exc),
         ) from None
+    if done.sampled is not None and done.sampled["saturated_all_the_time"]:
+        print(
+            f"note: {scenario.name}: the torque limit was active in every control period "
+            "(saturation duty 1.0); the run finished, see summary.json run.sampled",
+            file=sys.stderr,
+        )
     state["written"] = ses.commit()
-    print_summary(scenario.name, m, lyap, timings, out_arg, law.name)
-    if info1.sampled is not None:
-        sm = info1.sampled
+    law = DECLARATIONS[scenario.controller.type]
+    print_summary(scenario.name, done.metrics, done.lyapunov, done.timings, out_arg, law.name)
+    if done.sampled is not None:
+        sm = done.sampled
         print(
             f"  sampled control at {sm['control_rate_hz']:g} Hz: saturation duty "
             f"{sm['saturation_duty']:.4f} (left {sm['saturation_duty_left']:.4f}, right "
             f"{sm['saturation_duty_right']:.4f}), rejected periods {sm['rejected_periods']}, "
             f"seed {sm['seed']}"
         )
-    if info1.plant is not None:
-        print_plant(info1.plant)
+    if done.plant is not None:
+        print_plant(done.plant)
     return 0
 
 
@@ -422,34 +266,16 @@ def print_plant(pl: dict[str, Any]) -> None:
         print(f"  mean normal force per wheel after transient [N]: {loads}")
 
 
-def _cleanup(state: dict[str, Any]) -> None:
-    renderer = state.get("renderer")
-    if renderer is not None:
-        renderer.close()
-    ses = state.get("session")
-    if ses is not None:
-        ses.close()
-
-
 def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
-    try:
-        args = parse_args(argv)
-    except SystemExit as exc:  # --help, or a bad flag already reported in one line
-        return int(exc.code or 0)
-    state: dict[str, Any] = {}
 
-    def body() -> int:
-        try:
-            return _run(args, t_start, state)
-        finally:
-            _cleanup(state)
-
-    def interrupted() -> str:
+    def interrupted(state: dict[str, Any]) -> str:
         done = state.get("written")
         return f"results in {done} are complete" if done else "no results were written"
 
-    return session.run_command(body, interrupted)
+    return session.command(
+        argv, parse_args, lambda args, state: _run(args, t_start, state), interrupted=interrupted
+    )
 
 
 if __name__ == "__main__":

@@ -55,8 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from ssmr_codegen import build, cli, fsutil, layout, montecarlo, session
-from ssmr_codegen.cli import EXIT_BUILD, EXIT_CONFIG, EXIT_FAULT
+from ssmr_codegen import build, cli, fsutil, layout, session, studies
+from ssmr_codegen.cli import EXIT_BUILD, EXIT_FAULT
 from ssmr_codegen.controllers import DECLARATIONS
 from ssmr_codegen.report import study as out_files
 from ssmr_codegen.runtime import analysis, batch, config, engine, sampling
@@ -981,7 +981,7 @@ class Evaluator:
     def tasks(self, cands: list[tuple[int, tuple[float, ...]]]) -> list[list[Any]]:
         jobs = [(k, v, c, d) for k, v in cands for c, d in self.problem.runs]
         if not any(self.problem.in_c(c) for c in range(len(self.problem.cases))):
-            return montecarlo._batches(jobs, BATCH_SIZE, self.slots)  # type: ignore[arg-type]
+            return studies.batches(jobs, BATCH_SIZE, self.slots)  # type: ignore[arg-type]
         # the C batch: an equal share of the generation per worker (its runs take the same
         # time), as many runs per call as that gives (they fill the lanes)
         size = min(C_BATCH_SIZE, -(-len(jobs) // self.slots))
@@ -1346,7 +1346,7 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
             name += "-pareto"
         out = Path(args.out) if args.out is not None else Path("results") / name
         ses = session.OutputSession(args.out, out, is_tune_folder, staging=False)
-    client = montecarlo._connect(args.scheduler) if args.scheduler else None
+    client = studies.connect(args.scheduler) if args.scheduler else None
     state["session"] = ses
     ses.open()
     folder = ses.out
@@ -1363,16 +1363,16 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
         if client is not None or args.workers != 0:
             if client is None:
                 with session.sigint_ignored():
-                    montecarlo._start_fork_server()
-            mc_args = argparse.Namespace(workers=args.workers, scheduler=args.scheduler)
-            client = stack.enter_context(montecarlo._cluster(mc_args, info, client))
+                    studies.start_fork_server()
+            cluster = studies.cluster(args.workers, args.scheduler, info, client)
+            client = stack.enter_context(cluster)
         else:
             info["engine"] = "in this process"
         evaluator = Evaluator(problem, client, lib)
         log = stack.enter_context((folder / LOG).open("ab", buffering=0))
 
         def append(r: dict[str, Any]) -> None:
-            montecarlo._append_rows(log, [r])
+            studies.append_rows(log, [r])
             state["done"] += 1
 
         run, opt = optimise(problem, settings, evaluator, logged, append)
@@ -1485,22 +1485,8 @@ def _strict(x: Any) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     """One-line errors; exit statuses as in the module's docstring."""
-    try:
-        args = parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    state: dict[str, Any] = {}
 
-    def body() -> int:
-        try:
-            return _run(args, state)
-        except cli.RefusedError as exc:
-            raise session.CommandError(str(exc), EXIT_CONFIG) from None
-        finally:
-            if state.get("session") is not None:
-                state["session"].close()
-
-    def interrupted() -> str:
+    def interrupted(state: dict[str, Any]) -> str:
         folder = state.get("folder")
         if folder is None or state.get("complete"):
             return "nothing was written"
@@ -1509,14 +1495,14 @@ def main(argv: list[str] | None = None) -> int:
             f"--resume {folder}"
         )
 
-    def on_error(exc: BaseException) -> None:
+    def on_error(state: dict[str, Any], exc: BaseException) -> None:
         folder = state.get("folder")
         if folder is not None and not state.get("complete"):
             write_marker(
                 folder, state["settings"], "interrupted", state.get("done", 0), state["library"]
             )
 
-    return session.run_command(body, interrupted, on_error)
+    return session.command(argv, parse_args, _run, interrupted=interrupted, on_error=on_error)
 
 
 if __name__ == "__main__":
@@ -1537,6 +1523,9 @@ def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> d
     candidates took to evaluate."""
     import tempfile
 
+    # the peer is the montecarlo command itself (its files included), run as the user would
+    from ssmr_codegen.montecarlo import main as montecarlo_main
+
     more = [] if workers is None else ["--workers", str(workers)]
     with tempfile.TemporaryDirectory(prefix="ssmr-bench-tune-") as tmp:
         out, peer = Path(tmp) / "t", Path(tmp) / "mc"
@@ -1551,7 +1540,7 @@ def bench(evaluations: int = BENCH_EVALUATIONS, workers: int | None = None) -> d
         engine_info = json.loads((out / SUMMARY).read_text())["engine"]
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):
-            code = montecarlo.main(["--config", "paper_mc", "--controllers", "smc", "--n",
+            code = montecarlo_main(["--config", "paper_mc", "--controllers", "smc", "--n",
                                     str(evaluations), "--out", str(peer), *more])  # fmt: skip
         mc_wall = time.perf_counter() - t0
         if code != 0:
