@@ -99,7 +99,10 @@ def test_the_commands_are_shells_over_session_command() -> None:
     """Each command's main is one call of session.command (no copy of the clean-up)."""
     import inspect
 
-    for name in ("simulate", "compare", "montecarlo", "tune"):
+    # tuning, firmware.writer and bench are edited by other sessions now (the lead moves them
+    # after the merge); generate is the developers' tool with plain argparse
+    for name in ("simulate", "compare", "montecarlo", "tune", "side_by_side", "physics",
+                 "fmu.__main__"):  # fmt: skip
         module = importlib_module(name)
         src = inspect.getsource(module.main)
         assert "session.command(" in src and "run_command" not in src, name

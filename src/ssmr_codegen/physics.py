@@ -18,6 +18,7 @@ disk, 2 bad input (nothing written), 4 no compiled library, 130/143 interrupted.
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import math
@@ -412,12 +413,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--figures", help=f"write {FIGURE} into this folder")
     parser.add_argument("--json", help="write every run's figures to this JSON file")
     cli.add_overrides(parser, "override a scenario value for every run (repeatable)")
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
 
-    def body() -> int:
+    def body(args: argparse.Namespace, state: dict[str, Any]) -> int:
         plants = _choices("--plants", args.plants, PLANTS)
         starts = _choices("--starts", args.starts, tuple(STARTS))
         if not (math.isfinite(args.T) and 0 < args.T <= 3600):
@@ -465,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
             session.write_file_atomically("--json", args.json, data, _ours_json, "a physics JSON")
         return 0
 
-    return session.run_command(body)
+    return session.command(argv, parser.parse_args, body)
 
 
 def _plain(v: object) -> object:

@@ -15,6 +15,7 @@ tips the robot over gets a column that says when and why. Writes nothing unless 
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -431,12 +432,8 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the simulated plant of every run: {', '.join(PLANTS)} (default {DEFAULT_PLANT})",
     )
     cli.add_overrides(parser, "override a scenario value for every run (repeatable)")
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
 
-    def body() -> int:
+    def body(args: argparse.Namespace, state: dict[str, Any]) -> int:
         import io
 
         _check_targets(args)
@@ -478,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
                     )  # fmt: skip
         return 0
 
-    return session.run_command(body)
+    return session.command(argv, parser.parse_args, body)
 
 
 if __name__ == "__main__":

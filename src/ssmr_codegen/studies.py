@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 from ssmr_codegen import build, cli, session
@@ -580,8 +581,12 @@ class Runner:
     def __enter__(self) -> Runner:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self._stack.close()
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        # the exception goes into the cluster's context (an interrupted cluster silences
+        # Dask's logging of the messages it can no longer deliver)
+        self._stack.__exit__(t, e, tb)
 
     def run(
         self,

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from ssmr_codegen import build, cli, session
 from ssmr_codegen.firmware import transform
@@ -28,12 +30,8 @@ def main(argv: list[str] | None = None) -> int:
         help=f"output folder (default {writer.DIST_DIR}); an existing one is replaced only "
         "if it is empty or holds earlier FMUs of this tool",
     )
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
 
-    def body() -> int:
+    def body(a: argparse.Namespace, state: dict[str, Any]) -> int:
         out = Path(a.out) if a.out is not None else writer.DIST_DIR
         try:
             paths = writer.write(out, a.config, a.out, a.controller)
@@ -51,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {p}")
         return 0
 
-    return session.run_command(body)
+    return session.command(argv, ap.parse_args, body)
 
 
 if __name__ == "__main__":
