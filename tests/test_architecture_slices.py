@@ -179,6 +179,7 @@ def test_the_named_views_are_the_entries_they_name() -> None:
     assert s[layout.Q] == ("X", "Y", "theta")
     assert s[layout.Q_REF] == ("X_ref", "Y_ref", "theta_ref")
     assert s[layout.ETA] == ("v", "omega")
+    assert s[layout.SHARED] == (*s[layout.Q], *s[layout.Q_REF], *s[layout.ETA])
     assert s[layout.Q][layout.XY] == ("X", "Y")
     assert s[layout.Q_REF][layout.XY] == ("X_ref", "Y_ref")
     assert w[layout.W_WORLD] == ("mu_x", "mu_y", "x_icr", "x_icr_dot")

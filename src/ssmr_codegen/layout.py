@@ -344,6 +344,8 @@ Q = STATE_BLOCK.slice("X", "Y", "theta")
 Q_REF = STATE_BLOCK.slice("X_ref", "Y_ref", "theta_ref")
 #: eta = [v, omega], the body velocities, in x
 ETA = STATE_BLOCK.slice("v", "omega")
+#: [q, q_ref, eta], the states every law shares (the plant and the reference), in x
+SHARED = STATE_BLOCK.slice(*(e.name for e in SHARED_STATES))
 #: [X, Y] of a pose array (N, 3) = [X, Y, theta] (q or q_ref alone)
 XY = within(Q, STATE_BLOCK.slice("X", "Y"))
 #: the true plant in w: [mu_x, mu_y, x_icr, x_icr_dot] (the plant functions' ``world``)

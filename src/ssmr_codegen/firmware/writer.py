@@ -404,7 +404,7 @@ def render(
     sen = s.sensor
     example = {
         "BANNER": head("Example: the closed loop of the scenario against the plant."),
-        "Q0": ", ".join(repr(float(x)) for x in s.initial_state()[0:8]),
+        "Q0": ", ".join(repr(float(x)) for x in s.initial_state()[layout.SHARED]),
         "SENSOR_SD": ", ".join(
             repr(float(x)) for x in (sen.pos_noise, sen.theta_noise, sen.v_noise, sen.omega_noise)
         ),
