@@ -55,6 +55,10 @@ def test_paper_scenario_selects_the_fast_variant() -> None:
         ("gamma_2", 1.5000000000000002),
         ("sigma_1", 0.3),
         ("sigma_2", 0.7),
+        ("kinematics", 1.0),
+        ("kinematics", 2.0),
+        ("kinematics", 3.0),
+        ("command_filter", 1.0),
     ],
 )
 def test_other_options_or_exponents_fall_back_to_generic(key: str, value: float) -> None:
@@ -130,6 +134,29 @@ def test_fast_controller_equals_generic_controller(q, eta, q_ref, ref, xc, scale
     got = [o.copy() for o in lib().controller_function("fast")(*args)]
     for i, (g, v) in enumerate(zip(got, want, strict=True)):
         _close(g, v, STEP_RTOL, f"controller output {i}")
+
+
+def test_fast_variant_has_the_robust_loop_folded_away() -> None:
+    """The fast variant is specialised to the printed tracked point and no command filter
+    (layout.FAST_FIXED): its kinematics and command_filter inputs are ignored, so the X_ICR
+    estimator's lead point and the filtered commands cannot reach its torque. The generic
+    controller does read them (the same inputs give another torque)."""
+    p = paper().params()
+    q, eta = np.array([0.3, -0.2, 0.4]), np.array([0.5, 0.1])
+    q_ref, ref = np.array([0.1, 0.2, 0.6]), np.array([0.6, 0.2, 0.05, -0.01])
+    xc = np.array([0.01, -0.02, 0.5, 0.6, 0.2, 0.3, 0.25, -0.15, -0.1, 0.9, -0.4])
+    blocks, k = [], 0
+    for names in (layout.ROBOT, layout.NOMINAL, layout.GAINS, layout.OPTIONS):
+        blocks.append(p[k : k + len(names)].copy())
+        k += len(names)
+    robust = [b.copy() for b in blocks]
+    robust[3][layout.OPTIONS.index("kinematics")] = 3.0
+    robust[3][layout.OPTIONS.index("command_filter")] = 1.0
+    for variant, same in (("fast", True), ("generic", False)):
+        f = lib().controller_function(variant)
+        printed = f(q, eta, q_ref, ref, xc, *blocks)[0].copy()
+        other = f(q, eta, q_ref, ref, xc, *robust)[0].copy()
+        assert np.array_equal(printed, other) is same, variant
 
 
 # --- the paper run ----------------------------------------------------------------------------

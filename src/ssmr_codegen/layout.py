@@ -414,6 +414,10 @@ FAST_FIXED: dict[str, float] = {
     "friction": float(Friction.SIGN.value),
     "gamma_1": 1.5, "gamma_2": 1.5, "sigma_1": 0.5, "sigma_2": 0.5,
     "plant_friction": float(Friction.SIGN.value),
+    # the tracked point and the command shaping at the printed design (centre of mass, no
+    # filter): the X_ICR estimator's and the filter's 0/1 weights fold away
+    "kinematics": float(Kinematics.COM.value),
+    "command_filter": float(CommandFilter.OFF.value),
 }  # fmt: skip
 
 #: user-facing option names, in selector order (from the enums)
