@@ -123,6 +123,62 @@ def test_kernel_metrics_equal_the_full_metrics_of_simulate() -> None:
     assert XF[0].tobytes() == result.x[-1].tobytes()
 
 
+@pytest.mark.parametrize("variant", ["fast", "generic", "smc"])
+def test_kernel_saturation_count_equals_the_numpy_count(variant: str) -> None:
+    """The C batch's ``saturated`` (samples with |tau_left| or |tau_right| above the limit,
+    t_0 .. t_N) is the count over the recorded series of the same runs, in every lane
+    (scalar, 2 and 4 lanes) and for every limit; no limit counts nothing."""
+    from ssmr_codegen.runtime.presets import overrides
+
+    extra = overrides(variant) if variant == "smc" else []
+    nominal = ["controller.nominal_model='as_printed'"] if variant == "generic" else []
+    study = study_of("paper_mc", ["simulation.T=3", *extra, *nominal], seed=4)
+    s = study.base("ntsmc")
+    lib = build.load()
+    sig = batch.BaseSignals(s)
+    values = [sampling.draw(study.spec, study.seed, i) for i in range(5)]
+    applied = [sampling.apply(s, v, (study.seed, i)).scenario for i, v in enumerate(values)]
+    P = np.array([a.law_params() if variant == "smc" else a.params() for a in applied])
+    if variant != "smc":
+        assert {build.select_variant(p) for p in P} == {variant}
+    args = (
+        s,
+        np.array([a.initial_state() for a in applied]),
+        P,
+        np.array([sig.edits(v) for v in values]),
+        sig.base_rows(),
+    )
+    i_tau = [layout.SIGNALS.index("tau_left"), layout.SIGNALS.index("tau_right")]
+    peaks, taus = [], []
+    for a, v in zip(applied, values, strict=True):
+        blocks: list[np.ndarray] = []
+        keep = blocks.append
+        engine.run(a, lib, lambda b, keep=keep: keep(b.y[:, i_tau].copy()),
+                   signals=sig.for_sample(v))  # fmt: skip
+        tau = np.abs(np.vstack(blocks))
+        assert tau.shape[0] == s.n_steps + 1
+        taus.append(tau)
+        peaks.append(float(tau.max()))
+    kernels = [batch.BatchKernel(lib, variant, lanes=False)]
+    kernels += [batch.BatchKernel(lib, variant, width=w) for w in (2, 4)
+                if batch._kernel(lib, variant).lanes >= w]  # fmt: skip
+    assert len(kernels) >= (1 if variant == "generic" else 2)
+    col = layout.BATCH_OUT.index("saturated")
+    counts = {}
+    for limit in (0.25 * min(peaks), 0.5 * max(peaks), max(peaks), 0.0):
+        want = [int(np.count_nonzero((t > limit).any(axis=1))) for t in taus]
+        counts[limit] = sum(want)
+        for kernel in kernels:
+            R, _ = kernel(*args, tau_limit=limit)
+            assert [int(r) for r in R[:, col]] == want, (kernel.name, limit)
+            for r, a, w in zip(R, applied, want, strict=True):
+                assert batch.saturation_duty(r, a) == w / (s.n_steps + 1)
+    assert 0 < counts[0.5 * max(peaks)] < len(taus) * (s.n_steps + 1)  # a partial duty
+    assert counts[max(peaks)] == 0
+    R, _ = kernels[0](*args)
+    assert not R[:, col].any()
+
+
 def test_kernel_refuses_mismatched_inputs() -> None:
     s = config.load("paper", ["simulation.T=1"])
     lib = build.load()

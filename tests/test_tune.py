@@ -373,12 +373,16 @@ def test_draws_run_as_in_a_monte_carlo_study_on_one_set_of_signals() -> None:
     assert len(cache) == 1  # the base's signals, adjusted per draw: not one set per run
 
 
-@pytest.mark.parametrize("controller", ["smc", "ntsmc"])
+@pytest.mark.parametrize(
+    ("controller", "tau_max"), [("smc", None), ("ntsmc", None), ("ntsmc", 150.0), ("smc", 60.0)]
+)
 def test_candidates_in_the_c_batch_give_the_rows_of_run_case_bit_for_bit(
-    controller: str, monkeypatch: pytest.MonkeyPatch
+    controller: str, tau_max: float | None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Several candidates (each its own gains) x draws in one C call, in lanes or not:
-    every row is run_case's, and run_case is not called (no silent fallback)."""
+    every row is run_case's, and run_case is not called (no silent fallback). With
+    --tau-max the saturation duty is counted in C (the NumPy count of run_case: the same
+    bits)."""
     from ssmr_codegen import build
     from ssmr_codegen.runtime import sampling
     from ssmr_codegen.runtime.presets import overrides
@@ -388,7 +392,7 @@ def test_candidates_in_the_c_batch_give_the_rows_of_run_case_bit_for_bit(
     settings = {"controller": controller, "gains": None, "bounds": []}
     gains = tune.make_gains(settings, s)
     problem = tune.Problem("c", controller, (tune.Case("paper_mc", s, spec, 3),), gains,
-                           "final_position_error_m", (), "mean", 7)  # fmt: skip
+                           "final_position_error_m", (), "mean", 7, tau_max)  # fmt: skip
     assert problem.in_c(0)
     cands = [problem.values(u) for u in np.random.default_rng(3).random((3, len(gains)))]
     jobs = [(k, v, 0, d) for k, v in enumerate(cands) for d in range(3)]
@@ -410,5 +414,5 @@ def test_candidates_in_the_c_batch_give_the_rows_of_run_case_bit_for_bit(
                 nan = isinstance(v, float) and math.isnan(v) and math.isnan(row[key])
                 assert nan or row[key] == v, (key, v, row[key])
     assert calls[0] == 0
-    # a torque limit: the saturation duty is counted by the NumPy path, not the C batch
-    assert not dataclasses.replace(problem, tau_max=150.0).in_c(0)
+    duties = {row["saturation_duty"] for row in want}
+    assert duties == {0.0} if tau_max is None else len(duties - {0.0, 1.0}) > 0, duties

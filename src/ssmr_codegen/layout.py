@@ -397,6 +397,7 @@ BATCH_OUT = (
     "S_2_last_above",
     "final_pos",  # |e| at t_N
     "final_e_theta",  # e_theta at t_N (not wrapped)
+    "saturated",  # samples with |tau_left| or |tau_right| > the torque limit (cfg[3])
 )
 
 #: RK4 samples of w per step: at t, t + h/2 and t + h

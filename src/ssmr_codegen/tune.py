@@ -204,10 +204,9 @@ class Problem:
         return base, sampling.apply(base, sample, (self.seed, draw)).scenario, sample
 
     def in_c(self, case_index: int) -> bool:
-        """Whether the runs of a case go through the C batch (:func:`batch.batchable`):
-        only without --tau-max, whose saturation duty the C reduction does not count (the
-        duty under no limit is 0 exactly, as :class:`Saturation` gives it)."""
-        return self.tau_max is None and batch.batchable(self.cases[case_index].base)
+        """Whether the runs of a case go through the C batch (:func:`batch.batchable`),
+        which also counts the saturation duty of --tau-max."""
+        return batch.batchable(self.cases[case_index].base)
 
 
 # --- running candidates (in the workers) ---------------------------------------------------
@@ -349,7 +348,8 @@ def run_in_c(
         n = len(members)
         cut = n if n % kernel.lanes > kernel.lanes // 2 else n - n % kernel.lanes
         parts = [(kernel, 0, cut), (batch._kernel(lib, variant, False), cut, n)]
-        R = np.vstack([k(base, x0[a:b], P[a:b], E[a:b], B)[0] for k, a, b in parts if b > a])
+        limit = NO_TAU_LIMIT if problem.tau_max is None else problem.tau_max
+        R = np.vstack([k(base, x0[a:b], P[a:b], E[a:b], B, limit)[0] for k, a, b in parts if b > a])
         for (pos, s, _, _), r in zip(members, R, strict=True):
             k, v, _, d = jobs[pos]
             if r[batch._OUT["status"]] != 0.0:  # diverged: the NumPy path names the fault
@@ -359,7 +359,8 @@ def run_in_c(
             row[TV] = 0.5 * (
                 row["chattering_index_left_Nm_per_s"] + row["chattering_index_right_Nm_per_s"]
             )
-            row[SATURATION] = 0.0  # no limit (Problem.in_c): as Saturation.duty() gives it
+            # counted in C as Saturation counts it (0 exactly without a limit)
+            row[SATURATION] = batch.saturation_duty(r, s) if problem.tau_max is not None else 0.0
             out[pos] = (k, c, d, {**row, "diverged": False, "fault": ""})
     assert all(r is not None for r in out)
     return [r for r in out if r is not None]

@@ -362,9 +362,11 @@ def _reduction_helpers(prefix: str) -> str:
     update = (
         "static void {upd}(casadi_real* o, casadi_real* work, casadi_int block,\n"
         "    const casadi_real* y, casadi_int k, casadi_int i, casadi_int m, int after,\n"
-        "    casadi_real tol, casadi_real* prev, casadi_int* na, casadi_int* nd) {{\n"
+        "    casadi_real tol, casadi_real lim, casadi_real* prev, casadi_int* na,\n"
+        "    casadi_int* nd) {{\n"
         "  casadi_real tl = y[{tl}], tr = y[{tr}], a;\n"
         "  int c;\n"
+        "  if (fabs(tl) > lim || fabs(tr) > lim) o[{sat}] += 1.0;\n"
         "  if (after) {{\n"
         "    a = hypot(y[{ex}], y[{ey}]);\n"
         "    work[(*na)++] = a * a;\n"
@@ -392,7 +394,7 @@ def _reduction_helpers(prefix: str) -> str:
         upd=f"{prefix}_update", tl=i_tl, tr=i_tr, ex=i_ex, ey=i_ey, s1=i_s1, s2=i_s2,
         pmax=o["pos_max_after"], tmaxa=o["tau_max_after"], s1max=o["S_1_max_after"],
         s2max=o["S_2_max_after"], cnt=o["count_after"], tmax=o["tau_max"],
-        last1=o["S_1_last_above"],
+        last1=o["S_1_last_above"], sat=o["saturated"],
     )  # fmt: skip
     # the block's sums, in the order of NumPy's reductions of runtime/analysis.py: the
     # energy sums the (m, 2) column-major squares as one array, skipping t_N
@@ -462,7 +464,8 @@ def batch_loop(
         f" * the exogenous rows), B: {len(BATCH_ROWS)} rows of 3n + 1 columns, row r at B + r *"
         " ldb\n"
         " * (w at the RK4 samples of every step, then at t_N; the sample times; the\n"
-        " * schedules' own values), cfg = {h, t_after, reaching tolerance}, block: samples per\n"
+        " * schedules' own values), cfg = {h, t_after, reaching tolerance, torque limit of the\n"
+        " * saturation count}, block: samples per\n"
         f" * reduction block, work[5 * block]. Writes R[{len(BATCH_OUT)} x ns] and the final"
         f" states XF[{nx} x ns].\n"
         " * Returns 0, or -1 if a step failed to evaluate. */\n"
@@ -485,7 +488,7 @@ def batch_loop(
         + f"  casadi_int iw[{max(sz_iw, 1)}];\n"
         + f"  casadi_real w[{max(sz_w, 1)}];\n"
         + f"  casadi_real x[{nx}], xn[{nx}], xd[{nx}], y[{ny}], wk[{3 * nw}], prev[2];\n"
-        + "  casadi_real h = cfg[0], t_after = cfg[1], tol = cfg[2];\n"
+        + "  casadi_real h = cfg[0], t_after = cfg[1], tol = cfg[2], lim = cfg[3];\n"
         + "  casadi_int s, k, k0, i, m, j, c, q, na, nd;\n"
         + "  for (s = 0; s < ns; ++s) {\n"
         + f"    const casadi_real* E = E0 + {len(BATCH_EDITS)} * s;\n"
@@ -514,7 +517,7 @@ def batch_loop(
         + "        }\n"
         + f"        {loop}_batch_update(o, work, block, y, k, i, m,"
         + " (casadi_real)k * h >= t_after,\n"
-        + "            tol, prev, &na, &nd);\n"
+        + "            tol, lim, prev, &na, &nd);\n"
         + f"        for (q = 0; q < {nx}; ++q) x[q] = xn[q];\n"
         + "      }\n"
         + f"      {loop}_batch_close(o, work, block, m, na, nd, 0, h);\n"
@@ -531,7 +534,7 @@ def batch_loop(
         + "    na = nd = 0;\n"
         + f"    {loop}_batch_update(o, work, block, y, n, 0, 1,"
         + " (casadi_real)n * h >= t_after, tol,\n"
-        + "        prev, &na, &nd);\n"
+        + "        lim, prev, &na, &nd);\n"
         + f"    {loop}_batch_close(o, work, block, 1, na, nd, 1, h);\n"
         + f"    o[{o['steps']}] = (casadi_real)n;\n"
         + f"    o[{o['final_pos']}] = hypot(y[{i_ex}], y[{i_ey}]);\n"
@@ -596,7 +599,7 @@ def lane_batch(
         + f"  const casadi_real* Es[{L}];\n  const casadi_real* ps[{L}];\n"
         + f"  casadi_real* os[{L}];\n"
         + f"  casadi_int na[{L}], nd[{L}], ss[{L}];\n  int alive[{L}], l;\n"
-        + "  casadi_real h = cfg[0], t_after = cfg[1], tol = cfg[2];\n"
+        + "  casadi_real h = cfg[0], t_after = cfg[1], tol = cfg[2], lim = cfg[3];\n"
         + "  casadi_int g, k, k0, i, m, j, c, q;\n"
         + "  const casadi_real* E;\n  casadi_real* o;\n"
         + "  hv = ssmr_vb(h);\n"
@@ -635,7 +638,7 @@ def lane_batch(
         + f"            for (q = 0; q < {ny}; ++q) y[q] = yv[q][l];\n"
         + f"            if ({loop}_sane(xn, y)) {{\n"
         + f"              {pre}_update(os[l], work + 5 * block * l, block, y, k, i, m,\n"
-        + "                  (casadi_real)k * h >= t_after, tol, prev[l], &na[l], &nd[l]);\n"
+        + "                  (casadi_real)k * h >= t_after, tol, lim, prev[l], &na[l], &nd[l]);\n"
         + f"              for (q = 0; q < {nx}; ++q) xl[l][q] = xn[q];\n"
         + "            } else {\n"
         + f"              os[l][{o['status']}] = 1.0;\n"
@@ -668,7 +671,7 @@ def lane_batch(
         + "      na[l] = nd[l] = 0;\n"
         + f"      {pre}_update(o, work + 5 * block * l, block, y, n, 0, 1,"
         + " (casadi_real)n * h >= t_after,\n"
-        + "          tol, prev[l], &na[l], &nd[l]);\n"
+        + "          tol, lim, prev[l], &na[l], &nd[l]);\n"
         + f"      {pre}_close(o, work + 5 * block * l, block, 1, na[l], nd[l], 1, h);\n"
         + f"      o[{o['steps']}] = (casadi_real)n;\n"
         + f"      o[{o['final_pos']}] = hypot(y[{sig['e_x']}], y[{sig['e_y']}]);\n"

@@ -392,9 +392,12 @@ class BatchKernel:
         P: np.ndarray,
         E: np.ndarray,
         B: np.ndarray,
+        tau_limit: float = math.inf,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Run samples x0 (ns, nx), P (ns, n_params), E (ns, len(BATCH_EDITS)) on the base
         rows B of ``scenario``'s signals: (R (ns, len(BATCH_OUT)), final states (ns, nx)).
+        ``tau_limit`` (N m): R's ``saturated`` counts the samples with |tau_left| or
+        |tau_right| above it (none for the default, no limit); :func:`saturation_duty`.
         Re-entrant: each call has its own work array, and ctypes releases the GIL."""
         sim = scenario.simulation
         n = scenario.n_steps
@@ -405,7 +408,7 @@ class BatchKernel:
         if B.shape != (len(layout.BATCH_ROWS), 3 * n + 1) or not B.flags.c_contiguous:
             raise ValueError(f"{self.name}: B must be row-major ({len(layout.BATCH_ROWS)}, 3n + 1)")
         t_after = sim.transient if sim.transient <= n * sim.dt else -math.inf
-        cfg = np.array([sim.dt, t_after, sim.reaching_tolerance])
+        cfg = np.array([sim.dt, t_after, sim.reaching_tolerance, tau_limit])
         x0, P, E = (np.ascontiguousarray(a, dtype=float) for a in (x0, P, E))
         R = np.zeros((ns, len(layout.BATCH_OUT)))
         XF = np.zeros((ns, nx))
@@ -448,6 +451,13 @@ def metrics_of(out: np.ndarray, s: Scenario) -> dict[str, Any]:
         "reaching_time_s": reach,
         "max_abs_S_after_transient": [o["S_1_max_after"], o["S_2_max_after"]],
     }
+
+
+def saturation_duty(out: np.ndarray, s: Scenario) -> float:
+    """The share of a run's samples (t_0 .. t_N) whose torque exceeded the C batch's
+    ``tau_limit`` on either side, from a row of the C batch: the same integer counts, and so
+    the same bits, as counting over the recorded samples in NumPy."""
+    return int(out[_OUT["saturated"]]) / (s.n_steps + 1)
 
 
 def _finish_row(
