@@ -247,3 +247,41 @@ def test_translate_refuses_what_it_cannot_vectorise() -> None:
     bad = ok.replace("  a1=sin(a0);\n", "  a1=casadi_f1(arg1, res1, iw, w, 0);\n")
     assert lanes.translate(bad + wrapper, "f", "f_lanes") is None
     assert lanes.translate(ok, "f", "f_lanes") is None  # no exported wrapper
+
+
+def test_run_kernel_gives_the_scalar_rows_for_any_count() -> None:
+    """run_kernel runs whole lane groups in lanes and a short remainder in the scalar batch:
+    any number of samples gives the scalar batch's rows, bit for bit."""
+    study = study_of("paper_mc", ["simulation.T=1"], seed=13)
+    s = study.base("ntsmc")
+    lib = build.load()
+    sig = batch.BaseSignals(s)
+    values = [sampling.draw(study.spec, study.seed, i) for i in range(9)]
+    applied = [sampling.apply(s, v, (study.seed, i)).scenario for i, v in enumerate(values)]
+    x0 = np.array([a.initial_state() for a in applied])
+    P = np.array([a.params() for a in applied])
+    E = np.array([sig.edits(v) for v in values])
+    B = sig.base_rows()
+    scalar = batch.BatchKernel(lib, "fast", lanes=False)(s, x0, P, E, B)[0]
+    for n in range(1, 10):
+        got = batch.run_kernel(lib, "fast", True, s, x0[:n], P[:n], E[:n], B)
+        assert got.tobytes() == scalar[:n].tobytes(), n
+
+
+def test_study_tasks_are_whole_lane_groups() -> None:
+    """The guided tasks of a study (montecarlo._batches) shrink towards the end in whole
+    lane groups of the C batch, so no lane of a task's last group runs empty; every run is
+    in one task, in order; a batch size below a lane group is kept as asked."""
+    from ssmr_codegen import montecarlo
+
+    g = batch.LANE_GROUP
+    for n, size, workers in ((1000, 25, 2), (997, 25, 2), (300, 40, 1), (7, 25, 2), (50, 8, 3)):
+        runs = list(range(n))
+        tasks = montecarlo._batches(runs, size, workers)
+        assert [r for t in tasks for r in t] == runs
+        assert all(len(t) % g == 0 and 0 < len(t) <= size for t in tasks[:-1]), (n, size)
+        assert len(tasks[-1]) <= max(size, g)
+        # guided: the tail is shorter than the head
+        assert len(tasks) == 1 or len(tasks[-1]) <= len(tasks[0])
+    assert {len(t) for t in montecarlo._batches(list(range(10)), 1, 2)} == {1}
+    assert {len(t) for t in montecarlo._batches(list(range(10)), 3, 2)} <= {1, 2, 3}

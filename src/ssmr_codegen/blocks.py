@@ -11,6 +11,7 @@ import enum
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import cached_property
 
 
 class Option(enum.Enum):
@@ -59,7 +60,7 @@ class Entry:
     doc: str = ""
     open_range: bool = False
 
-    @property
+    @cached_property  # packing a run's parameters reads it for every entry
     def section_field(self) -> tuple[str, str, int | None]:
         """(section, field, index or None) of :attr:`source`."""
         m = re.fullmatch(r"(\w+)\.(\w+)(?:\[(\d+)\])?", self.source)

@@ -332,11 +332,15 @@ def _progress(total: int, t0: float, done0: int) -> Callable[[int], None]:
 
 def _batches(runs: list[Run], size: int, workers: int) -> list[list[Run]]:
     """Tasks of at most ``size`` runs, shrinking towards the end (guided scheduling): the
-    last tasks are short, so no worker idles long while another finishes a big one."""
-    out, k = [], 0
+    last tasks are short, so no worker idles long while another finishes a big one. From
+    ``size`` >= batch.LANE_GROUP on, a task is whole lane groups of the C batch (the last
+    one excepted), so that shrinking leaves no SIMD lane empty."""
+    out, k, g = [], 0, batch.LANE_GROUP
     while k < len(runs):
         left = len(runs) - k
         n = max(1, min(size, -(-left // (4 * workers))))
+        if size >= g:
+            n = min(left, max(g, n - n % g))
         out.append(runs[k : k + n])
         k += n
     return out

@@ -493,9 +493,10 @@ def run_samples(
     cache = [] if cache is None else cache
     rows: list[dict[str, Any] | None] = [None] * len(runs)
     groups: dict[tuple[str, str], list[tuple[int, dict[str, Any], Scenario, np.ndarray]]] = {}
+    in_c = {c: batchable(study.base(c)) for c in {c for _, c in runs}}
     for pos, (index, controller) in enumerate(runs):
         base = study.base(controller)
-        if not batchable(base):
+        if not in_c[controller]:
             rows[pos] = run_one(study, index, controller, lib, _signals(cache, base))
             continue
         values = sampling.draw(study.spec, study.seed, index)
@@ -511,14 +512,13 @@ def run_samples(
     for (controller, variant), members in groups.items():
         base = study.base(controller)
         signals = _signals(cache, base)
-        kernel = _kernel(lib, variant, lanes)
         names = study.spec.names
         x0 = np.array([a.initial_state() for _, _, a, _ in members])
         P = np.array([p for _, _, _, p in members])
         E = np.array([signals.edits({k: r[k] for k in names}) for _, r, _, _ in members])
         B = signals.base_rows()
         t0 = time.perf_counter()
-        R, _ = kernel(base, x0, P, E, B)
+        R = run_kernel(lib, variant, lanes, base, x0, P, E, B)
         if timings is not None:
             timings["c_s"] = timings.get("c_s", 0.0) + time.perf_counter() - t0
         for (pos, row, applied, _), out in zip(members, R, strict=True):
@@ -529,6 +529,33 @@ def run_samples(
             rows[pos] = row
     assert all(r is not None for r in rows)
     return [r for r in rows if r is not None]
+
+
+#: the widest lane group of the C batch (4 samples a vector step with AVX2): tasks of a
+#: multiple of it leave no lane empty
+LANE_GROUP = 4
+
+
+def run_kernel(
+    lib: build.Library,
+    variant: str,
+    lanes: bool,
+    scenario: Scenario,
+    x0: np.ndarray,
+    P: np.ndarray,
+    E: np.ndarray,
+    B: np.ndarray,
+    tau_limit: float = math.inf,
+) -> np.ndarray:
+    """R of :class:`BatchKernel` for these samples, in lanes where they pay: a remainder
+    that fills at most half of the last lane group runs in the scalar batch (a spare lane
+    costs as much as a used one; the bits are the same either way)."""
+    kernel = _kernel(lib, variant, lanes)
+    n = len(x0)
+    cut = n if n % kernel.lanes > kernel.lanes // 2 else n - n % kernel.lanes
+    parts = [(kernel, 0, cut), (_kernel(lib, variant, False), cut, n)]
+    R = [k(scenario, x0[a:b], P[a:b], E[a:b], B, tau_limit)[0] for k, a, b in parts if b > a]
+    return R[0] if len(R) == 1 else np.vstack(R)
 
 
 #: each loaded library's kernels, by (variant, lanes)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from statistics import NormalDist
 from typing import Any
 
@@ -390,7 +391,12 @@ def composed(offset: float, schedule: str) -> str:
     """``offset + (schedule)``: the schedule in its canonical form (its syntax tree printed
     back, so the same operations in the same order), without the comments and line breaks
     that would otherwise swallow the closing parenthesis."""
-    return f"{offset!r} + ({expr.canonical(schedule)})"
+    return f"{offset!r} + ({_canonical(schedule)})"
+
+
+#: a study composes every sample's offset with the same few base schedules: parse and
+#: print each once (expr.canonical is a function of the text alone)
+_canonical = lru_cache(maxsize=64)(expr.canonical)
 
 
 def sensor_seed(study_seed: int, index: int, base_seed: int) -> int:
