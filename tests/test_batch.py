@@ -285,3 +285,20 @@ def test_study_tasks_are_whole_lane_groups() -> None:
         assert len(tasks) == 1 or len(tasks[-1]) <= len(tasks[0])
     assert {len(t) for t in montecarlo._batches(list(range(10)), 1, 2)} == {1}
     assert {len(t) for t in montecarlo._batches(list(range(10)), 3, 2)} <= {1, 2, 3}
+
+
+def test_sin_and_cos_of_one_value_are_paired_only_while_it_is_unchanged() -> None:
+    from ssmr_codegen.codegen import lanes
+
+    lines = [
+        "  a001=ssmr_vcos(a000);",
+        "  a002=(a001*a001);",
+        "  a000=ssmr_vsin(a000);",  # reads a000 before writing it: the same value
+        "  a003=ssmr_vsin(a002);",
+        "  a002=(a003+a003);",  # a002 changes: the next cos is of another value
+        "  a004=ssmr_vcos(a002);",
+    ]
+    out = lanes.paired_sincos(lines)
+    assert out[0] == "  ssmr_v t000;"
+    assert out[1] == "  ssmr_vsincos(a000,&t000,&a001);" and out[3] == "  a000=t000;"
+    assert out[4:] == lines[3:]

@@ -108,6 +108,12 @@ PRELUDE = (
         "  return r;\n}\n"
         for f in UNARY
     )
+    + "/* sin and cos of one argument in one loop, which GCC merges into one sincos call per\n"
+    " * lane (the scalar step gets the same merge): the scalar bits, one libm call fewer */\n"
+    "static inline void ssmr_vsincos(ssmr_v x, ssmr_v* s, ssmr_v* c) {\n"
+    "  ssmr_v rs = SSMR_VZ, rc = SSMR_VZ;\n  int l;\n"
+    "  for (l = 0; l < SSMR_LANES; ++l) {\n    rs[l] = sin(x[l]);\n    rc[l] = cos(x[l]);\n  }\n"
+    "  *s = rs;\n  *c = rc;\n}\n"
     + "".join(
         f"static inline ssmr_v ssmr_v{f}(ssmr_v x, ssmr_v y) {{\n"
         "  ssmr_v r = SSMR_VZ;\n  int l;\n"
@@ -153,7 +159,44 @@ def translate(code: str, step: str, name: str) -> str | None:
                 break
         else:
             return None
+    out = paired_sincos(out)
     return f"static int {name}(const ssmr_v** arg, ssmr_v** res) {{\n" + "\n".join(out) + "\n}\n"
+
+
+_TRIG = re.compile(rf"^  ({_A})=ssmr_v(sin|cos)\(({_A})\);$")
+_ASSIGNED = re.compile(rf"^  ({_A})=")
+
+
+def paired_sincos(lines: list[str]) -> list[str]:
+    """Each sin of an argument with the next cos of the same value (or cos, then sin) as one
+    ``ssmr_vsincos`` at the first of the two: the other result waits in a temporary until
+    the second statement, which then copies it. Only where the argument is not assigned in
+    between, so both see the value they saw before; each lane's results are unchanged."""
+    out = list(lines)
+    temps: list[str] = []
+    done: set[int] = set()
+    for i, line in enumerate(out):
+        m = _TRIG.match(line)
+        if m is None or i in done:
+            continue
+        dst, fn, arg = m[1], m[2], m[3]
+        other = "cos" if fn == "sin" else "sin"
+        for j in range(i + 1, len(out)):
+            n = _TRIG.match(out[j])
+            if n is not None and n[2] == other and n[3] == arg and j not in done:
+                tmp = f"t{len(temps):03d}"
+                temps.append(tmp)
+                s, c = (dst, tmp) if fn == "sin" else (tmp, dst)
+                out[i] = f"  ssmr_vsincos({arg},&{s},&{c});"
+                out[j] = f"  {n[1]}={tmp};"
+                done |= {i, j}
+                break
+            a = _ASSIGNED.match(out[j])
+            if a is not None and a[1] == arg:
+                break
+    if temps:
+        out.insert(0, f"  ssmr_v {', '.join(temps)};")
+    return out
 
 
 def for_width(section: str, width: int, loop: str) -> str:
