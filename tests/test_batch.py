@@ -123,6 +123,62 @@ def test_kernel_metrics_equal_the_full_metrics_of_simulate() -> None:
     assert XF[0].tobytes() == result.x[-1].tobytes()
 
 
+@pytest.mark.parametrize("variant", ["fast", "generic", "smc"])
+def test_kernel_saturation_count_equals_the_numpy_count(variant: str) -> None:
+    """The C batch's ``saturated`` (samples with |tau_left| or |tau_right| above the limit,
+    t_0 .. t_N) is the count over the recorded series of the same runs, in every lane
+    (scalar, 2 and 4 lanes) and for every limit; no limit counts nothing."""
+    from ssmr_codegen.runtime.presets import overrides
+
+    extra = overrides(variant) if variant == "smc" else []
+    nominal = ["controller.nominal_model='as_printed'"] if variant == "generic" else []
+    study = study_of("paper_mc", ["simulation.T=3", *extra, *nominal], seed=4)
+    s = study.base("ntsmc")
+    lib = build.load()
+    sig = batch.BaseSignals(s)
+    values = [sampling.draw(study.spec, study.seed, i) for i in range(5)]
+    applied = [sampling.apply(s, v, (study.seed, i)).scenario for i, v in enumerate(values)]
+    P = np.array([a.law_params() if variant == "smc" else a.params() for a in applied])
+    if variant != "smc":
+        assert {build.select_variant(p) for p in P} == {variant}
+    args = (
+        s,
+        np.array([a.initial_state() for a in applied]),
+        P,
+        np.array([sig.edits(v) for v in values]),
+        sig.base_rows(),
+    )
+    i_tau = [layout.SIGNALS.index("tau_left"), layout.SIGNALS.index("tau_right")]
+    peaks, taus = [], []
+    for a, v in zip(applied, values, strict=True):
+        blocks: list[np.ndarray] = []
+        keep = blocks.append
+        engine.run(a, lib, lambda b, keep=keep: keep(b.y[:, i_tau].copy()),
+                   signals=sig.for_sample(v))  # fmt: skip
+        tau = np.abs(np.vstack(blocks))
+        assert tau.shape[0] == s.n_steps + 1
+        taus.append(tau)
+        peaks.append(float(tau.max()))
+    kernels = [batch.BatchKernel(lib, variant, lanes=False)]
+    kernels += [batch.BatchKernel(lib, variant, width=w) for w in (2, 4)
+                if batch._kernel(lib, variant).lanes >= w]  # fmt: skip
+    assert len(kernels) >= (1 if variant == "generic" else 2)
+    col = layout.BATCH_OUT.index("saturated")
+    counts = {}
+    for limit in (0.25 * min(peaks), 0.5 * max(peaks), max(peaks), 0.0):
+        want = [int(np.count_nonzero((t > limit).any(axis=1))) for t in taus]
+        counts[limit] = sum(want)
+        for kernel in kernels:
+            R, _ = kernel(*args, tau_limit=limit)
+            assert [int(r) for r in R[:, col]] == want, (kernel.name, limit)
+            for r, a, w in zip(R, applied, want, strict=True):
+                assert batch.saturation_duty(r, a) == w / (s.n_steps + 1)
+    assert 0 < counts[0.5 * max(peaks)] < len(taus) * (s.n_steps + 1)  # a partial duty
+    assert counts[max(peaks)] == 0
+    R, _ = kernels[0](*args)
+    assert not R[:, col].any()
+
+
 def test_kernel_refuses_mismatched_inputs() -> None:
     s = config.load("paper", ["simulation.T=1"])
     lib = build.load()
@@ -191,3 +247,58 @@ def test_translate_refuses_what_it_cannot_vectorise() -> None:
     bad = ok.replace("  a1=sin(a0);\n", "  a1=casadi_f1(arg1, res1, iw, w, 0);\n")
     assert lanes.translate(bad + wrapper, "f", "f_lanes") is None
     assert lanes.translate(ok, "f", "f_lanes") is None  # no exported wrapper
+
+
+def test_run_kernel_gives_the_scalar_rows_for_any_count() -> None:
+    """run_kernel runs whole lane groups in lanes and a short remainder in the scalar batch:
+    any number of samples gives the scalar batch's rows, bit for bit."""
+    study = study_of("paper_mc", ["simulation.T=1"], seed=13)
+    s = study.base("ntsmc")
+    lib = build.load()
+    sig = batch.BaseSignals(s)
+    values = [sampling.draw(study.spec, study.seed, i) for i in range(9)]
+    applied = [sampling.apply(s, v, (study.seed, i)).scenario for i, v in enumerate(values)]
+    x0 = np.array([a.initial_state() for a in applied])
+    P = np.array([a.params() for a in applied])
+    E = np.array([sig.edits(v) for v in values])
+    B = sig.base_rows()
+    scalar = batch.BatchKernel(lib, "fast", lanes=False)(s, x0, P, E, B)[0]
+    for n in range(1, 10):
+        got = batch.run_kernel(lib, "fast", True, s, x0[:n], P[:n], E[:n], B)
+        assert got.tobytes() == scalar[:n].tobytes(), n
+
+
+def test_study_tasks_are_whole_lane_groups() -> None:
+    """The guided tasks of a study (studies.batches) shrink towards the end in whole
+    lane groups of the C batch, so no lane of a task's last group runs empty; every run is
+    in one task, in order; a batch size below a lane group is kept as asked."""
+    from ssmr_codegen import studies
+
+    g = batch.LANE_GROUP
+    for n, size, workers in ((1000, 25, 2), (997, 25, 2), (300, 40, 1), (7, 25, 2), (50, 8, 3)):
+        runs = list(range(n))
+        tasks = studies.batches(runs, size, workers)
+        assert [r for t in tasks for r in t] == runs
+        assert all(len(t) % g == 0 and 0 < len(t) <= size for t in tasks[:-1]), (n, size)
+        assert len(tasks[-1]) <= max(size, g)
+        # guided: the tail is shorter than the head
+        assert len(tasks) == 1 or len(tasks[-1]) <= len(tasks[0])
+    assert {len(t) for t in studies.batches(list(range(10)), 1, 2)} == {1}
+    assert {len(t) for t in studies.batches(list(range(10)), 3, 2)} <= {1, 2, 3}
+
+
+def test_sin_and_cos_of_one_value_are_paired_only_while_it_is_unchanged() -> None:
+    from ssmr_codegen.codegen import lanes
+
+    lines = [
+        "  a001=ssmr_vcos(a000);",
+        "  a002=(a001*a001);",
+        "  a000=ssmr_vsin(a000);",  # reads a000 before writing it: the same value
+        "  a003=ssmr_vsin(a002);",
+        "  a002=(a003+a003);",  # a002 changes: the next cos is of another value
+        "  a004=ssmr_vcos(a002);",
+    ]
+    out = lanes.paired_sincos(lines)
+    assert out[0] == "  ssmr_v t000;"
+    assert out[1] == "  ssmr_vsincos(a000,&t000,&a001);" and out[3] == "  a000=t000;"
+    assert out[4:] == lines[3:]
