@@ -23,13 +23,11 @@ REPRODUCED = [
     "paper", "paper_sin", "paper_sampled", "paper_mc", "corrected", "figure_eight",
     "lane_change", "recorded_drive", "paper_realistic", "robust_realistic",
 ]  # fmt: skip
+#: the MuJoCo ones, which the folder's MuJoCo example (mujoco_main.c) reproduces
+ON_MUJOCO = ["paper_mujoco", "paper_mujoco_rest", "robust_mujoco", "robust_mujoco_realistic"]
 #: and those it cannot, with the reason the writer prints: the slip plant runs continuous
-#: only (no sampled run to reproduce), the MuJoCo plant needs MuJoCo's library
-NARROWED = {
-    "robust": "slip", "robust_mc": "slip",
-    "paper_mujoco": "mujoco", "paper_mujoco_rest": "mujoco", "robust_mujoco": "mujoco",
-    "robust_mujoco_realistic": "mujoco",
-}  # fmt: skip
+#: only (no sampled run to reproduce)
+NARROWED = {"robust": "slip", "robust_mc": "slip"}
 
 
 def _example_error(fw: Path, exe: Path) -> tuple[float, str]:
@@ -160,14 +158,14 @@ def test_every_shipped_scenario_is_reproduced_by_the_example_or_says_why_not(
 
     for name in config.shipped_scenarios():
         differs = writer.example_differs(config.load(name))
-        if name in REPRODUCED:
+        if name in REPRODUCED or name in ON_MUJOCO:  # MuJoCo's by the MuJoCo example
             assert differs == [], (name, differs)
         else:
             assert name in NARROWED, (name, differs)
             model = NARROWED[name]
             why = f'[plant] model = "{model}": {writer.NOT_REPRODUCED[model]}'
             assert differs == [why], (name, differs)
-    assert sorted(REPRODUCED + list(NARROWED)) == sorted(config.shipped_scenarios())
+    assert sorted(REPRODUCED + ON_MUJOCO + list(NARROWED)) == sorted(config.shipped_scenarios())
     assert writer.main(["--scenario", "paper_realistic", "--out", str(tmp_path / "fw")]) == 0
     assert "note:" not in capsys.readouterr().out
     assert writer.main(["--scenario", "robust", "--out", str(tmp_path / "fw")]) == 0
@@ -175,10 +173,19 @@ def test_every_shipped_scenario_is_reproduced_by_the_example_or_says_why_not(
     assert "note: the example main.c runs the paper's constrained plant" in out
     assert 'model = "slip": simulate runs the slip plant in continuous mode only' in out
     readme = (tmp_path / "fw" / "README.md").read_text()
-    assert "robust_mujoco" in readme and "continuous mode only" in readme
-    assert "This scenario is not reproduced" in readme
+    assert "continuous mode only" in readme and "This scenario is not reproduced" in readme
+    assert "The MuJoCo example" not in readme
+    assert not any(f.startswith("mujoco_") for f in writer.render("robust").files)
     assert "Not so for this scenario" in (tmp_path / "fw" / "main.c").read_text()
     assert "Not so for" not in writer.render("paper_realistic").files["main.c"]
+    # a MuJoCo scenario: no narrowing, a note pointing at its own example
+    assert writer.main(["--scenario", "robust_mujoco", "--out", str(tmp_path / "mj")]) == 0
+    out = capsys.readouterr().out
+    assert "runs the paper's constrained plant, so its printed error is not" not in out
+    assert "make example-mujoco MUJOCO_DIR=" in out
+    readme = (tmp_path / "mj" / "README.md").read_text()
+    assert "## The MuJoCo example" in readme and "ssmr_example_mujoco" in readme
+    assert "mujoco_model.xml" in json.loads((tmp_path / "mj" / writer.MARKER).read_text())["files"]
 
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make")
@@ -196,3 +203,53 @@ def test_the_folder_makefile_builds_the_example_and_the_folder_is_rewritten(
     writer.write(fw, "paper")
     assert not (fw / "ssmr_example").exists() and not (fw / "build.config").exists()
     assert "const long ex_noise_rows = 0;" in (fw / "example_noise.c").read_text()
+
+
+def _mujoco_dir() -> str:
+    mujoco = pytest.importorskip("mujoco")
+    return str(Path(mujoco.__file__).resolve().parent)
+
+
+def _mujoco_example(fw: Path) -> subprocess.CompletedProcess[str]:
+    """Build the folder's MuJoCo example with its Makefile and run it."""
+    mj = _mujoco_dir()
+    r = subprocess.run(["make", "example-mujoco", f"MUJOCO_DIR={mj}"], cwd=fw,
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    return subprocess.run(["./ssmr_example_mujoco"], cwd=fw, capture_output=True, text=True)
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
+@pytest.mark.parametrize("name", ["robust_mujoco", "robust_mujoco_realistic"])
+def test_the_mujoco_example_prints_the_final_error_of_simulate(name: str, tmp_path: Path) -> None:
+    """A MuJoCo scenario's folder carries its MJCF model, the runner's loop.c and a main doing
+    what the runner does; built against the mujoco wheel's libmujoco with the folder's
+    Makefile, it prints simulate's final error (the same loop, model, signals and noise)."""
+    _mujoco_dir()
+    fw = tmp_path / "fw"
+    writer.write(fw, name)
+    run = _mujoco_example(fw)
+    assert run.returncode == 0, run.stdout + run.stderr
+    m = re.search(r"final tracked-point error = (\S+) m", run.stdout)
+    assert m is not None, run.stdout
+    want = _simulate_error(name, tmp_path / "sim")
+    # printed with 9 decimals: the two agree to the last printed digit
+    assert abs(float(m.group(1)) - want) < 1e-6, (m.group(1), want)
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
+def test_the_mujoco_example_stops_where_simulate_stops(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """paper_mujoco tips over at t = 0.101 s: the example stops there too, exit status 3."""
+    _mujoco_dir()
+    writer.write(tmp_path / "fw", "paper_mujoco")
+    run = _mujoco_example(tmp_path / "fw")
+    assert run.returncode == 3, run.stdout + run.stderr
+    m = re.search(r"t = (\S+) s: the robot tips over \(tilt \[deg\] = (\S+)\)", run.stdout)
+    assert m is not None, run.stdout
+    capsys.readouterr()
+    args = ["--config", "paper_mujoco", "--out", str(tmp_path / "sim"), "--no-plots"]
+    assert simulate_main(args) == 3
+    err = capsys.readouterr().err
+    assert f"stopped at t = {m.group(1)} s: tilt [deg] = {float(m.group(2)):.3f}" in err, err

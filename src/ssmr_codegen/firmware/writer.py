@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -102,8 +104,26 @@ def input_hash(
     paths += [PACKAGE.parent / n for n in _SOURCES]
     paths += sorted(PACKAGE.parent.glob("controllers/*/__init__.py"))
     paths += sorted(PACKAGE.glob("*.py")) + sorted(TEMPLATES.iterdir())
-    scenario_json = json.dumps(config.as_dict(scenario), sort_keys=True, default=str)
-    return provenance.digest(paths, None, [scenario_json])
+    extra = [json.dumps(config.as_dict(scenario), sort_keys=True, default=str)]
+    if mujoco_version(scenario):  # the MuJoCo example: its loop, model and initial state
+        from ssmr_codegen.plants.mujoco import native
+
+        paths += [native.LOOP_SOURCE, *sorted(native.LOOP_SOURCE.parent.glob("*.py"))]
+        paths += [generated / n for n in _mujoco_sources(scenario)]
+        extra.append(f"mujoco {mujoco_version(scenario)}")
+    return provenance.digest(paths, None, extra)
+
+
+def mujoco_version(s: config.Scenario) -> str:
+    """The MuJoCo version of a scenario on the MuJoCo plant, whose folder gets the MuJoCo
+    example ("" for another plant). Loading such a scenario compiled its model, so the
+    mujoco package (a dependency) is there."""
+    if s.plant.model != "mujoco":
+        return ""
+    from ssmr_codegen.plants.mujoco import engine
+
+    mujoco: Any = engine()
+    return str(mujoco.__version__)
 
 
 def _command(scenario: str, law: str) -> str:
@@ -435,9 +455,15 @@ def render(
         {"BANNER": example["BANNER"], "MAX_DELAY": str(config.MAX_DELAY_PERIODS)},
     )
     files["example_noise.c"] = _noise_source(s, head("Example: the scenario's sensor noise."))
+    mujoco = bool(mujoco_version(s))
+    if mujoco:
+        files |= _mujoco_files(s, example, head, generated)
     files["Makefile"] = _fill(
         (TEMPLATES / "Makefile.in").read_text(encoding="utf-8"),
-        {"BANNER": head("Plain Makefile of the firmware folder.", "hash")},
+        {
+            "BANNER": head("Plain Makefile of the firmware folder.", "hash"),
+            "MUJOCO": _mujoco_make(s, generated) if mujoco else "",
+        },
     )
     files["CMakeLists.txt"] = _fill(
         (TEMPLATES / "CMakeLists.txt.in").read_text(encoding="utf-8"),
@@ -455,9 +481,156 @@ def render(
             "COMMAND": _command(scenario_name, law.name),
             "LAW_STATES": _law_states(law.name),
             "EXAMPLE_STATUS": _example_status(s),
+            "MUJOCO_SECTION": _mujoco_readme(s),
         },
     )
     return Firmware(files, digest, frozen_fn.name, law.name)
+
+
+#: the files of the MuJoCo example, beside those of every folder (a MuJoCo scenario's only)
+MUJOCO_FILES = ("mujoco_model.xml", "mujoco_loop.c", "mujoco_main.c")
+#: the generated sources mujoco_loop.c is compiled with, copied verbatim (any law's)
+MUJOCO_SOURCES = (
+    "ssmr_model.c", "ssmr_sim.c", "ssmr_fast.c", "ssmr_sampled.c",
+    *(f"{lw.law(n).generated}.c" for n, d in DECLARATIONS.items() if d.firmware and n != DEFAULT),
+    *(f"{d.firmware}.c" for n, d in DECLARATIONS.items() if d.firmware and n != DEFAULT),
+)  # fmt: skip
+
+
+def _mujoco_sources(s: config.Scenario) -> list[str]:
+    """The generated files the MuJoCo example of ``s``'s law links: the plant's reference
+    kinematics, the law's closed loop (both variants for the default law, whose sampled loop
+    picks one) and its sampled loop, which mujoco_loop.c includes."""
+    law = s.controller.type
+    if law == DEFAULT:
+        return ["ssmr_model.c", "ssmr_sim.c", "ssmr_fast.c", "ssmr_sampled.c"]
+    return ["ssmr_model.c", f"{lw.law(law).generated}.c", f"{DECLARATIONS[law].firmware}.c"]
+
+
+def _mujoco_variant(s: config.Scenario) -> tuple[str, object]:
+    """(variant, packed parameters) of the MuJoCo run, as plants/mujoco/run.py picks them."""
+    from ssmr_codegen import build
+
+    law = s.controller.type
+    if law in layout.LAW_GAINS_BLOCKS:
+        return law, s.law_params()
+    p = s.params()
+    return build.select_variant(p), p
+
+
+def _reals(values: object) -> str:
+    return ", ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
+
+
+def _mujoco_files(
+    s: config.Scenario,
+    example: dict[str, str],
+    head: Callable[[str, Style], str],
+    generated: Path,
+) -> dict[str, str]:
+    """mujoco_model.xml, mujoco_loop.c (plants/mujoco/loop.c), mujoco_main.c (what
+    plants/mujoco/run.py does, in C) and the generated sources they are compiled with."""
+    from ssmr_codegen.plants.mujoco import mjcf, native
+    from ssmr_codegen.plants.mujoco import run as mj_run
+    from ssmr_codegen.runtime import engine
+
+    variant, p = _mujoco_variant(s)
+    m, d = mj_run.model(s)
+    x = s.initial_state()
+    ref0 = [*x[3:6], s.initial.q[2]]
+    values = {
+        "BANNER": head("Example: the closed loop of the scenario on the MuJoCo plant.", "c"),
+        "SCENARIO": example["SCENARIO"],
+        "MJ_VERSION": mujoco_version(s),
+        "SAMPLED": f"{DECLARATIONS[s.controller.type].firmware}.c",
+        "CLOSED_LOOP": "closed_loop" + {"generic": "", "fast": "_fast"}.get(variant, f"_{variant}"),
+        "SCHEDULES": example["SCHEDULES"],
+        "REFERENCE": example["REFERENCE"],
+        "MU_X0": example["MU_X0"],
+        "MU_Y0": example["MU_Y0"],
+        "X_ICR0": example["X_ICR0"],
+        "NX": str(len(layout.STATE)),
+        "NY": str(len(layout.SIGNALS)),
+        "NZ": str(len(engine.EXTRA)),
+        "NP": str(len(mj_run.NAMES)),
+        "BLOCK": str(min(config.SAMPLE_BLOCK_STEPS, s.n_steps)),
+        "CFG": _reals(mj_run._config(s, m)),
+        "P": _reals(p),
+        "SETTINGS": _reals(engine.sampled_settings(s, variant)),
+        "XC0": _reals(x[layout.XC]),
+        "REF0": _reals(ref0),
+        "X0": _reals(x),
+        "QPOS": _reals(d.qpos),
+        "QVEL": _reals(d.qvel),
+        "DT": repr(float(s.simulation.dt)),
+        "N_STEPS": str(s.n_steps),
+        "PERIOD_STEPS": str(engine.period_steps(s)),
+        "I_EX": str(layout.SIGNALS.index("e_x")),
+        "I_EY": str(layout.SIGNALS.index("e_y")),
+    }
+    files = {
+        "mujoco_model.xml": head("The scenario's MuJoCo model (MJCF).", "xml")
+        + "\n"
+        + mjcf.build(s),
+        "mujoco_loop.c": head("The MuJoCo closed loop simulate runs (plants/mujoco/loop.c).", "c")
+        + "\n"
+        + native.LOOP_SOURCE.read_text(encoding="utf-8"),
+        "mujoco_main.c": templates.render(TEMPLATES / "mujoco_main.c.in", values),
+    }
+    for name in _mujoco_sources(s):
+        files[name] = (generated / name).read_text(encoding="utf-8")
+    return files
+
+
+def _mujoco_make(s: config.Scenario, generated: Path) -> str:
+    """The Makefile's example-mujoco target: mujoco_loop.c compiled as simulate compiles it
+    (plants/mujoco/native.py: the same flags and law defines), against MUJOCO_DIR."""
+    from ssmr_codegen import build
+    from ssmr_codegen.plants.mujoco import native
+
+    law = s.controller.type
+    flags = " ".join(f"'{f}'" if '"' in f else f for f in native.law_flags(law))
+    included = f"{DECLARATIONS[law].firmware}.c"  # by mujoco_loop.c
+    return templates.render(
+        TEMPLATES / "Makefile.mujoco.in",
+        {
+            "MJ_CFLAGS": " ".join(f for f in build.BASE_CFLAGS if f != "-fPIC"),
+            "MJ_LAW": flags,
+            "MJ_SOURCES": " ".join(n for n in _mujoco_sources(s) if n != included),
+            "MJ_INCLUDED": included,
+        },
+    )
+
+
+def _mujoco_readme(s: config.Scenario) -> str:
+    """The README's section on the MuJoCo example (a MuJoCo scenario's folder only)."""
+    if not mujoco_version(s):
+        return ""
+    sources = ", ".join(f"`{n}`" for n in _mujoco_sources(s))
+    return f"""
+## The MuJoCo example
+
+`ssmr_example_mujoco` runs this scenario on the MuJoCo contact plant as `simulate` does:
+`mujoco_model.xml` is the scenario's MJCF model, `mujoco_loop.c` the closed loop `simulate`
+runs (the law's sampled loop with its firmware step, the sensor model and the delay at the
+control rate, the held torque on the wheel tendons, MuJoCo steps in between), and
+`mujoco_main.c` loads the model, sets the initial state, hands the loop the scenario's
+signals (its schedules, generated as C) and the noise draws of `example_noise.c`, and prints
+the final tracked-point error, which equals the one `simulate` prints for this scenario (to
+its last printed decimal, with the same MuJoCo version). A robot that tips over or leaves
+the ground stops the run with exit status 3, as in `simulate`. It needs MuJoCo's C library
+and headers, e.g. those the `mujoco` Python wheel ships:
+
+```sh
+MUJOCO_DIR=$(python -c 'import mujoco, os; print(os.path.dirname(mujoco.__file__))')
+make example-mujoco MUJOCO_DIR="$MUJOCO_DIR"
+./ssmr_example_mujoco
+```
+
+`MUJOCO_DIR` is a folder holding `include/mujoco/mujoco.h` and `libmujoco.so*`. The loop is
+compiled with the law's generated sources ({sources}, copied verbatim) and the flags
+`simulate` compiles it with.
+"""
 
 
 def _example_note(s: config.Scenario) -> str:
@@ -465,6 +638,9 @@ def _example_note(s: config.Scenario) -> str:
     import textwrap
 
     differs = example_differs(s)
+    if mujoco_version(s):
+        text = f"This scenario is on the MuJoCo plant: {MUJOCO_EXAMPLE}."
+        return "".join(f"\n * {line}" for line in textwrap.wrap(text, 88))
     if not differs:
         return ""
     why = "; ".join(differs)
@@ -475,6 +651,11 @@ def _example_note(s: config.Scenario) -> str:
 def _example_status(s: config.Scenario) -> str:
     """The README's sentence on whether the example reproduces this scenario."""
     differs = example_differs(s)
+    if mujoco_version(s):
+        return (
+            "This scenario runs on the MuJoCo plant: the folder's MuJoCo example "
+            "`ssmr_example_mujoco` reproduces it (see *The MuJoCo example* below)."
+        )
     if not differs:
         return "This scenario runs on the paper's plant: the example reproduces it."
     return f"This scenario is not reproduced: {'; '.join(differs)}."
@@ -515,13 +696,17 @@ def _fields_table(fields: list[fl.Field]) -> str:
     return "\n".join(rows)
 
 
-#: the files the firmware folder holds, exactly (render() writes these)
+#: the files every firmware folder holds (render() writes these, and MUJOCO_FILES with
+#: the sources of _mujoco_sources for a MuJoCo scenario)
 FILES = (
     "ssmr_controller.h", "ssmr_controller.c", "ssmr_controller_frozen.c", "example_plant.c",
     "example_plant.h", "example_noise.c", "main.c", "Makefile", "CMakeLists.txt", "README.md",
 )  # fmt: skip
 #: what the folder's own Makefile builds in it (``make``, ``make lib``): regular files only
-BUILD_PRODUCTS = ("ssmr_controller.o", "libssmr_controller.a", "ssmr_example", "build.config")
+BUILD_PRODUCTS = (
+    "ssmr_controller.o", "libssmr_controller.a", "ssmr_example", "build.config",
+    "ssmr_example_mujoco",
+)  # fmt: skip
 #: the folder's marker: it says the folder is a firmware folder of this tool
 MARKER = "ssmr_firmware.json"
 TOOL, KIND = "ssmr-codegen", "firmware"
@@ -534,7 +719,8 @@ def is_firmware_folder(folder: Path) -> tuple[bool, str]:
     from ssmr_codegen import fsutil
 
     def belongs(p: Path) -> bool:
-        return p.name in (MARKER, *FILES, *BUILD_PRODUCTS) and fsutil.is_regular_file(p)
+        names = (MARKER, *FILES, *MUJOCO_FILES, *MUJOCO_SOURCES, *BUILD_PRODUCTS)
+        return p.name in names and fsutil.is_regular_file(p)
 
     what = f"a {TOOL} firmware folder"
     if not (folder / MARKER).exists() and any(folder.iterdir()):
@@ -597,10 +783,13 @@ NOT_REPRODUCED = {
         "simulate runs the slip plant in continuous mode only (the law evaluated at every "
         "RK4 stage), so there is no sampled run of the firmware step to reproduce"
     ),
-    "mujoco": (
-        "the MuJoCo contact plant is stepped by MuJoCo's C library, which the example does not link"
-    ),
 }
+#: how the folder of a MuJoCo scenario runs it: its own example, linked against MuJoCo
+MUJOCO_EXAMPLE = (
+    "mujoco_main.c (`make example-mujoco MUJOCO_DIR=<the mujoco wheel's folder>`) runs it on "
+    "the MuJoCo contact plant through MuJoCo's C library and prints the final error simulate "
+    "prints; main.c runs the paper's constrained plant"
+)
 
 
 def example_differs(s: config.Scenario) -> list[str]:
@@ -609,7 +798,7 @@ def example_differs(s: config.Scenario) -> list[str]:
     with the scenario's sensors, delay, motor lag and torque limit and the noise draws of
     its seed). The example's world is the paper's constrained plant."""
     model = s.plant.model
-    if model == "constrained":
+    if model in ("constrained", "mujoco"):  # MuJoCo: mujoco_main.c (MUJOCO_EXAMPLE)
         return []
     why = NOT_REPRODUCED.get(model, "the example has the paper's constrained plant only")
     return [f'[plant] model = "{model}": {why}']
@@ -660,7 +849,10 @@ def main(argv: list[str] | None = None) -> int:
             f"wrote {len(fw.files)} files to {out}: {fw.law} firmware step"
             f" (frozen law from {fw.frozen_source})"
         )
-        differs = example_differs(config.load(a.scenario))
+        loaded = config.load(a.scenario)
+        differs = example_differs(loaded)
+        if mujoco_version(loaded):
+            print(f"note: {MUJOCO_EXAMPLE}")
         if differs:
             print(
                 "note: the example main.c runs the paper's constrained plant, so its printed "
