@@ -118,6 +118,10 @@ class Gain:
 
     def decode(self, u: float) -> float:
         u = min(max(float(u), 0.0), 1.0)
+        if u == self.encode(self.start):
+            # the start exactly: through exp(log()) it moves by an ulp or two, and a sampled
+            # loop with quantised encoders amplifies that into a different run
+            return self.start
         if self.log:
             v = math.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo)))
         else:

@@ -232,7 +232,10 @@ def run(
     sampling = looping = 0.0
     k = 0
     t_start = time.perf_counter()
-    for W in w_blocks:
+    for W_given in w_blocks:
+        # mjl_loop reads a block column-major (W + 30 j); a study's signals
+        # (batch.BaseSignals) are row-major: those are copied
+        W = np.asfortranarray(W_given)
         steps = W.shape[1] // 3
         count = -(-(k + steps) // period) - (-(-k // period))
         noise = np.ascontiguousarray(rng.standard_normal((max(count, 1), 5)))
