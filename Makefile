@@ -95,6 +95,19 @@ tune-compare: setup
 	  $(PY) -m ssmr_codegen.tune $(TUNE_COMPARE) --controller $$c --gains $$g --out results/tune-compare/B-$$c || exit $$?; \
 	done
 
+# The rounds of the fair comparison on realistic plants (docs/tuning.md): every controller
+# tuned by CMA-ES (its gains and the kinematic ones) with the same budget, draws and
+# constraints on a study scenario of examples/tuning/, then checked with compare on the
+# nominal scenario and a Monte Carlo study of new draws, into results/tune-rounds/ROUND/
+# (table.md, round.png). A finished tuning is kept, an interrupted one resumed. Measured on
+# the shared 2-core machine (load 5-10): realistic about 35 min (5 x 160 candidates x 8
+# sampled runs, at 3.7-6 runs/s, plus 5 min of checks), slip about 25 min, mujoco about
+# 25 min (5 x 60 candidates x 4 MuJoCo runs).
+.PHONY: tune-compare-realistic tune-compare-slip tune-compare-mujoco
+tune-compare-realistic tune-compare-slip tune-compare-mujoco: setup
+	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
+	$(PY) -m ssmr_codegen.tune_rounds $(@:tune-compare-%=%) --figure docs/figures/tuning_$(@:tune-compare-%=%).png
+
 # The Monte Carlo robustness study of paper_mc.toml (1000 runs on a local Dask cluster).
 montecarlo: setup
 	$(PY) -m ssmr_codegen.montecarlo --config paper_mc --n 1000 --seed 1
