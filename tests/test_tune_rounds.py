@@ -47,6 +47,7 @@ def test_the_table_reads_a_studys_rows_as_its_summary(tmp_path: Path) -> None:
     assert got["n"] == 22 and got["diverged"] == 1
     assert got["rms_mean"] == pytest.approx(float(np.mean(rms)), rel=1e-15)
     assert got["rms_p95"] == pytest.approx(float(np.percentile(rms, 95)), rel=1e-15)
+    assert got["rms_max"] == float(rms.max())
     assert got["tv_mean"] == 3.0
     assert tune_rounds._study(path, "kanayama_pi") is None
 

@@ -165,7 +165,7 @@ def _rows(path: Path) -> list[dict[str, Any]]:
 
 
 def _study(path: Path, law: str) -> dict[str, float] | None:
-    """Mean, p95 of the RMS error, TV mean, diverged runs of ``law`` in a study's rows."""
+    """Mean, p95 and worst of the RMS error, TV mean, diverged runs of ``law`` in a study's rows."""
     import csv
 
     try:
@@ -193,7 +193,9 @@ def _study(path: Path, law: str) -> dict[str, float] | None:
         "n": len(rows),
         "diverged": len(rows) - len(ok),
         "rms_mean": math.fsum(rms) / len(rms) if rms else math.nan,
+        "rms_p50": q(0.5),
         "rms_p95": q(0.95),
+        "rms_max": rms[-1] if rms else math.nan,
         "tv_mean": math.fsum(tv) / len(tv) if tv else math.nan,
     }
 
@@ -241,6 +243,11 @@ def _g(x: Any, fmt: str = ".4g") -> str:
     return format(float(x), fmt)
 
 
+def _spread(st: dict[str, Any]) -> str:
+    """mean (p95; worst) of a study's RMS errors, in mm."""
+    return f"{_mm(st.get('rms_mean'))} ({_mm(st.get('rms_p95'))}; {_mm(st.get('rms_max'))})"
+
+
 def _nominal(row: dict[str, Any] | None) -> str:
     """A compare row's RMS error in mm, or what happened instead."""
     if not row:
@@ -258,8 +265,8 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         "| controller | dims | tuning draws: RMS start (mm) | RMS tuned (mm) | TV(tau) start / "
         f"tuned (N m/s) | {second_name} start / tuned | nominal run: RMS start (mm) | "
-        f"RMS tuned (mm) | {s['check_n']} new draws: mean RMS start (p95) | "
-        "mean RMS tuned (p95) | diverged start/tuned |",
+        f"RMS tuned (mm) | {s['check_n']} new draws: RMS start, mean (p95; worst) | "
+        "RMS tuned, mean (p95; worst) | diverged start/tuned |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for law, x in result["laws"].items():
@@ -285,8 +292,8 @@ def markdown(result: dict[str, Any]) -> str:
             second,
             _nominal(x["compare_start"]),
             _nominal(x["compare_tuned"]),
-            f"{_mm(ss.get('rms_mean'))} ({_mm(ss.get('rms_p95'))})",
-            f"{_mm(stt.get('rms_mean'))} ({_mm(stt.get('rms_p95'))})",
+            _spread(ss),
+            _spread(stt),
             f"{ss.get('diverged', '-')}/{stt.get('diverged', '-')}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -320,19 +327,23 @@ def figure(result: dict[str, Any], out: Path, copy: Path | None) -> None:
     width = 0.38
     for j, (key, label) in enumerate((("study_start", "shipped gains"),
                                        ("study_tuned", "tuned gains"))):  # fmt: skip
-        means, errs, xs = [], [], []
+        med, errs, worst, xs = [], [], [], []
         for i, law in enumerate(laws):
             st = result["laws"][law][key] or {}
-            m, p = st.get("rms_mean", math.nan), st.get("rms_p95", math.nan)
+            m = st.get("rms_p50", math.nan)
             if m is None or not math.isfinite(m):
                 continue
             xs.append(i + (j - 0.5) * width)
-            means.append(1000 * m)
-            errs.append(1000 * (p - m))
-        b.bar(xs, means, width, yerr=[[0] * len(errs), errs], capsize=3, label=label,
-              color=("0.7", "tab:blue")[j])  # fmt: skip
+            med.append(1000 * m)
+            errs.append(1000 * (st["rms_p95"] - m))
+            worst.append(1000 * st["rms_max"])
+        color = ("0.6", "tab:blue")[j]
+        b.bar(xs, med, width, yerr=[[0] * len(errs), errs], capsize=3, label=label,
+              color=color)  # fmt: skip
+        b.plot(xs, worst, "x", color=color, ms=6)
     b.set_xticks(range(len(laws)), laws, rotation=20, fontsize=7)
-    b.set_ylabel("mean RMS error (mm), bar to p95")
+    b.set_yscale("log")
+    b.set_ylabel("RMS error (mm): median, bar to p95, x worst")
     b.set_title(f"{result['setting']['check_n']} new draws (out of sample)", fontsize=9)
     b.legend(fontsize=7)
     fig.suptitle(f"round {result['round']}: {result['setting']['note']}", fontsize=9)
