@@ -875,7 +875,13 @@ def load_problem(settings: dict[str, Any], library: str) -> Problem:
         spec = None
         if extras.get("montecarlo") is not None:
             spec = sampling.parse_spec(s.source, extras["montecarlo"])
+            # the checks of a study (ssmr montecarlo): a box whose corners fail the
+            # scenario's checks (the slip plant's RK4 step limit, say) is refused, as its
+            # tuned.toml's study on other draws would be
             sampling.check_support(s.source, spec, s)
+            sampling.check_corners(s.source, spec, s)
+            montecarlo._check_combined(s, spec)
+            montecarlo._check_composable(s, spec)
         tau_max = settings.get("tau_max")
         if tau_max is not None and base.simulation.control == "sampled":
             raise cli.RefusedError(

@@ -71,13 +71,14 @@ ROUNDS = {
         "the robust kinematic loop on the slip plant, friction and payload uncertain",
     ),
     "mujoco": Round(
-        "robust_mujoco_mc.toml",
-        "robust_mujoco",
+        "robust_mujoco_realistic_mc.toml",
+        "robust_mujoco_realistic",
         4,
         60,
-        ("tv<=150", "peak_torque<=250"),
+        ("tv<=10000", "saturation_duty<=0.12"),
         20,
-        "the robust kinematic loop on the MuJoCo contact plant, friction and payload uncertain",
+        "the robust kinematic loop on the MuJoCo contact plant with paper_realistic's "
+        "sensors and motors, friction and payload uncertain",
     ),
 }
 
