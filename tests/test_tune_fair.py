@@ -74,3 +74,26 @@ def test_study_signals_on_mujoco_are_the_schedules(law: str) -> None:
         )
     assert finals[0] == finals[1]
     assert np.isfinite(finals[0][1])
+
+
+def test_a_box_that_montecarlo_refuses_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The tuner draws as a study does, so it refuses what a study refuses: here a slip-plant
+    box whose heavy, high-traction corner needs dt <= 0.91 ms (2 of its first 6 draws are
+    beyond the RK4 step limit at dt = 1 ms). Accepting it let the tuning run those draws and
+    left a tuned.toml whose study on other draws montecarlo refuses."""
+    box = tmp_path / "box.toml"
+    box.write_text(
+        'base = "robust"\nname = "box"\n[montecarlo.parameters]\n'
+        '"plant.mu_y" = { dist = "uniform", low = 0.245, high = 0.455 }\n'
+        '"plant.mu_traction" = { dist = "uniform", low = 0.7, high = 1.0 }\n'
+        '"plant.mass" = { dist = "uniform", low = 116.0, high = 156.0 }\n'
+    )
+    out = tmp_path / "t"
+    code = tune.main(["--config", str(box), "--controller", "smc", "--budget", "1",
+                      "--draws", "6", "--workers", "0", "--out", str(out)])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "montecarlo.parameters" in err and "dt" in err
+    assert not out.exists()
