@@ -100,9 +100,10 @@ tune-compare: setup
 # constraints on a study scenario of examples/tuning/, then checked with compare on the
 # nominal scenario and a Monte Carlo study of new draws, into results/tune-rounds/ROUND/
 # (table.md, round.png). A finished tuning is kept, an interrupted one resumed. Measured on
-# the shared 2-core machine (load 5-10): realistic about 35 min (5 x 160 candidates x 8
-# sampled runs, at 3.7-6 runs/s, plus 5 min of checks), slip about 25 min, mujoco about
-# 25 min (5 x 60 candidates x 4 MuJoCo runs).
+# the shared 2-core machine (load 5-10): realistic 28 min (5 x 160 candidates x 8 sampled
+# runs at 3-6 runs/s, then 2 min of checks), slip about 18 min (5 x 80 x 6 slip-plant runs,
+# checks on 30 new draws), mujoco about 15 min (5 x 16 x 2 MuJoCo runs at about 0.5 runs/s,
+# checks on 4 draws; the first run of each law compiles its MuJoCo loop, about a minute).
 .PHONY: tune-compare-realistic tune-compare-slip tune-compare-mujoco
 tune-compare-realistic tune-compare-slip tune-compare-mujoco: setup
 	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }
