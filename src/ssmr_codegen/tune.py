@@ -118,6 +118,10 @@ class Gain:
 
     def decode(self, u: float) -> float:
         u = min(max(float(u), 0.0), 1.0)
+        if u == self.encode(self.start):
+            # the start exactly: through exp(log()) it moves by an ulp or two, and a sampled
+            # loop with quantised encoders amplifies that into a different run
+            return self.start
         if self.log:
             v = math.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo)))
         else:
@@ -872,7 +876,13 @@ def load_problem(settings: dict[str, Any], library: str) -> Problem:
         spec = None
         if extras.get("montecarlo") is not None:
             spec = sampling.parse_spec(s.source, extras["montecarlo"])
+            # the checks of a study (ssmr montecarlo): a box whose corners fail the
+            # scenario's checks (the slip plant's RK4 step limit, say) is refused, as its
+            # tuned.toml's study on other draws would be
             sampling.check_support(s.source, spec, s)
+            sampling.check_corners(s.source, spec, s)
+            montecarlo._check_combined(s, spec)
+            montecarlo._check_composable(s, spec)
         tau_max = settings.get("tau_max")
         if tau_max is not None and base.simulation.control == "sampled":
             raise cli.RefusedError(
