@@ -53,7 +53,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("api",),
     # the commands: thin shells over the API, none imports another
     ("simulate", "compare", "montecarlo", "tune"),
-    ("bench", "__main__"),
+    ("bench", "tune_rounds", "__main__"),
     ("__init__",),
 )
 FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}

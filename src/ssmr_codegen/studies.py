@@ -74,8 +74,8 @@ def _load(
     spec = sampling.parse_spec(scenario.source, extras.get("montecarlo"))
     sampling.check_support(scenario.source, spec, scenario)
     sampling.check_corners(scenario.source, spec, scenario)
-    _check_combined(scenario, spec)
-    _check_composable(scenario, spec)
+    check_combined(scenario, spec)
+    check_composable(scenario, spec)
     bases = {}
     for c in controllers:
         try:
@@ -99,7 +99,7 @@ def _load(
     return bases, spec, digest
 
 
-def _check_composable(s: config.Scenario, spec: sampling.StudySpec) -> None:
+def check_composable(s: config.Scenario, spec: sampling.StudySpec) -> None:
     """Refuse a study whose runs' schedules (the sampled offset in front of the scenario's
     schedule) would be too long to load back: worst_run.toml must always re-run."""
     from ssmr_codegen.runtime import expr
@@ -120,7 +120,7 @@ def _check_composable(s: config.Scenario, spec: sampling.StudySpec) -> None:
             )
 
 
-def _check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
+def check_combined(s: config.Scenario, spec: sampling.StudySpec) -> None:
     """Refuse distributions that, with the scenario's schedules on top, leave a physical
     range at some time (X_ICR in (-a, b), friction >= 0, ...)."""
     signals = batch.BaseSignals(s)

@@ -881,8 +881,8 @@ def load_problem(settings: dict[str, Any], library: str) -> Problem:
             # tuned.toml's study on other draws would be
             sampling.check_support(s.source, spec, s)
             sampling.check_corners(s.source, spec, s)
-            montecarlo._check_combined(s, spec)
-            montecarlo._check_composable(s, spec)
+            studies.check_combined(s, spec)
+            studies.check_composable(s, spec)
         tau_max = settings.get("tau_max")
         if tau_max is not None and base.simulation.control == "sampled":
             raise cli.RefusedError(

@@ -537,7 +537,7 @@ def _mujoco_files(
     variant, p = _mujoco_variant(s)
     m, d = mj_run.model(s)
     x = s.initial_state()
-    ref0 = [*x[3:6], s.initial.q[2]]
+    ref0 = [*x[layout.Q_REF], s.initial.q[2]]
     values = {
         "BANNER": head("Example: the closed loop of the scenario on the MuJoCo plant.", "c"),
         "SCENARIO": example["SCENARIO"],
