@@ -57,6 +57,7 @@ nav:
       - Your own trajectory: trajectory.md
       - Real-robot conditions: real_robot.md
       - Compare control laws: tutorials/compare.md
+      - Control laws, the drive train: controllers.md
       - Monte Carlo studies: tutorials/montecarlo.md
       - Tune gains, a fair comparison: tuning.md
       - Firmware: tutorials/firmware.md

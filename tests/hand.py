@@ -5,7 +5,7 @@ evidence. Conventions as in ssmr_codegen.model: wheels 1, 2 left (y=+c), 3, 4 ri
 (y=-c); 2, 3 front (x=+b), 1, 4 rear (x=-a); eta = [v, omega]; tau = [tau_L, tau_R].
 
 Parameter vectors (the generated functions use the same packing):
-robot   = [a, b, c, r, m, I, g]
+robot   = [a, b, c, r, m, I, g, N, eta_g]  (N, eta_g: gear ratio and efficiency)
 nominal = [mu_x0, mu_y0, x_icr0]
 gains   = [k_x, k_y, k_theta, beta1, beta2, gamma1, gamma2, k11, k12, k21, k22,
            sigma1, sigma2, alpha0, alpha1, phi, kappa, delta]
@@ -14,19 +14,24 @@ options = [nominal_model, compensation, adaptation, friction, epsilon, kinematic
            command_filter, command_bandwidth, v_c_max, omega_c_max, v_c_rate_max,
            omega_c_rate_max]
 (kinematics and what follows may be left off: 0, the centre of mass, no filter)
-plant   = [plant_friction, plant_epsilon, plant_m, plant_I]
-p       = [robot, nominal, gains, options, plant] (48)
+plant   = [plant_friction, plant_epsilon, plant_m, plant_I, plant_eta_g]
+p       = [robot, nominal, gains, options, plant] (51)
 xc      = [e_z (2), b0_hat (2), b1_hat (2), X_hat, Y_hat, x_icr_hat, v_cf, omega_cf] (11)
 
 The controller's model uses robot's m and I; the plant moves with plant_m and plant_I (the
 true mass and yaw inertia), in its inertia and in its wheel loads alike.
+
+The drive train: each side's wheels get N eta_g times its motor's torque. The laws are
+written in wheel torque (the paper's model); the generated controllers output, and the
+plants take, the motor torque tau_m = tau_wheel / (N eta_g).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-PAPER_ROBOT = np.array([0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81])
+PAPER_ROBOT = np.array([0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81, 1.0, 1.0])
+N_P = 51  #: len(p)
 PAPER_NOMINAL = np.array([0.15, 0.35, -0.18])
 PAPER_GAINS = np.array(
     [1.5, 20.5, 2.5, 2.4, 2.4, 1.5, 1.5, 4.5, 4.5, 20.0, 20.0, 0.5, 0.5, 22.0, 22.0,
@@ -63,7 +68,7 @@ def S_dot_matrix(theta: float, omega: float, x_icr: float, x_icr_dot: float) -> 
 
 def friction_body(v, w, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01):
     """Resistive force and moment in the body frame: (F_x, F_y, M_r), N and N m."""
-    a, b, c, _r, m, _I, g = robot
+    a, b, c, _r, m, _I, g = robot[:7]
     n_front = m * g * a / (a + b) / 2  # per wheel
     n_rear = m * g * b / (a + b) / 2
     loads = [n_rear, n_front, n_front, n_rear]
@@ -92,7 +97,7 @@ def R_inertial(v, w, theta, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01) -> np.
 
 def printed_R_tilde(v, w, theta, x_icr, robot, mu_x, mu_y, mode=0.0, eps=0.01) -> np.ndarray:
     """(9) with (10)-(12) exactly as printed."""
-    a, b, c, _r, m, _I, g = robot
+    a, b, c, _r, m, _I, g = robot[:7]
     s = lambda x: fsign(x, mode, eps)  # noqa: E731
     v2x, v4x = v - c * w, v + c * w
     v3y, v4y = (b - x_icr) * w, (-x_icr - a) * w
@@ -306,7 +311,7 @@ def controller(
     else:
         comp = base * np.clip(S / phi, -1.0, 1.0)
     u_r = k1 * S + k2 * np.abs(S) ** sig * np.sign(S) + comp
-    tau = np.linalg.solve(B_tilde(robot), M0 @ (u_eq + u_r))
+    tau = np.linalg.solve(B_tilde(robot), M0 @ (u_eq + u_r)) / gear(robot)  # motor torque
 
     gS = gam * np.abs(wz) ** (gam - 1) * np.abs(S)
     d0, d1 = gS / al0, gS * np.abs(eta) / al1
@@ -325,13 +330,19 @@ def controller(
 
 def split_params(p):
     """robot, nominal, gains, options, plant (mode, eps, m, I) from the packed vector."""
-    return p[0:7], p[7:10], p[10:28], p[28:44], p[44:48]
+    return p[0:9], p[9:12], p[12:30], p[30:46], p[46:51]
 
 
 def true_robot(robot, plant):
     """The robot the plant is: robot's geometry and gravity with the plant's m and I."""
-    a, b, c, r, _m, _I, g = robot
-    return np.array([a, b, c, r, plant[2], plant[3], g])
+    a, b, c, r, _m, _I, g, n, eta_g = robot
+    return np.array([a, b, c, r, plant[2], plant[3], g, n, eta_g])
+
+
+def gear(robot, plant=None) -> float:
+    """N eta_g: wheel torque per motor torque; eta_g the plant's (plant[4]) if given, else
+    the robot's (the one the controller converts with)."""
+    return robot[7] * (robot[8] if plant is None else plant[4])
 
 
 def closed_loop(x, w, p):
@@ -355,13 +366,13 @@ def closed_loop(x, w, p):
         xc[6:9],
         xc[9:11],
     )
-    tau = c["tau"]
-    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
-                   true_robot(robot, plant), *plant[:2])  # fmt: skip
+    tau = c["tau"]  # the motor torque; the wheels get N eta_g times it
+    etad = eta_dot(eta, gear(robot, plant) * tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x,
+                   mu_y, true_robot(robot, plant), *plant[:2])  # fmt: skip
     qd = S_matrix(q[2], x_icr) @ eta
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
-    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    rho = B_tilde(robot) @ (gear(robot, plant) * tau) - M0 @ etad - C0 @ eta - R0
     # S_dot along the true motion: z_c_ddot from the real kinematics (true x_icr)
     _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)
     zcdd = command_filter(zc, zcdd, options, xc[9:11])[1]
@@ -399,6 +410,7 @@ BASELINE_GAINS = {
     "kanayama_pi": np.array([2848.0, 583.2, 17480.0, 3579.0]),  # Kp (2), Ki (2)
     "computed_torque": np.array([24.21, 24.21, 146.5, 146.5]),  # Kp (2), Ki (2)
     "smc": np.array([23.79, 23.79, 1.505, 3.882, 0.06324, 0.1632]),  # lambda, K, phi
+    "wheel_pi": np.array([69.12, 69.12, 336.1, 336.1]),  # Kp (left, right), Ki (left, right)
 }
 
 
@@ -418,8 +430,10 @@ def baseline_controller(
     kanayama_pi: tau = B~^-1 [Kp (eta_c - eta) + Ki e_z];
     computed_torque: tau = B~^-1 [M0 (eta_c_dot + Kp (eta_c - eta) + Ki e_z) + C0 eta + R0];
     smc: S = (eta_c - eta) + lambda e_z,
-         tau = B~^-1 [M0 (eta_c_dot + lambda (eta_c - eta) + K sat(S / phi)) + C0 eta + R0].
-    S is the surface (smc) or the velocity error eta_c - eta (the others).
+         tau = B~^-1 [M0 (eta_c_dot + lambda (eta_c - eta) + K sat(S / phi)) + C0 eta + R0];
+    wheel_pi: tau = Kp T (eta_c - eta) + Ki T e_z per side, T = [[1, -c], [1, c]] / r.
+    S is the surface (smc) or the velocity error eta_c - eta (the others). The torque
+    returned is the motor's: the wheel torque above over N eta_g.
     """
     eta, e_z = np.asarray(eta, dtype=float), np.asarray(e_z, dtype=float)
     est = (q[0], q[1], nominal[2]) if est is None else est
@@ -440,33 +454,40 @@ def baseline_controller(
         S = wz + lam * e_z
         u = zcdd + lam * wz + k * np.clip(S / phi, -1.0, 1.0)
         tau = np.linalg.solve(B, M0 @ u + C0 @ eta + R0)
+    elif law == "wheel_pi":
+        # per side: Kp (w_c - w) + Ki (integral of w_c - w), wheel speeds w = T eta
+        c, r = robot[2], robot[3]
+        T = np.array([[1.0, -c], [1.0, c]]) / r
+        S = wz
+        tau = lg[0:2] * (T @ wz) + lg[2:4] * (T @ e_z)
     else:
         raise ValueError(law)
+    tau = tau / gear(robot)  # the motor torque
     est_dot = estimator_rates(q, eta, est, options) if len(options) > 9 else np.zeros(3)
     return {"tau": tau, "e_z_dot": wz, "S": S, "z_c_dot": zc, "z_c_ddot": zcdd, "e": e,
             "est_dot": est_dot, "cmd_dot": cmd_dot}  # fmt: skip
 
 
 def baseline_closed_loop(law, x, w, p):
-    """x_dot and y of a baseline's closed loop; p = (the default's 48 parameters, its gains).
+    """x_dot and y of a baseline's closed loop; p = (the default's 51 parameters, its gains).
 
     Same x and y as :func:`closed_loop`: the b_hat states and their rates stay 0-rate.
     """
-    robot, nominal, gains, options, plant = split_params(p[:48])
-    lg = p[48:]
+    robot, nominal, gains, options, plant = split_params(p[:N_P])
+    lg = p[N_P:]
     q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:19]
     mu_x, mu_y, x_icr, x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
     ref = (v_ref, w_ref, v_ref_dot, w_ref_dot)
     c = baseline_controller(
         law, q, eta, q_ref, ref, xc[0:2], robot, nominal, gains, options, lg, xc[6:9], xc[9:11]
     )
-    tau = c["tau"]
-    etad = eta_dot(eta, tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x, mu_y,
-                   true_robot(robot, plant), *plant[:2])  # fmt: skip
+    tau = c["tau"]  # the motor torque; the wheels get N eta_g times it
+    etad = eta_dot(eta, gear(robot, plant) * tau, np.array([td1, td2]), x_icr, x_icr_dot, mu_x,
+                   mu_y, true_robot(robot, plant), *plant[:2])  # fmt: skip
     qd = S_matrix(q[2], x_icr) @ eta
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
-    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    rho = B_tilde(robot) @ (gear(robot, plant) * tau) - M0 @ etad - C0 @ eta - R0
     _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9], x_icr)
     zcdd = command_filter(zc, zcdd, options, xc[9:11])[1]
     S_dot = zcdd - etad + (lg[0:2] * c["e_z_dot"] if law == "smc" else 0.0)
@@ -504,7 +525,7 @@ def slip_friction(s_x, s_y, mu_t, mu_l, v_s, tyre="ellipse"):
 def slip_loads(phi_x, phi_y, robot, m, h):
     """Normal loads (4,) from vertical, roll and pitch balance about the CoM at height h,
     with F_i = N_i phi_i and equal diagonal sums (no warp), solved numerically."""
-    a, b, c, _r, _m, _I, g = robot
+    a, b, c, _r, _m, _I, g = robot[:7]
     xs = np.array([-a, b, b, -a])
     ys = np.array([c, c, -c, -c])
     A = np.array([
@@ -567,14 +588,15 @@ def slip_closed_loop(x, w, p, sp, tyre="ellipse"):
                    options, xc[6:9], xc[9:11])  # fmt: skip
     tau = c["tau"]
     xs = np.array([eta[0], vy, eta[1], *spins])
-    xs_dot, z = slip_plant(xs, tau, (td1, td2), robot, plant[2], plant[3], sp, tyre)
+    wheel = gear(robot, plant) * tau
+    xs_dot, z = slip_plant(xs, wheel, (td1, td2), robot, plant[2], plant[3], sp, tyre)
     etad = np.array([xs_dot[0], xs_dot[2]])
     th = q[2]
     qd = np.array([np.cos(th) * eta[0] - np.sin(th) * vy, np.sin(th) * eta[0] + np.cos(th) * vy,
                    eta[1]])  # fmt: skip
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
-    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    rho = B_tilde(robot) @ (gear(robot, plant) * tau) - M0 @ etad - C0 @ eta - R0
     # the law's S_dot along the true motion: the centre of mass' lateral velocity v_y is
     # -X_ICR omega of the constrained model
     _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9],
@@ -593,9 +615,9 @@ def slip_closed_loop(x, w, p, sp, tyre="ellipse"):
 
 def baseline_slip_closed_loop(law, x, w, p, sp, tyre="ellipse"):
     """A baseline's closed loop on the slip plant: x (24) as :func:`slip_closed_loop`, p =
-    (the default's 48 parameters, its gains); returns x_dot (24), y, z (21)."""
-    robot, nominal, gains, options, plant = split_params(p[:48])
-    lg = p[48:]
+    (the default's 51 parameters, its gains); returns x_dot (24), y, z (21)."""
+    robot, nominal, gains, options, plant = split_params(p[:N_P])
+    lg = p[N_P:]
     q, q_ref, eta, xc = x[0:3], x[3:6], x[6:8], x[8:19]
     vy, spins = x[19], x[20:24]
     mu_x, mu_y, _x_icr, _x_icr_dot, td1, td2, v_ref, w_ref, v_ref_dot, w_ref_dot = w
@@ -608,14 +630,15 @@ def baseline_slip_closed_loop(law, x, w, p, sp, tyre="ellipse"):
     )
     tau = c["tau"]
     xs = np.array([eta[0], vy, eta[1], *spins])
-    xs_dot, z = slip_plant(xs, tau, (td1, td2), robot, plant[2], plant[3], sp, tyre)
+    wheel = gear(robot, plant) * tau
+    xs_dot, z = slip_plant(xs, wheel, (td1, td2), robot, plant[2], plant[3], sp, tyre)
     etad = np.array([xs_dot[0], xs_dot[2]])
     th = q[2]
     qd = np.array([np.cos(th) * eta[0] - np.sin(th) * vy, np.sin(th) * eta[0] + np.cos(th) * vy,
                    eta[1]])  # fmt: skip
     qrd = np.array([v_ref * np.cos(q_ref[2]), v_ref * np.sin(q_ref[2]), w_ref])
     M0, C0, R0 = nominal_terms(q, eta, robot, nominal, options)
-    rho = B_tilde(robot) @ tau - M0 @ etad - C0 @ eta - R0
+    rho = B_tilde(robot) @ (gear(robot, plant) * tau) - M0 @ etad - C0 @ eta - R0
     # S_dot along the true motion: v_y is the constrained model's -X_ICR omega
     _, _, zc, zcdd = selected_loop(q, eta, q_ref, ref, gains, nominal, options, xc[6:9],
                                    icr_w=-vy)  # fmt: skip

@@ -90,7 +90,7 @@ def test_closed_loop_and_rk4_step_match_hand(law, x, w, opts, fric, s, scale) ->
     w[2] = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     lg = hand.BASELINE_GAINS[law] * scale[: len(hand.BASELINE_GAINS[law])]
     # the true plant 10 % heavier than the controller's model (hand.py: plant m, I)
-    plant = [fric, 0.05, 1.1 * ROBOT[4], 1.1 * ROBOT[5]]
+    plant = [fric, 0.05, 1.1 * ROBOT[4], 1.1 * ROBOT[5], 1.0]
     p = np.concatenate([ROBOT, NOMINAL, GAINS, _options(opts), plant, lg])
     x_dot, y = hand.baseline_closed_loop(law, x, w, p)
     got = lib().function(f"closed_loop_{law}")(x, w, p)
@@ -163,6 +163,7 @@ WIRING_GAINS = {
     "kanayama_pi": {"pi_kp": [2100.0, 430.0], "pi_ki": [15000.0, 2900.0]},
     "computed_torque": {"ct_kp": [19.0, 27.0], "ct_ki": [130.0, 170.0]},
     "smc": {"smc_lambda": [21.0, 26.0], "smc_k": [1.7, 3.1], "smc_phi": [0.07, 0.15]},
+    "wheel_pi": {"wheel_kp": [31.0, 42.0], "wheel_ki": [210.0, 290.0]},
 }
 
 

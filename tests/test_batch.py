@@ -72,9 +72,9 @@ def test_every_controller_and_a_constant_reference_through_the_c_batch() -> None
     )
     from ssmr_codegen.runtime.presets import overrides
 
-    laws = ("ntsmc", "smc", "kanayama_pi", "computed_torque")
+    laws = ("ntsmc", "smc", "kanayama_pi", "computed_torque", "wheel_pi")
     bases = tuple((c, config.load("paper_mc", ["simulation.T=6", *overrides(c)])) for c in laws)
-    study = batch.Study("test_batch-laws", bases, spec, 2, frozenset({"kanayama_pi"}))
+    study = batch.Study("test_batch-laws", bases, spec, 2, frozenset({"kanayama_pi", "wheel_pi"}))
     runs = [(i, c) for i in range(3) for c in laws]
     same_rows(batch.run_batch(study, runs, in_c=False).rows, batch.run_batch(study, runs).rows)
 
@@ -142,7 +142,7 @@ def test_lanes_give_the_scalar_batchs_bits_in_any_lane() -> None:
     lib = build.load()
     kernel = batch._kernel(lib, "fast")
     assert kernel.lanes >= 2 and kernel.name == "sim_loop_fast_lanes_batch"
-    for law in ("smc", "kanayama_pi", "computed_torque"):
+    for law in ("smc", "kanayama_pi", "computed_torque", "wheel_pi"):
         assert batch._kernel(lib, law).lanes >= 2, law
     assert batch._kernel(lib, "generic").lanes == 1  # a conditional call: no lane form
     study = study_of("paper_mc", ["simulation.T=3"], seed=11)

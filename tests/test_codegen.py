@@ -376,7 +376,7 @@ def test_lyapunov(S, S_dot, xc, xc_dot, bounds, alpha) -> None:
 
 
 def _params(options: np.ndarray, plant_friction: float) -> np.ndarray:
-    plant = [plant_friction, 0.05, PLANT_M, PLANT_I]
+    plant = [plant_friction, 0.05, PLANT_M, PLANT_I, 1.0]
     return np.concatenate([ROBOT, NOMINAL, GAINS, options, plant])
 
 

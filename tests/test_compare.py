@@ -13,7 +13,7 @@ from ssmr_codegen.simulate import main as simulate
 
 SHORT = ["--set", "simulation.T=8"]
 #: --controllers all, in order
-ALL = ["kanayama_pi", "computed_torque", "smc", "ntsmc", "ntsmc_corrected"]
+ALL = ["kanayama_pi", "computed_torque", "smc", "wheel_pi", "ntsmc", "ntsmc_corrected"]
 
 
 def test_rows_equal_simulate_for_the_same_scenario_and_controller(tmp_path: Path) -> None:

@@ -217,6 +217,7 @@ def test_cli(tmp_path: Path) -> None:
 def test_plant_parameters_wired(fmus: dict[str, Path]) -> None:
     # non-default parameters at instantiation reach the generated functions (no rebuild)
     start = {"a": 0.5, "b": 0.4, "c": 0.3, "r": 0.15, "m": 90.0, "I": 15.0, "g": 9.8,
+             "gear_ratio": 12.0, "gear_efficiency": 0.85,
              "mu_x": 0.2, "mu_y": 0.5, "X_ICR": -0.25, "friction": 1, "epsilon": 0.02}  # fmt: skip
     p = cosim.open_fmu(fmus["ssmr_plant"], "me", "plant", start)
     lib = build.load()
@@ -232,7 +233,7 @@ def test_plant_parameters_wired(fmus: dict[str, Path]) -> None:
             p.fmu.getDerivatives(dx.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 5)
             world = np.array([0.2 + d[0], 0.5 + d[1], -0.25 + d[2], d[3]])
             # the FMU is the true plant: its m and I are the plant's mass and inertia
-            plant = [1.0, 0.02, start["m"], start["I"]]
+            plant = [1.0, 0.02, start["m"], start["I"], start["gear_efficiency"]]
             eta_dot = lib.plant_dynamics(x[3:5], tau, d[4:6], world, robot, plant)[0]
             q_dot = lib.kinematics(x[0:3], x[3:5], world[2])[0]
             assert np.array_equal(dx, np.concatenate([q_dot, eta_dot]))

@@ -26,12 +26,14 @@ def _defines(name: str) -> dict[str, int]:
 def test_header_index_constants_match_the_hand_documented_packing() -> None:
     """Positions typed from tests/hand.py's docstring, not from the layout."""
     d = _defines("ssmr_sim.h")
-    assert d["SSMR_N_PARAM"] == 48 and d["SSMR_N_STATE"] == 19 and d["SSMR_N_SIGNAL"] == 19
+    assert d["SSMR_N_PARAM"] == 51 and d["SSMR_N_STATE"] == 19 and d["SSMR_N_SIGNAL"] == 19
     assert d["SSMR_GAIN_K_X"] == 0 and d["SSMR_GAIN_ALPHA_1"] == 14 and d["SSMR_GAIN_DELTA"] == 17
-    assert d["SSMR_PARAM_K_X"] == 10 and d["SSMR_PARAM_NOMINAL_MODEL"] == 28
-    assert d["SSMR_PARAM_KINEMATICS"] == 33 and d["SSMR_PARAM_PLANT_EPSILON"] == 45
-    assert d["SSMR_PARAM_PLANT_M"] == 46 and d["SSMR_PARAM_PLANT_I"] == 47
-    assert d["SSMR_PARAM_POINT_X"] == 34 and d["SSMR_PARAM_COMMAND_FILTER"] == 38
+    assert d["SSMR_PARAM_K_X"] == 12 and d["SSMR_PARAM_NOMINAL_MODEL"] == 30
+    assert d["SSMR_PARAM_KINEMATICS"] == 35 and d["SSMR_PARAM_PLANT_EPSILON"] == 47
+    assert d["SSMR_PARAM_PLANT_M"] == 48 and d["SSMR_PARAM_PLANT_I"] == 49
+    assert d["SSMR_PARAM_POINT_X"] == 36 and d["SSMR_PARAM_COMMAND_FILTER"] == 40
+    assert d["SSMR_ROBOT_GEAR_RATIO"] == 7 and d["SSMR_ROBOT_GEAR_EFFICIENCY"] == 8
+    assert d["SSMR_PARAM_PLANT_GEAR_EFFICIENCY"] == 50
     assert d["SSMR_STATE_X_HAT"] == 14 and d["SSMR_STATE_OMEGA_CF"] == 18
     assert d["SSMR_OPTION_EPSILON"] == 4 and d["SSMR_STATE_E_Z1"] == 8
     assert d["SSMR_STATE_B1_HAT2"] == 13 and d["SSMR_SIGNAL_S_1"] == 2
@@ -60,7 +62,7 @@ def test_params_are_packed_by_source_name() -> None:
 def test_config_choices_and_ranges_come_from_the_layout() -> None:
     assert config.CHOICES[("controller", "compensation")] == ("as_printed", "sign", "saturation")
     assert config.CHOICES[("controller", "type")] == tuple(DECLARATIONS)
-    assert tuple(DECLARATIONS) == ("ntsmc", "kanayama_pi", "computed_torque", "smc")
+    assert tuple(DECLARATIONS) == ("ntsmc", "kanayama_pi", "computed_torque", "smc", "wheel_pi")
     assert config.RANGES[("gains", "smc_phi")] == (1e-9, 1e3, "m/s, rad/s", False)
     assert config.RANGES[("gains", "gamma")][:2] == (1.0, 2.0)
     assert config.RANGES[("gains", "gamma")][3]  # open: 1 < gamma < 2

@@ -20,7 +20,7 @@ kin = mdl.kinematics()
 
 
 def _robot_values(robot: np.ndarray) -> dict[sp.Symbol, float]:
-    a, b, c, r, m, I, g = robot
+    a, b, c, r, m, I, g = robot[:7]
     return {mdl.a: a, mdl.b: b, mdl.c: c, mdl.r: r, mdl.m: m, mdl.I: I, mdl.g: g}
 
 

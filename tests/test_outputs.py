@@ -103,7 +103,7 @@ def test_identical_curves_of_two_controllers_both_show_in_the_comparison(tmp_pat
 
 
 def test_every_controller_has_its_own_dash_and_marker_and_later_ones_are_narrower() -> None:
-    names = ["kanayama_pi", "computed_torque", "smc", "ntsmc", "ntsmc_corrected"]
+    names = ["kanayama_pi", "computed_torque", "smc", "wheel_pi", "ntsmc", "ntsmc_corrected"]
     st = law_styles(names)
     assert len({(s["linestyle"], s["marker"]) for s in st.values()}) == len(names)
     assert len({s["color"] for s in st.values()}) == len(names)

@@ -59,6 +59,9 @@ def _draw(seed: int) -> dict[str, float | list[float]]:
     return {
         "a": u(0.4, 0.6), "b": u(0.3, 0.45), "c": u(0.28, 0.34), "r": u(0.17, 0.23),
         "m": u(100, 130), "I": u(15, 25), "g": u(9.7, 9.9),
+        # the drive train: a gear ratio and an efficiency away from 1 and from each other
+        "gear_ratio": u(8.0, 20.0), "gear_efficiency": u(0.7, 0.85),
+        "plant_gear_efficiency": u(0.86, 0.95),
         "mu_x0": u(0.1, 0.2), "mu_y0": u(0.3, 0.4), "x_icr0": u(-0.25, -0.1),
         "k_x": u(1.0, 2.0), "k_y": u(15, 25), "k_theta": u(2.0, 3.0),
         "alpha0": u(15, 20), "alpha1": u(25, 30), "beta": u(2.0, 3.0, 2),
@@ -90,6 +93,8 @@ r = {f(v["r"])}
 m = {f(v["m"])}
 I = {f(v["I"])}
 g = {f(v["g"])}
+gear_ratio = {f(v["gear_ratio"])}
+gear_efficiency = {f(v["gear_efficiency"])}
 [nominal]
 mu_x0 = {f(v["mu_x0"])}
 mu_y0 = {f(v["mu_y0"])}
@@ -131,6 +136,7 @@ friction = "{combo["plant_friction"]}"
 epsilon = {f(v["plant_epsilon"])}
 mass = {f(v["plant_m"])}
 inertia = {f(v["plant_I"])}
+gear_efficiency = {f(v["plant_gear_efficiency"])}
 [reference]
 v_ref = "0.4 + 0.05*t"
 omega_ref = "0.15 + 0.02*t"
@@ -157,8 +163,8 @@ def _hand_params(v: dict, combo: dict[str, str]) -> np.ndarray:
     """hand.py's packed p from the drawn values, by meaning (hand.py docstring order)."""
     num = {k: float(WORDS[k].index(combo[k])) for k in WORDS}
     return np.array([
-        v["a"], v["b"], v["c"], v["r"], v["m"], v["I"], v["g"],
-        v["mu_x0"], v["mu_y0"], v["x_icr0"],
+        v["a"], v["b"], v["c"], v["r"], v["m"], v["I"], v["g"], v["gear_ratio"],
+        v["gear_efficiency"], v["mu_x0"], v["mu_y0"], v["x_icr0"],
         v["k_x"], v["k_y"], v["k_theta"], *v["beta"], *v["gamma"], *v["k1"], *v["k2"],
         *v["sigma"], v["alpha0"], v["alpha1"], v["phi"], v["kappa"], v["delta"],
         num["nominal_model"], num["compensation"], num["adaptation"], num["friction"],
@@ -166,6 +172,7 @@ def _hand_params(v: dict, combo: dict[str, str]) -> np.ndarray:
         v["icr_adaptation_gain"], num["command_filter"], v["command_bandwidth"], v["v_c_max"],
         v["omega_c_max"], v["v_c_rate_max"], v["omega_c_rate_max"],
         num["plant_friction"], v["plant_epsilon"], v["plant_m"], v["plant_I"],
+        v["plant_gear_efficiency"],
     ])  # fmt: skip
 
 

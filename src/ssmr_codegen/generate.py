@@ -15,6 +15,7 @@ from importlib import metadata
 from pathlib import Path
 
 from ssmr_codegen import cli, paths
+from ssmr_codegen.controllers import BASELINES, DECLARATIONS
 from ssmr_codegen.fsutil import hash_files, write_if_changed
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -72,17 +73,17 @@ def write_derivations(root: Path, digest: str) -> list[Path]:
     return written
 
 
+#: one set per baseline law (codegen/baselines.py), named by its declaration
+_BASELINE_FILES = tuple(DECLARATIONS[n].generated for n in BASELINES)
 GENERATED_FILES = (
-    "ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast",
-    # one set per baseline law (codegen/baselines.py)
-    "ssmr_kanayama_pi", "ssmr_computed_torque", "ssmr_smc",
+    "ssmr_model", "ssmr_control", "ssmr_sim", "ssmr_fast", *_BASELINE_FILES,
     # the slip plant's closed loops (codegen/slip.py)
     "ssmr_slip",
 )  # fmt: skip
 
 
 #: sets whose RK4 step has a lane form (codegen/lanes.py): generated/<set>_lanes.c
-LANE_FILES = ("ssmr_fast", "ssmr_kanayama_pi", "ssmr_computed_torque", "ssmr_smc")
+LANE_FILES = ("ssmr_fast", *_BASELINE_FILES)
 
 
 def generated_outputs(root: Path) -> list[Path]:

@@ -63,8 +63,15 @@ ROBOT_BLOCK = Block(
             doc="yaw moment of inertia about the centre of mass",
         ),
         Entry("g", "m/s^2", 0.1, 100.0, "robot.g", doc="gravitational acceleration"),
+        # the drive train (appended to the robot block, which the controller and the plant
+        # both read): the controller's torque out and the plant's torque in are the motor's;
+        # the plant's efficiency is plant.gear_efficiency (default this one)
+        Entry("gear_ratio", "", 1e-3, 1e4, "robot.gear_ratio", default=1.0,
+              doc="gear ratio N, motor turns per wheel turn: wheel torque = N eta_g motor torque"),
+        Entry("gear_efficiency", "", 1e-3, 1.0, "robot.gear_efficiency", default=1.0,
+              doc="drive-train efficiency eta_g, 0 < eta_g <= 1"),
     ),
-)
+)  # fmt: skip
 NOMINAL_BLOCK = Block(
     "nominal",
     (
@@ -178,8 +185,9 @@ OPTIONS_BLOCK = Block(
     ),
 )  # fmt: skip
 #: the true plant where it may differ from the robot block the controller's nominal model
-#: uses: its friction model, mass and yaw inertia (the trailing entries of p). The loader
-#: fills plant.mass and plant.inertia with robot.m and robot.I when a file leaves them out.
+#: uses: its friction model, mass, yaw inertia and drive-train efficiency (the trailing
+#: entries of p). The loader fills plant.mass, plant.inertia and plant.gear_efficiency with
+#: robot.m, robot.I and robot.gear_efficiency when a file leaves them out.
 PLANT_BLOCK = Block(
     "plant",
     (
@@ -187,8 +195,10 @@ PLANT_BLOCK = Block(
         Entry("plant_epsilon", "m/s", 1e-9, 10.0, "plant.epsilon", doc="tanh width"),
         Entry("plant_m", "kg", 1e-2, 1e5, "plant.mass", doc="true mass"),
         Entry("plant_I", "kg m^2", 1e-4, 1e6, "plant.inertia", doc="true yaw inertia"),
+        Entry("plant_gear_efficiency", "", 1e-3, 1.0, "plant.gear_efficiency",
+              doc="true drive-train efficiency (the controller converts with robot's)"),
     ),
-)
+)  # fmt: skip
 #: p, the parameter vector of closed_loop, rk4_step, sim_chunk, sim_loop
 PARAMS_BLOCK = Block(
     "param",

@@ -12,7 +12,8 @@ Conventions
   the paper's (1) consistent.
 * Generalized coordinates ``q = [X, Y, theta]`` (m, m, rad); pseudo-velocities
   ``eta = [v, omega]`` (m/s, rad/s) with v the longitudinal body velocity.
-* Inputs ``tau = [tau_left, tau_right]`` (N m), the summed wheel torques of each side.
+* Inputs ``tau = [tau_left, tau_right]`` (N m), the summed wheel torques of each side
+  (a motor's torque times :data:`gear_ratio` and :data:`gear_efficiency`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,14 @@ eps = sp.Symbol("epsilon", positive=True)  # friction smoothing width (m/s), tan
 #: plant's symbols, so SymPy's canonical order of sums and products, and with it the order
 #: of the generated floating-point operations, is that of the model in m, I.
 m_plant, I_plant = sp.symbols("m_plant I_plant", positive=True)
+
+#: the drive train between each side's motor and its wheels: gear ratio N (motor turns per
+#: wheel turn, > 0) and efficiency eta_g (0 < eta_g <= 1). A side's wheel torque is
+#: N eta_g tau_motor; the model's tau is the wheel torque (the paper's), the generated
+#: controller outputs and plant inputs are motor torques (codegen/functions.py converts).
+gear_ratio, gear_efficiency = sp.symbols("gear_ratio gear_efficiency", positive=True)
+#: the true plant's efficiency where it differs from the one the controller converts with
+gear_efficiency_plant = sp.Symbol("plant_gear_efficiency", positive=True)
 
 # Plain symbols used by the code generator and by numerical checks.
 X, Y, theta = sp.symbols("X Y theta", real=True)

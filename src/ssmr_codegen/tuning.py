@@ -96,7 +96,7 @@ def family(law: str, s: config.Scenario, k_smc: tuple[float, float]) -> Callable
     if rule is None:
         raise ValueError(f"{law} declares no tuning rule")
     m0 = nominal_inertia(s)
-    return lambda w: rule(w, m0, k_smc)
+    return lambda w: rule(w, m0, k_smc, s.robot)
 
 
 def tune(law: str, s: config.Scenario, target: float, lib: build.Library,

@@ -27,6 +27,7 @@ from ssmr_codegen.codegen.functions import (
     plant_functions,
     simulation_functions,
     sx_function,
+    with_motor_torque,
 )
 from ssmr_codegen.controllers import BASELINES, DECLARATIONS
 from ssmr_codegen.controllers.base import Law
@@ -62,6 +63,7 @@ def control_set(name: str, specs: Specs | None = None) -> list[ca.Function]:
         ],
         specs=specs,
     )
+    controller = with_motor_torque(controller)
     own = [sx_function(f"{f.name}_{name}", _sig(lw, f.inputs), list(f.outputs), specs=specs)
            for f in lw.functions]  # fmt: skip
     return [controller, *own]

@@ -56,7 +56,9 @@ def symbols() -> dict[str, sp.Symbol]:
             # input in the plant functions (controller and plant never share a function)
             "plant_epsilon": mdl.eps,
             # the true mass and inertia: the plant model's own symbols (model.plant_model)
-            "plant_m": mdl.m_plant, "plant_I": mdl.I_plant}  # fmt: skip
+            "plant_m": mdl.m_plant, "plant_I": mdl.I_plant,
+            "gear_ratio": mdl.gear_ratio, "gear_efficiency": mdl.gear_efficiency,
+            "plant_gear_efficiency": mdl.gear_efficiency_plant}  # fmt: skip
     return out | law().symbols
 
 
@@ -173,6 +175,36 @@ def sx_function(
     )
 
 
+def gear(robot: ca.SX) -> ca.SX:
+    """N eta_g, wheel torque per motor torque, of a ``robot`` argument (layout.ROBOT): the
+    drive train the controller converts with."""
+    R = layout.ROBOT
+    return robot[R.index("gear_ratio")] * robot[R.index("gear_efficiency")]
+
+
+def efficiency_mismatch(robot: ca.SX, plant: ca.SX) -> ca.SX:
+    """eta_g,plant / eta_g,robot - 1: the share of the drive force the true drive train
+    delivers beyond (or short of) what the controller converts with; exactly 0 by default.
+
+    The plants apply it as an added term s B~ tau (not as a factor of tau), so that with
+    equal efficiencies the controller's (tau / k) * k folds to tau (CasADi) and every other
+    operation of the closed loop stays as it was: the results are the same to the bit."""
+    eff = plant[layout.PLANT_BLOCK.names.index("plant_gear_efficiency")]
+    return eff / robot[layout.ROBOT.index("gear_efficiency")] - 1
+
+
+def with_motor_torque(f: ca.Function, output: str = "tau") -> ca.Function:
+    """``f`` with its wheel-torque output ``output`` (the paper's model) divided by the gear
+    N eta_g of its ``robot`` argument: the torque a motor must give, which the firmware
+    limits and the plant functions take. The law's own operations are unchanged, so with
+    N = eta_g = 1 every output is the same to the bit (x / 1 = x)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f.call(ins)
+    k = f.index_out(output)
+    outs[k] = outs[k] / gear(ins[f.index_in("robot")])
+    return ca.Function(f.name(), ins, outs, f.name_in(), f.name_out(), {"cse": True})
+
+
 @dataclass(frozen=True)
 class GeneratedSet:
     """The Functions of one generated C file."""
@@ -195,19 +227,38 @@ def plant_functions(
 
     The plant is the true one (model.plant_model): its mass and inertia come from the
     ``plant`` argument (layout.PLANT_BLOCK), the ``robot`` argument gives only the geometry,
-    wheel radius and gravity (its m, I are the controller's and are not read here).
+    wheel radius, gravity and drive train (its m, I are the controller's and are not read
+    here). Its ``tau`` is the motor torque: the wheels get N eta_g tau with the plant's
+    efficiency (:func:`gear`, :func:`efficiency_mismatch`).
     """
     red = mdl.plant_model("generic")
     R_t = ctl.decide_friction(red.R_t, plant_friction_sel)
     plant_in: Signature = sig("eta", "tau", "tau_d", "world", "robot", "plant")
     forcing = red.B_t * mdl.tau - red.C_t * mdl.eta - R_t - TAU_D_T
-    mass_forcing = sx_function(
+    at_wheels = sx_function(
         "plant_mass_forcing" + suffix,
         plant_in,
         [("M", red.M_t), ("f", forcing)],
         fixed,
         specs,
         chosen,
+    )
+    # the motor torque through the controller's gear, in front of the unchanged wheel-torque
+    # model, and the true drive train's difference as an added drive force
+    drive = drive_function()
+    mf_in = [ca.SX.sym(n, len(s)) for n, s in plant_in]
+    names = [n for n, _ in plant_in]
+    at = dict(zip(names, mf_in, strict=True))
+    wheel = at["tau"] * gear(at["robot"])
+    M_w, f_w = at_wheels.call([wheel if n == "tau" else x for n, x in at.items()])
+    f_w = f_w + efficiency_mismatch(at["robot"], at["plant"]) * drive(wheel, at["robot"])
+    mass_forcing = ca.Function(
+        "plant_mass_forcing" + suffix,
+        mf_in,
+        [M_w, f_w],
+        names,
+        ["M", "f"],
+        {"cse": True},
     )
     # eta_dot = M~^-1 f, solved numerically: M~ and the forcing stay separate.
     args_ = [ca.SX.sym(n, len(s)) for n, s in plant_in]
@@ -231,6 +282,16 @@ def plant_functions(
         specs=specs,
     )
     return [mass_forcing, plant, kin, ref]
+
+
+@cache
+def drive_function() -> ca.Function:
+    """B~ tau (N, N m): the drive force and moment of the wheel torques tau, (9); geometry
+    only (r, c of ``robot``)."""
+    red = mdl.plant_model("generic")
+    inputs = sig("tau", "robot")
+    assert red.B_t.free_symbols <= {s for _, syms in inputs for s in syms}, "B~ is geometry"
+    return sx_function("drive", inputs, [("B_tau", red.B_t * mdl.tau)])
 
 
 CONTROLLER_IN = ("q", "eta", "q_ref", "ref", "xc", "robot", "nominal", "gains", "options")
@@ -261,6 +322,7 @@ def control_functions(
         specs,
         chosen,
     )
+    controller = with_motor_torque(controller)
     own = [sx_function(f.name + suffix, sig(*f.inputs), list(f.outputs), fixed, specs, chosen)
            for f in c.functions]  # fmt: skip
     nominal = ctl.selectable_nominal()
@@ -364,14 +426,21 @@ def wire_closed_loop(
     env["eta_dot"] = rates.eta_dot
     q_ref_dot = funcs["reference"](env["q_ref"], _at(w, _W, REF[:2]))
 
-    def call(name: str) -> dict[str, ca.SX]:
+    def call(name: str, **given: ca.SX) -> dict[str, ca.SX]:
         f = funcs[name]
-        return dict(zip(f.name_out(), f.call([env[n] for n in f.name_in()]), strict=True))
+        at = env | given
+        return dict(zip(f.name_out(), f.call([at[n] for n in f.name_in()]), strict=True))
 
     results = {"controller": outs}
     for name in {src[0] for src in the_law.signals.values()} - {"controller"}:
         results[name] = call(name)
-    rho = call("lumped_uncertainty")["rho"]
+    # rho of (22) in the wheel torque the true drive train delivers: the controller's gear
+    # (its (tau / k) * k folds back to the law's tau) plus the efficiencies' difference
+    wheel = env["tau"] * gear(env["robot"])
+    mismatch = efficiency_mismatch(env["robot"], env["plant"])
+    rho = call("lumped_uncertainty", tau=wheel)["rho"] + mismatch * drive_function()(
+        wheel, env["robot"]
+    )
     tau, z_c_dot, e, eta_dot = env["tau"], outs["z_c_dot"], outs["e"], env["eta_dot"]
     value = {
         "tau_left": tau[0], "tau_right": tau[1], "rho_1": rho[0], "rho_2": rho[1],

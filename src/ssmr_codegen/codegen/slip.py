@@ -47,7 +47,9 @@ def _plant_core(
     robot_syms = fn.block_symbols(layout.ROBOT_BLOCK)
     table: dict[sp.Basic, ca.SX] = {s: xs[i] for i, s in enumerate(sm.STATE)}
     table |= {s: robot[i] for i, s in enumerate(robot_syms) if s not in (mdl.m, mdl.I)}
-    table |= {sm.tau_left: tau[0], sm.tau_right: tau[1], sm.tau_d[0]: tau_d[0],
+    # tau: the motor torque; the wheels get it through the true drive train
+    wheel = tau * fn.gear(robot) * (1 + fn.efficiency_mismatch(robot, plant))
+    table |= {sm.tau_left: wheel[0], sm.tau_right: wheel[1], sm.tau_d[0]: tau_d[0],
               sm.tau_d[1]: tau_d[1], sm.m: plant[2], sm.I: plant[3]}  # fmt: skip
     at = {n: ps[P.index(n)] for n in P.names}
     # the lateral and rolling coefficients: the world's mu_y(t), mu_x(t) (the scenario's
@@ -72,7 +74,7 @@ def _plant_core(
 
 
 def plant_function(tyre: sm.TyreKind) -> ca.Function:
-    """slip_plant_<tyre>: (xs[7], tau[2], tau_d[2], world[4], robot[7], plant[4], ps[9]) ->
+    """slip_plant_<tyre>: (xs[7], tau[2], tau_d[2], world[4], robot, plant, ps[9]) ->
     (xs_dot[7], z[21]); xs = [v_x, v_y, omega, spin_1..4], z in plants.slip.OUTPUTS order."""
     ins = [ca.SX.sym(n, k) for n, k in (("xs", 7), ("tau", 2), ("tau_d", 2), ("world", 4),
            ("robot", len(layout.ROBOT_BLOCK)), ("plant", len(layout.PLANT_BLOCK)),

@@ -18,13 +18,15 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any
 
 from ssmr_codegen.blocks import Block, Entry
-from ssmr_codegen.controllers import computed_torque, kanayama_pi, ntsmc, smc
+from ssmr_codegen.controllers import computed_torque, kanayama_pi, ntsmc, smc, wheel_pi
 
 #: a law's tuning rule: (bandwidth omega 1/s, diag M0 (kg, kg m^2), reaching-gain bound per
-#: channel) -> its gains, by [gains] field, two channels each
-TuningRule = Callable[[float, tuple[float, float], tuple[float, float]],
+#: channel, the scenario's [robot] (geometry a, b, c, r in m: a wheel-level law needs r, c))
+#: -> its gains, by [gains] field, two channels each
+TuningRule = Callable[[float, tuple[float, float], tuple[float, float], Any],
                       dict[str, tuple[float, float]]]  # fmt: skip
 
 
@@ -106,13 +108,14 @@ DECLARATIONS: dict[str, Declaration] = {
         _declare(kanayama_pi, "kanayama_pi"),
         _declare(computed_torque, "computed_torque"),
         _declare(smc, "smc"),
+        _declare(wheel_pi, "wheel_pi"),
     )
 }
 #: the law the generated C implements in ssmr_control/ssmr_sim/ssmr_fast (the paper's)
 DEFAULT = ntsmc.NAME
 #: the baselines: each has its own generated set generated/ssmr_<name>.c, in the default's
 #: state and signal layout, with its gains appended to p (see controllers/baseline.py)
-BASELINES = (kanayama_pi.NAME, computed_torque.NAME, smc.NAME)
+BASELINES = (kanayama_pi.NAME, computed_torque.NAME, smc.NAME, wheel_pi.NAME)
 
 
 def presets() -> dict[str, tuple[str, str]]:

@@ -133,7 +133,7 @@ def _param(name: str, kind: str, start: float, unit: str, doc: str) -> Var:
 
 
 #: plant FMU variables that hold the true plant's value, not the robot's (layout.PLANT_BLOCK)
-TRUE_PLANT = {"m": "plant_m", "I": "plant_I"}
+TRUE_PLANT = {"m": "plant_m", "I": "plant_I", "gear_efficiency": "plant_gear_efficiency"}
 
 
 #: the plant FMU's friction = 2: the scenario's sign in co-simulation, tanh in model exchange
@@ -181,8 +181,8 @@ def plant_variables(s: config.Scenario) -> list[Var]:
         return Var(name, "Real", "input", "continuous", doc, 0.0, unit)
 
     out += [
-        inp("tau_left", "N m", "wheel torque of the left side (wheels 1, 2)"),
-        inp("tau_right", "N m", "wheel torque of the right side (wheels 3, 4)"),
+        inp("tau_left", "N m", "motor torque of the left side (wheels 1, 2: N eta_g times it)"),
+        inp("tau_right", "N m", "motor torque of the right side (wheels 3, 4: N eta_g times it)"),
         inp("tau_d1", "N", "disturbance, forward channel of the reduced model (S^T tau_d)_1"),
         inp("tau_d2", "N m", "disturbance, yaw channel of the reduced model (S^T tau_d)_2"),
         inp("delta_mu_x", "", "uncertainty schedule: added to mu_x"),

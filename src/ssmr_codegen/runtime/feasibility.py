@@ -5,8 +5,9 @@ are sampled (runtime/trajectory.check_limits). This module adds the torque: alon
 reference (eta_ref = [v_ref, omega_ref], eta_ref_dot), the nominal model (the controller's
 mass, inertia, friction model and mu_x0, mu_y0, x_icr0; no disturbance) needs
 tau = B^-1 (M eta_ref_dot + C eta_ref + R), computed from the compiled plant_mass_forcing
-(M eta_dot = B tau - C eta - R - tau_d, affine in tau). Where |tau_i| exceeds [actuator]
-tau_max the reference cannot be followed even without errors.
+(M eta_dot = B tau - C eta - R - tau_d, affine in tau; tau the motor torque, B with the
+gear). Where |tau_i| exceeds [actuator] tau_max the reference cannot be followed even
+without errors.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ def nominal_torque(s: Scenario, lib: Any, t: np.ndarray) -> np.ndarray:
     p = s.params()
     P = {n: i for i, n in enumerate(layout.PARAMS)}
     robot = p[: len(layout.ROBOT)]
-    plant = np.array([p[P["friction"]], p[P["epsilon"]], s.robot.m, s.robot.I])
+    # the nominal plant: the controller's friction model, mass, inertia and efficiency
+    plant = np.array([p[P["friction"]], p[P["epsilon"]], s.robot.m, s.robot.I,
+                      s.robot.gear_efficiency])  # fmt: skip
     world = np.array([s.nominal.mu_x0, s.nominal.mu_y0, s.nominal.x_icr0, 0.0])
     W = exogenous(s, t, s.source)
     row = {n: layout.EXOGENOUS.index(n) for n in layout.EXOGENOUS}

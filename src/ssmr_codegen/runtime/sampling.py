@@ -103,6 +103,9 @@ PARAMETERS = {
                   _record("plant.mass")),
         Parameter("plant.inertia", _unit("plant.inertia"),
                   "true yaw inertia (the controller keeps robot.I)", _record("plant.inertia")),
+        Parameter("plant.gear_efficiency", _unit("plant.gear_efficiency"),
+                  "true drive-train efficiency (the controller converts with "
+                  "robot.gear_efficiency)", _record("plant.gear_efficiency")),
         Parameter("plant.mu_traction", "", "true traction coefficient of a contact plant (the "
                   "slip plant's friction-ellipse longitudinal mu)", _between(0.05, 5.0, ""),
                   _slip_plant),
@@ -416,6 +419,8 @@ def apply(base: Scenario, values: dict[str, float], run: tuple[int, int] | None 
         plant = replace(plant, mass=values["plant.mass"])
     if "plant.inertia" in values:
         plant = replace(plant, inertia=values["plant.inertia"])
+    if "plant.gear_efficiency" in values:
+        plant = replace(plant, gear_efficiency=values["plant.gear_efficiency"])
     if "plant.mu_traction" in values:
         plant = replace(plant, mu_traction=values["plant.mu_traction"])
     if plant is not s.plant:

@@ -13,8 +13,8 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from dataclasses import dataclass, field, fields, make_dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -71,7 +71,9 @@ Vec5 = tuple[float, float, float, float, float]
 
 @dataclass(frozen=True)
 class Robot:
-    """Geometry (m), mass (kg), yaw inertia (kg m^2), gravity (m/s^2)."""
+    """Geometry (m), mass (kg), yaw inertia (kg m^2), gravity (m/s^2), and the drive train
+    between each side's motor and its wheels: gear ratio N (motor turns per wheel turn) and
+    efficiency eta_g, so wheel torque = N eta_g motor torque (optional: 1, 1)."""
 
     a: float
     b: float
@@ -80,6 +82,13 @@ class Robot:
     m: float
     I: float
     g: float
+    gear_ratio: float = registry.param("robot.gear_ratio").default
+    gear_efficiency: float = registry.param("robot.gear_efficiency").default
+
+    @property
+    def gear(self) -> float:
+        """N eta_g: wheel torque per motor torque."""
+        return self.gear_ratio * self.gear_efficiency
 
 
 @dataclass(frozen=True)
@@ -107,9 +116,8 @@ _DEFAULTS = _declared_defaults()
 
 
 @dataclass(frozen=True)
-class Gains:
-    """[gains]: the kinematic gains (17), the NTSMC's, then each baseline's, law-prefixed
-    (optional: a file without them gets the declared defaults). Units: controllers/."""
+class SharedGains:
+    """[gains]: the kinematic gains (17) and the NTSMC's. Units: layout.py, controllers/."""
 
     k_x: float
     k_y: float
@@ -124,13 +132,26 @@ class Gains:
     phi: float  # boundary layer of the saturation compensation
     kappa: float  # leakage gain of the sigma-modification
     delta: float  # dead zone of the adaptation
-    pi_kp: Vec2 = _DEFAULTS["pi_kp"]  # N s/m, N m s/rad
-    pi_ki: Vec2 = _DEFAULTS["pi_ki"]  # N/m, N m/rad
-    ct_kp: Vec2 = _DEFAULTS["ct_kp"]  # 1/s
-    ct_ki: Vec2 = _DEFAULTS["ct_ki"]  # 1/s^2
-    smc_lambda: Vec2 = _DEFAULTS["smc_lambda"]  # 1/s
-    smc_k: Vec2 = _DEFAULTS["smc_k"]  # m/s^2, rad/s^2
-    smc_phi: Vec2 = _DEFAULTS["smc_phi"]  # m/s, rad/s
+
+
+def _gains_class() -> type:
+    """:class:`SharedGains` plus each baseline's two-channel gains, law-prefixed fields
+    (``pi_kp``, ...) taken from the declarations with their declared defaults (optional: a
+    file without them gets those), in declaration order: a new law needs no edit here."""
+    own = [(name, "Vec2", field(default=value)) for name, value in _DEFAULTS.items()]
+    cls = make_dataclass("Gains", own, bases=(SharedGains,), frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = (
+        "[gains]: the kinematic gains (17), the NTSMC's, then each baseline's, law-prefixed "
+        "(optional: a file without them gets the declared defaults). Units: controllers/."
+    )
+    return cls
+
+
+if TYPE_CHECKING:
+    Gains = SharedGains
+else:
+    Gains = _gains_class()
 
 
 @dataclass(frozen=True)
@@ -166,8 +187,9 @@ class Controller:
 @dataclass(frozen=True)
 class Plant:
     """The true plant where it differs from [robot] and [nominal]: friction model, tanh width
-    (m/s), mass (kg) and yaw inertia (kg m^2). mass and inertia are optional in a file and
-    default to robot.m and robot.I (:func:`resolve_plant`); a loaded scenario holds numbers.
+    (m/s), mass (kg), yaw inertia (kg m^2) and drive-train efficiency. mass, inertia and
+    gear_efficiency are optional in a file and default to robot.m, robot.I and
+    robot.gear_efficiency (:func:`resolve_plant`); a loaded scenario holds numbers.
 
     ``model`` picks the simulated plant (ssmr_codegen.plants): "constrained" (the paper's) or
     "slip". The slip plant's own keys (ssmr_codegen.plants.slip.PARAMS): mu_traction,
@@ -179,6 +201,9 @@ class Plant:
     epsilon: float
     mass: float | None = None
     inertia: float | None = None
+    #: the true drive-train efficiency (robot.gear_efficiency is the one the controller
+    #: converts its wheel torque with); optional, default robot.gear_efficiency
+    gear_efficiency: float | None = None
     #: which plant runs (ssmr_codegen.plants): the paper's "constrained" model, "slip", or
     #: MuJoCo as an independent engine
     model: str = DEFAULT_PLANT
@@ -271,8 +296,9 @@ class Simulation:
 
 @dataclass(frozen=True)
 class Actuator:
-    """Sampled mode: per-side torque limit (N m), rate limit (N m/s, 0 = off), motor lag
-    time constant (s, 0 = off) and anti-windup of the firmware step (on | off)."""
+    """Sampled mode: per-side motor torque limit (N m), rate limit (N m/s, 0 = off), motor
+    lag time constant (s, 0 = off) and anti-windup of the firmware step (on | off). The
+    torques are the motor's (robot.gear_ratio, gear_efficiency: wheel = N eta_g motor)."""
 
     tau_max: float = registry.param("actuator.tau_max").default
     tau_rate_max: float = registry.param("actuator.tau_rate_max").default
@@ -284,11 +310,12 @@ class Actuator:
     mu_traction: float = registry.param("actuator.mu_traction").default
 
     def limit(self, robot: Robot) -> float:
-        """The per-side torque limit of the step, N m: tau_max, or the traction limit
-        mu_traction m g r / 2 if it is lower."""
+        """The per-side motor torque limit of the step, N m: tau_max, or the traction limit
+        mu_traction m g r / 2 (a wheel torque) over the gear N eta_g if it is lower."""
         if self.mu_traction <= 0.0:
             return self.tau_max
-        return min(self.tau_max, self.mu_traction * robot.m * robot.g * robot.r / 2.0)
+        traction = self.mu_traction * robot.m * robot.g * robot.r / 2.0
+        return min(self.tau_max, traction / robot.gear)
 
 
 @dataclass(frozen=True)
@@ -381,11 +408,13 @@ class Scenario:
 
 
 def resolve_plant(s: Scenario) -> Scenario:
-    """``s`` with an absent plant.mass / plant.inertia set to robot.m / robot.I, so the
-    plant is the robot the controller assumes unless a file says otherwise."""
+    """``s`` with an absent plant.mass / plant.inertia / plant.gear_efficiency set to
+    robot.m / robot.I / robot.gear_efficiency, so the plant is the robot the controller
+    assumes unless a file says otherwise."""
     p = s.plant
     mass = s.robot.m if p.mass is None else p.mass
     inertia = s.robot.I if p.inertia is None else p.inertia
+    eff = s.robot.gear_efficiency if p.gear_efficiency is None else p.gear_efficiency
     wheel = p.wheel_inertia
     if wheel is None and p.model != DEFAULT_PLANT:  # a solid 5 kg disc of the wheel radius
         wheel = 0.5 * slip_plant.WHEEL_MASS_KG * s.robot.r**2
@@ -394,7 +423,7 @@ def resolve_plant(s: Scenario) -> Scenario:
     x_icr_hat = s.nominal.x_icr0 if i.x_icr_hat is None else i.x_icr_hat
     return replace(
         s,
-        plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel),
+        plant=replace(p, mass=mass, inertia=inertia, wheel_inertia=wheel, gear_efficiency=eff),
         initial=replace(i, p_hat=p_hat, x_icr_hat=x_icr_hat),  # type: ignore[arg-type]
     )
 

@@ -26,7 +26,7 @@ STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
 
 
 def tuning(
-    w: float, m0: tuple[float, float], k: tuple[float, float]
+    w: float, m0: tuple[float, float], k: tuple[float, float], robot: object = None
 ) -> dict[str, tuple[float, float]]:
     """Critically damped velocity-error dynamics of bandwidth w (the model cancels M0)."""
     return {"ct_kp": (2 * w, 2 * w), "ct_ki": (w * w, w * w)}

@@ -30,7 +30,7 @@ STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
 
 
 def tuning(
-    w: float, m0: tuple[float, float], k: tuple[float, float]
+    w: float, m0: tuple[float, float], k: tuple[float, float], robot: object = None
 ) -> dict[str, tuple[float, float]]:
     """A critically damped velocity loop of bandwidth w on the nominal inertia diag(M0)."""
     return {"pi_kp": (2 * w * m0[0], 2 * w * m0[1]), "pi_ki": (w * w * m0[0], w * w * m0[1])}

@@ -29,7 +29,7 @@ STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
 
 
 def tuning(
-    w: float, m0: tuple[float, float], k: tuple[float, float]
+    w: float, m0: tuple[float, float], k: tuple[float, float], robot: object = None
 ) -> dict[str, tuple[float, float]]:
     """Surface slope w, reaching gain k (above the uncertainty bound), layer k / w."""
     return {"smc_lambda": (w, w), "smc_k": k, "smc_phi": (k[0] / w, k[1] / w)}

@@ -229,8 +229,10 @@ def build(s: Scenario) -> str:
         _sub(fixed, "joint", joint=front, coef=_num(0.5))
         _sub(fixed, "joint", joint=rear, coef=_num(0.5))
     act = _sub(root, "actuator")
+    # ctrl is the motor torque; the drive train gears it (the true plant's efficiency)
+    eff = r.gear_efficiency if p.gear_efficiency is None else p.gear_efficiency
     for side in ("left", "right"):
-        _sub(act, "motor", name=side, tendon=side, gear=_num(1))
+        _sub(act, "motor", name=side, tendon=side, gear=_num(r.gear_ratio * eff))
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
 
