@@ -410,7 +410,7 @@ BASELINE_GAINS = {
     "kanayama_pi": np.array([2848.0, 583.2, 17480.0, 3579.0]),  # Kp (2), Ki (2)
     "computed_torque": np.array([24.21, 24.21, 146.5, 146.5]),  # Kp (2), Ki (2)
     "smc": np.array([23.79, 23.79, 1.505, 3.882, 0.06324, 0.1632]),  # lambda, K, phi
-    "wheel_pi": np.array([69.12, 69.12, 336.1, 336.1]),  # Kp (left, right), Ki (left, right)
+    "wheel_pi": np.array([82.6, 82.6, 479.9, 479.9]),  # Kp (left, right), Ki (left, right)
 }
 
 

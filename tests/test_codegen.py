@@ -323,7 +323,7 @@ def test_plant(eta, tau, tau_d, s, x_icr_dot, mu_x, mu_y, fric, theta, m_p, I_p)
     tau = 200 * tau
     x_icr = -ROBOT[0] + s * (ROBOT[0] + ROBOT[1])
     world = np.array([mu_x, mu_y, x_icr, x_icr_dot])
-    plant = np.array([fric, 0.05, m_p, I_p])
+    plant = np.array([fric, 0.05, m_p, I_p, 1.0])  # the gear: 1, 1 (tests/test_gear.py)
     # the plant moves with its own m, I; robot gives it geometry and gravity only
     true = hand.true_robot(ROBOT, plant)
     want = hand.eta_dot(eta, tau, tau_d, x_icr, x_icr_dot, mu_x, mu_y, true, fric, 0.05)
@@ -457,7 +457,7 @@ def test_plant_moves_with_plant_mass_and_controller_uses_robot_mass(law: str) ->
     for n in ("tau_left", "tau_right"):
         assert heavier[sig[n]] == y[sig[n]], n  # the controller never reads the plant's m, I
         # ... and a model-based one reads the robot's (the PI law has no model)
-        assert (robot_heavier[sig[n]] != y[sig[n]]) == (law != "kanayama_pi"), n
+        assert (robot_heavier[sig[n]] != y[sig[n]]) == (law not in ("kanayama_pi", "wheel_pi")), n
     for n in ("v_dot", "omega_dot"):
         assert heavier[sig[n]] != y[sig[n]], n
 

@@ -27,12 +27,12 @@ NAME = "wheel_pi"
 SURFACE = False  # its recorded S is the velocity error e_z_dot
 
 GAINS: tuple[Entry, ...] = (
-    Entry("wheel_kp_1", "N m s/rad", 1e-6, 1e7, "gains.wheel_kp[0]", default=69.12,
+    Entry("wheel_kp_1", "N m s/rad", 1e-6, 1e7, "gains.wheel_kp[0]", default=82.6,
           doc="proportional gain of a side's wheel-speed loop, torque per wheel-speed error"),
-    Entry("wheel_kp_2", "N m s/rad", 1e-6, 1e7, "gains.wheel_kp[1]", default=69.12),
-    Entry("wheel_ki_1", "N m/rad", 0.0, 1e9, "gains.wheel_ki[0]", default=336.1,
+    Entry("wheel_kp_2", "N m s/rad", 1e-6, 1e7, "gains.wheel_kp[1]", default=82.6),
+    Entry("wheel_ki_1", "N m/rad", 0.0, 1e9, "gains.wheel_ki[0]", default=479.9,
           doc="integral gain of a side's wheel-speed loop, torque per wheel-angle error"),
-    Entry("wheel_ki_2", "N m/rad", 0.0, 1e9, "gains.wheel_ki[1]", default=336.1),
+    Entry("wheel_ki_2", "N m/rad", 0.0, 1e9, "gains.wheel_ki[1]", default=479.9),
 )  # fmt: skip
 OPTIONS: tuple[Entry, ...] = ()
 STATES, SIGNALS, RECORD = baseline.STATES, baseline.SIGNALS, baseline.RECORD
