@@ -68,6 +68,9 @@ static void pack_params(double *p) {
     p[PARAM(PLANT_FRICTION)] = SSMR_FRICTION_SIGN;
     p[PARAM(PLANT_EPSILON)] = 0.01;
     p[PARAM(PLANT_M)] = 116.0; p[PARAM(PLANT_I)] = 20.0; /* the true plant: [robot] m, I */
+    /* the drive train: no gear (wheel torque = motor torque) */
+    p[PARAM(GEAR_RATIO)] = 1.0; p[PARAM(GEAR_EFFICIENCY)] = 1.0;
+    p[PARAM(PLANT_GEAR_EFFICIENCY)] = 1.0;
 }
 
 /* w(t): the printed schedule, constant steps with amplitude |sin(pi/4)|. */

@@ -44,7 +44,7 @@ def _make_rhs(
     """
     names = layout.PARAMS
     P = {k: float(v) for k, v in zip(names, p, strict=True)}
-    a, b, c, r, m, I, g = (P[k] for k in layout.ROBOT)
+    a, b, c, r, m, I, g = (P[k] for k in layout.ROBOT[:7])  # the gear is 1 in every bench
     mu_x0, mu_y0, x0 = P["mu_x0"], P["mu_y0"], P["x_icr0"]
     kx, ky, kth = P["k_x"], P["k_y"], P["k_theta"]
     be1, be2, ga1, ga2 = P["beta_1"], P["beta_2"], P["gamma_1"], P["gamma_2"]

@@ -194,9 +194,10 @@ def run(
 class PlantSetup:
     """Everything the slip plant reads besides its state and the torques.
 
-    robot (7,) layout.ROBOT_BLOCK; plant (4,) layout.PLANT_BLOCK (only plant_m, plant_I are
-    read); ps (9,) plants.slip.PARAMS; world (4,) [mu_x, mu_y, x_icr, x_icr_dot] (mu_x, mu_y
-    are read where ps takes them from the world); tyre "ellipse" | "pacejka".
+    robot (9,) layout.ROBOT_BLOCK; plant (5,) layout.PLANT_BLOCK (plant_m, plant_I and the
+    true efficiency are read; the torques are the motors'); ps (9,) plants.slip.PARAMS;
+    world (4,) [mu_x, mu_y, x_icr, x_icr_dot] (mu_x, mu_y are read where ps takes them from
+    the world); tyre "ellipse" | "pacejka".
     """
 
     robot: np.ndarray
@@ -219,7 +220,7 @@ class PlantSetup:
         """The largest RK4 step (s) for the stiffest mode, a wheel spinning against its
         contact (time constant J v_s / (r^2 mu_t N), N the larger static wheel load), with
         a margin: 2 of RK4's 2.78 time constants."""
-        a, b, _c, r, _m, _I, g = self.robot
+        a, b, _c, r, _m, _I, g = self.robot[:7]
         ps = dict(zip(decl.PARAMS.names, self.ps, strict=True))
         n_max = self.plant[2] * g * max(a, b) / (2 * (a + b))
         rate = r**2 * ps["mu_traction"] * n_max / (ps["wheel_inertia"] * ps["slip_velocity"])
