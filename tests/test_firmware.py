@@ -149,6 +149,8 @@ def _random_inputs(rng: np.random.Generator, f: build.CompiledFunction) -> list[
         v = rng.normal(size=r * c)
         if name == "robot":
             v = np.array([0.55, 0.37, 0.315, 0.2, 116.0, 20.0, 9.81]) * rng.uniform(0.5, 2, 7)
+            # the drive train: a gear ratio and an efficiency (the law's torque over N eta_g)
+            v = np.concatenate([v, [rng.uniform(1.0, 30.0), rng.uniform(0.5, 1.0)]])
         elif name == "nominal":
             v = np.array([rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(-0.3, 0.3)])
         elif name == "gains":
