@@ -220,9 +220,10 @@ class PlantSetup:
         """The largest RK4 step (s) for the stiffest mode, a wheel spinning against its
         contact (time constant J v_s / (r^2 mu_t N), N the larger static wheel load), with
         a margin: 2 of RK4's 2.78 time constants."""
-        a, b, _c, r, _m, _I, g = self.robot[:7]
+        robot = dict(zip(layout.ROBOT, self.robot, strict=True))
+        a, b, r, g = robot["a"], robot["b"], robot["r"], robot["g"]
         ps = dict(zip(decl.PARAMS.names, self.ps, strict=True))
-        n_max = self.plant[2] * g * max(a, b) / (2 * (a + b))
+        n_max = self.plant[layout.PLANT_BLOCK.index("plant_m")] * g * max(a, b) / (2 * (a + b))
         rate = r**2 * ps["mu_traction"] * n_max / (ps["wheel_inertia"] * ps["slip_velocity"])
         return float(2.0 / rate)
 
