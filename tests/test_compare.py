@@ -89,8 +89,10 @@ def test_a_diverging_controller_gets_a_row(tmp_path: Path) -> None:
     assert compare.main([*args, "--out", str(out)]) == 0
     rows = {r["controller"]: r for r in json.loads((out / "comparison.json").read_text())["rows"]}
     assert list(rows) == ALL
-    # every model-based law diverges here; the model-free PI does not (a row either way)
+    # every model-based law diverges here; the model-free PI loops (on eta, on the wheel
+    # speeds) do not (a row either way)
     assert not rows.pop("kanayama_pi")["diverged"]
+    assert not rows.pop("wheel_pi")["diverged"]
     assert all(r["diverged"] and "|omega| > 100" in r["fault"] for r in rows.values())
 
 

@@ -38,8 +38,10 @@ def _z(r: engine.Result, *names: str) -> np.ndarray:
     return np.column_stack([r.z[:, engine.EXTRA.index(n)] for n in names])
 
 
-def test_the_five_controllers_are_every_law_and_preset() -> None:
-    assert set(NAMES) == {"kanayama_pi", "computed_torque", "smc", "ntsmc", "ntsmc_corrected"}
+def test_the_controllers_are_every_law_and_preset() -> None:
+    assert set(NAMES) == {
+        "kanayama_pi", "computed_torque", "smc", "wheel_pi", "ntsmc", "ntsmc_corrected",
+    }  # fmt: skip
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -110,9 +112,10 @@ def test_the_first_command_on_mujoco_is_the_sampled_modes(name: str, lib: build.
     assert a.z is not None and b.z is not None
     np.testing.assert_array_equal(a.x[0], b.x[0])
     np.testing.assert_array_equal(a.z[0], b.z[0])
-    # a command that is not zero, so the equality says something; kanayama_pi's first is
-    # zero: the command filter starts at the measured eta and the law has no model term
-    if name != "kanayama_pi":
+    # a command that is not zero, so the equality says something; the PI loops' first is
+    # zero (to rounding): the command filter starts at the measured eta, neither law has a
+    # model term, and their integrators start at 0
+    if name not in ("kanayama_pi", "wheel_pi"):
         assert np.abs(a.z[0, :2]).max() > 1.0
 
 

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ssmr_codegen import fsutil
+from ssmr_codegen import fsutil, paths
 from ssmr_codegen.runtime.presets import NAMES as CONTROLLERS
 
 #: the folder of the study scenarios of the rounds (in a checkout)
-SCENARIOS = Path(__file__).resolve().parents[2] / "examples" / "tuning"
+SCENARIOS = paths.default_root() / "examples" / "tuning"  # a checkout tool (make targets)
 OUT = Path("results") / "tune-rounds"
 RMS = "position_error_rms_after_transient_m"
 
