@@ -102,8 +102,8 @@ tune-compare: setup
 # (table.md, round.png). A finished tuning is kept, an interrupted one resumed. Measured on
 # the shared 2-core machine (load 5-10): realistic 28 min (5 x 160 candidates x 8 sampled
 # runs at 3-6 runs/s, then 2 min of checks), slip about 18 min (5 x 80 x 6 slip-plant runs,
-# checks on 30 new draws), mujoco about 15 min (5 x 16 x 2 MuJoCo runs at about 0.5 runs/s,
-# checks on 4 draws; the first run of each law compiles its MuJoCo loop, about a minute).
+# checks on 30 new draws), mujoco 17 min (6 x 32 x 4 MuJoCo runs at about 1 run/s, measured
+# with one worker beside other work; checks on 8 draws).
 .PHONY: tune-compare-realistic tune-compare-slip tune-compare-mujoco
 tune-compare-realistic tune-compare-slip tune-compare-mujoco: setup
 	@$(PY) -c "import cma, pymoo" 2>/dev/null || { echo "tune: installing the tune extra (cma, pymoo)"; $(PY) -m pip install --quiet -e '.[dev,tune]'; }

@@ -73,10 +73,10 @@ ROUNDS = {
     "mujoco": Round(
         "robust_mujoco_realistic_mc.toml",
         "robust_mujoco_realistic",
-        2,
-        16,
-        ("tv<=10000", "saturation_duty<=0.12"),
         4,
+        32,
+        ("tv<=10000", "saturation_duty<=0.12"),
+        8,
         "the robust kinematic loop on the MuJoCo contact plant with paper_realistic's "
         "sensors and motors, friction and payload uncertain",
     ),
