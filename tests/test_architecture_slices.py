@@ -36,7 +36,6 @@ OWNED_ELSEWHERE = "owned elsewhere this session (the lead replaces them after th
 #: file) -> why it is not a named view
 ALLOWED: dict[tuple[str, str], str] = {
     # files other sessions edit now
-    ("plants/mujoco/run.py", "*"): OWNED_ELSEWHERE,
     ("runtime/batch.py", "*"): OWNED_ELSEWHERE,
     ("firmware/native.py", "*"): OWNED_ELSEWHERE,
     ("bench.py", "*"): OWNED_ELSEWHERE,

@@ -507,17 +507,6 @@ def _mujoco_sources(s: config.Scenario) -> list[str]:
     return ["ssmr_model.c", f"{lw.law(law).generated}.c", f"{DECLARATIONS[law].firmware}.c"]
 
 
-def _mujoco_variant(s: config.Scenario) -> tuple[str, object]:
-    """(variant, packed parameters) of the MuJoCo run, as plants/mujoco/run.py picks them."""
-    from ssmr_codegen import build
-
-    law = s.controller.type
-    if law in layout.LAW_GAINS_BLOCKS:
-        return law, s.law_params()
-    p = s.params()
-    return build.select_variant(p), p
-
-
 def _reals(values: object) -> str:
     return ", ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
 
@@ -534,10 +523,8 @@ def _mujoco_files(
     from ssmr_codegen.plants.mujoco import run as mj_run
     from ssmr_codegen.runtime import engine
 
-    variant, p = _mujoco_variant(s)
-    m, d = mj_run.model(s)
-    x = s.initial_state()
-    ref0 = [*x[layout.Q_REF], s.initial.q[2]]
+    st = mj_run.start(s)  # what plants/mujoco/run.py passes to mjl_init
+    variant, d, x = st.variant, st.data, st.x0
     values = {
         "BANNER": head("Example: the closed loop of the scenario on the MuJoCo plant.", "c"),
         "SCENARIO": example["SCENARIO"],
@@ -554,11 +541,11 @@ def _mujoco_files(
         "NZ": str(len(engine.EXTRA)),
         "NP": str(len(mj_run.NAMES)),
         "BLOCK": str(min(config.SAMPLE_BLOCK_STEPS, s.n_steps)),
-        "CFG": _reals(mj_run._config(s, m)),
-        "P": _reals(p),
-        "SETTINGS": _reals(engine.sampled_settings(s, variant)),
-        "XC0": _reals(x[layout.XC]),
-        "REF0": _reals(ref0),
+        "CFG": _reals(st.cfg),
+        "P": _reals(st.p),
+        "SETTINGS": _reals(st.settings),
+        "XC0": _reals(st.xc0),
+        "REF0": _reals(st.ref0),
         "X0": _reals(x),
         "QPOS": _reals(d.qpos),
         "QVEL": _reals(d.qvel),

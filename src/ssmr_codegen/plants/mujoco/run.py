@@ -16,6 +16,7 @@ import ctypes
 import math
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -176,6 +177,50 @@ def _fault(
     )
 
 
+@dataclass(frozen=True)
+class Start:
+    """What ``mjl_init`` takes for a scenario: :func:`run` passes it, and the firmware's
+    MuJoCo example writes it out, so both start the same loop."""
+
+    variant: str  #: the closed-loop function set (a baseline's name, "fast" or "generic")
+    p: np.ndarray  #: the packed parameters of that set
+    model: Any  #: MjModel at the initial state
+    data: Any  #: MjData, mj_forward done
+    cfg: np.ndarray  #: the loop's configuration (model addresses, geometry, limits)
+    settings: np.ndarray  #: layout.SAMPLED_SETTINGS
+    x0: np.ndarray  #: (len(layout.STATE),) the initial closed-loop state
+    xc0: np.ndarray  #: the controller's initial states, x0[layout.XC]
+    ref0: np.ndarray  #: [X_ref, Y_ref, theta_ref, theta] at t = 0
+
+
+def start(scenario: Scenario, variant: str | None = None) -> Start:
+    """The :class:`Start` of ``scenario``; ``variant`` forces a function set (a baseline
+    has only its own)."""
+    law = scenario.controller.type
+    if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own set and a longer p, as sampled
+        if variant not in (None, law):
+            raise ValueError(
+                f"variant = {variant!r} does not implement the law {law!r} (allowed: {law!r})"
+            )
+        p, variant = scenario.law_params(), law
+    else:
+        p = scenario.params()
+        variant = variant or build.select_variant(p)
+    m, d = model(scenario)
+    x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
+    return Start(
+        variant=variant,
+        p=p,
+        model=m,
+        data=d,
+        cfg=_config(scenario, m),
+        settings=engine.sampled_settings(scenario, variant),
+        x0=x,
+        xc0=x[layout.XC].copy(),
+        ref0=np.array([*x[layout.Q_REF], scenario.initial.q[2]]),
+    )
+
+
 def run(
     scenario: Scenario,
     lib: build.Library,
@@ -194,28 +239,14 @@ def run(
     n = scenario.n_steps
     period = engine.period_steps(scenario)
     nx, ny, nz, npl = len(layout.STATE), len(layout.SIGNALS), len(engine.EXTRA), len(NAMES)
-    law = scenario.controller.type
-    if law in layout.LAW_GAINS_BLOCKS:  # a baseline: its own set and a longer p, as sampled
-        if variant not in (None, law):
-            raise ValueError(
-                f"variant = {variant!r} does not implement the law {law!r} (allowed: {law!r})"
-            )
-        p, variant = scenario.law_params(), law
-    else:
-        p = scenario.params()
-        variant = variant or build.select_variant(p)
-    c_loop = native.load(real=scenario.mujoco.firmware_real, law=law)
-    closed_loop = lib.closed_loop_function(variant)
+    c_loop = native.load(real=scenario.mujoco.firmware_real, law=scenario.controller.type)
     t_build = time.perf_counter()
-    m, d = model(scenario)
-    cfg = _config(scenario, m)
-    settings = engine.sampled_settings(scenario, variant)
-    x = np.ascontiguousarray(scenario.initial_state(), dtype=float)
-    xc0 = x[layout.XC].copy()
-    ref0 = np.array([*x[3:6], scenario.initial.q[2]])
+    st = start(scenario, variant)
+    variant, p, m, d, x = st.variant, st.p, st.model, st.data, st.x0.copy()
+    closed_loop = lib.closed_loop_function(variant)
     ctx = ctypes.create_string_buffer(int(c_loop.ctx_bytes()))
     ptr = ctypes.c_void_p
-    pointers = (cfg, p, settings, xc0, ref0)
+    pointers = (st.cfg, p, st.settings, st.xc0, st.ref0)
     status = c_loop.init(ctx, ptr(m._address), ptr(d._address), *(a.ctypes.data for a in pointers))
     if status != 0:
         raise ValueError("mjl_init refused the settings")
